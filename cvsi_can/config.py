@@ -1,0 +1,316 @@
+"""Configuration: one TOML file (stdlib :mod:`tomllib`), layered over a shipped profile.
+
+Resolution, lowest to highest precedence::
+
+    built-in defaults  <  profile TOML (cvsi_can/profiles/NAME.toml)  <  user --config TOML
+
+The profile is named by ``--profile`` (wins) or by the user file's top-level ``profile``
+key; otherwise ``default``.  Every key has a default; an unknown key, a wrong type or an
+out-of-range value raises :class:`ConfigError` naming the file, the key's dotted path,
+the value and what was expected.  Relative ``dbc`` paths are resolved against the
+directory of the file that set them, then against the shipped ``dbc/`` directory.
+Config is data only: nothing in it is evaluated or imported.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any, get_type_hints
+
+from .params import (
+    QUANTITIES,
+    BusParams,
+    ClassifierParams,
+    EstimatorParams,
+    LoopParams,
+    OutputParams,
+    SignalSource,
+    SignalsParams,
+    VehicleParams,
+    meta,
+)
+
+__all__ = [
+    "Config",
+    "ConfigError",
+    "load_config",
+    "profile_names",
+    "profile_path",
+    "shipped_dbc_dir",
+    "resolve_dbc",
+]
+
+MAX_CONFIG_BYTES = 1_000_000
+
+
+class ConfigError(ValueError):
+    """A configuration problem, with the file and the key's dotted path."""
+
+    def __init__(self, message: str, *, key: str = "", file: str | Path | None = None) -> None:
+        self.key = key
+        self.message = message
+        self.file = str(file) if file is not None else None
+        where = f"{self.file}: " if self.file else ""
+        what = f"{key}: " if key else ""
+        super().__init__(f"{where}{what}{message}")
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration of one monitor."""
+
+    profile: str = field(default="default", metadata=meta("shipped profile this config is based on"))
+    description: str = field(default="", metadata=meta("free text describing the vehicle or set-up"))
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    signals: SignalsParams = field(default_factory=SignalsParams)
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)
+    classifier: ClassifierParams = field(default_factory=ClassifierParams)
+    loop: LoopParams = field(default_factory=LoopParams)
+    bus: BusParams = field(default_factory=BusParams)
+    output: OutputParams = field(default_factory=OutputParams)
+    files: tuple[str, ...] = field(default=(), metadata=meta("(internal) files this config was read from"))
+
+    def replace(self, **changes: Any) -> Config:
+        return dataclasses.replace(self, **changes)
+
+
+def shipped_dbc_dir() -> Path:
+    return Path(str(resources.files("cvsi_can") / "dbc"))
+
+
+def _profiles_dir() -> Path:
+    return Path(str(resources.files("cvsi_can") / "profiles"))
+
+
+def profile_names() -> list[str]:
+    return sorted(p.stem for p in _profiles_dir().glob("*.toml"))
+
+
+def profile_path(name: str) -> Path:
+    if not name or "/" in name or "\\" in name or name.startswith("."):
+        raise ConfigError(f"invalid profile name {name!r}; expected one of {profile_names()}", key="profile")
+    path = _profiles_dir() / f"{name}.toml"
+    if not path.is_file():
+        raise ConfigError(f"unknown profile {name!r}; expected one of {profile_names()}", key="profile")
+    return path
+
+
+def resolve_dbc(value: str, base_dir: Path | None) -> str:
+    """Absolute path of a DBC named in a config file at ``base_dir``."""
+    if not value:
+        return value
+    p = Path(value).expanduser()
+    if p.is_absolute():
+        return str(p)
+    if base_dir is not None and (base_dir / p).is_file():
+        return str((base_dir / p).resolve())
+    shipped = shipped_dbc_dir() / p
+    if shipped.is_file():
+        return str(shipped)
+    # keep it relative to the file so the error later names the place it was expected
+    return str(((base_dir or Path.cwd()) / p).resolve())
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise ConfigError(f"cannot read config: {exc.strerror}", file=path) from exc
+    if size > MAX_CONFIG_BYTES:
+        raise ConfigError(f"file is {size} bytes; a config is at most {MAX_CONFIG_BYTES}", file=path)
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"not valid TOML: {exc}", file=path) from exc
+    except OSError as exc:
+        raise ConfigError(f"cannot read config: {exc.strerror}", file=path) from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"not UTF-8 text: {exc}", file=path) from exc
+
+
+def _absolutise_dbc(table: dict[str, Any], base_dir: Path) -> None:
+    """Resolve every ``dbc`` key of one layer against that layer's directory."""
+    for section in ("signals", "output"):
+        sec = table.get(section)
+        if isinstance(sec, dict):
+            if isinstance(sec.get("dbc"), str):
+                sec["dbc"] = resolve_dbc(sec["dbc"], base_dir)
+            if section == "signals":
+                for sub in sec.values():
+                    if isinstance(sub, dict) and isinstance(sub.get("dbc"), str):
+                        sub["dbc"] = resolve_dbc(sub["dbc"], base_dir)
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def _type_name(tp: Any) -> str:
+    return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(tp, str(tp))
+
+
+def _coerce(value: Any, tp: Any, key: str, md: dict[str, Any]) -> Any:
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"got {value!r}; expected a number" + (f" in {md['unit']}" if md.get("unit") else ""), key=key)
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"got {value!r}; expected a finite number", key=key)
+    elif tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"got {value!r}; expected an integer", key=key)
+    elif tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"got {value!r}; expected true or false", key=key)
+    elif tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"got {value!r}; expected a string", key=key)
+    elif tp == tuple[str, ...]:
+        if isinstance(value, str):
+            value = (value,)
+        elif isinstance(value, list) and value and all(isinstance(v, str) for v in value):
+            value = tuple(value)
+        else:
+            raise ConfigError(f"got {value!r}; expected a string or a non-empty list of strings", key=key)
+    else:  # pragma: no cover - schema error, not user error
+        raise TypeError(f"unsupported config type {tp} at {key}")
+    choices = md.get("choices")
+    if choices is not None and value not in choices:
+        raise ConfigError(f"got {value!r}; expected one of {', '.join(map(repr, choices))}", key=key)
+    rng = md.get("range")
+    unit = f" {md['unit']}" if md.get("unit") else ""
+    if rng is not None:
+        lo, hi = rng
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            lo_s = "-inf" if lo is None else f"{lo:g}"
+            hi_s = "inf" if hi is None else f"{hi:g}"
+            raise ConfigError(f"got {value!r}; expected a value in [{lo_s}, {hi_s}]{unit}", key=key)
+    if md.get("positive") and not value > 0:
+        raise ConfigError(f"got {value!r}; expected a value > 0{unit}", key=key)
+    return value
+
+
+def _build(cls: type, table: Any, prefix: str) -> Any:
+    if not isinstance(table, dict):
+        raise ConfigError(f"got {table!r}; expected a table", key=prefix.rstrip("."))
+    hints = get_type_hints(cls)
+    known = {f.name: f for f in fields(cls) if f.name != "files"}
+    kwargs: dict[str, Any] = {}
+    for key, value in table.items():
+        path = f"{prefix}{key}"
+        if cls is SignalsParams and key in QUANTITIES:
+            continue
+        if key not in known or key == "sources":
+            allowed = sorted(k for k in known if k != "sources")
+            if cls is SignalsParams:
+                allowed += list(QUANTITIES)
+            raise ConfigError(f"unknown key; expected one of {', '.join(allowed)}", key=path)
+        f = known[key]
+        tp = hints[f.name]
+        if dataclasses.is_dataclass(tp):
+            kwargs[key] = _build(tp, value, f"{path}.")  # type: ignore[arg-type]
+        else:
+            kwargs[key] = _coerce(value, tp, path, dict(f.metadata))
+    if cls is SignalsParams:
+        sources = {}
+        for q in QUANTITIES:
+            if q in table:
+                sources[q] = _build(SignalSource, table[q], f"{prefix}{q}.")
+        kwargs["sources"] = sources
+    return cls(**kwargs)
+
+
+def _validate(cfg: Config) -> None:
+    for q, src in cfg.signals.sources.items():
+        if not src.message:
+            raise ConfigError("missing; expected the DBC message name", key=f"signals.{q}.message")
+        if not src.signal:
+            raise ConfigError("missing; expected the DBC signal name(s)", key=f"signals.{q}.signal")
+        from .params import UNITS
+
+        family = "wheel_speed" if q.startswith("wheel_speed") else q
+        if src.unit not in UNITS[family]:
+            raise ConfigError(
+                f"got {src.unit!r}; expected one of {', '.join(UNITS[family])}", key=f"signals.{q}.unit"
+            )
+    missing = [q for q in QUANTITIES[:5] if q not in cfg.signals.sources]
+    if missing:
+        raise ConfigError(f"the profile gives no source for {', '.join(missing)}", key="signals")
+    if "yaw_rate" not in cfg.signals.sources and "lateral_accel" not in cfg.signals.sources:
+        raise ConfigError("the profile needs yaw_rate or lateral_accel", key="signals")
+    need = {"yaw_rate": ("yaw_rate",), "lateral_accel": ("lateral_accel",), "auto": ()}[cfg.estimator.source]
+    for q in need:
+        if q not in cfg.signals.sources:
+            raise ConfigError(f"estimator.source is {cfg.estimator.source!r} but signals.{q} is not configured", key="estimator.source")
+
+
+def load_config(path: str | Path | None = None, profile: str | None = None) -> Config:
+    """Load a configuration: defaults < profile < ``path``; ``profile`` wins over the file's key."""
+    user: dict[str, Any] = {}
+    user_path: Path | None = None
+    if path is not None:
+        user_path = Path(path)
+        user = _read_toml(user_path)
+        _absolutise_dbc(user, user_path.resolve().parent)
+    name = profile
+    if name is None:
+        name = user.get("profile", "default")
+        if not isinstance(name, str):
+            raise ConfigError(f"got {name!r}; expected a profile name", key="profile", file=user_path)
+    ppath = profile_path(name)
+    base = _read_toml(ppath)
+    _absolutise_dbc(base, ppath.parent)
+    if "profile" in base:
+        raise ConfigError("a shipped profile must not name another profile", key="profile", file=ppath)
+    merged = _merge(base, user)
+    merged["profile"] = name
+    try:
+        # a profile's own mistakes must be reported against the profile file
+        _build(Config, base | {"profile": name}, "")
+    except ConfigError as exc:
+        raise ConfigError(exc.message, key=exc.key, file=ppath) from None
+    try:
+        cfg: Config = _build(Config, merged, "")
+        _validate(cfg)
+    except ConfigError as exc:
+        raise ConfigError(exc.message, key=exc.key, file=user_path or ppath) from None
+    files = tuple(str(p) for p in (ppath, user_path) if p is not None)
+    return cfg.replace(files=files)
+
+
+def iter_reference() -> list[tuple[str, str, str, str]]:
+    """(key, default, unit, doc) of every config key, for the README reference."""
+    rows: list[tuple[str, str, str, str]] = []
+
+    def walk(cls: type, prefix: str) -> None:
+        hints = get_type_hints(cls)
+        inst = cls()
+        for f in fields(cls):
+            if f.name in ("files", "sources"):
+                continue
+            tp = hints[f.name]
+            if dataclasses.is_dataclass(tp):
+                walk(tp, f"{prefix}{f.name}.")  # type: ignore[arg-type]
+                continue
+            md = dict(f.metadata)
+            doc = md.get("doc", "")
+            if md.get("choices"):
+                doc += " (" + " | ".join(map(str, md["choices"])) + ")"
+            rows.append((f"{prefix}{f.name}", repr(getattr(inst, f.name)), md.get("unit", ""), doc))
+        if cls is SignalsParams:
+            walk(SignalSource, f"{prefix}<quantity>.")
+
+    walk(Config, "")
+    return rows

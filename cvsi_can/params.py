@@ -1,0 +1,202 @@
+"""Parameter dataclasses shared by the functional core and the config loader.
+
+Every field carries metadata used by :mod:`cvsi_can.config` for validation and by the
+README's config reference: ``unit``, ``range`` (inclusive ``(lo, hi)``, ``None`` = open),
+``choices`` and ``doc``.  SI units throughout (rad, rad/s, m/s, m/s², N/rad, kg, kg·m²).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+
+def meta(
+    doc: str,
+    unit: str = "",
+    range: tuple[float | None, float | None] | None = None,  # noqa: A002
+    choices: tuple[Any, ...] | None = None,
+    positive: bool = False,
+) -> dict[str, Any]:
+    """Field metadata understood by the config loader."""
+    return {"doc": doc, "unit": unit, "range": range, "choices": choices, "positive": positive}
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Single-track model parameters (paper Eq. 1, Table 1 defaults: an Opel Omega).
+
+    ``front_cornering_stiffness`` is the paper's effective c'F (steering compliance
+    included), ``rear_cornering_stiffness`` its cR; both per axle.
+    """
+
+    mass: float = field(default=1720.0, metadata=meta("vehicle mass m", "kg", positive=True))
+    yaw_inertia: float = field(
+        default=2275.0, metadata=meta("moment of inertia about z, Jz", "kg*m^2", positive=True)
+    )
+    front_cornering_stiffness: float = field(
+        default=50000.0, metadata=meta("effective front axle cornering stiffness c'F", "N/rad", (0.0, None))
+    )
+    rear_cornering_stiffness: float = field(
+        default=60000.0, metadata=meta("rear axle cornering stiffness cR", "N/rad", (0.0, None))
+    )
+    cg_to_front_axle: float = field(
+        default=1.30, metadata=meta("distance from the centre of gravity to the front axle, lF", "m", positive=True)
+    )
+    cg_to_rear_axle: float = field(
+        default=1.43, metadata=meta("distance from the centre of gravity to the rear axle, lR", "m", positive=True)
+    )
+    steering_ratio: float = field(
+        default=13.5, metadata=meta("steering gear ratio i_st (steering wheel / road wheel)", "", positive=True)
+    )
+    track_width: float = field(
+        default=1.50, metadata=meta("track width (wheel-speed kinematics, simulator)", "m", positive=True)
+    )
+    tyre_radius: float = field(
+        default=0.31, metadata=meta("dynamic rolling radius (wheel speeds given in rad/s or rpm)", "m", positive=True)
+    )
+    driven_axle: str = field(
+        default="rear", metadata=meta("driven axle (speed from the non-driven axle)", choices=("front", "rear", "all"))
+    )
+
+    @property
+    def wheelbase(self) -> float:
+        """l = lF + lR."""
+        return self.cg_to_front_axle + self.cg_to_rear_axle
+
+
+@dataclass(frozen=True)
+class EstimatorParams:
+    """How v, δst, ψ̇, ÿ are conditioned and which estimator (Eq. 12 or 13) feeds vch²."""
+
+    source: str = field(
+        default="yaw_rate",
+        metadata=meta(
+            "measurement for vch2: yaw_rate (Eq. 12), lateral_accel (Eq. 13), or auto "
+            "(yaw rate, falling back to lateral acceleration when the yaw rate is stale)",
+            choices=("yaw_rate", "lateral_accel", "auto"),
+        ),
+    )
+    speed_method: str = field(
+        default="robust",
+        metadata=meta(
+            "vehicle speed from the four ABS wheel speeds: mean, non_driven (mean of the "
+            "non-driven axle) or robust (median-anchored mean rejecting a locked or spinning wheel)",
+            choices=("mean", "non_driven", "robust"),
+        ),
+    )
+    wheel_speed_tolerance: float = field(
+        default=0.15,
+        metadata=meta("robust speed: a wheel deviating more than this fraction from the median is rejected", "", (0.01, 1.0)),
+    )
+    filter_cutoff: float = field(
+        default=2.0,
+        metadata=meta("first-order low-pass cut-off applied to δst, ψ̇, ÿ and v before Eq. 12/13", "Hz", (0.05, 50.0)),
+    )
+    yaw_rate_offset_learning: bool = field(
+        default=True, metadata=meta("learn the yaw-rate sensor offset while standing still or driving straight")
+    )
+    yaw_rate_offset_time_constant: float = field(
+        default=20.0, metadata=meta("time constant of the yaw-rate offset learner", "s", (0.5, 3600.0))
+    )
+    yaw_rate_offset_limit: float = field(
+        default=0.05, metadata=meta("largest yaw-rate offset the learner will accept (about 3 deg/s)", "rad/s", (0.0, 0.5))
+    )
+
+
+@dataclass(frozen=True)
+class ClassifierParams:
+    """Decision logic thresholds (paper Table 2, SPEC §6)."""
+
+    v_min: float = field(default=2.0, metadata=meta("below this speed CVSI is not available", "m/s", (0.0, 30.0)))
+    steering_wheel_angle_limit: float = field(
+        default=0.087, metadata=meta("δst,Lim: straight run below, cornering above (steering wheel)", "rad", (0.0, 1.0))
+    )
+    yaw_rate_threshold: float = field(
+        default=0.1, metadata=meta("ψ̇_thr: yaw rate that makes a straight run unstable (µ-split)", "rad/s", (0.0, 2.0))
+    )
+    neutral_band: float = field(
+        default=0.1, metadata=meta("ε: |q| <= ε is neutral steer", "", (0.0, 0.9))
+    )
+    high_oversteer_band: float = field(
+        default=0.25, metadata=meta("η: -(1+η) <= q <= -1/(1+η) is high oversteer", "", (0.01, 2.0))
+    )
+
+
+@dataclass(frozen=True)
+class LoopParams:
+    """The fixed-step real-time loop."""
+
+    rate: float = field(default=100.0, metadata=meta("tick rate of the loop (one CVSI_Status frame per tick)", "Hz", (10.0, 1000.0)))
+    stale_factor: float = field(
+        default=3.0, metadata=meta("an input is stale after this many of its DBC cycle times", "", (1.0, 100.0))
+    )
+
+
+@dataclass(frozen=True)
+class BusParams:
+    """Bus defaults; explicit CLI flags win, unset keys fall back to python-can's own config."""
+
+    interface: str = field(default="", metadata=meta("python-can interface (socketcan, virtual, ...); empty = python-can config"))
+    channel: str = field(default="", metadata=meta("channel (can0, vcan0, ...); empty = python-can config"))
+    bitrate: int = field(default=0, metadata=meta("bitrate in bit/s; 0 = leave the interface as it is", "bit/s", (0, 8_000_000)))
+    receive_own_messages: bool = field(default=False, metadata=meta("also receive the frames this process sends"))
+
+
+@dataclass(frozen=True)
+class OutputParams:
+    """The CVSI_Status output frame."""
+
+    enabled: bool = field(default=True, metadata=meta("send CVSI_Status on the bus (false = listen only)"))
+    dbc: str = field(default="cvsi.dbc", metadata=meta("DBC holding the output message (relative to the config file, or a shipped DBC)"))
+    message: str = field(default="CVSI_Status", metadata=meta("output message name in that DBC"))
+    can_id: int = field(default=-1, metadata=meta("override the message's CAN ID; -1 = the DBC's", "", (-1, 0x1FFFFFFF)))
+    data_id: int = field(default=-1, metadata=meta("CRC data ID; -1 = the frame's CAN ID", "", (-1, 0xFFFF)))
+
+
+UNITS: dict[str, tuple[str, ...]] = {
+    "steering_wheel_angle": ("deg", "rad"),
+    "wheel_speed": ("km/h", "m/s", "mph", "rad/s", "rpm"),
+    "yaw_rate": ("deg/s", "rad/s"),
+    "lateral_accel": ("m/s^2", "g"),
+}
+
+QUANTITIES: tuple[str, ...] = (
+    "steering_wheel_angle",
+    "wheel_speed_fl",
+    "wheel_speed_fr",
+    "wheel_speed_rl",
+    "wheel_speed_rr",
+    "yaw_rate",
+    "lateral_accel",
+)
+
+
+@dataclass(frozen=True)
+class SignalSource:
+    """Where one physical quantity comes from on the bus.
+
+    ``signal`` may list several DBC signals whose physical values are summed (Toyota's
+    STEER_ANGLE + STEER_FRACTION).  ``sign_signal`` names a separate sign bit (VW's
+    ``LWI_VZ_Lenkradwinkel``): when it equals ``sign_negative_value`` the value is negated.
+    ``sign`` maps the car's convention onto ISO 8855 (-1 flips the axis).
+    """
+
+    message: str = field(default="", metadata=meta("DBC message name"))
+    signal: tuple[str, ...] = field(default=(), metadata=meta("DBC signal name, or a list of names whose values are summed"))
+    unit: str = field(default="", metadata=meta("unit of the signal on the bus (deg, rad, km/h, m/s, mph, rad/s, rpm, deg/s, m/s^2, g)"))
+    sign: int = field(default=1, metadata=meta("+1 if the bus already follows ISO 8855, -1 to flip", choices=(1, -1)))
+    sign_signal: str = field(default="", metadata=meta("separate sign-bit signal; empty = none"))
+    sign_negative_value: int = field(default=1, metadata=meta("raw value of sign_signal meaning negative"))
+    dbc: str = field(default="", metadata=meta("DBC file for this signal; empty = [signals].dbc"))
+    timeout: float = field(default=0.0, metadata=meta("staleness timeout; 0 = stale_factor x the DBC cycle time", "s", (0.0, 60.0)))
+
+
+@dataclass(frozen=True)
+class SignalsParams:
+    """The signal profile: which DBC signals carry the inputs."""
+
+    dbc: str = field(default="cvsi.dbc", metadata=meta("default DBC for every input (relative to the config file, or a shipped DBC)"))
+    counter_signal: str = field(default="Counter", metadata=meta("name of the alive-counter signal, checked where a message has it"))
+    crc_signal: str = field(default="CRC", metadata=meta("name of the CRC-8/SAE-J1850 signal, checked where a message has it"))
+    sources: dict[str, SignalSource] = field(default_factory=dict, metadata=meta("per-quantity sources (the sub-tables)"))
