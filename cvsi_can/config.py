@@ -227,7 +227,9 @@ def _build(cls: type, table: Any, prefix: str) -> Any:
         sources = {}
         for q in QUANTITIES:
             if q in table:
-                sources[q] = _build(SignalSource, table[q], f"{prefix}{q}.")
+                src = _build(SignalSource, table[q], f"{prefix}{q}.")
+                if src.enabled:
+                    sources[q] = src
         kwargs["sources"] = sources
     return cls(**kwargs)
 

@@ -102,6 +102,14 @@ class EstimatorParams:
     yaw_rate_offset_limit: float = field(
         default=0.05, metadata=meta("largest yaw-rate offset the learner will accept (about 3 deg/s)", "rad/s", (0.0, 0.5))
     )
+    yaw_rate_offset_steering_limit: float = field(
+        default=0.035,
+        metadata=meta(
+            "the offset is learned only while |steering wheel angle| is below this (about 2 deg) or the car stands still",
+            "rad",
+            (0.0, 0.5),
+        ),
+    )
 
 
 @dataclass(frozen=True)
@@ -120,6 +128,48 @@ class ClassifierParams:
     )
     high_oversteer_band: float = field(
         default=0.25, metadata=meta("η: -(1+η) <= q <= -1/(1+η) is high oversteer", "", (0.01, 2.0))
+    )
+    reference: str = field(
+        default="dynamic",
+        metadata=meta(
+            "what the measured yaw rate is compared with: dynamic (the vehicle's linear model run on "
+            "the steering wheel angle: the quasi-steady-state guard for fast steering) or static "
+            "(the paper's kinematic v*delta/(i_st*l) alone)",
+            choices=("dynamic", "static"),
+        ),
+    )
+    excitation_floor: float = field(
+        default=0.035,
+        metadata=meta(
+            "minimum excitation: vch2 is evaluated only when |reference yaw rate| or |yaw rate| reaches this "
+            "(about 2 deg/s; a_y/v for the lateral-acceleration estimator), and a measured yaw rate below it "
+            "is not trusted for its sign",
+            "rad/s",
+            (0.0, 1.0),
+        ),
+    )
+    unstable_yaw_rate_margin: float = field(
+        default=0.05,
+        metadata=meta(
+            "high oversteer / break-away need the yaw rate to differ from the reference by at least this",
+            "rad/s",
+            (0.0, 1.0),
+        ),
+    )
+    band_hysteresis: float = field(
+        default=0.03, metadata=meta("hysteresis on every band edge of q (SPEC §6 table)", "", (0.0, 0.5))
+    )
+    steering_wheel_angle_hysteresis: float = field(
+        default=0.01, metadata=meta("hysteresis on δst,Lim (straight run <-> cornering)", "rad", (0.0, 0.5))
+    )
+    yaw_rate_threshold_hysteresis: float = field(
+        default=0.02, metadata=meta("hysteresis on ψ̇_thr (straight run stable <-> µ-split)", "rad/s", (0.0, 1.0))
+    )
+    unstable_dwell: float = field(
+        default=0.05,
+        metadata=meta(
+            "an unstable class (-1, 4, 5) is reported only after its condition held this long", "s", (0.0, 1.0)
+        ),
     )
 
 
@@ -182,6 +232,7 @@ class SignalSource:
     ``sign`` maps the car's convention onto ISO 8855 (-1 flips the axis).
     """
 
+    enabled: bool = field(default=True, metadata=meta("false removes this quantity inherited from the profile (a car without it)"))
     message: str = field(default="", metadata=meta("DBC message name"))
     signal: tuple[str, ...] = field(default=(), metadata=meta("DBC signal name, or a list of names whose values are summed"))
     unit: str = field(default="", metadata=meta("unit of the signal on the bus (deg, rad, km/h, m/s, mph, rad/s, rpm, deg/s, m/s^2, g)"))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import NamedTuple
 
 __all__ = ["Cvsi", "EstimatorKind", "Sample", "TickOutput", "INPUT_GROUPS"]
 
@@ -41,9 +42,12 @@ class EstimatorKind(IntEnum):
 INPUT_GROUPS: tuple[str, ...] = ("steering_wheel_angle", "wheel_speed", "yaw_rate", "lateral_accel")
 
 
-@dataclass(frozen=True, slots=True)
-class Sample:
-    """One decoded physical value (SI, ISO 8855) with its receive timestamp."""
+class Sample(NamedTuple):
+    """One decoded physical value (SI, ISO 8855) with its receive timestamp.
+
+    A NamedTuple, not a frozen dataclass: it is built once per decoded signal on the hot
+    path, and a frozen dataclass's ``__init__`` cost 1.2-1.7 µs against ~0.5 µs here.
+    """
 
     quantity: str
     value: float

@@ -1,16 +1,206 @@
-"""`cvsi-can replay` (placeholder until its issue lands)."""
+"""`cvsi-can replay`: offline, deterministic, candump-compatible replay (docs/replay.md)."""
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from ..config import Config
+from ..io.candump import CandumpError
+from ..replay import DEFAULT_MAX_GAP, ProgressBar, ReplayOptions, ReplaySummary, replay_file
+from .common import add_config_options, config_from_args
+
+LOG_SUFFIX = ".cvsi.log"
+CSV_SUFFIX = ".cvsi.csv"
 
 
-def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser("replay", help="(not yet available)")
+def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "replay",
+        help="replay CAN logs offline through the monitor (candump, ASC, BLF, TRC, CSV)",
+        description=(
+            "Replay logs through the same core as the daemon, on the logs' own clock. Inputs ending in "
+            ".log/.candump/.txt (optionally .gz) are candump -l/-L text; other suffixes are read by "
+            "python-can (ASC, BLF, TRC, CSV, ...). With several inputs, -o and --csv name a directory "
+            "(DIR/STEM.cvsi.log, DIR/STEM.cvsi.csv) or a pattern containing {stem}. Outputs are written "
+            "atomically. A summary of each input goes to stderr."
+        ),
+    )
+    p.add_argument("inputs", nargs="+", metavar="IN", help="log file(s)")
+    p.add_argument(
+        "-o", "--output", metavar="OUT.log", help="candump -l log of the CVSI_Status frames (file, DIR or pattern)"
+    )
+    p.add_argument("--csv", metavar="OUT.csv", help="one row per tick: " + "time,speed,steering_wheel_angle,...,valid")
+    p.add_argument("--merge", action="store_true", help="-o also carries the input frames, interleaved in time order")
+    p.add_argument(
+        "--ticks-from-log",
+        action="store_true",
+        help="tick at the output frames found in the log (a daemon --record) instead of at t0 + k/rate",
+    )
+    p.add_argument(
+        "--skip-bad", action="store_true", help="skip malformed lines (counted and reported) instead of stopping"
+    )
+    p.add_argument(
+        "--max-gap",
+        metavar="S",
+        type=float,
+        default=DEFAULT_MAX_GAP,
+        help=(
+            "a timestamp step larger than this (either way) is a gap: the replay clock advances by S"
+            f" (default {DEFAULT_MAX_GAP:g})"
+        ),
+    )
+    p.add_argument("-j", "--jobs", metavar="N", type=int, default=1, help="replay N inputs in parallel (processes)")
+    p.add_argument("--per-frame", action="store_true", help="use the per-frame reader instead of the vectorized one")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (it is shown only on a terminal anyway)")
+    add_config_options(p)
     p.set_defaults(func=_run)
 
 
+def _stem(path: str) -> str:
+    name = Path(path).name
+    if name.lower().endswith(".gz"):
+        name = name[:-3]
+    return Path(name).stem or name
+
+
+def resolve_output(spec: str | None, input_path: str, several: bool, suffix: str) -> str | None:
+    """Where one input's output goes: a file, DIR/STEM+suffix, or a {stem}/{name} pattern."""
+    if not spec:
+        return None
+    if "{stem}" in spec or "{name}" in spec:
+        return spec.replace("{stem}", _stem(input_path)).replace("{name}", Path(input_path).name)
+    if spec.endswith(("/", os.sep)) or Path(spec).is_dir():
+        return str(Path(spec) / f"{_stem(input_path)}{suffix}")
+    if several:
+        raise ValueError(f"{spec}: with several inputs, expected a directory or a pattern containing {{stem}}")
+    return spec
+
+
+def _plan(args: argparse.Namespace) -> list[tuple[str, str | None, str | None]]:
+    several = len(args.inputs) > 1
+    jobs = []
+    seen: dict[str, str] = {}
+    inputs = {str(Path(i).resolve()) for i in args.inputs}
+    for inp in args.inputs:
+        log_out = resolve_output(args.output, inp, several, LOG_SUFFIX)
+        csv_out = resolve_output(args.csv, inp, several, CSV_SUFFIX)
+        for out in (log_out, csv_out):
+            if out is None:
+                continue
+            key = str(Path(out).resolve())
+            if key in inputs:
+                raise ValueError(f"{out}: output would overwrite an input")
+            if key in seen:
+                raise ValueError(f"{out}: written twice (for {seen[key]} and {inp})")
+            seen[key] = inp
+            parent = Path(out).parent
+            if spec_dir_wanted(args, out) and not parent.exists():
+                parent.mkdir(parents=True, exist_ok=True)
+            if not parent.is_dir():
+                raise ValueError(f"{out}: directory {parent} does not exist")
+        jobs.append((inp, log_out, csv_out))
+    return jobs
+
+
+def spec_dir_wanted(args: argparse.Namespace, out: str) -> bool:
+    """A trailing '/' on -o/--csv asks for the directory to be created."""
+    return any(s is not None and s.endswith(("/", os.sep)) and out.startswith(s) for s in (args.output, args.csv))
+
+
+def _terminate(signum: int, frame: FrameType | None) -> None:
+    # turn SIGTERM into an exception so that half-written outputs are removed
+    raise SystemExit(128 + signum)
+
+
+def _job(
+    inp: str, log_out: str | None, csv_out: str | None, config: Config, options: ReplayOptions, show_progress: bool
+) -> tuple[str, Any]:
+    bar = ProgressBar(Path(inp).name) if show_progress else None
+    try:
+        summary = replay_file(inp, config, options=options, log_out=log_out, csv_out=csv_out, progress=bar)
+    except CandumpError as exc:
+        return "error", str(exc)
+    except OSError as exc:
+        return "error", f"{inp}: {exc.strerror or exc}"
+    finally:
+        if bar is not None:
+            bar.close()
+    return "ok", summary
+
+
+def _worker_init() -> None:
+    signal.signal(signal.SIGTERM, _terminate)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles ^C
+
+
+def _report(inp: str, status: str, result: Any) -> bool:
+    if status == "ok":
+        summary: ReplaySummary = result
+        print(summary.format(), file=sys.stderr)
+        for out in summary.outputs:
+            print(f"  wrote {out}", file=sys.stderr)
+        return True
+    print(f"cvsi-can replay: {result}", file=sys.stderr)
+    return False
+
+
 def _run(args: argparse.Namespace) -> int:
-    print("cvsi-can replay: not implemented yet", file=sys.stderr)
-    return 2
+    config = config_from_args(args)
+    if args.jobs < 1:
+        print(f"cvsi-can replay: --jobs {args.jobs}: expected at least 1", file=sys.stderr)
+        return 2
+    if not args.max_gap > 0:
+        print(f"cvsi-can replay: --max-gap {args.max_gap}: expected a positive number of seconds", file=sys.stderr)
+        return 2
+    if args.merge and not args.output:
+        print("cvsi-can replay: --merge needs -o", file=sys.stderr)
+        return 2
+    try:
+        jobs = _plan(args)
+    except ValueError as exc:
+        print(f"cvsi-can replay: {exc}", file=sys.stderr)
+        return 2
+    for inp, _, _ in jobs:
+        if not Path(inp).is_file():
+            print(f"cvsi-can replay: {inp}: no such file", file=sys.stderr)
+            return 2
+    options = ReplayOptions(
+        max_gap=args.max_gap,
+        ticks_from_log=args.ticks_from_log,
+        skip_bad=args.skip_bad,
+        merge=args.merge,
+        vectorized=not args.per_frame,
+    )
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    ok = True
+    try:
+        if args.jobs == 1 or len(jobs) == 1:
+            for inp, log_out, csv_out in jobs:
+                status, result = _job(inp, log_out, csv_out, config, options, not args.no_progress)
+                ok &= _report(inp, status, result)
+        else:
+            files_bar = ProgressBar("files") if not args.no_progress else None
+            with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs)), initializer=_worker_init) as pool:
+                futures = [pool.submit(_job, inp, lo, co, config, options, False) for inp, lo, co in jobs]
+                for done, (fut, (inp, _, _)) in enumerate(zip(futures, jobs, strict=True), 1):
+                    status, result = fut.result()
+                    if files_bar is not None:
+                        files_bar.close()
+                    ok &= _report(inp, status, result)
+                    if files_bar is not None:
+                        files_bar(done, len(jobs))
+            if files_bar is not None:
+                files_bar.close()
+    except KeyboardInterrupt:
+        print("cvsi-can replay: interrupted; no output written for unfinished inputs", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    return 0 if ok else 1

@@ -1,16 +1,68 @@
-"""`cvsi-can simulate` (placeholder until its issue lands)."""
+"""`cvsi-can simulate`: a simulated drive as a candump log, with its ground truth (SPEC §7)."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
+from .common import add_config_options, config_from_args
+
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser("simulate", help="(not yet available)")
+    from ..sim.scenarios import SCENARIOS
+
+    p = sub.add_parser(
+        "simulate",
+        help="simulate a drive: candump log of the car's input frames (+ truth CSV)",
+        description="Simulate a drive of the configured vehicle (nonlinear single-track model, "
+        "saturating tyres) and write the input frames its ECUs would send, encoded through the "
+        "profile's DBC, as a candump -L log; optionally the ground truth per tick (SPEC §7).",
+    )
+    p.add_argument("--scenario", required=True, choices=list(SCENARIOS), metavar="NAME",
+                   help="one of: " + ", ".join(SCENARIOS))
+    p.add_argument("--duration", type=float, metavar="S", help="seconds (default: the scenario's own)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed: same seed, same drive (default 0)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.log", help="candump -L log to write")
+    p.add_argument("--truth", metavar="T.csv", help="truth CSV to write (one row per tick)")
+    p.add_argument("--channel", default="vcan0", help="interface name written in the log (default vcan0)")
+    p.add_argument("--yaw-rate-offset", type=float, metavar="DEG_S", default=None,
+                   help="yaw-rate sensor offset in deg/s (default 0.4)")
+    p.add_argument("--ideal-sensors", action="store_true", help="no noise, offset or jitter (quantization only)")
+    add_config_options(p)
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
-    print("cvsi-can simulate: not implemented yet", file=sys.stderr)
-    return 2
+    import dataclasses
+    import math
+
+    from ..sim import SensorError, SensorParams, simulate_drive, write_log, write_truth
+
+    config = config_from_args(args)
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        print(f"cvsi-can simulate: --duration must be a positive number of seconds, got {args.duration}",
+              file=sys.stderr)
+        return 2
+    sensors = SensorParams.ideal() if args.ideal_sensors else SensorParams()
+    if args.yaw_rate_offset is not None:
+        sensors = dataclasses.replace(sensors, yaw_rate_offset=math.radians(args.yaw_rate_offset))
+    try:
+        drive = simulate_drive(config, args.scenario, duration=args.duration, seed=args.seed, sensors=sensors)
+    except (SensorError, ValueError, FloatingPointError) as exc:
+        print(f"cvsi-can simulate: {exc}", file=sys.stderr)
+        return 2
+    try:
+        write_log(args.output, drive.frames, channel=args.channel)
+        if args.truth:
+            write_truth(args.truth, drive.truth)
+    except OSError as exc:
+        print(f"cvsi-can simulate: cannot write {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return 1
+    n_unstable = int(drive.truth.unstable.sum())
+    print(
+        f"{args.scenario}: {drive.duration:.2f} s, {len(drive.frames)} frames -> {args.output}"
+        + (f", truth -> {args.truth}" if args.truth else "")
+        + f" ({n_unstable} truly unstable ticks)",
+        file=sys.stderr,
+    )
+    return 0

@@ -1,0 +1,115 @@
+"""Decode speed: cvsi-can's compiled codecs vs cantools ``decode_message``, per relevant frame.
+
+Reads the RAV4 recording (comma2k19 (comma.ai), MIT licence), keeps the frames the
+``toyota-rav4`` profile uses, and times (1) ``Decoder.decode`` per frame, (2) cantools
+``Database.decode_message`` per frame, (3) ``Decoder.decode_arrays`` (vectorized, per ID).
+Also times the default profile on synthetic frames with CRC and counter checks.
+Prints µs per frame and the ratios, all measured in this one run.
+
+    python benchmarks/decode_speed.py
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import cantools
+import numpy as np
+
+from cvsi_can.config import load_config
+from cvsi_can.crc import e2e_crc
+from cvsi_can.io.dbc import Decoder
+
+ROOT = Path(__file__).resolve().parents[1]
+LOG = ROOT / ".." / "shared" / "data" / "rav4-comma2k19-seg40.log"
+
+
+def read_frames(ids: frozenset[int]) -> list[tuple[float, int, bytes]]:
+    out = []
+    with LOG.open() as fh:
+        for line in fh:
+            ts, _ch, frame = line.split()
+            fid, data = frame.split("#")
+            i = int(fid, 16)
+            if i in ids:
+                out.append((float(ts[1:-1]), i, bytes.fromhex(data)))
+    return out
+
+
+def best_of(fn: Callable[[], None], repeat: int = 5) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def main() -> None:
+    cfg = load_config(None, "toyota-rav4")
+    frames = read_frames(Decoder(cfg).frame_ids)
+    n = len(frames)
+    db: Any = cantools.database.load_file(str(ROOT / "cvsi_can" / "dbc" / "toyota_rav4.dbc"))
+
+    def ours() -> None:
+        d = Decoder(cfg)
+        dec = d.decode
+        for t, i, data in frames:
+            dec(t, i, data)
+
+    def theirs() -> None:
+        dm = db.decode_message
+        for _t, i, data in frames:
+            dm(i, data)
+
+    by_id: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for i in {f[1] for f in frames}:
+        sel = [f for f in frames if f[1] == i]
+        by_id[i] = (np.array([f[0] for f in sel]), np.frombuffer(b"".join(f[2] for f in sel), np.uint8).reshape(-1, 8))
+
+    def vectorized() -> None:
+        d = Decoder(cfg)
+        for i, (t, p) in by_id.items():
+            d.decode_arrays(i, t, p)
+
+    t_ours, t_theirs, t_vec = best_of(ours), best_of(theirs), best_of(vectorized)
+    print(f"toyota-rav4, {n} relevant frames of the recording")
+    print(f"  Decoder.decode           {t_ours / n * 1e6:7.2f} us/frame")
+    print(f"  cantools decode_message  {t_theirs / n * 1e6:7.2f} us/frame   (cantools/ours {t_theirs / t_ours:.2f})")
+    print(f"  Decoder.decode_arrays    {t_vec / n * 1e6:7.3f} us/frame   ({t_theirs / t_vec:.0f}x cantools' speed)")
+
+    # default profile: CRC + counter checked on every frame
+    dcfg = load_config(None, "default")
+    ddb: Any = cantools.database.load_file(str(ROOT / "cvsi_can" / "dbc" / "cvsi.dbc"))
+    msgs = [ddb.get_message_by_name(m) for m in ("SteeringWheel", "WheelSpeeds", "ESP_Sensors")]
+    synth = []
+    for k in range(6000):
+        m = msgs[k % 3]
+        values = {s.name: 0 for s in m.signals}
+        values["Counter"] = (k // 3) % 16
+        data = bytearray(m.encode(values))
+        data[0] = e2e_crc(m.frame_id, data)
+        synth.append((k * 0.01 / 3, m.frame_id, bytes(data)))
+
+    def ours_default() -> None:
+        d = Decoder(dcfg)
+        dec = d.decode
+        for t, i, data in synth:
+            dec(t, i, data)
+
+    def theirs_default() -> None:
+        dm = ddb.decode_message
+        for _t, i, data in synth:
+            dm(i, data)
+
+    a, b = best_of(ours_default), best_of(theirs_default)
+    print(f"default (CRC + counter checked), {len(synth)} synthetic frames")
+    print(f"  Decoder.decode           {a / len(synth) * 1e6:7.2f} us/frame")
+    print(f"  cantools decode_message  {b / len(synth) * 1e6:7.2f} us/frame   (cantools/ours {b / a:.2f}, no checks)")
+
+
+if __name__ == "__main__":
+    main()

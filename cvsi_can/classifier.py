@@ -1,0 +1,228 @@
+"""CVSI decision logic — paper Table 2 / Table 3 / Fig. 7, SPEC §6 — with its guards.
+
+Pure: :func:`classify` maps (state, one tick's conditioned inputs, thresholds) to
+(new state, output); the state is a frozen dataclass.  Total: any float input, NaN and
+±inf included, yields a class or ``None`` (not available) and never raises.
+
+All yaw quantities are in rad/s.  For the lateral-acceleration estimator (Eq. 13) the
+caller divides a_y and its references by v, which leaves q = ÿ_kin/ÿ − 1 unchanged and
+lets one set of floors serve both estimators.
+
+Guards (why each exists, details in docs/theory.md):
+
+* **dynamic reference** — the measured yaw rate is compared with the vehicle's own linear
+  model driven by δst (``reference``), not with the static ψ̇_kin, so the yaw lag of fast
+  steering (0.5 Hz slalom) does not read as oversteer or break-away; ``transient`` is set
+  while this changes the class the static formula would give;
+* **minimum excitation** — below ``excitation_floor`` on both the reference and the
+  measurement, q is not evaluated (``low_excitation``) and the last stable class is held;
+  a measured yaw rate below the floor is not trusted for its sign, which removes the
+  +∞ → −∞ jump of q (understeer ↔ break-away) on a noisy near-zero yaw rate;
+* **unstable margin** — high oversteer / break-away need |ψ̇ − reference| ≥
+  ``unstable_yaw_rate_margin``; the µ-split class needs yaw the steering does not explain;
+* **hysteresis** on every band edge, on δst,Lim and on ψ̇_thr;
+* **dwell** — an unstable class is reported only once its condition held ``unstable_dwell``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .params import ClassifierParams
+from .types import Cvsi
+
+__all__ = ["ClassifierInput", "ClassifierOutput", "ClassifierState", "band", "classify"]
+
+_isfinite = math.isfinite
+_UNSTABLE = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))
+_CORNERING = (Cvsi.UNDERSTEER, Cvsi.NEUTRAL, Cvsi.OVERSTEER, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY)
+
+
+@dataclass(frozen=True, slots=True)
+class ClassifierInput:
+    """One tick's conditioned inputs (SI, ISO 8855).
+
+    ``measured``: yaw rate (offset-compensated) or a_y / v.
+    ``kinematic``: the static kinematic reference ψ̇_kin = v δst / (i_st l) (Eq. 12).
+    ``reference``: the dynamic kinematic reference (equals ``kinematic`` in steady state);
+    NaN = use ``kinematic``.
+    ``predicted``: the reference vehicle's predicted yaw rate (what the steering explains);
+    NaN = none.  ``dt``: time since the previous tick (s).
+    """
+
+    speed: float
+    steering_wheel_angle: float
+    measured: float
+    kinematic: float
+    reference: float = math.nan
+    predicted: float = math.nan
+    dt: float = 0.01
+
+
+@dataclass(frozen=True, slots=True)
+class ClassifierState:
+    """What the decision logic remembers between ticks."""
+
+    cvsi: Cvsi | None = None  # reported class
+    held: Cvsi = Cvsi.STRAIGHT_STABLE  # last stable class, held while excitation is low
+    cornering: bool = False  # δst,Lim hysteresis
+    pending: float = 0.0  # how long (s) an unstable condition has held while not yet reported
+
+
+@dataclass(frozen=True, slots=True)
+class ClassifierOutput:
+    cvsi: Cvsi | None
+    q: float | None  # v²/vch² the class was decided on; None when not evaluated
+    vch2: float | None  # v²/q (±inf for q = 0); None when not evaluated
+    transient: bool = False
+    low_excitation: bool = False
+    candidate: Cvsi | None = None  # the class before the dwell (for diagnostics)
+
+
+NOT_AVAILABLE = ClassifierOutput(None, None, None)
+
+
+def band(q: float, params: ClassifierParams) -> Cvsi:
+    """The cornering class of q, SPEC §6 table (no hysteresis).  NaN gives neutral."""
+    eps, eta = params.neutral_band, params.high_oversteer_band
+    if q > eps:
+        return Cvsi.UNDERSTEER
+    if q >= -eps:
+        return Cvsi.NEUTRAL
+    if q > -1.0 / (1.0 + eta):
+        return Cvsi.OVERSTEER
+    if q >= -(1.0 + eta):
+        return Cvsi.HIGH_OVERSTEER
+    if q < -(1.0 + eta):
+        return Cvsi.BREAK_AWAY
+    return Cvsi.NEUTRAL  # NaN
+
+
+def _band_hysteresis(q: float, current: Cvsi | None, params: ClassifierParams) -> Cvsi:
+    """Band of q with hysteresis on the safe side of every edge: a more severe class (higher
+    number, lower q) is entered at the nominal edge — no detection delay; going back to a
+    milder one needs q past the edge by ``band_hysteresis``."""
+    raw = band(q, params)
+    if current is None or current not in _CORNERING or raw >= current:
+        return raw
+    return band(q - params.band_hysteresis, params)
+
+
+def _unexplained(measured: float, predicted: float) -> float:
+    """Yaw the steering does not explain: the part of |ψ̇| beyond a same-sign prediction."""
+    explained = max(0.0, math.copysign(1.0, measured) * predicted) if _isfinite(predicted) else 0.0
+    return abs(measured) - explained
+
+
+def _yaw_threshold(current: Cvsi | None, params: ClassifierParams) -> float:
+    thr = params.yaw_rate_threshold
+    if current is not None and current.unstable:
+        thr -= params.yaw_rate_threshold_hysteresis
+    return thr
+
+
+def _cornering_q(reference: float, measured: float, floor: float) -> float:
+    """q = reference / measured − 1 with a measured value below ``floor`` taken at the floor
+    with the reference's sign: its sign is noise, the car is simply not yawing (understeer)."""
+    if abs(measured) < floor:
+        measured = math.copysign(floor, reference)
+    if measured == 0.0:  # floor 0 and no yaw at all
+        return math.inf if reference != 0.0 else 0.0
+    return reference / measured - 1.0
+
+
+def _cornering_class(
+    reference: float, measured: float, current: Cvsi | None, params: ClassifierParams
+) -> tuple[Cvsi, float]:
+    q = _cornering_q(reference, measured, params.excitation_floor)
+    cls = _band_hysteresis(q, current, params)
+    if cls in _UNSTABLE and abs(measured - reference) < params.unstable_yaw_rate_margin:
+        cls = Cvsi.OVERSTEER  # the yaw rate is not far enough from the reference to be a divergence
+    return cls, q
+
+
+def _straight_class(measured: float, predicted: float, current: Cvsi | None, params: ClassifierParams) -> Cvsi:
+    if _unexplained(measured, predicted) >= _yaw_threshold(current, params):
+        return Cvsi.STRAIGHT_UNSTABLE
+    return Cvsi.STRAIGHT_STABLE
+
+
+def _decide(
+    cornering: bool,
+    ref: float,
+    meas: float,
+    pred: float,
+    state: ClassifierState,
+    params: ClassifierParams,
+) -> tuple[Cvsi, float | None, bool]:
+    """(candidate class, q, low excitation) for one reference, before the dwell."""
+    current = state.cvsi
+    floor = params.excitation_floor
+    if not cornering:
+        q = _cornering_q(ref, meas, floor) if abs(ref) >= floor else None
+        return _straight_class(meas, pred, current, params), q, False
+    if abs(ref) < floor and abs(meas) < floor:
+        return state.held, None, True
+    cls, q = _cornering_class(ref, meas, current, params)
+    return cls, q, False
+
+
+def classify(
+    state: ClassifierState, inp: ClassifierInput, params: ClassifierParams
+) -> tuple[ClassifierState, ClassifierOutput]:
+    """One tick of the decision logic (SPEC §6).  Never raises."""
+    v, delta, meas, kin = inp.speed, inp.steering_wheel_angle, inp.measured, inp.kinematic
+    if not (_isfinite(v) and _isfinite(delta) and _isfinite(meas) and _isfinite(kin)) or v < params.v_min:
+        return ClassifierState(), NOT_AVAILABLE
+    lim = params.steering_wheel_angle_limit
+    if state.cornering:
+        lim -= params.steering_wheel_angle_hysteresis
+    cornering = abs(delta) >= lim
+
+    dynamic = params.reference == "dynamic" and _isfinite(inp.reference)
+    if dynamic:
+        pred = inp.predicted if _isfinite(inp.predicted) else math.nan
+        candidate, q, low_excitation = _decide(cornering, inp.reference, meas, pred, state, params)
+        # what the paper's static formula alone would say: differs = the guard holds the class
+        static, q_static, static_low = _decide(cornering, kin, meas, math.nan, state, params)
+        transient = static != candidate and not static_low
+        if (
+            static in _UNSTABLE
+            and candidate not in _UNSTABLE
+            and _unexplained(meas, pred) >= _yaw_threshold(state.cvsi, params)
+        ):
+            # the yaw is not the lagging response the reference expects (it exceeds the
+            # prediction by the µ-split threshold): a real divergence, e.g. the driver
+            # counter-steering a sliding car — the static verdict stands, without the
+            # reference's lag
+            candidate, q, low_excitation, transient = static, q_static, static_low, False
+    else:
+        candidate, q, low_excitation = _decide(cornering, kin, meas, math.nan, state, params)
+        transient = False
+
+    # dwell: an unstable class must persist before it is reported; switching among the
+    # unstable classes (4 <-> 5, say) once one is reported needs no new dwell
+    current = state.cvsi
+    dt = inp.dt if (_isfinite(inp.dt) and inp.dt > 0.0) else 0.0
+    pending = 0.0
+    if candidate in _UNSTABLE:
+        if current in _UNSTABLE:
+            reported = candidate
+        else:
+            pending = state.pending + dt
+            if pending >= params.unstable_dwell - 1e-9:
+                reported, pending = candidate, 0.0
+            else:
+                reported = current if current is not None else state.held
+    else:
+        reported = candidate
+    held = state.held if reported in _UNSTABLE else reported
+    vch2: float | None = None
+    if q is not None:
+        if _isfinite(q):
+            vch2 = v * v / q if q != 0.0 else math.inf
+        else:
+            q = None
+    new_state = ClassifierState(reported, held, cornering, pending)
+    return new_state, ClassifierOutput(reported, q, vch2, transient, low_excitation, candidate)

@@ -1,0 +1,383 @@
+"""The one monitor step shared by daemon, replay and bench (docs/ARCHITECTURE.md).
+
+``decode -> sample & hold -> staleness / plausibility -> conditioning -> estimator ->
+classifier -> encode``.
+
+Two layers:
+
+* :func:`step` — the pure functional core: (state, one tick's held inputs) -> (state,
+  :class:`~cvsi_can.types.TickOutput`).  Plain floats only: replay calls it ~100k times.
+* :class:`MonitorCore` — the thin imperative wrapper: owns the :class:`Decoder` /
+  :class:`Encoder`, holds the latest sample per quantity with its timestamp, decides
+  staleness and plausibility at each tick and counts what happened (:attr:`stats`).
+
+Deterministic: no clock and no randomness; the same frames and tick instants give the same
+output bytes.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from .classifier import ClassifierInput, ClassifierState, classify
+from .config import Config
+from .estimator import (
+    ReferenceState,
+    ReferenceVehicle,
+    YawOffsetState,
+    lowpass_alpha,
+    reference_step,
+    vehicle_speed,
+    yaw_rate_offset_step,
+)
+from .io.dbc import Decoder, Encoder
+from .params import QUANTITIES
+from .types import EstimatorKind, Sample, TickOutput
+
+__all__ = [
+    "DEFAULT_TIMEOUT",
+    "PLAUSIBLE_LIMITS",
+    "MonitorCore",
+    "StepContext",
+    "StepInputs",
+    "StepState",
+    "step",
+]
+
+_NAN = math.nan
+_isfinite = math.isfinite
+_WHEELS = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
+_EMPTY: frozenset[str] = frozenset()
+
+# staleness timeout (s) of a quantity whose DBC message gives no cycle time
+DEFAULT_TIMEOUT = 0.5
+
+# |value| beyond which a decoded input is physically implausible for a road car (SI).  The
+# DBC ranges catch a corrupt raw value; these catch a wrong profile (unit, scale, sign bit)
+# and a sensor that is plainly broken.
+PLAUSIBLE_LIMITS: dict[str, tuple[float, float]] = {
+    "steering_wheel_angle": (-15.0, 15.0),  # rad, ~860 deg: beyond any steering lock
+    "wheel_speed": (-1.0, 120.0),  # m/s (432 km/h); a small negative tolerates sensor noise
+    "yaw_rate": (-3.0, 3.0),  # rad/s, ~170 deg/s: more than a spinning car
+    "lateral_accel": (-15.0, 15.0),  # m/s², 1.5 g
+}
+
+
+# --------------------------------------------------------------------------- pure core
+
+
+@dataclass(frozen=True, slots=True)
+class StepContext:
+    """Everything the step needs from the configuration, precomputed once."""
+
+    config: Config
+    reference_vehicle: ReferenceVehicle
+    kin_gain: float  # 1 / (i_st l)
+
+    @classmethod
+    def from_config(cls, config: Config) -> StepContext:
+        p = config.vehicle
+        return cls(config, ReferenceVehicle.from_params(p), 1.0 / (p.steering_ratio * p.wheelbase))
+
+
+@dataclass(frozen=True, slots=True)
+class StepInputs:
+    """One tick's held inputs (SI, ISO 8855); NaN = unavailable (stale or implausible).
+
+    ``stale`` / ``implausible`` name the quantities concerned (reported in the output).
+    """
+
+    steering_wheel_angle: float
+    wheel_speed_fl: float
+    wheel_speed_fr: float
+    wheel_speed_rl: float
+    wheel_speed_rr: float
+    yaw_rate: float = _NAN
+    lateral_accel: float = _NAN
+    stale: frozenset[str] = _EMPTY
+    implausible: frozenset[str] = _EMPTY
+
+
+# the (immutable) initial states
+_OFFSET0 = YawOffsetState()
+_REFERENCE0 = ReferenceState()
+_CLASSIFIER0 = ClassifierState()
+
+
+@dataclass(frozen=True, slots=True)
+class StepState:
+    """Filter states of the conditioning and the estimator/classifier states."""
+
+    time: float = _NAN
+    speed: float = _NAN  # low-pass outputs
+    steering_wheel_angle: float = _NAN
+    yaw_rate: float = _NAN  # raw (offset not removed)
+    lateral_accel: float = _NAN
+    offset: YawOffsetState = _OFFSET0
+    reference: ReferenceState = _REFERENCE0
+    classifier: ClassifierState = _CLASSIFIER0
+
+
+def _lp(y: float, x: float, alpha: float) -> float:
+    if not _isfinite(x):
+        return _NAN  # an unknown value must not be smeared into later ones
+    if not _isfinite(y):
+        return x
+    return y + alpha * (x - y)
+
+
+def step(state: StepState, now: float, inp: StepInputs, ctx: StepContext) -> tuple[StepState, TickOutput]:
+    """One tick of the functional core.  Never raises on any float input."""
+    cfg = ctx.config
+    est = cfg.estimator
+    dt = now - state.time if _isfinite(state.time) else _NAN
+    alpha = lowpass_alpha(dt, est.filter_cutoff) if _isfinite(dt) else 1.0
+    v_raw = vehicle_speed(
+        inp.wheel_speed_fl,
+        inp.wheel_speed_fr,
+        inp.wheel_speed_rl,
+        inp.wheel_speed_rr,
+        est.speed_method,
+        cfg.vehicle.driven_axle,
+        est.wheel_speed_tolerance,
+    )
+    v = _lp(state.speed, v_raw, alpha)
+    delta = _lp(state.steering_wheel_angle, inp.steering_wheel_angle, alpha)
+    yaw_f = _lp(state.yaw_rate, inp.yaw_rate, alpha)
+    ay_f = _lp(state.lateral_accel, inp.lateral_accel, alpha)
+    ref = reference_step(state.reference, ctx.reference_vehicle, v, delta, dt)
+
+    # offset learner on the residual the reference model does not explain; frozen while an
+    # unstable class is reported (a real yaw must never be learned away)
+    offset = state.offset
+    prev = state.classifier.cvsi
+    if _isfinite(yaw_f) and not (prev is not None and prev.unstable):
+        offset = yaw_rate_offset_step(offset, yaw_f, v, delta, dt, est, ref.yaw_rate)
+    yaw = yaw_f - offset.offset
+
+    source = est.source
+    kind = EstimatorKind.NONE
+    if (source == "yaw_rate" or source == "auto") and _isfinite(yaw):
+        kind = EstimatorKind.YAW_RATE
+    elif (source == "lateral_accel" or source == "auto") and _isfinite(ay_f):
+        kind = EstimatorKind.LATERAL_ACCEL
+
+    kin = v * delta * ctx.kin_gain
+    if kind is EstimatorKind.YAW_RATE:
+        cin = ClassifierInput(v, delta, yaw, kin, ref.kinematic_yaw_rate, ref.yaw_rate, dt)
+    elif kind is EstimatorKind.LATERAL_ACCEL and v > 0.0:
+        # a_y / v: q = ÿ_kin/ÿ − 1 is unchanged and the yaw-rate floors apply (classifier doc)
+        inv_v = 1.0 / v
+        cin = ClassifierInput(
+            v, delta, ay_f * inv_v, kin, ref.kinematic_lateral_accel * inv_v, ref.lateral_accel * inv_v, dt
+        )
+    else:
+        cin = ClassifierInput(v, delta, _NAN, kin, _NAN, _NAN, dt)
+    cstate, cout = classify(state.classifier, cin, cfg.classifier)
+    if cout.cvsi is None:
+        kind = EstimatorKind.NONE
+
+    new_state = StepState(now, v, delta, yaw_f, ay_f, offset, ref, cstate)
+    out = TickOutput(
+        time=now,
+        valid=cout.cvsi is not None,
+        cvsi=cout.cvsi,
+        vch2=cout.vch2,
+        q=cout.q,
+        speed=v,
+        steering_wheel_angle=delta,
+        yaw_rate=yaw,
+        lateral_accel=ay_f,
+        estimator=kind,
+        stale=inp.stale,
+        implausible=inp.implausible,
+        transient=cout.transient,
+        low_excitation=cout.low_excitation,
+    )
+    return new_state, out
+
+
+# --------------------------------------------------------------------------- imperative shell
+
+
+def _family(quantity: str) -> str:
+    return "wheel_speed" if quantity.startswith("wheel_speed") else quantity
+
+
+class MonitorCore:
+    """decode -> sample & hold -> staleness -> estimator -> classifier -> encode.
+
+    Frames fed between two ticks are applied in arrival order (the latest value per
+    quantity wins, with its timestamp).  At :meth:`tick`, a quantity whose latest sample is
+    older than its timeout (``signals.<q>.timeout``, else ``loop.stale_factor`` × its DBC
+    cycle time, else :data:`DEFAULT_TIMEOUT`) is stale.  A stale or implausible input the
+    estimator needs makes the output not available (Valid = 0); ``estimator.source = auto``
+    uses the lateral acceleration while the yaw rate is stale or implausible.
+    """
+
+    def __init__(self, config: Config) -> None:
+        self.config = config
+        self.decoder = Decoder(config)
+        self.encoder = Encoder(config)
+        self._ctx = StepContext.from_config(config)
+        self._state = StepState()
+        self._quantities: tuple[str, ...] = tuple(q for q in QUANTITIES if q in config.signals.sources)
+        self.timeouts: dict[str, float] = {}
+        for q in self._quantities:
+            src = config.signals.sources[q]
+            cycle = self.decoder.cycle_time(q)
+            if src.timeout > 0.0:
+                self.timeouts[q] = src.timeout
+            elif cycle:
+                self.timeouts[q] = config.loop.stale_factor * cycle
+            else:
+                self.timeouts[q] = DEFAULT_TIMEOUT
+        self._value: dict[str, float] = dict.fromkeys(self._quantities, _NAN)
+        self._time: dict[str, float] = dict.fromkeys(self._quantities, -math.inf)
+        self._limits = {q: PLAUSIBLE_LIMITS[_family(q)] for q in self._quantities}
+        wheels_needed = {
+            "non_driven": {"rear": _WHEELS[:2], "front": _WHEELS[2:]}.get(config.vehicle.driven_axle, _WHEELS),
+        }.get(config.estimator.speed_method, _WHEELS)
+        self._needed_base: tuple[str, ...] = ("steering_wheel_angle", *wheels_needed)
+        self._frames = 0
+        self._unknown = 0
+        self._error_frames = 0
+        self._remote_frames = 0
+        self._ticks = 0
+        self._stale_ticks = 0
+        self._implausible_ticks = 0
+        self._invalid_ticks = 0
+        self._stale_by_quantity: collections.Counter[str] = collections.Counter()
+        self._classes: collections.Counter[str] = collections.Counter()
+
+    # -- input ----------------------------------------------------------------------------
+    def feed(
+        self,
+        timestamp: float,
+        arbitration_id: int,
+        data: bytes,
+        *,
+        is_extended_id: bool = False,
+        is_error_frame: bool = False,
+        is_remote_frame: bool = False,
+    ) -> None:
+        """One received frame (error and remote frames are only counted)."""
+        self._frames += 1
+        if is_error_frame:
+            self._error_frames += 1
+            return
+        if is_remote_frame:
+            self._remote_frames += 1
+            return
+        if arbitration_id not in self.decoder.frame_ids:
+            self._unknown += 1
+            return
+        value, time = self._value, self._time
+        for s in self.decoder.decode(timestamp, arbitration_id, data, is_extended_id):
+            value[s.quantity] = s.value
+            time[s.quantity] = s.timestamp
+
+    def hold(self, sample: Sample) -> None:
+        """Hold one pre-decoded sample (the batch/vectorized replay path)."""
+        if sample.quantity in self._value:
+            self._value[sample.quantity] = sample.value
+            self._time[sample.quantity] = sample.timestamp
+
+    # -- output ---------------------------------------------------------------------------
+    def tick(self, now: float) -> tuple[TickOutput, bytes]:
+        """Evaluate the held inputs at ``now``; returns the output and the CVSI_Status payload."""
+        value, time, timeouts, limits = self._value, self._time, self.timeouts, self._limits
+        fresh: dict[str, float] = {}
+        stale: list[str] = []
+        implausible: list[str] = []
+        for q in self._quantities:
+            x = value[q]
+            if now - time[q] > timeouts[q]:
+                stale.append(q)
+                continue
+            lo, hi = limits[q]
+            if not (lo <= x <= hi):  # also NaN
+                implausible.append(q)
+                continue
+            fresh[q] = x
+        get = fresh.get
+        inp = StepInputs(
+            get("steering_wheel_angle", _NAN),
+            get("wheel_speed_fl", _NAN),
+            get("wheel_speed_fr", _NAN),
+            get("wheel_speed_rl", _NAN),
+            get("wheel_speed_rr", _NAN),
+            get("yaw_rate", _NAN),
+            get("lateral_accel", _NAN),
+            frozenset(stale) if stale else _EMPTY,
+            frozenset(implausible) if implausible else _EMPTY,
+        )
+        if stale or implausible:
+            # a needed input that is missing makes the output not available — even where the
+            # robust speed could live with three wheels: the contract is "stale => Valid 0"
+            needed = self._needed(fresh)
+            missing = [q for q in needed if q not in fresh]
+            if missing:
+                inp = StepInputs(_NAN, _NAN, _NAN, _NAN, _NAN, _NAN, _NAN, inp.stale, inp.implausible)
+        self._state, out = step(self._state, now, inp, self._ctx)
+        self._ticks += 1
+        if stale:
+            self._stale_ticks += 1
+            self._stale_by_quantity.update(stale)
+        if implausible:
+            self._implausible_ticks += 1
+        if not out.valid:
+            self._invalid_ticks += 1
+            self._classes["sna"] += 1
+        else:
+            assert out.cvsi is not None
+            self._classes[str(int(out.cvsi))] += 1
+        return out, self.encoder.encode(out)
+
+    def _needed(self, fresh: dict[str, float]) -> tuple[str, ...]:
+        source = self.config.estimator.source
+        if source == "yaw_rate":
+            return (*self._needed_base, "yaw_rate")
+        if source == "lateral_accel":
+            return (*self._needed_base, "lateral_accel")
+        # auto: either measurement will do
+        return (*self._needed_base, "yaw_rate" if "yaw_rate" in fresh else "lateral_accel")
+
+    def reset(self) -> None:
+        """Forget held samples and filter states (between replayed files); keeps the counters."""
+        self._state = StepState()
+        for q in self._quantities:
+            self._value[q] = _NAN
+            self._time[q] = -math.inf
+        self.decoder.reset()
+
+    @property
+    def state(self) -> StepState:
+        return self._state
+
+    @property
+    def stats(self) -> dict[str, Any]:
+        """Counters since construction (plain data, JSON-serialisable)."""
+        rej = self.decoder.rejections
+        by_reason: collections.Counter[str] = collections.Counter()
+        for (_, reason), n in rej.items():
+            by_reason[reason] += n
+        return {
+            "frames": self._frames,
+            "unknown": self._unknown,
+            "error_frames": self._error_frames,
+            "remote_frames": self._remote_frames,
+            "rejections": sum(rej.values()),
+            "rejections_by_reason": dict(by_reason),
+            "rejections_by_signal": {f"{q}:{r}": n for (q, r), n in sorted(rej.items())},
+            "ticks": self._ticks,
+            "stale_ticks": self._stale_ticks,
+            "stale_by_quantity": dict(self._stale_by_quantity),
+            "implausible_ticks": self._implausible_ticks,
+            "invalid_ticks": self._invalid_ticks,
+            "classes": dict(self._classes),
+        }
+

@@ -1,0 +1,623 @@
+"""The real-time monitor: a fixed-step loop around :class:`~cvsi_can.core.MonitorCore` on a python-can bus.
+
+One thread does everything, in this order, forever::
+
+    receive until the next deadline (bus.recv(timeout=remaining)), feeding each frame at once
+    tick(now) -> CVSI_Status -> bus.send(timeout=1 ms) -> record -> on_tick -> sd_notify
+
+Why a single thread with ``recv(timeout)`` rather than a reader thread or ``can.Notifier``:
+the tick thread sleeps in the same ``select``/condition wait that delivers frames, so no
+GIL hand-off stands between a deadline and its tick, and frames are fed in exactly the
+order they arrived with no queue in between (``benchmarks/daemon_jitter.py`` measures it).
+
+**Clocks.**  Deadlines are absolute on :func:`time.monotonic_ns` (``t0 + k·period``, so no
+drift over hours).  The *tick clock* handed to the core is that same monotonic clock,
+shifted once at start-up to the wall clock (so a ``--record`` log reads like any candump
+log) and quantised to 1 µs (so the log's ``%.6f`` timestamps *are* the values the core saw).
+A frame is stamped on that clock when ``recv`` returns it.  The kernel's
+``msg.timestamp`` is deliberately not used: it is on the wall clock, which NTP or a GPS
+fix may step at any time; a step would make every input look stale (or fresh forever).
+The stamp is at most one ``recv`` call late, tens of µs, against timeouts of tens of ms.
+
+**Late ticks.**  When the loop wakes a whole period or more after a deadline (a stalled
+machine), the missed deadlines are counted in ``missed_ticks`` and skipped: one tick runs
+for the most recent deadline, never a burst of catch-up frames.
+
+**Faults.**  ``recv``/``send`` raising :class:`can.CanError` or :class:`OSError` marks the
+bus down; it is reopened in a background thread with exponential back-off (0.1 s doubling
+to 5 s) while the loop keeps ticking: no frames arrive, so the core's staleness makes the
+output ``Valid``=0 with the stale bits set, and the status says ``bus down``.  A full TX
+queue drops the frame and counts it.  Repeated faults are logged at most every 10 s.
+"""
+
+from __future__ import annotations
+
+import errno
+import gc
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import can
+
+from .config import Config
+from .core import MonitorCore
+from .io.candump import format_line
+from .notify import Notifier
+from .types import INPUT_GROUPS, TickOutput
+
+__all__ = ["Daemon", "DaemonStatus", "bus_kwargs"]
+
+log = logging.getLogger(__name__)
+
+SEND_TIMEOUT = 0.001  # s: a full TX queue must cost the loop at most this, never a blocked tick
+BACKOFF_INITIAL = 0.1  # s
+BACKOFF_MAX = 5.0  # s
+BACKOFF_RESET_AFTER = 5.0  # s a reopened bus must stay healthy before the back-off starts over
+STATUS_INTERVAL = 1.0  # s between STATUS= updates to systemd
+LOG_INTERVAL = 10.0  # s: at most one log line per fault kind per interval
+
+# SocketCAN error-frame classes (linux/can/error.h), as python-can delivers them in arbitration_id
+_CAN_ERR_CRTL = 0x004
+_CAN_ERR_BUSOFF = 0x040
+_CAN_ERR_RESTARTED = 0x100
+_CAN_ERR_CRTL_WARNING = 0x04 | 0x08
+_CAN_ERR_CRTL_PASSIVE = 0x10 | 0x20
+_CAN_ERR_CRTL_ACTIVE = 0x40
+
+TickCallback = Callable[[TickOutput, bytes], None]
+BusFactory = Callable[[], can.BusABC]
+
+
+@dataclass(frozen=True)
+class DaemonStatus:
+    """A snapshot of the running monitor (``Daemon.status``); ``summary()`` is systemd's STATUS=."""
+
+    state: str  # starting | running | bus down | stopping | stopped
+    bus_state: str  # up | down | error-warning | error-passive | bus-off
+    valid: bool
+    cvsi: str  # class label, or "n/a"
+    stale: frozenset[str]
+    implausible: frozenset[str]
+    ticks: int
+    missed_ticks: int
+    frames: int
+    error_frames: int
+    bus_errors: int
+    tx_sent: int
+    tx_dropped: int
+    reconnects: int
+    reloads: int
+    reload_failures: int
+    rate: float
+    core_stats: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def inputs(self) -> dict[str, str]:
+        """Health per input group (the four wheel speeds are one): ok, stale or implausible."""
+        stale = {_group(q) for q in self.stale}
+        implausible = {_group(q) for q in self.implausible}
+        return {g: ("stale" if g in stale else "implausible" if g in implausible else "ok") for g in INPUT_GROUPS}
+
+    def summary(self) -> str:
+        bad = [f"{g} {h}" for g, h in self.inputs.items() if h != "ok"]
+        return (
+            f"{self.state}; CVSI {self.cvsi if self.valid else 'n/a'}; inputs {', '.join(bad) if bad else 'ok'}; "
+            f"bus {self.bus_state}; ticks {self.ticks} (missed {self.missed_ticks}); frames {self.frames}; "
+            f"errors {self.error_frames} frames/{self.bus_errors} bus; tx dropped {self.tx_dropped}"
+        )
+
+
+def _channel_name(bus: can.BusABC | None) -> str:
+    ch = getattr(bus, "channel", None)  # socketcan: "can0"; the virtual bus keeps a list there
+    return ch if isinstance(ch, str) and ch and " " not in ch else ""
+
+
+def _group(quantity: str) -> str:
+    return "wheel_speed" if quantity.startswith("wheel_speed") else quantity
+
+
+def bus_kwargs(
+    config: Config,
+    *,
+    interface: str | None = None,
+    channel: str | None = None,
+    bitrate: int | None = None,
+    can_filters: list[dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """Arguments for :func:`can.Bus`: explicit flags, then the config's ``[bus]``, and nothing else.
+
+    What neither gives is left out, so python-can's own configuration (``~/.canrc``,
+    ``/etc/can.conf``, ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``) still applies.
+    """
+    kw: dict[str, Any] = {}
+    iface = interface or config.bus.interface
+    chan = channel or config.bus.channel
+    rate = bitrate or config.bus.bitrate
+    if iface:
+        kw["interface"] = iface
+    if chan:
+        kw["channel"] = chan
+    if rate:
+        kw["bitrate"] = rate
+    if config.bus.receive_own_messages:
+        kw["receive_own_messages"] = True
+    if can_filters is not None:
+        kw["can_filters"] = can_filters
+    return kw
+
+
+class _RateLimitedLog:
+    """One line per fault kind per interval, with the count of the lines it held back."""
+
+    def __init__(self, interval: float = LOG_INTERVAL) -> None:
+        self.interval = interval
+        self._last: dict[str, float] = {}
+        self._held: dict[str, int] = {}
+
+    def __call__(self, kind: str, level: int, msg: str, *args: object) -> None:
+        now = time.monotonic()
+        last = self._last.get(kind)
+        if last is not None and now - last < self.interval:
+            self._held[kind] = self._held.get(kind, 0) + 1
+            return
+        held = self._held.pop(kind, 0)
+        self._last[kind] = now
+        if held:
+            msg += f" ({held} similar suppressed)"
+        log.log(level, msg, *args)
+
+
+class Daemon:
+    """The monitor on one bus.
+
+    ``bus`` given: use it (the caller owns it; it is never shut down here, and after a fault the
+    same object is retried).  Otherwise the bus is opened from ``interface``/``channel``/``bitrate``
+    and the config's ``[bus]`` section (see :func:`bus_kwargs`), or by ``bus_factory``.
+    The core's ``can_filters()`` are applied in both cases.
+
+    ``on_tick(out, payload)`` is called after every tick, once the frame was handed to the bus
+    (or dropped, or not sent because the bus is down: ``status`` tells which).
+    ``reload`` returns a fresh config on SIGHUP (see :meth:`request_reload`).
+    """
+
+    def __init__(
+        self,
+        config: Config,
+        bus: can.BusABC | None = None,
+        *,
+        interface: str | None = None,
+        channel: str | None = None,
+        bitrate: int | None = None,
+        record: str | Path | None = None,
+        on_tick: TickCallback | None = None,
+        bus_factory: BusFactory | None = None,
+        reload: Callable[[], Config] | None = None,
+        notifier: Notifier | None = None,
+    ) -> None:
+        self.config = config
+        self.core = MonitorCore(config)
+        self._given_bus = bus
+        self._interface = interface
+        self._channel = channel
+        self._bitrate = bitrate
+        self._factory = bus_factory
+        self._record_path = Path(record) if record is not None else None
+        self._on_tick = on_tick
+        self._reload = reload
+        self.notifier = notifier if notifier is not None else Notifier()
+        self._rl = _RateLimitedLog()
+
+        self._stop = threading.Event()
+        # a plain flag: set from a signal handler, which must never take a lock the loop may hold
+        self._reload_requested = False
+        self._bus: can.BusABC | None = None
+        self._reconnect_thread: threading.Thread | None = None
+        self._reconnect_result: can.BusABC | BaseException | None = None
+        self._next_attempt = 0.0
+        self._backoff = BACKOFF_INITIAL
+        self._up_since = 0.0
+
+        # the interface name written into --record logs (candump's second column)
+        self.record_channel = channel or config.bus.channel or _channel_name(bus) or "can"
+        self._record: IO[str] | None = None
+
+        self.state = "starting"
+        self.bus_state = "down"
+        self.ticks = 0
+        self.missed_ticks = 0
+        self.frames = 0
+        self.error_frames = 0
+        self.bus_errors = 0
+        self.tx_sent = 0
+        self.tx_dropped = 0
+        self.reconnects = 0
+        self.reloads = 0
+        self.reload_failures = 0
+        self.last_output: TickOutput | None = None
+        # lateness of each tick behind its (first) deadline, ns, missed ones included (benchmarks read it)
+        self.lateness_ns: deque[int] = deque(maxlen=200_000)
+        self._ready_sent = False
+
+    # ------------------------------------------------------------------ control (any thread)
+    def stop(self) -> None:
+        """Ask the loop to end; it does within one tick. Thread- and signal-handler-safe.
+
+        (Safe in a handler because the loop thread only ever calls the event's lock-free
+        ``is_set()``; it sleeps with ``time.sleep``/``recv``, never ``Event.wait``.)
+        """
+        self._stop.set()
+
+    def request_reload(self) -> None:
+        """Reload the config at the next tick (SIGHUP). Signal-handler-safe."""
+        self._reload_requested = True
+
+    @property
+    def rate(self) -> float:
+        return self.config.loop.rate
+
+    @property
+    def status(self) -> DaemonStatus:
+        out = self.last_output
+        return DaemonStatus(
+            state=self.state,
+            bus_state=self.bus_state,
+            valid=bool(out and out.valid),
+            cvsi=out.cvsi.label if out is not None and out.cvsi is not None else "n/a",
+            stale=out.stale if out is not None else frozenset(INPUT_GROUPS),
+            implausible=out.implausible if out is not None else frozenset(),
+            ticks=self.ticks,
+            missed_ticks=self.missed_ticks,
+            frames=self.frames,
+            error_frames=self.error_frames,
+            bus_errors=self.bus_errors,
+            tx_sent=self.tx_sent,
+            tx_dropped=self.tx_dropped,
+            reconnects=self.reconnects,
+            reloads=self.reloads,
+            reload_failures=self.reload_failures,
+            rate=self.rate,
+            core_stats=self._core_stats(),
+        )
+
+    def _core_stats(self) -> dict[str, Any]:
+        # read from other threads (bench, monitor) while the loop updates the counters
+        for _ in range(3):
+            try:
+                return dict(self.core.stats)
+            except RuntimeError:  # "dictionary changed size during iteration"
+                continue
+        return {}
+
+    # ------------------------------------------------------------------ bus handling
+    def _filters(self) -> Any:  # python-can's CanFilter typed dicts
+        return list(self.core.decoder.can_filters())
+
+    def _open_bus(self) -> can.BusABC:
+        if self._given_bus is not None:
+            self._given_bus.set_filters(self._filters())
+            return self._given_bus
+        if self._factory is not None:
+            bus = self._factory()
+            bus.set_filters(self._filters())
+            return bus
+        kw = bus_kwargs(
+            self.config,
+            interface=self._interface,
+            channel=self._channel,
+            bitrate=self._bitrate,
+            can_filters=self._filters(),
+        )
+        return can.Bus(**kw)
+
+    def _close_bus(self) -> None:
+        bus, self._bus = self._bus, None
+        if bus is not None and bus is not self._given_bus:
+            try:
+                bus.shutdown()
+            except Exception as exc:  # a dying interface may fail to close; it is gone either way
+                log.debug("bus shutdown failed: %s", exc)
+
+    def _bus_fault(self, where: str, exc: BaseException) -> None:
+        self.bus_errors += 1
+        self._close_bus()
+        self.bus_state = "down"
+        self.state = "bus down"
+        now = time.monotonic()
+        if now - self._up_since >= BACKOFF_RESET_AFTER:
+            self._backoff = BACKOFF_INITIAL
+        self._next_attempt = now + self._backoff
+        self._rl("bus", logging.WARNING, "bus %s failed: %s; reconnecting in %.1f s", where, exc, self._backoff)
+        self._backoff = min(self._backoff * 2.0, BACKOFF_MAX)
+
+    def _reconnect_worker(self) -> None:
+        try:
+            self._reconnect_result = self._open_bus()
+        except BaseException as exc:  # reported by the loop thread
+            self._reconnect_result = exc
+
+    def _service_reconnect(self) -> None:
+        """Start or harvest a background reopen; never blocks the loop."""
+        th = self._reconnect_thread
+        if th is not None:
+            if th.is_alive():
+                return
+            self._reconnect_thread = None
+            result, self._reconnect_result = self._reconnect_result, None
+            if isinstance(result, can.BusABC):
+                try:  # a reload may have changed the filters while the reopen was under way
+                    result.set_filters(self._filters())
+                except (can.CanError, OSError) as exc:
+                    log.debug("set_filters after reopen failed: %s", exc)
+                self._bus = result
+                self.bus_state = "up"
+                self.state = "running"
+                self.reconnects += 1
+                self._up_since = time.monotonic()
+                log.warning("bus reconnected (%d reconnects so far)", self.reconnects)
+            else:
+                now = time.monotonic()
+                self._next_attempt = now + self._backoff
+                self._rl("reopen", logging.WARNING, "bus reopen failed: %s; next try in %.1f s", result, self._backoff)
+                self._backoff = min(self._backoff * 2.0, BACKOFF_MAX)
+            return
+        if time.monotonic() >= self._next_attempt:
+            self._reconnect_thread = threading.Thread(
+                target=self._reconnect_worker, name="cvsi-can-reopen", daemon=True
+            )
+            self._reconnect_thread.start()
+
+    # ------------------------------------------------------------------ frames
+    def _ingest(self, msg: can.Message, us: int) -> None:
+        ts = us / 1e6
+        data = bytes(msg.data)
+        if msg.is_error_frame:
+            self.error_frames += 1
+            self._error_frame(msg.arbitration_id, data)
+        self.frames += 1
+        self.core.feed(
+            ts,
+            msg.arbitration_id,
+            data,
+            is_extended_id=msg.is_extended_id,
+            is_error_frame=msg.is_error_frame,
+            is_remote_frame=msg.is_remote_frame,
+        )
+        if self._record is not None:
+            self._record.write(
+                format_line(
+                    None,
+                    self.record_channel,
+                    msg.arbitration_id,
+                    data,
+                    is_extended_id=msg.is_extended_id,
+                    is_error_frame=msg.is_error_frame,
+                    is_remote_frame=msg.is_remote_frame,
+                    dlc=msg.dlc if msg.is_remote_frame else None,
+                    timestamp_us=us,
+                )
+            )
+
+    def _error_frame(self, err_class: int, data: bytes) -> None:
+        if err_class & _CAN_ERR_BUSOFF:
+            self.bus_state = "bus-off"
+        elif err_class & _CAN_ERR_RESTARTED:
+            self.bus_state = "up"
+        elif err_class & _CAN_ERR_CRTL and len(data) > 1:
+            ctrl = data[1]
+            if ctrl & _CAN_ERR_CRTL_PASSIVE:
+                self.bus_state = "error-passive"
+            elif ctrl & _CAN_ERR_CRTL_WARNING:
+                self.bus_state = "error-warning"
+            elif ctrl & _CAN_ERR_CRTL_ACTIVE:
+                self.bus_state = "up"
+        self._rl(
+            "error-frame", logging.WARNING, "CAN error frame 0x%03X %s (bus %s)", err_class, data.hex(), self.bus_state
+        )
+
+    # ------------------------------------------------------------------ clock
+    def _start_clock(self) -> None:
+        self._mono0 = time.monotonic_ns()
+        self._wall0_us = time.time_ns() // 1000
+
+    def _stamp(self, mono_ns: int) -> int:
+        """Tick-clock microseconds of a monotonic instant: wall-clock origin, monotonic rate.
+
+        Seconds are ``us / 1e6``: the same float a candump parser makes of the ``%d.%06d`` text.
+        """
+        return self._wall0_us + (mono_ns - self._mono0) // 1000
+
+    # ------------------------------------------------------------------ reload
+    def _do_reload(self) -> bool:
+        """Swap in a new config and core; on any error keep the old ones. True when swapped."""
+        self._reload_requested = False
+        self.notifier.notify(f"RELOADING=1\nMONOTONIC_USEC={time.monotonic_ns() // 1000}")
+        try:
+            if self._reload is None:
+                raise RuntimeError("no config source to reload from")
+            new = self._reload()
+            core = MonitorCore(new)
+        except Exception as exc:
+            self.reload_failures += 1
+            log.error("config reload failed, keeping the previous config: %s", exc)
+            self.notifier.ready(f"reload failed, previous config kept: {exc}")
+            return False
+        if new.bus != self.config.bus:
+            log.warning("config reload: [bus] changes take effect on restart")
+        self.config, self.core = new, core
+        if self._bus is not None:
+            try:
+                self._bus.set_filters(self._filters())
+            except (can.CanError, OSError) as exc:
+                self._bus_fault("set_filters", exc)
+        self.reloads += 1
+        files = ", ".join(new.files) or "defaults"
+        log.warning("config reloaded from %s (profile %s, %g Hz)", files, new.profile, new.loop.rate)
+        self.notifier.ready(self.status.summary())
+        return True
+
+    # ------------------------------------------------------------------ the loop
+    def _send(self, payload: bytes) -> None:
+        bus = self._bus
+        if bus is None:
+            self.tx_dropped += 1
+            return
+        msg = can.Message(
+            arbitration_id=self.core.encoder.can_id,
+            is_extended_id=self.core.encoder.is_extended_id,
+            data=payload,
+        )
+        try:
+            bus.send(msg, timeout=SEND_TIMEOUT)
+        except (can.CanOperationError, can.CanTimeoutError, OSError) as exc:
+            code = getattr(exc, "error_code", None) or getattr(exc, "errno", None)
+            if code in (errno.ENOBUFS, errno.EAGAIN) or "buffer full" in str(exc).lower() or isinstance(
+                exc, can.CanTimeoutError | TimeoutError
+            ):
+                self.tx_dropped += 1
+                self._rl("tx-full", logging.WARNING, "TX queue full, CVSI_Status dropped (%d so far)", self.tx_dropped)
+                return
+            self.tx_dropped += 1
+            self._bus_fault("send", exc)
+            return
+        except can.CanError as exc:
+            self.tx_dropped += 1
+            self._bus_fault("send", exc)
+            return
+        self.tx_sent += 1
+
+    def _receive_until(self, deadline_ns: int) -> None:
+        mono = time.monotonic_ns
+        while not self._stop.is_set():
+            remaining = (deadline_ns - mono()) / 1e9
+            if remaining <= 0:
+                return
+            bus = self._bus
+            if bus is None:
+                time.sleep(remaining)  # at most one period; see stop()
+                return
+            try:
+                msg = bus.recv(timeout=remaining)
+            except (can.CanError, OSError) as exc:
+                self._bus_fault("receive", exc)
+                continue
+            if msg is not None:
+                self._ingest(msg, self._stamp(mono()))
+
+    def run(self, stop_event: threading.Event | None = None) -> int:
+        """Run until :meth:`stop` (or ``stop_event``); returns the exit code (0 clean, 2 unusable set-up)."""
+        if stop_event is not None:
+            self._stop = stop_event
+        if self._record_path is not None:
+            self._record = self._record_path.open("w", encoding="ascii", buffering=1 << 16)
+        try:
+            self._bus = self._open_bus()
+            if self.record_channel == "can":  # channel chosen by python-can's own config
+                self.record_channel = _channel_name(self._bus) or "can"
+            self.bus_state = "up"
+            self._up_since = time.monotonic()
+        except (can.CanInterfaceNotImplementedError, ValueError, TypeError, ImportError) as exc:
+            log.error("cannot use the CAN interface: %s", exc)
+            self.state = "stopped"
+            if self._record is not None:
+                self._record.close()
+                self._record = None
+            return 2
+        except (can.CanError, OSError) as exc:
+            self._bus_fault("open", exc)
+        # everything built so far lives for the whole run: keep the collector from re-scanning it
+        gc.collect()
+        gc.freeze()
+        try:
+            self._loop()
+        finally:
+            self.state = "stopping"
+            self.notifier.stopping(self.status.summary())
+            self._close_bus()
+            th = self._reconnect_thread
+            if th is not None:
+                th.join(timeout=0.5)
+                res = self._reconnect_result
+                if isinstance(res, can.BusABC) and res is not self._given_bus:
+                    res.shutdown()
+            if self._record is not None:
+                self._record.close()
+                self._record = None
+            self.notifier.close()
+            gc.unfreeze()
+            self.state = "stopped"
+        return 0
+
+    def _loop(self) -> None:
+        self._start_clock()
+        period = round(1e9 / self.rate)
+        t0 = self._mono0 + period
+        k = 0
+        if self._bus is not None:
+            self.state = "running"
+        watchdog = self.notifier.watchdog
+        ping_every = int(watchdog * 1e9 / 4) if watchdog else 0
+        next_ping = 0
+        next_status = 0
+        mono = time.monotonic_ns
+        while not self._stop.is_set():
+            deadline = t0 + k * period
+            self._receive_until(deadline)
+            if self._stop.is_set():
+                break
+            now = mono()
+            late = now - deadline
+            self.lateness_ns.append(late)
+            if late >= period:
+                # the deadlines already passed are skipped, not made up: one tick, for the latest
+                skipped = late // period
+                self.missed_ticks += skipped
+                k += skipped
+                self._rl("late", logging.WARNING, "loop %.1f ms late: %d ticks skipped", late / 1e6, skipped)
+            us = self._stamp(now)
+            out, payload = self.core.tick(us / 1e6)
+            self.last_output = out
+            self.ticks += 1
+            was_up = self._bus is not None
+            if self.config.output.enabled:
+                self._send(payload)
+            if self._record is not None:
+                self._record.write(
+                    format_line(
+                        None,
+                        self.record_channel,
+                        self.core.encoder.can_id,
+                        payload,
+                        is_extended_id=self.core.encoder.is_extended_id,
+                        timestamp_us=us,
+                    )
+                )
+            if self._on_tick is not None:
+                self._on_tick(out, payload)
+            k += 1
+            # systemd: READY after the first tick that went out on an open bus; the watchdog is
+            # fed from here so that a loop that stops ticking is killed and restarted
+            if not self._ready_sent and was_up and self._bus is not None:
+                self._ready_sent = True
+                self.notifier.ready(self.status.summary())
+            if ping_every and now >= next_ping:
+                self.notifier.ping()
+                next_ping = now + ping_every
+            if now >= next_status:
+                if self.notifier.enabled:
+                    self.notifier.status(self.status.summary())
+                if self._record is not None:
+                    self._record.flush()
+                next_status = now + int(STATUS_INTERVAL * 1e9)
+            if self._bus is None:
+                self._service_reconnect()
+            if self._reload_requested:
+                old_rate = self.rate
+                if self._do_reload() and self.rate != old_rate:
+                    period = round(1e9 / self.rate)
+                    t0, k = mono() + period, 0

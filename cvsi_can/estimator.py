@@ -1,0 +1,374 @@
+"""Online estimation of the characteristic velocity — paper Eq. 9–13, SPEC §4.
+
+Pure functions on plain floats (the per-tick path of replay runs ~100k times, so no numpy
+on scalars), plus three small filters written as pure step functions on frozen states:
+
+* :func:`lowpass_step` — first-order low-pass (exact discretisation for a held input);
+* :func:`yaw_rate_offset_step` — learns the yaw-rate sensor offset while standing still or
+  driving straight;
+* :func:`reference_step` — the vehicle's own linear single-track model (Eq. 1) run as a
+  discrete filter on δst: the *dynamic* reference the classifier compares the measured yaw
+  rate with, so that the yaw lag of fast steering is not mistaken for oversteer.
+
+Conventions: SI, ISO 8855 signs, δst is the steering *wheel* angle.  Non-finite inputs give
+NaN (never an exception), so callers can treat "unknown" uniformly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .params import EstimatorParams, VehicleParams
+
+__all__ = [
+    "LowPassState",
+    "ReferenceState",
+    "ReferenceVehicle",
+    "YawOffsetState",
+    "kinematic_lateral_accel",
+    "kinematic_yaw_rate",
+    "lowpass_alpha",
+    "lowpass_step",
+    "q_from_lateral_accel",
+    "q_from_ratio",
+    "q_from_yaw_rate",
+    "reference_step",
+    "vch2_from_lateral_accel",
+    "vch2_from_q",
+    "vch2_from_yaw_rate",
+    "vehicle_speed",
+    "yaw_rate_offset_step",
+]
+
+_NAN = math.nan
+_isfinite = math.isfinite
+
+
+# --------------------------------------------------------------------------- Eq. 9–13
+
+
+def kinematic_yaw_rate(v: float, steering_wheel_angle: float, steering_ratio: float, wheelbase: float) -> float:
+    """ψ̇_kin = v δst / (i_st l): the yaw rate of a car whose tyres do not slip (SPEC §4)."""
+    return v * steering_wheel_angle / (steering_ratio * wheelbase)
+
+
+def kinematic_lateral_accel(v: float, steering_wheel_angle: float, steering_ratio: float, wheelbase: float) -> float:
+    """ÿ_kin = v² δst / (i_st l)."""
+    return v * v * steering_wheel_angle / (steering_ratio * wheelbase)
+
+
+def q_from_ratio(kinematic: float, measured: float) -> float:
+    """q = v²/vch² = kinematic / measured − 1 (SPEC §4's well-conditioned form).
+
+    ``measured == 0`` gives ±inf (the sign of ``kinematic``), 0/0 gives NaN.
+    """
+    if not (_isfinite(kinematic) and _isfinite(measured)):
+        return _NAN
+    if measured == 0.0:
+        return _NAN if kinematic == 0.0 else math.copysign(math.inf, kinematic)
+    return kinematic / measured - 1.0
+
+
+def q_from_yaw_rate(
+    v: float, steering_wheel_angle: float, yaw_rate: float, steering_ratio: float, wheelbase: float
+) -> float:
+    """q from the yaw rate: ψ̇_kin/ψ̇ − 1 (Eq. 12 rearranged)."""
+    return q_from_ratio(kinematic_yaw_rate(v, steering_wheel_angle, steering_ratio, wheelbase), yaw_rate)
+
+
+def q_from_lateral_accel(
+    v: float, steering_wheel_angle: float, lateral_accel: float, steering_ratio: float, wheelbase: float
+) -> float:
+    """q from the lateral acceleration: ÿ_kin/ÿ − 1 with ÿ_kin = v² δst/(i_st l) (Eq. 13, v² form)."""
+    return q_from_ratio(kinematic_lateral_accel(v, steering_wheel_angle, steering_ratio, wheelbase), lateral_accel)
+
+
+def vch2_from_q(v: float, q: float) -> float:
+    """vch² = v² / q; ±inf for q = ±0 (neutral steer), NaN when unknown."""
+    if not (_isfinite(v) and not math.isnan(q)):
+        return _NAN
+    if q == 0.0:
+        return math.copysign(math.inf, q)
+    return v * v / q
+
+
+def vch2_from_yaw_rate(
+    v: float, steering_wheel_angle: float, yaw_rate: float, steering_ratio: float, wheelbase: float
+) -> float:
+    """Eq. 12 as printed: vch² = −v² / (1 − δst v / (ψ̇ i_st l)).  Ill-conditioned; prefer q."""
+    return vch2_from_q(v, q_from_yaw_rate(v, steering_wheel_angle, yaw_rate, steering_ratio, wheelbase))
+
+
+def vch2_from_lateral_accel(
+    v: float, steering_wheel_angle: float, lateral_accel: float, steering_ratio: float, wheelbase: float
+) -> float:
+    """Eq. 13 with δst v² (solving Eq. 10): vch² = −v² / (1 − δst v² / (ÿ i_st l))."""
+    return vch2_from_q(v, q_from_lateral_accel(v, steering_wheel_angle, lateral_accel, steering_ratio, wheelbase))
+
+
+# --------------------------------------------------------------------------- vehicle speed
+
+
+def _mean(xs: list[float]) -> float:
+    return sum(xs) / len(xs) if xs else _NAN
+
+
+def vehicle_speed(
+    fl: float,
+    fr: float,
+    rl: float,
+    rr: float,
+    method: str = "robust",
+    driven_axle: str = "rear",
+    tolerance: float = 0.15,
+) -> float:
+    """Vehicle speed (m/s) from the four ABS wheel speeds (m/s); NaN when it cannot be told.
+
+    * ``mean`` — mean of the finite wheels;
+    * ``non_driven`` — mean of the non-driven axle (immune to drive slip, not to braking
+      slip); for all-wheel drive there is none, so it behaves like ``robust``;
+    * ``robust`` — anchor on the median of the four, drop every wheel further than
+      ``tolerance`` × median from it (a locked or spinning wheel), average the rest.  If
+      fewer than two survive (e.g. both driven wheels spinning) it falls back to the
+      non-driven axle.  Non-finite wheels are ignored by every method.
+    """
+    if method == "mean" and _isfinite(fl + fr + rl + rr):
+        return 0.25 * (fl + fr + rl + rr)  # the common case without building lists
+    wheels = [w for w in (fl, fr, rl, rr) if _isfinite(w)]
+    if not wheels:
+        return _NAN
+    if method == "mean":
+        return _mean(wheels)
+    axle = (fl, fr) if driven_axle == "rear" else (rl, rr) if driven_axle == "front" else None
+    non_driven = [w for w in axle if _isfinite(w)] if axle is not None else []
+    if method == "non_driven" and non_driven:
+        return _mean(non_driven)
+    wheels.sort()
+    n = len(wheels)
+    median = wheels[n // 2] if n % 2 else 0.5 * (wheels[n // 2 - 1] + wheels[n // 2])
+    # the 0.5 m/s floor keeps crawling speeds (where ±1 bit is a large fraction) from
+    # rejecting every wheel
+    band = tolerance * max(abs(median), 0.5)
+    if wheels[-1] - median <= band and median - wheels[0] <= band:
+        return sum(wheels) / n  # nothing rejected (the common case)
+    kept = [w for w in wheels if abs(w - median) <= band]
+    if len(kept) >= 2 or (len(kept) == 1 and n == 1):
+        return _mean(kept)
+    if non_driven:
+        return _mean(non_driven)
+    return median
+
+
+# --------------------------------------------------------------------------- low-pass
+
+
+@dataclass(frozen=True, slots=True)
+class LowPassState:
+    """Output of a first-order low-pass; NaN = not yet initialised."""
+
+    y: float = _NAN
+
+
+def lowpass_alpha(dt: float, cutoff: float) -> float:
+    """Smoothing factor 1 − exp(−2π f_c dt): exact for an input held over ``dt``.
+
+    Time constant τ = 1/(2π f_c): 80 ms at the default 2 Hz; its group delay at low
+    frequency is τ, the same for every signal it is applied to.
+    """
+    if not dt > 0.0:  # also NaN: no time has passed, keep the output
+        return 0.0
+    return 1.0 - math.exp(-2.0 * math.pi * cutoff * dt)  # dt = inf gives 1: follow the input
+
+
+def lowpass_step(state: LowPassState, x: float, dt: float, cutoff: float) -> LowPassState:
+    """One step of y ← y + α (x − y).  Starts at the first finite input; a non-finite input
+    resets it (an unknown value must not be smeared into later ones)."""
+    if not _isfinite(x):
+        return LowPassState()
+    if not _isfinite(state.y):
+        return LowPassState(x)
+    return LowPassState(state.y + lowpass_alpha(dt, cutoff) * (x - state.y))
+
+
+# --------------------------------------------------------------------------- yaw-rate offset
+
+
+@dataclass(frozen=True, slots=True)
+class YawOffsetState:
+    """Learned yaw-rate sensor offset (rad/s) and how long it has been learning (s)."""
+
+    offset: float = 0.0
+    learned_time: float = 0.0
+
+
+# below this speed the car is taken as standing still (ABS sensors read ~0 there anyway)
+STANDSTILL_SPEED = 0.3
+
+
+def yaw_rate_offset_step(
+    state: YawOffsetState,
+    yaw_rate_raw: float,
+    v: float,
+    steering_wheel_angle: float,
+    dt: float,
+    params: EstimatorParams,
+    yaw_rate_model: float = 0.0,
+) -> YawOffsetState:
+    """Learn the offset ψ̇_raw − ψ̇_model while standing still or driving straight.
+
+    Learning happens only when |δst| < ``yaw_rate_offset_steering_limit`` (or v below
+    :data:`STANDSTILL_SPEED`) and the residual is within ``yaw_rate_offset_limit``, so a
+    real yaw (µ-split, a gentle bend the model explains) is never learned as an offset.
+    First-order averaging with ``yaw_rate_offset_time_constant``; result clamped to
+    ±``yaw_rate_offset_limit``.
+    """
+    if not params.yaw_rate_offset_learning or not (dt > 0.0 and _isfinite(dt)):
+        return state
+    if not (_isfinite(yaw_rate_raw) and _isfinite(v) and _isfinite(steering_wheel_angle)):
+        return state
+    standstill = abs(v) < STANDSTILL_SPEED
+    if not standstill and abs(steering_wheel_angle) >= params.yaw_rate_offset_steering_limit:
+        return state
+    model = 0.0 if standstill or not _isfinite(yaw_rate_model) else yaw_rate_model
+    residual = yaw_rate_raw - model
+    limit = params.yaw_rate_offset_limit
+    if abs(residual) > limit:
+        return state
+    # average over the time learned so far until it reaches τ: converges quickly at start-up
+    # and then becomes the usual exponential average
+    learned = state.learned_time + dt
+    tau = min(params.yaw_rate_offset_time_constant, learned)
+    offset = state.offset + (dt / tau) * (residual - state.offset)
+    offset = max(-limit, min(limit, offset))
+    return YawOffsetState(offset, learned)
+
+
+# --------------------------------------------------------------------------- dynamic reference
+
+
+@dataclass(frozen=True, slots=True)
+class ReferenceVehicle:
+    """Coefficients of A(v) = [[−c1/v, c2/v − v], [c2 m/(Jz v), −c4/v]], b = [b1, b2] (Eq. 1)
+    for the reference model, precomputed so a tick costs only float arithmetic.
+
+    The reference is the configured vehicle; an oversteering one is *neutralised*
+    (cR set to c'F lF / lR) so that the reference itself stays stable at every speed.
+    ``usable`` is False for zero cornering stiffness (no meaningful reference).
+    """
+
+    c1: float
+    c2: float
+    c3: float
+    c4: float
+    b1: float
+    b2: float
+    inv_vch2: float  # 1/vch² of the reference (0 for neutral steer)
+    kin_gain: float  # 1 / (i_st l)
+    usable: bool
+
+    @classmethod
+    def from_params(cls, p: VehicleParams) -> ReferenceVehicle:
+        m, jz = p.mass, p.yaw_inertia
+        cf, cr = p.front_cornering_stiffness, p.rear_cornering_stiffness
+        lf, lr, wb = p.cg_to_front_axle, p.cg_to_rear_axle, p.wheelbase
+        moment = cr * lr - cf * lf
+        if moment < 0.0:
+            cr = cf * lf / lr
+            moment = 0.0
+        usable = cf > 0.0 and cr > 0.0
+        inv_vch2 = m * moment / (cf * cr * wb * wb) if usable else 0.0
+        return cls(
+            c1=(cf + cr) / m,
+            c2=moment / m,
+            c3=moment / jz,
+            c4=(cr * lr * lr + cf * lf * lf) / jz,
+            b1=cf / (m * p.steering_ratio),
+            b2=cf * lf / (jz * p.steering_ratio),
+            inv_vch2=inv_vch2,
+            kin_gain=1.0 / (p.steering_ratio * wb),
+            usable=usable,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class ReferenceState:
+    """State of the reference model and what it says about the current tick (rad/s, m/s²).
+
+    ``yaw_rate`` / ``lateral_accel``: the reference vehicle's response to the recent δst.
+    ``kinematic_yaw_rate`` / ``kinematic_lateral_accel``: the same, scaled by (1 + v²/vch²_ref)
+    so that in steady state they equal the static ψ̇_kin / ÿ_kin of Eq. 12/13 exactly — the
+    dynamic counterpart of the kinematic reference (see docs/theory.md).
+    """
+
+    lateral_velocity: float = _NAN
+    yaw_rate: float = _NAN
+    steering_wheel_angle: float = _NAN
+    lateral_accel: float = _NAN
+    kinematic_yaw_rate: float = _NAN
+    kinematic_lateral_accel: float = _NAN
+
+    @property
+    def initialised(self) -> bool:
+        return _isfinite(self.lateral_velocity)
+
+
+# below this speed the 1/v terms make the model stiff and the car barely yaws; the
+# reference then reports the static values and restarts from steady state above it
+REFERENCE_MIN_SPEED = 1.0
+# a gap longer than this (s) restarts the reference from steady state
+REFERENCE_MAX_DT = 0.5
+
+
+def _static_reference(rv: ReferenceVehicle, v: float, u: float) -> ReferenceState:
+    kin = v * u * rv.kin_gain
+    g = 1.0 / (1.0 + v * v * rv.inv_vch2)
+    if not rv.usable or abs(v) < REFERENCE_MIN_SPEED:
+        return ReferenceState(_NAN, kin * g, u, v * kin * g, kin, v * kin)
+    # steady state −A⁻¹ b u (det A = a0 > 0 for the non-oversteering reference)
+    a11, a12, a21, a22 = -rv.c1 / v, rv.c2 / v - v, rv.c3 / v, -rv.c4 / v
+    det = a11 * a22 - a12 * a21
+    vy = -(a22 * rv.b1 - a12 * rv.b2) * u / det
+    r = -(-a21 * rv.b1 + a11 * rv.b2) * u / det
+    ay = v * r
+    s = 1.0 + v * v * rv.inv_vch2
+    return ReferenceState(vy, r, u, ay, r * s, ay * s)
+
+
+def reference_step(
+    state: ReferenceState, rv: ReferenceVehicle, v: float, steering_wheel_angle: float, dt: float
+) -> ReferenceState:
+    """Advance the reference model by ``dt`` with δst held (Tustin/bilinear discretisation:
+    A-stable and exact in steady state, at any speed and tick rate).
+
+    Starts (and restarts after a gap, a non-finite input or a stop) at the steady state for
+    the current δst; non-finite v or δst give an all-NaN state.
+    """
+    u = steering_wheel_angle
+    if not (_isfinite(v) and _isfinite(u)):
+        return ReferenceState()
+    if (
+        not rv.usable
+        or abs(v) < REFERENCE_MIN_SPEED
+        or not state.initialised
+        or not (_isfinite(dt) and dt <= REFERENCE_MAX_DT)
+    ):
+        return _static_reference(rv, v, u)
+    if dt <= 0.0:
+        return state
+    a11, a12, a21, a22 = -rv.c1 / v, rv.c2 / v - v, rv.c3 / v, -rv.c4 / v
+    h = 0.5 * dt
+    x1, x2 = state.lateral_velocity, state.yaw_rate
+    u_mean = 0.5 * (state.steering_wheel_angle + u) if _isfinite(state.steering_wheel_angle) else u
+    # rhs = (I + hA) x + 2h b ū ; x' = (I − hA)⁻¹ rhs
+    r1 = x1 + h * (a11 * x1 + a12 * x2) + dt * rv.b1 * u_mean
+    r2 = x2 + h * (a21 * x1 + a22 * x2) + dt * rv.b2 * u_mean
+    m11, m12, m21, m22 = 1.0 - h * a11, -h * a12, -h * a21, 1.0 - h * a22
+    det = m11 * m22 - m12 * m21
+    if not (det > 0.0 and _isfinite(det)):
+        return _static_reference(rv, v, u)
+    y1 = (m22 * r1 - m12 * r2) / det
+    y2 = (-m21 * r1 + m11 * r2) / det
+    ay = a11 * y1 + a12 * y2 + rv.b1 * u + v * y2
+    s = 1.0 + v * v * rv.inv_vch2
+    return ReferenceState(y1, y2, u, ay, y2 * s, ay * s)

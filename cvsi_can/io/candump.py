@@ -1,0 +1,842 @@
+"""candump log files (``candump -l`` / ``-L``): an exact line parser, a vectorized reader, a writer.
+
+Format, one frame per line (can-utils ``lib.c``)::
+
+    (1436509052.249713) can0 123#DEADBEEF          standard ID: 3 hex digits, 0..8 data bytes
+    (1436509052.249713) can0 12345678#DEADBEEF     extended ID: 8 hex digits
+    (1436509052.249713) can0 123#R   123#R5        remote frame (requested length 0..8)
+    (1436509052.249713) can0 123##1DEADBEEF        CAN FD: '##', one hex flags digit (1 = BRS, 2 = ESI), 0..64 bytes
+    (1436509052.249713) can0 20000004#0004000000000000   error frame: CAN_ERR_FLAG (0x20000000) in the ID
+    (1436509052.249713) can0 123#1122334455667788_9     classic frame with a DLC > 8 (len8_dlc)
+
+Also accepted: '.' between data bytes (``11.22.33``), lower-case hex, a trailing ``R``/``T``
+field (python-can's writer), CR-LF line ends, blank lines (skipped, counted).  An **error
+frame** is any 8-digit ID with CAN_ERR_FLAG set; it is reported as ``is_error_frame`` with
+the error class bits as ``arbitration_id`` and its 8 detail bytes as ``data`` — never as a
+data frame (python-can's ``CanutilsLogReader`` only recognises one with the bus-error bit
+0x80 set, and turns every other error frame into a data frame of ID ``class & 0x1FFFFFFF``).
+
+Timestamps are kept as integer microseconds (``Frame.timestamp_us``; candump's resolution),
+so a timeline computed from them is exact and a log written back reads back identically.
+More than 6 decimals are rounded half-up to the microsecond.
+
+Public API
+----------
+``parse_line(text) -> Frame | None``            one line (``None`` for a blank line); raises :class:`LineError`
+``iter_frames(path, skip_bad=False)``           exact per-line reader: yields ``(line_no, raw_line, Frame)``
+``iter_chunks(path, chunk_bytes=...)``          vectorized reader: yields :class:`FrameChunk` (numpy arrays)
+``format_line(timestamp, channel, arbitration_id, data, *, is_extended_id=False, ...) -> str``
+``write_candump_line(fh, timestamp, channel, arbitration_id, data, *, is_extended_id=False, ...)``
+``CandumpWriter(path, channel="can0")``         atomic writer (temp file + fsync + rename); context manager
+``AtomicFile(path)``                            the same atomicity for any text output (CSV)
+``timestamp_to_us(seconds) -> int``             the quantisation used everywhere (``round(s * 1e6)``)
+
+``timestamp`` arguments of the writer are float seconds (or ``timestamp_us=`` as int µs).
+A recorder that wants a replay to reproduce its live output byte for byte must give its
+core the timestamps *as written*, i.e. ``timestamp_to_us(t) / 1e6``.
+
+Errors carry the place: :class:`CandumpError` prints as ``FILE:LINE: expected ...``; its
+``kind`` (``timestamp``, ``fields``, ``interface``, ``frame``, ``id``, ``data``, ``remote``,
+``fd``, ``encoding``, ``length``) groups ``--skip-bad`` reports.
+"""
+
+from __future__ import annotations
+
+import collections
+import gzip
+import os
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any, BinaryIO
+
+import numpy as np
+
+__all__ = [
+    "CAN_EFF_MASK",
+    "CAN_ERR_FLAG",
+    "CAN_SFF_MASK",
+    "FD_LENGTHS",
+    "AtomicFile",
+    "CandumpError",
+    "CandumpWriter",
+    "Frame",
+    "FrameChunk",
+    "LineError",
+    "format_frame",
+    "format_line",
+    "iter_chunks",
+    "iter_frames",
+    "open_binary",
+    "parse_line",
+    "timestamp_to_us",
+    "write_candump_line",
+]
+
+CAN_ERR_FLAG = 0x20000000
+CAN_RTR_FLAG = 0x40000000
+CAN_EFF_FLAG = 0x80000000
+CAN_SFF_MASK = 0x7FF
+CAN_EFF_MASK = 0x1FFFFFFF
+CANFD_BRS = 0x01
+CANFD_ESI = 0x02
+FD_LENGTHS: frozenset[int] = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
+MAX_LINE_BYTES = 4096  # an FD line is < 200 bytes; anything far longer is not candump
+DEFAULT_CHUNK_BYTES = 4 << 20
+
+# Frame.flags bits (also FrameChunk.flags)
+F_EXT = 1
+F_RTR = 2
+F_ERR = 4
+F_FD = 8
+F_BRS = 16
+F_ESI = 32
+
+
+def timestamp_to_us(seconds: float) -> int:
+    """Seconds as integer microseconds, the resolution of candump timestamps."""
+    return round(seconds * 1_000_000)
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """One parsed log line.  ``data`` is empty for a remote frame (``dlc`` = requested length)."""
+
+    timestamp_us: int
+    channel: str
+    arbitration_id: int
+    data: bytes = b""
+    is_extended_id: bool = False
+    is_remote_frame: bool = False
+    is_error_frame: bool = False
+    is_fd: bool = False
+    bitrate_switch: bool = False
+    error_state_indicator: bool = False
+    dlc: int = -1  # -1 = len(data)
+
+    @property
+    def timestamp(self) -> float:
+        return self.timestamp_us / 1_000_000
+
+    @property
+    def length(self) -> int:
+        return len(self.data) if self.dlc < 0 else self.dlc
+
+    @property
+    def flags(self) -> int:
+        return (
+            (F_EXT if self.is_extended_id else 0)
+            | (F_RTR if self.is_remote_frame else 0)
+            | (F_ERR if self.is_error_frame else 0)
+            | (F_FD if self.is_fd else 0)
+            | (F_BRS if self.bitrate_switch else 0)
+            | (F_ESI if self.error_state_indicator else 0)
+        )
+
+
+class LineError(ValueError):
+    """A line that is not candump: ``kind`` and what was expected (no place yet)."""
+
+    def __init__(self, kind: str, message: str) -> None:
+        self.kind = kind
+        self.message = message
+        super().__init__(message)
+
+
+class CandumpError(ValueError):
+    """A malformed line, with its place: ``FILE:LINE: expected ...``."""
+
+    def __init__(self, path: str, line_no: int, kind: str, message: str) -> None:
+        self.path = path
+        self.line_no = line_no
+        self.kind = kind
+        self.message = message
+        super().__init__(f"{path}:{line_no}: {message}")
+
+
+# --------------------------------------------------------------------------- exact parser
+
+_HEX = frozenset("0123456789abcdefABCDEF")
+_DIGITS = frozenset("0123456789")
+
+
+def _show(s: str) -> str:
+    return repr(s if len(s) <= 40 else s[:37] + "...")
+
+
+def _parse_timestamp(tok: str) -> int:
+    if len(tok) >= 4 and tok[0] == "(" and tok[-1] == ")":
+        sec, dot, frac = tok[1:-1].partition(".")
+        if dot and sec and frac and set(sec) <= _DIGITS and set(frac) <= _DIGITS:
+            if len(frac) <= 6:
+                return int(sec) * 1_000_000 + int(frac.ljust(6, "0"))
+            # round half up to the microsecond
+            return int(sec) * 1_000_000 + (int(frac[:7]) + 5) // 10
+    raise LineError("timestamp", f"expected a timestamp '(SECONDS.MICROSECONDS)', got {_show(tok)}")
+
+
+def _parse_hex_bytes(s: str, what: str, kind: str) -> bytes:
+    if "." in s:
+        parts = s.split(".")
+        if not all(len(p) == 2 for p in parts):
+            raise LineError(kind, f"expected {what} as hex byte pairs separated by '.', got {_show(s)}")
+        s = "".join(parts)
+    if len(s) % 2 or not set(s) <= _HEX:
+        raise LineError(kind, f"expected {what} as pairs of hex digits, got {_show(s)}")
+    return bytes.fromhex(s)
+
+
+def parse_line(text: str) -> Frame | None:
+    """One candump line → :class:`Frame`; ``None`` for a blank line; :class:`LineError` otherwise."""
+    parts = text.split()
+    if not parts:
+        return None
+    if len(parts) == 4 and parts[3] in ("R", "T", "r", "t"):
+        parts = parts[:3]
+    if len(parts) != 3:
+        raise LineError(
+            "fields",
+            f"expected 3 fields '(TIMESTAMP) INTERFACE ID#DATA', got {len(parts)}: {_show(text.strip())}",
+        )
+    ts_tok, channel, frame_tok = parts
+    ts_us = _parse_timestamp(ts_tok)
+    if "#" in channel or "(" in channel or ")" in channel:
+        raise LineError("interface", f"expected an interface name, got {_show(channel)}")
+    can_id_s, hash_, rest = frame_tok.partition("#")
+    if not hash_:
+        raise LineError("frame", f"expected a frame 'ID#DATA', got {_show(frame_tok)}")
+    if len(can_id_s) not in (3, 8) or not set(can_id_s) <= _HEX:
+        raise LineError(
+            "id", f"expected a CAN ID of 3 (standard) or 8 (extended) hex digits before '#', got {_show(can_id_s)}"
+        )
+    raw_id = int(can_id_s, 16)
+    if len(can_id_s) == 3:
+        if raw_id > CAN_SFF_MASK:
+            raise LineError("id", f"expected a standard CAN ID <= 7FF, got {can_id_s}")
+        is_ext, is_err = False, False
+        can_id = raw_id
+    elif raw_id & (CAN_EFF_FLAG | CAN_RTR_FLAG):
+        raise LineError(
+            "id", f"expected an extended CAN ID <= 1FFFFFFF or an error frame (20000000 flag), got {can_id_s}"
+        )
+    elif raw_id & CAN_ERR_FLAG:
+        is_ext, is_err = False, True
+        can_id = raw_id & CAN_EFF_MASK
+    else:
+        is_ext, is_err = True, False
+        can_id = raw_id
+
+    if rest.startswith("#"):  # CAN FD
+        if is_err:
+            raise LineError("fd", "expected a classic frame for an error frame, got CAN FD '##'")
+        if len(rest) < 2 or rest[1] not in _HEX:
+            raise LineError("fd", f"expected one hex flags digit after '##', got {_show(rest[1:])}")
+        fd_flags = int(rest[1], 16)
+        data = _parse_hex_bytes(rest[2:], "CAN FD data", "fd")
+        if len(data) not in FD_LENGTHS:
+            raise LineError("fd", f"expected a CAN FD length (0-8, 12, 16, 20, 24, 32, 48, 64 bytes), got {len(data)}")
+        return Frame(
+            ts_us, channel, can_id, data, is_ext, False, False, True,
+            bool(fd_flags & CANFD_BRS), bool(fd_flags & CANFD_ESI),
+        )
+    if rest[:1] in ("R", "r"):
+        if is_err:
+            raise LineError("remote", "expected data for an error frame, got a remote request")
+        spec = rest[1:]
+        dlc = 0
+        if spec:
+            length_s, _, dlc_s = spec.partition("_")
+            if len(length_s) != 1 or length_s not in "012345678":
+                raise LineError("remote", f"expected 'R' or 'R' and a length digit 0-8, got {_show(rest)}")
+            dlc = int(length_s)
+            if dlc_s:
+                if length_s != "8" or len(dlc_s) != 1 or dlc_s not in "9abcdefABCDEF":
+                    raise LineError("remote", f"expected 'R8_' and a DLC digit 9-F, got {_show(rest)}")
+                dlc = int(dlc_s, 16)
+        return Frame(ts_us, channel, can_id, b"", is_ext, True, False, False, False, False, dlc)
+    data_s, _, dlc_s = rest.partition("_")
+    data = _parse_hex_bytes(data_s, "data", "data")
+    if len(data) > 8:
+        raise LineError(
+            "length", f"expected at most 8 data bytes in a classic frame (CAN FD uses '##'), got {len(data)}"
+        )
+    dlc = -1
+    if dlc_s or rest.endswith("_"):
+        if len(data) != 8 or len(dlc_s) != 1 or dlc_s not in "9abcdefABCDEF":
+            raise LineError("data", f"expected '_' and a DLC digit 9-F only after 8 data bytes, got {_show(rest)}")
+        dlc = int(dlc_s, 16)
+    return Frame(ts_us, channel, can_id, data, is_ext, False, is_err, False, False, False, dlc)
+
+
+def _decode_line(raw: bytes) -> str:
+    try:
+        return raw.decode("ascii")
+    except UnicodeDecodeError as exc:
+        raise LineError(
+            "encoding", f"expected ASCII text, got byte 0x{raw[exc.start]:02X} at column {exc.start + 1}"
+        ) from None
+
+
+def parse_raw_line(raw: bytes) -> Frame | None:
+    """:func:`parse_line` on undecoded bytes (non-ASCII → ``LineError('encoding')``)."""
+    return parse_line(_decode_line(raw))
+
+
+def open_binary(path: str | os.PathLike[str]) -> BinaryIO:
+    """Open a log for reading; ``.gz`` files are decompressed on the fly."""
+    p = os.fspath(path)
+    if p.endswith(".gz"):
+        return gzip.open(p, "rb")  # type: ignore[return-value]
+    return open(p, "rb")
+
+
+@dataclass
+class BadLines:
+    """Lines skipped by ``skip_bad``: count per kind and the first few places."""
+
+    counts: collections.Counter[str] = field(default_factory=collections.Counter)
+    examples: list[str] = field(default_factory=list)
+    max_examples: int = 5
+
+    def add(self, err: CandumpError) -> None:
+        self.counts[err.kind] += 1
+        if len(self.examples) < self.max_examples:
+            self.examples.append(str(err))
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+
+def iter_frames(
+    path: str | os.PathLike[str], *, skip_bad: bool = False, bad: BadLines | None = None, blank: list[int] | None = None
+) -> Iterator[tuple[int, bytes, Frame]]:
+    """Exact reader: ``(line_no, raw_line_without_eol, frame)`` per frame line.
+
+    A malformed line raises :class:`CandumpError` unless ``skip_bad`` (then it is counted in
+    ``bad``).  ``blank`` (a one-element list) counts blank lines.
+    """
+    name = os.fspath(path)
+    with open_binary(path) as fh:
+        for line_no, raw in enumerate(fh, 1):
+            raw = raw.rstrip(b"\r\n")
+            try:
+                frame = parse_raw_line(raw)
+            except LineError as exc:
+                err = CandumpError(name, line_no, exc.kind, exc.message)
+                if not skip_bad:
+                    raise err from None
+                if bad is not None:
+                    bad.add(err)
+                continue
+            if frame is None:
+                if blank is not None:
+                    blank[0] += 1
+                continue
+            yield line_no, raw, frame
+
+
+# --------------------------------------------------------------------------- vectorized reader
+
+_MAX_SEC_DIGITS = 12
+
+
+@dataclass
+class FrameChunk:
+    """The frames of a block of lines, as arrays in file order (one row per frame line).
+
+    ``payload`` (N, 8) uint8 holds the first 8 data bytes (zero-padded) of every frame;
+    ``length`` the data length (remote: requested length; len8_dlc frames keep 8);
+    ``extra`` the full :class:`Frame` of rows with more than 8 bytes or otherwise unusual
+    lines, by row.  ``raw(i)`` gives row i's line as it was in the file (without EOL).
+    """
+
+    path: str
+    ts_us: np.ndarray  # int64
+    can_id: np.ndarray  # uint32: ID (error frames: error class bits)
+    flags: np.ndarray  # uint8: F_* bits
+    length: np.ndarray  # int16
+    payload: np.ndarray  # (N, 8) uint8
+    line_no: np.ndarray  # int64, 1-based
+    line_start: np.ndarray  # int64 offsets into buf
+    line_end: np.ndarray
+    channel_idx: np.ndarray  # uint16 into channels
+    channels: list[str]
+    buf: bytes
+    extra: dict[int, Frame]
+    blank_lines: int = 0
+
+    def __len__(self) -> int:
+        return int(self.ts_us.shape[0])
+
+    def raw(self, i: int) -> bytes:
+        return self.buf[int(self.line_start[i]) : int(self.line_end[i])]
+
+    def data(self, i: int) -> bytes:
+        fr = self.extra.get(i)
+        if fr is not None:
+            return fr.data
+        if self.flags[i] & F_RTR:
+            return b""
+        return self.payload[i, : int(self.length[i])].tobytes()
+
+    def frame(self, i: int) -> Frame:
+        fr = self.extra.get(i)
+        if fr is not None:
+            return fr
+        fl = int(self.flags[i])
+        rtr = bool(fl & F_RTR)
+        return Frame(
+            int(self.ts_us[i]),
+            self.channels[int(self.channel_idx[i])],
+            int(self.can_id[i]),
+            self.data(i),
+            bool(fl & F_EXT),
+            rtr,
+            bool(fl & F_ERR),
+            bool(fl & F_FD),
+            bool(fl & F_BRS),
+            bool(fl & F_ESI),
+            int(self.length[i]) if rtr else -1,
+        )
+
+
+_WIN = 64  # widest fast-path line: 20-char timestamp + 16-char interface + 8-digit ID + 16 hex digits
+_MAX_PREFIXES = 4  # distinct (timestamp width, interface width) layouts per block on the fast path
+_U48 = np.uint8(48)
+_U97 = np.uint8(97)
+_U32 = np.uint8(0x20)
+
+
+def _hex_col(col: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(is a hex digit, its value) for one column of ASCII bytes (uint8 arithmetic, no lookup)."""
+    d = col - _U48
+    is_d = d < 10
+    u = (col | _U32) - _U97
+    is_x = u < 6
+    return is_d | is_x, np.where(is_d, d, u + np.uint8(10))
+
+
+def _fast_prefix(
+    rt: np.ndarray, ln: np.ndarray, c1: int, c2: int, pending: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Column-wise parse of every row assuming the spaces at ``c1`` and ``c2``.
+
+    ``rt`` is the (L, n) transposed block of line bytes.  Returns (ok, ts_us, can_id,
+    payload (n, 8), length, is_ext); values are meaningful only where ok.
+    """
+    n = rt.shape[1]
+    big_l = rt.shape[0]
+    dot = c1 - 8
+    ok = pending & (rt[0] == 40) & (rt[c1] == 32) & (rt[c2] == 32) & (rt[c1 - 1] == 41) & (rt[dot] == 46)
+    acc = np.zeros(n, dtype=np.int64)
+    for j in (*range(1, dot), *range(dot + 1, c1 - 1)):
+        d = rt[j] - _U48
+        ok &= d < 10
+        acc = acc * 10 + d
+    ts_us = acc
+    for j in range(c1 + 1, c2):
+        c = rt[j]  # interface: printable ASCII without '#', '(' or ')' (names are compared later)
+        ok &= (c > 32) & (c < 127) & (c != 35) & (c != 40) & (c != 41)
+    is_std = rt[c2 + 4] == 35 if c2 + 4 < big_l else np.zeros(n, dtype=bool)
+    is_ext = rt[c2 + 9] == 35 if c2 + 9 < big_l else np.zeros(n, dtype=bool)
+    ok &= is_std | is_ext
+    can_id = np.zeros(n, dtype=np.uint32)
+    id_ok = np.ones(n, dtype=bool)
+    nid = 8 if is_ext.any() else 3
+    for j in range(c2 + 1, c2 + 1 + nid):
+        valid, v = _hex_col(rt[j])
+        if nid == 8 and j >= c2 + 4:
+            id_ok &= valid | ~is_ext
+            can_id = np.where(is_ext, (can_id << np.uint32(4)) | v, can_id)
+        else:
+            id_ok &= valid
+            can_id = (can_id << np.uint32(4)) | v
+    ok &= id_ok
+    ok &= np.where(is_ext, can_id <= CAN_EFF_MASK, can_id <= CAN_SFF_MASK)
+    ds = np.where(is_ext, c2 + 10, c2 + 5)
+    nd = ln - ds
+    ok &= (nd >= 0) & (nd <= 16) & (nd % 2 == 0)
+    payload = np.zeros((8, n), dtype=np.uint8)
+    both = bool(is_ext.any() and is_std.any())
+    for j in range(16):
+        in_data = j < nd
+        if not in_data.any():
+            break
+        cs, ce = c2 + 5 + j, c2 + 10 + j
+        col_s = rt[cs] if cs < big_l else np.zeros(n, dtype=np.uint8)
+        if both:
+            col_e = rt[ce] if ce < big_l else np.zeros(n, dtype=np.uint8)
+            col = np.where(is_ext, col_e, col_s)
+        elif nid == 8:
+            col = rt[ce] if ce < big_l else np.zeros(n, dtype=np.uint8)
+        else:
+            col = col_s
+        valid, v = _hex_col(col)
+        ok &= valid | ~in_data
+        v = np.where(in_data, v, 0)
+        if j % 2 == 0:
+            payload[j // 2] = v << np.uint8(4)
+        else:
+            payload[j // 2] |= v
+    return ok, ts_us, can_id, np.ascontiguousarray(payload.T), (np.maximum(nd, 0) // 2).astype(np.int16), is_ext
+
+
+def _prefix_of(line: bytes) -> tuple[int, int] | None:
+    c1 = line.find(b" ")
+    c2 = line.find(b" ", c1 + 1) if c1 >= 0 else -1
+    if not 10 <= c1 <= 8 + _MAX_SEC_DIGITS + 1 or c2 - c1 < 2 or c2 + 5 > _WIN:
+        return None
+    return c1, c2
+
+
+def _parse_block(
+    buf: bytes,
+    first_line_no: int,
+    path: str,
+    skip_bad: bool,
+    bad: BadLines | None,
+    channels: list[str],
+) -> FrameChunk:
+    """Vectorized parse of complete lines (``buf`` ends with b'\\n').
+
+    The line bytes are gathered into an (L, n) matrix (one column per line); for each of the
+    few layouts ``(S.UUUUUU) IFACE ID#HEX`` (timestamp and interface widths) every field is
+    parsed with whole-row numpy arithmetic.  Every other line goes through
+    :func:`parse_line`, so both readers accept, reject and report alike.
+    """
+    a = np.frombuffer(buf + b"\0" * _WIN, dtype=np.uint8)
+    body = a[: len(buf)]
+    nl = np.flatnonzero(body == 10)
+    n = nl.shape[0]
+    starts = np.empty(n, dtype=np.int64)
+    if n:
+        starts[0] = 0
+        starts[1:] = nl[:-1] + 1
+    ends = nl.astype(np.int64)
+    has_cr = (ends > starts) & (a[np.maximum(ends - 1, 0)] == 13)
+    ends -= has_cr
+    ln = ends - starts
+
+    ts_us = np.zeros(n, dtype=np.int64)
+    can_id = np.zeros(n, dtype=np.uint32)
+    payload = np.zeros((n, 8), dtype=np.uint8)
+    flags = np.zeros(n, dtype=np.uint8)
+    length = np.zeros(n, dtype=np.int16)
+    channel_idx = np.zeros(n, dtype=np.uint16)
+    ok = np.zeros(n, dtype=bool)
+    if n:
+        big_l = int(min(_WIN, max(int(ln.max()), 1)))
+        w = np.lib.stride_tricks.sliding_window_view(a, _WIN)
+        rt = np.ascontiguousarray(w[starts, :big_l].T)
+        pending = (ln >= 17) & (ln <= _WIN)
+        tried: set[tuple[int, int]] = set()
+        while len(tried) < _MAX_PREFIXES:
+            cand = np.flatnonzero(pending)
+            prefix = None
+            for i in cand[:8].tolist():
+                p = _prefix_of(buf[int(starts[i]) : int(ends[i])])
+                if p is not None and p not in tried:
+                    prefix = p
+                    break
+            if prefix is None:
+                break
+            tried.add(prefix)
+            c1, c2 = prefix
+            if c2 + 5 > big_l:
+                continue
+            g_ok, g_ts, g_id, g_pl, g_len, g_ext = _fast_prefix(rt, ln, c1, c2, pending)
+            rows = np.flatnonzero(g_ok)
+            if rows.size == 0:
+                continue
+            # interface names: the first row's name; rows with another name try the next layout
+            first = rt[c1 + 1 : c2, rows[0]]
+            same = (rt[c1 + 1 : c2, rows] == first[:, None]).all(axis=0)
+            rows = rows[same]
+            name = first.tobytes().decode("latin-1")
+            if name not in channels:
+                channels.append(name)
+            g_flags = np.where(g_ext, F_EXT, 0).astype(np.uint8)
+            if rows.size == n:  # the usual case: one layout for the whole block
+                ok[:] = True
+                pending[:] = False
+                # the digits of the seconds and the 6 decimals read as one integer are µs
+                ts_us, can_id, payload, length, flags = g_ts, g_id, g_pl, g_len, g_flags
+                channel_idx[:] = channels.index(name)
+                break
+            ok[rows] = True
+            pending[rows] = False
+            ts_us[rows] = g_ts[rows]
+            can_id[rows] = g_id[rows]
+            payload[rows] = g_pl[rows]
+            length[rows] = g_len[rows]
+            flags[rows] = g_flags[rows]
+            channel_idx[rows] = channels.index(name)
+            if not pending.any():
+                break
+
+    keep = ok.copy()
+    extra_rows: dict[int, Frame] = {}
+    blank = 0
+    for i in np.flatnonzero(~ok).tolist():
+        raw = buf[int(starts[i]) : int(ends[i])]
+        try:
+            fr = parse_raw_line(raw)
+        except LineError as exc:
+            err = CandumpError(path, first_line_no + i, exc.kind, exc.message)
+            if not skip_bad:
+                raise err from None
+            if bad is not None:
+                bad.add(err)
+            continue
+        if fr is None:
+            blank += 1
+            continue
+        keep[i] = True
+        extra_rows[i] = fr
+        ts_us[i] = fr.timestamp_us
+        can_id[i] = fr.arbitration_id
+        flags[i] = fr.flags
+        length[i] = fr.length
+        payload[i, :] = 0
+        if fr.data:
+            head = fr.data[:8]
+            payload[i, : len(head)] = np.frombuffer(head, dtype=np.uint8)
+        if fr.channel not in channels:
+            channels.append(fr.channel)
+        channel_idx[i] = channels.index(fr.channel)
+    if extra_rows or blank or not keep.all():
+        rows = np.flatnonzero(keep)
+        pos = np.cumsum(keep) - 1
+        extra = {int(pos[i]): fr for i, fr in extra_rows.items()}
+        sel: Any = rows
+    else:
+        rows = np.arange(n, dtype=np.int64)
+        extra = {}
+        sel = slice(None)
+    return FrameChunk(
+        path=path,
+        ts_us=ts_us[sel],
+        can_id=can_id[sel],
+        flags=flags[sel],
+        length=length[sel],
+        payload=payload[sel],
+        line_no=rows + first_line_no,
+        line_start=starts[sel],
+        line_end=ends[sel],
+        channel_idx=channel_idx[sel],
+        channels=channels,
+        buf=buf,
+        extra=extra,
+        blank_lines=blank,
+    )
+
+
+def iter_chunks(
+    path: str | os.PathLike[str],
+    *,
+    chunk_bytes: int = DEFAULT_CHUNK_BYTES,
+    skip_bad: bool = False,
+    bad: BadLines | None = None,
+    progress: Any = None,
+) -> Iterator[FrameChunk]:
+    """Vectorized reader: the log as :class:`FrameChunk` s of about ``chunk_bytes`` (bounded memory).
+
+    Same frames, same errors, same line numbers as :func:`iter_frames`.  ``progress``, if
+    given, is called with the number of bytes consumed so far.
+    """
+    name = os.fspath(path)
+    channels: list[str] = []
+    line_no = 1
+    consumed = 0
+    with open_binary(path) as fh:
+        carry = b""
+        while True:
+            block = fh.read(chunk_bytes)
+            eof = not block
+            data = carry + block
+            if eof:
+                if not data:
+                    break
+                if not data.endswith(b"\n"):
+                    data += b"\n"
+                cut = len(data)
+            else:
+                cut = data.rfind(b"\n") + 1
+                if cut == 0:
+                    if len(data) > MAX_LINE_BYTES:
+                        raise CandumpError(
+                            name, line_no, "length", f"expected a line of at most {MAX_LINE_BYTES} bytes"
+                        )
+                    carry = data
+                    continue
+            body, carry = data[:cut], data[cut:]
+            chunk = _parse_block(body, line_no, name, skip_bad, bad, channels)
+            line_no += body.count(b"\n")
+            consumed += len(body)
+            if progress is not None:
+                progress(consumed)
+            yield chunk
+            if eof:
+                break
+
+
+# --------------------------------------------------------------------------- writer
+
+
+def format_line(
+    timestamp: float | None,
+    channel: str,
+    arbitration_id: int,
+    data: bytes = b"",
+    *,
+    is_extended_id: bool = False,
+    is_remote_frame: bool = False,
+    is_error_frame: bool = False,
+    is_fd: bool = False,
+    bitrate_switch: bool = False,
+    error_state_indicator: bool = False,
+    dlc: int | None = None,
+    timestamp_us: int | None = None,
+) -> str:
+    """One ``candump -l`` line (with ``\\n``) exactly as can-utils prints it."""
+    us = timestamp_us if timestamp_us is not None else timestamp_to_us(timestamp or 0.0)
+    sec, frac = divmod(us, 1_000_000)
+    head = f"({sec}.{frac:06d}) {channel} "
+    if is_error_frame:
+        return f"{head}{CAN_ERR_FLAG | (arbitration_id & CAN_EFF_MASK):08X}#{bytes(data).hex().upper()}\n"
+    ident = f"{arbitration_id:08X}" if is_extended_id else f"{arbitration_id:03X}"
+    if is_remote_frame:
+        n = 0 if dlc is None else dlc
+        if n > 8:
+            return f"{head}{ident}#R8_{n:X}\n"
+        return f"{head}{ident}#R{n if n else ''}\n"
+    hexdata = bytes(data).hex().upper()
+    if is_fd:
+        fd_flags = (CANFD_BRS if bitrate_switch else 0) | (CANFD_ESI if error_state_indicator else 0)
+        return f"{head}{ident}##{fd_flags:X}{hexdata}\n"
+    if dlc is not None and dlc > 8 and len(data) == 8:
+        return f"{head}{ident}#{hexdata}_{dlc:X}\n"
+    return f"{head}{ident}#{hexdata}\n"
+
+
+def format_frame(frame: Frame) -> str:
+    return format_line(
+        None,
+        frame.channel,
+        frame.arbitration_id,
+        frame.data,
+        is_extended_id=frame.is_extended_id,
+        is_remote_frame=frame.is_remote_frame,
+        is_error_frame=frame.is_error_frame,
+        is_fd=frame.is_fd,
+        bitrate_switch=frame.bitrate_switch,
+        error_state_indicator=frame.error_state_indicator,
+        dlc=frame.dlc if frame.dlc >= 0 else None,
+        timestamp_us=frame.timestamp_us,
+    )
+
+
+def write_candump_line(
+    fh: IO[str],
+    timestamp: float,
+    channel: str,
+    arbitration_id: int,
+    data: bytes,
+    is_extended_id: bool = False,
+    **kwargs: Any,
+) -> None:
+    """Append one ``candump -l`` line to a text file (keywords as :func:`format_line`)."""
+    fh.write(format_line(timestamp, channel, arbitration_id, data, is_extended_id=is_extended_id, **kwargs))
+
+
+class AtomicFile:
+    """A text file that appears complete or not at all.
+
+    Written to a hidden temp file in the target's directory; :meth:`commit` flushes, fsyncs
+    and renames it over the target (then fsyncs the directory); :meth:`abort` (or leaving
+    the ``with`` block by an exception) deletes it.  A killed process leaves at most a
+    ``.NAME.*.part`` file, never a truncated ``NAME``.
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        directory = self.path.parent
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=directory)
+        self.tmp = Path(tmp)
+        self.fh: IO[str] = os.fdopen(fd, "w", encoding="ascii", newline="\n", buffering=1 << 20)
+        self._done = False
+
+    def write(self, text: str) -> None:
+        self.fh.write(text)
+
+    def writelines(self, lines: Any) -> None:
+        self.fh.writelines(lines)
+
+    def commit(self) -> None:
+        if self._done:
+            return
+        self._done = True
+        self.fh.flush()
+        os.fsync(self.fh.fileno())
+        self.fh.close()
+        os.chmod(self.tmp, 0o666 & ~_umask())
+        os.replace(self.tmp, self.path)
+        try:
+            dfd = os.open(self.path.parent, os.O_RDONLY)
+        except OSError:
+            return
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+
+    def abort(self) -> None:
+        if self._done:
+            return
+        self._done = True
+        try:
+            self.fh.close()
+        finally:
+            self.tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> AtomicFile:
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.abort()
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+class CandumpWriter(AtomicFile):
+    """Atomic ``candump -l`` writer: ``w.write_frame(ts, id, data, ...)``; commit on ``with`` exit."""
+
+    def __init__(self, path: str | os.PathLike[str], channel: str = "can0") -> None:
+        super().__init__(path)
+        self.channel = channel
+
+    def write_frame(
+        self,
+        timestamp: float | None,
+        arbitration_id: int,
+        data: bytes,
+        *,
+        channel: str | None = None,
+        **kwargs: Any,
+    ) -> None:
+        self.fh.write(format_line(timestamp, channel or self.channel, arbitration_id, data, **kwargs))
+
+    def write_parsed(self, frame: Frame) -> None:
+        self.fh.write(format_frame(frame))
+
+    def __enter__(self) -> CandumpWriter:
+        return self

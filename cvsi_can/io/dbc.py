@@ -1,0 +1,790 @@
+"""Profile-driven CAN decoding and the CVSI_Status encoder (SPEC §7).
+
+The vehicle profile (``[signals]``) names, per quantity, a DBC message and signal(s).  At
+start-up each needed signal is compiled from the cantools database into a
+:class:`SignalCodec`: the payload is read once as an integer (``int.from_bytes``) and every
+raw value is a shift and a mask of it.  cantools is *not* called per frame.  Measured by
+``python benchmarks/decode_speed.py`` on the RAV4 recording (2-core shared machine, one
+run): :meth:`Decoder.decode` 5.5 µs per relevant frame, SI samples included, against 4.4 µs
+for cantools ``decode_message`` (raw dict, no checks); half of ours is building the frozen
+:class:`Sample` objects.  The same codec arithmetic runs unchanged on numpy ``uint64``
+arrays: :meth:`Decoder.decode_arrays` (the vectorized replay path) takes 0.09 µs per frame,
+about 50x faster than ``decode_message``.
+
+Decoding converts to SI and to ISO 8855 signs here, once (SPEC §2).  A sample that cannot be
+trusted is dropped and counted in :attr:`Decoder.rejections` under ``(quantity, reason)``:
+
+``dlc``      payload length differs from the DBC message length
+``crc``      the message has the profile's ``crc_signal`` and the SPEC §7 CRC does not match
+``counter``  the message has the profile's ``counter_signal`` and it did not advance by one
+             (a repeated counter is a duplicated frame); the first frame, and the first after a
+             gap longer than ``loop.stale_factor`` cycle times, is accepted
+``sna``      a raw value the DBC names SNA (``VAL_``, case-insensitive)
+``range``    the physical value lies outside the DBC signal's ``[min|max]``
+``decode``   the value is not finite (cannot happen with integer raw values; kept as a guard)
+
+A message-level rejection (dlc, crc, counter) is counted once for every quantity the
+message carries, so the counts read "how many yaw-rate samples were lost, and why".
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, ClassVar, Literal
+
+import cantools
+import numpy as np
+
+from ..config import Config, ConfigError
+from ..crc import TABLE as _CRC_TABLE
+from ..crc import e2e_crc
+from ..types import INPUT_GROUPS, Sample, TickOutput
+
+__all__ = [
+    "REASONS",
+    "UNIT_FACTORS",
+    "Decoder",
+    "Encoder",
+    "SignalCodec",
+    "load_dbc",
+    "payload_words",
+    "unit_factor",
+]
+
+REASONS: tuple[str, ...] = ("dlc", "crc", "counter", "sna", "range", "decode")
+
+_EXT = 1 << 31
+# Returned for every frame that yields nothing; callers must not mutate it.
+_EMPTY: list[Sample] = []
+
+_DEG = math.pi / 180.0
+# Multiplier from the bus unit to SI, per quantity family; ``None`` = needs the tyre radius.
+UNIT_FACTORS: dict[str, dict[str, float | None]] = {
+    "steering_wheel_angle": {"deg": _DEG, "rad": 1.0},
+    "wheel_speed": {"km/h": 1.0 / 3.6, "m/s": 1.0, "mph": 0.44704, "rad/s": None, "rpm": None},
+    "yaw_rate": {"deg/s": _DEG, "rad/s": 1.0},
+    "lateral_accel": {"m/s^2": 1.0, "g": 9.80665},
+}
+
+
+def unit_factor(quantity: str, unit: str, tyre_radius: float) -> float:
+    """Factor turning a bus value in ``unit`` into SI for ``quantity`` (m/s for wheel speeds)."""
+    family = "wheel_speed" if quantity.startswith("wheel_speed") else quantity
+    table = UNIT_FACTORS[family]
+    if unit not in table:
+        raise ConfigError(f"got {unit!r}; expected one of {', '.join(table)}", key=f"signals.{quantity}.unit")
+    factor = table[unit]
+    if factor is not None:
+        return factor
+    # wheel angular speed: v = ω r
+    return tyre_radius if unit == "rad/s" else tyre_radius * 2.0 * math.pi / 60.0
+
+
+# --------------------------------------------------------------------------- codecs
+
+
+@dataclass(frozen=True, slots=True)
+class SignalCodec:
+    """One DBC signal compiled to shift-and-mask arithmetic on the payload read as an integer.
+
+    ``byteorder`` says which integer: ``int.from_bytes(payload, byteorder)`` (or the
+    same-endian numpy ``uint64`` view, :func:`payload_words`).  Every method works on a
+    Python ``int`` and, elementwise, on a numpy unsigned array.
+
+    The signed raw value is ``(raw ^ sign_bit) - sign_bit``; the methods keep the
+    non-negative ``raw ^ sign_bit`` ("biased raw") so that unsigned numpy arrays never wrap.
+    """
+
+    name: str
+    byteorder: Literal["little", "big"]
+    shift: int
+    length: int
+    mask: int
+    sign_bit: int  # 0 when unsigned
+    scale: float
+    offset: float  # DBC offset
+    biased_offset: float  # offset - sign_bit * scale: physical = biased_raw * scale + biased_offset
+    biased_min: int  # inclusive bounds of the biased raw value from the DBC [min|max]
+    biased_max: int
+    minimum: float | None
+    maximum: float | None
+    sna: frozenset[int] = field(default_factory=frozenset)  # unsigned raw values named SNA
+    message_length: int = 8
+
+    @classmethod
+    def from_cantools(cls, signal: Any, message_length: int, *, where: str = "") -> SignalCodec:
+        """Compile a ``cantools`` signal of a message ``message_length`` bytes long."""
+        name = signal.name
+        if signal.is_float:
+            raise ConfigError(f"signal {name} is an IEEE float; only integer signals are supported", key=where)
+        length = int(signal.length)
+        bits = 8 * message_length
+        start = int(signal.start)
+        if signal.byte_order == "little_endian":
+            byteorder: Literal["little", "big"] = "little"
+            shift = start
+        else:
+            byteorder = "big"
+            # DBC Motorola start bit = the MSB, numbered bit 7..0 within byte 0, 15..8 within byte 1, ...
+            msb = (message_length - 1 - start // 8) * 8 + start % 8
+            shift = msb - length + 1
+        if shift < 0 or shift + length > bits:
+            raise ConfigError(
+                f"signal {name} ({start}|{length}) does not fit in a {message_length}-byte message", key=where
+            )
+        mask = (1 << length) - 1
+        sign_bit = 1 << (length - 1) if signal.is_signed else 0
+        scale = float(signal.scale)
+        offset = float(signal.offset)
+        if scale == 0.0:
+            raise ConfigError(f"signal {name} has scale 0", key=where)
+        minimum = None if signal.minimum is None else float(signal.minimum)
+        maximum = None if signal.maximum is None else float(signal.maximum)
+        if minimum is not None and maximum is not None and minimum == maximum == 0.0:
+            minimum = maximum = None  # [0|0] is DBC editors' "no range given"
+        lo_raw, hi_raw = -sign_bit, mask - sign_bit  # signed-raw extent of the field
+        bounds: list[int | None] = []
+        for phys, is_lo in ((minimum, True), (maximum, False)):
+            if phys is None:
+                bounds.append(None)
+                continue
+            r = (phys - offset) / scale
+            # tolerate the decimal rounding of [min|max]: 780 at scale 0.1 must admit raw 7800
+            eps = 1e-6 * max(1.0, abs(r))
+            bounds.append(math.ceil(r - eps) if (is_lo == (scale > 0)) else math.floor(r + eps))
+        r_lo, r_hi = bounds if scale > 0 else bounds[::-1]
+        lo = lo_raw if r_lo is None else max(lo_raw, r_lo)
+        hi = hi_raw if r_hi is None else min(hi_raw, r_hi)
+        sna: set[int] = set()
+        for raw_value, label in (signal.choices or {}).items():
+            if str(label).strip().lower() == "sna":
+                sna.add(int(raw_value) & mask)
+        return cls(
+            name=name,
+            byteorder=byteorder,
+            shift=shift,
+            length=length,
+            mask=mask,
+            sign_bit=sign_bit,
+            scale=scale,
+            offset=offset,
+            biased_offset=offset - sign_bit * scale,
+            biased_min=lo + sign_bit,
+            biased_max=hi + sign_bit,
+            minimum=minimum,
+            maximum=maximum,
+            sna=frozenset(sna),
+            message_length=message_length,
+        )
+
+    # -- decoding (int or numpy array) -------------------------------------------------
+    def raw(self, word: Any) -> Any:
+        """Unsigned raw field value."""
+        return (word >> self.shift) & self.mask
+
+    def signed_raw(self, word: Any) -> Any:
+        """Raw value with the DBC's signedness (use on Python ints or signed numpy arrays)."""
+        return ((word >> self.shift) & self.mask ^ self.sign_bit) - self.sign_bit
+
+    def physical(self, raw: Any) -> Any:
+        """Physical value (DBC units) of an unsigned raw value."""
+        return (raw ^ self.sign_bit) * self.scale + self.biased_offset
+
+    def decode(self, word: Any) -> Any:
+        return self.physical(self.raw(word))
+
+    def in_range(self, raw: Any) -> Any:
+        """Raw value within the DBC [min|max] (exact integer comparison)."""
+        b = raw ^ self.sign_bit
+        return (b >= self.biased_min) & (b <= self.biased_max)
+
+    def is_sna(self, raw: Any) -> Any:
+        if isinstance(raw, int):
+            return raw in self.sna
+        out = np.zeros(np.shape(raw), dtype=bool)
+        for v in self.sna:
+            out |= raw == v
+        return out
+
+    # -- encoding (int only) ------------------------------------------------------------
+    def raw_from_physical(self, value: float) -> int:
+        """Unsigned raw value nearest to ``value``, saturated to the DBC range and the field."""
+        r = round((value - self.offset) / self.scale)
+        b = min(max(r + self.sign_bit, self.biased_min), self.biased_max)
+        return (b ^ self.sign_bit) & self.mask
+
+    def insert(self, word: int, raw: int) -> int:
+        """``word`` with this field set to the unsigned ``raw``."""
+        return (word & ~(self.mask << self.shift)) | ((raw & self.mask) << self.shift)
+
+
+def payload_words(payloads: np.ndarray, byteorder: Literal["little", "big"]) -> np.ndarray:
+    """(N, L) uint8 payloads, L <= 8, as the N integers the codecs read (numpy uint64).
+
+    Equivalent to ``int.from_bytes(row, byteorder)`` for every row.
+    """
+    p = np.ascontiguousarray(payloads, dtype=np.uint8)
+    if p.ndim != 2 or p.shape[1] > 8:
+        raise ValueError(f"expected an (N, L<=8) uint8 array, got shape {p.shape}")
+    n, length = p.shape
+    if byteorder == "little":
+        padded = np.zeros((n, 8), dtype=np.uint8)
+        padded[:, :length] = p
+        return padded.view("<u8").reshape(n).astype(np.uint64)
+    padded = np.zeros((n, 8), dtype=np.uint8)
+    padded[:, 8 - length :] = p
+    return padded.view(">u8").reshape(n).astype(np.uint64)
+
+
+# --------------------------------------------------------------------------- DBC loading
+
+
+@lru_cache(maxsize=32)
+def _load_dbc_cached(path: str, _mtime_ns: int, _size: int) -> Any:
+    return cantools.database.load_file(path, database_format="dbc", strict=False)
+
+
+def load_dbc(path: str | Path, *, key: str = "signals.dbc") -> Any:
+    """The cantools database of ``path``, cached per file version; ConfigError if unreadable."""
+    p = str(path)
+    if not p:
+        raise ConfigError("no DBC file given", key=key)
+    try:
+        st = os.stat(p)
+    except OSError as exc:
+        raise ConfigError(f"cannot read DBC {p}: {exc.strerror}", key=key) from exc
+    try:
+        return _load_dbc_cached(p, st.st_mtime_ns, st.st_size)
+    except Exception as exc:  # cantools raises several parser error types
+        raise ConfigError(f"cannot parse DBC: {exc}", key=key, file=p) from exc
+
+
+def _get_message(db: Any, name: str, *, key: str, dbc_path: str) -> Any:
+    try:
+        return db.get_message_by_name(name)
+    except KeyError:
+        names = sorted(m.name for m in db.messages)
+        shown = ", ".join(names[:20]) + (" ..." if len(names) > 20 else "")
+        raise ConfigError(f"no message {name!r} in {dbc_path}; it has {shown}", key=key) from None
+
+
+def _get_signal(message: Any, name: str, *, key: str, dbc_path: str) -> Any:
+    for s in message.signals:
+        if s.name == name:
+            return s
+    shown = ", ".join(s.name for s in message.signals)
+    raise ConfigError(f"no signal {name!r} in message {message.name} of {dbc_path}; it has {shown}", key=key)
+
+
+def _has_signal(message: Any, name: str) -> bool:
+    return bool(name) and any(s.name == name for s in message.signals)
+
+
+# --------------------------------------------------------------------------- decoder
+
+
+@dataclass(frozen=True, slots=True)
+class _Mux:
+    codec: SignalCodec
+    big: bool
+    values: frozenset[int]
+
+
+@dataclass(frozen=True, slots=True)
+class _Part:
+    """One summand of a quantity: a codec and which payload integer it reads."""
+
+    codec: SignalCodec
+    big: bool
+
+
+@dataclass(frozen=True, slots=True)
+class _QuantityPlan:
+    quantity: str
+    parts: tuple[_Part, ...]
+    sign_part: _Part | None
+    sign_negative_raw: int
+    factor: float  # unit conversion x profile sign
+    mux: _Mux | None
+
+
+@dataclass(slots=True)
+class _MessagePlan:
+    name: str
+    dbc: str
+    frame_id: int
+    extended: bool
+    length: int
+    cycle_time: float | None
+    need_little: bool
+    need_big: bool
+    crc_data_id: int  # -1 = no CRC check
+    counter: _Part | None
+    counter_gap: float
+    quantities: list[_QuantityPlan]
+    names: tuple[str, ...]  # quantity names, for message-level rejections
+    # single-signal quantities flattened for the hot loop:
+    # (quantity, reads_big_word, shift, mask, sna, sign_bit, biased_min, biased_max, k, c0), SI value = biased*k + c0
+    simple: tuple[tuple[str, bool, int, int, frozenset[int], int, int, int, float, float], ...] = ()
+    general: tuple[_QuantityPlan, ...] = ()
+    last_counter: int = -1
+    last_time: float = -math.inf
+
+
+class Decoder:
+    """Decodes the profile's input frames to SI, ISO 8855 :class:`Sample` s (see module doc)."""
+
+    def __init__(self, config: Config) -> None:
+        self.config = config
+        self.rejections: collections.Counter[tuple[str, str]] = collections.Counter()
+        sig = config.signals
+        plans: dict[tuple[str, str], _MessagePlan] = {}
+        quantity_messages: dict[str, _MessagePlan] = {}
+        for q, src in sig.sources.items():
+            key = f"signals.{q}"
+            dbc_path = src.dbc or sig.dbc
+            db = load_dbc(dbc_path, key=f"{key}.dbc" if src.dbc else "signals.dbc")
+            msg = _get_message(db, src.message, key=f"{key}.message", dbc_path=dbc_path)
+            plan = plans.get((dbc_path, msg.name))
+            if plan is None:
+                plan = self._message_plan(msg, dbc_path, key)
+                plans[(dbc_path, msg.name)] = plan
+            parts = tuple(
+                self._part(msg, _get_signal(msg, s, key=f"{key}.signal", dbc_path=dbc_path), f"{key}.signal")
+                for s in src.signal
+            )
+            sign_part = None
+            if src.sign_signal:
+                sign_sig = _get_signal(msg, src.sign_signal, key=f"{key}.sign_signal", dbc_path=dbc_path)
+                sign_part = self._part(msg, sign_sig, f"{key}.sign_signal")
+            mux = self._mux(msg, [_get_signal(msg, s, key=f"{key}.signal", dbc_path=dbc_path) for s in src.signal], key)
+            factor = src.sign * unit_factor(q, src.unit, config.vehicle.tyre_radius)
+            plan.quantities.append(_QuantityPlan(q, parts, sign_part, src.sign_negative_value, factor, mux))
+            quantity_messages[q] = plan
+        by_id: dict[int, _MessagePlan] = {}
+        for plan in plans.values():
+            plan.names = tuple(qp.quantity for qp in plan.quantities)
+            bigs = [pt.big for qp in plan.quantities for pt in (*qp.parts, qp.sign_part, qp.mux) if pt is not None]
+            if plan.counter is not None:
+                bigs.append(plan.counter.big)
+            plan.need_little = not all(bigs)
+            plan.need_big = any(bigs)
+            simple = []
+            general = []
+            for qp in plan.quantities:
+                if len(qp.parts) == 1 and qp.sign_part is None and qp.mux is None:
+                    part = qp.parts[0]
+                    c = part.codec
+                    k = c.scale * qp.factor
+                    c0 = c.biased_offset * qp.factor
+                    if not math.isfinite(abs(k) * (c.mask + 1) + abs(c0)):
+                        raise ConfigError(f"signal {c.name}: scale/offset overflow", key=f"signals.{qp.quantity}")
+                    simple.append(
+                        (qp.quantity, part.big, c.shift, c.mask, c.sna, c.sign_bit, c.biased_min, c.biased_max, k, c0)
+                    )
+                else:
+                    general.append(qp)
+            plan.simple = tuple(simple)
+            plan.general = tuple(general)
+            id_key = plan.frame_id | _EXT if plan.extended else plan.frame_id
+            other = by_id.get(id_key)
+            if other is not None:
+                raise ConfigError(
+                    f"messages {other.name} ({other.dbc}) and {plan.name} ({plan.dbc}) share CAN ID "
+                    f"0x{plan.frame_id:X}; one frame ID can carry only one message",
+                    key="signals",
+                )
+            by_id[id_key] = plan
+        self._plans = by_id
+        self._by_quantity = quantity_messages
+        self.frame_ids: frozenset[int] = frozenset(p.frame_id for p in by_id.values())
+
+    # -- construction -----------------------------------------------------------------
+    def _part(self, msg: Any, signal: Any, key: str) -> _Part:
+        codec = SignalCodec.from_cantools(signal, msg.length, where=key)
+        return _Part(codec, codec.byteorder == "big")
+
+    def _mux(self, msg: Any, signals: Sequence[Any], key: str) -> _Mux | None:
+        muxed = [s for s in signals if s.multiplexer_ids]
+        if not muxed:
+            return None
+        ids = {tuple(s.multiplexer_ids) for s in muxed}
+        names = {s.multiplexer_signal for s in muxed}
+        if len(ids) > 1 or len(names) > 1 or len(muxed) != len(signals):
+            raise ConfigError(
+                "the signals summed for one quantity must share one multiplexer value", key=f"{key}.signal"
+            )
+        mux_signal = _get_signal(msg, next(iter(names)), key=f"{key}.signal", dbc_path="")
+        part = self._part(msg, mux_signal, f"{key}.signal")
+        return _Mux(part.codec, part.big, frozenset(next(iter(ids))))
+
+    def _message_plan(self, msg: Any, dbc_path: str, key: str) -> _MessagePlan:
+        sig = self.config.signals
+        cycle = float(msg.cycle_time) / 1000.0 if msg.cycle_time else None
+        crc_data_id = -1
+        if _has_signal(msg, sig.crc_signal):
+            crc = _get_signal(msg, sig.crc_signal, key="signals.crc_signal", dbc_path=dbc_path)
+            if crc.byte_order != "little_endian" or crc.start != 0 or crc.length != 8 or msg.length < 2:
+                raise ConfigError(
+                    f"{msg.name}.{crc.name} must be byte 0 (0|8@1+) for the SPEC §7 CRC; "
+                    "set signals.crc_signal to another name (or \"\") to skip the check",
+                    key="signals.crc_signal",
+                )
+            crc_data_id = int(msg.frame_id) & 0xFFFF
+        counter = None
+        if _has_signal(msg, sig.counter_signal):
+            counter_sig = _get_signal(msg, sig.counter_signal, key="signals.counter_signal", dbc_path=dbc_path)
+            counter = self._part(msg, counter_sig, "signals.counter_signal")
+        # after this long without the message the sender may have restarted: resynchronise
+        gap = self.config.loop.stale_factor * cycle if cycle else 1.0
+        return _MessagePlan(
+            name=msg.name,
+            dbc=dbc_path,
+            frame_id=int(msg.frame_id),
+            extended=bool(msg.is_extended_frame),
+            length=int(msg.length),
+            cycle_time=cycle,
+            need_little=False,
+            need_big=False,
+            crc_data_id=crc_data_id,
+            counter=counter,
+            counter_gap=gap,
+            quantities=[],
+            names=(),
+        )
+
+    # -- queries --------------------------------------------------------------------------
+    def can_filters(self) -> list[dict[str, Any]]:
+        """python-can ``can_filters`` admitting exactly the profile's frame IDs."""
+        return [
+            {"can_id": p.frame_id, "can_mask": 0x1FFFFFFF if p.extended else 0x7FF, "extended": p.extended}
+            for p in sorted(self._plans.values(), key=lambda p: (p.extended, p.frame_id))
+        ]
+
+    def cycle_time(self, quantity: str) -> float | None:
+        """Cycle time in s of the message carrying ``quantity`` (DBC GenMsgCycleTime), if known."""
+        plan = self._by_quantity.get(quantity)
+        return None if plan is None else plan.cycle_time
+
+    def message_of(self, quantity: str) -> str | None:
+        plan = self._by_quantity.get(quantity)
+        return None if plan is None else plan.name
+
+    @property
+    def quantities(self) -> tuple[str, ...]:
+        return tuple(self._by_quantity)
+
+    def reset(self) -> None:
+        """Forget the counter history (e.g. between replayed files); keeps the rejection counts."""
+        for p in self._plans.values():
+            p.last_counter = -1
+            p.last_time = -math.inf
+
+    # -- hot path -----------------------------------------------------------------------
+    def _reject(self, plan: _MessagePlan, reason: str) -> list[Sample]:
+        rej = self.rejections
+        for name in plan.names:
+            rej[(name, reason)] += 1
+        return _EMPTY
+
+    def decode(self, timestamp: float, arbitration_id: int, data: bytes, is_extended_id: bool = False) -> list[Sample]:
+        """Samples carried by one data frame; ``[]`` (shared, do not mutate) for unknown IDs or rejections."""
+        plan = self._plans.get(arbitration_id | _EXT if is_extended_id else arbitration_id)
+        if plan is None:
+            return _EMPTY
+        if len(data) != plan.length:
+            return self._reject(plan, "dlc")
+        if plan.crc_data_id >= 0:
+            crc = 0xFF
+            table = _CRC_TABLE
+            crc = table[crc ^ (plan.crc_data_id & 0xFF)]
+            crc = table[crc ^ (plan.crc_data_id >> 8)]
+            for b in data[1:8]:
+                crc = table[crc ^ b]
+            if crc ^ 0xFF != data[0]:
+                return self._reject(plan, "crc")
+        little = int.from_bytes(data, "little") if plan.need_little else 0
+        big = int.from_bytes(data, "big") if plan.need_big else 0
+        if plan.counter is not None:
+            c = plan.counter.codec
+            counter = ((big if plan.counter.big else little) >> c.shift) & c.mask
+            last = plan.last_counter
+            dt = timestamp - plan.last_time
+            plan.last_counter = counter
+            plan.last_time = timestamp
+            # a repeated value (step 0) is a duplicated frame; resynchronise on the new value
+            if last >= 0 and 0.0 <= dt <= plan.counter_gap and (counter - last) & c.mask != 1:
+                return self._reject(plan, "counter")
+        out: list[Sample] = []
+        for quantity, word_is_big, shift, mask, sna, sign_bit, lo, hi, k, c0 in plan.simple:
+            raw = ((big if word_is_big else little) >> shift) & mask
+            if raw in sna:
+                self.rejections[(quantity, "sna")] += 1
+                continue
+            b = raw ^ sign_bit
+            if b < lo or b > hi:
+                self.rejections[(quantity, "range")] += 1
+                continue
+            out.append(Sample(quantity, b * k + c0, timestamp))
+        for qp in plan.general:
+            sample = self._decode_general(qp, little, big, timestamp)
+            if sample is not None:
+                out.append(sample)
+        return out
+
+    def _decode_general(self, qp: _QuantityPlan, little: int, big: int, timestamp: float) -> Sample | None:
+        """A quantity summed from several signals, with a sign bit, or multiplexed."""
+        mux = qp.mux
+        if mux is not None:
+            mc = mux.codec
+            if (((big if mux.big else little) >> mc.shift) & mc.mask) not in mux.values:
+                return None  # another multiplexer page: this quantity is not in the frame
+        total: float = 0.0
+        for part in qp.parts:
+            c = part.codec
+            raw = ((big if part.big else little) >> c.shift) & c.mask
+            if raw in c.sna:
+                self.rejections[(qp.quantity, "sna")] += 1
+                return None
+            b = raw ^ c.sign_bit
+            if b < c.biased_min or b > c.biased_max:
+                self.rejections[(qp.quantity, "range")] += 1
+                return None
+            total += b * c.scale + c.biased_offset
+        if qp.sign_part is not None:
+            sc = qp.sign_part.codec
+            sraw = ((big if qp.sign_part.big else little) >> sc.shift) & sc.mask
+            if sraw in sc.sna:
+                self.rejections[(qp.quantity, "sna")] += 1
+                return None
+            if sraw == qp.sign_negative_raw:
+                total = -total
+        value = total * qp.factor
+        if not math.isfinite(value):
+            self.rejections[(qp.quantity, "decode")] += 1
+            return None
+        return Sample(qp.quantity, value, timestamp)
+
+    # -- vectorized path ------------------------------------------------------------------
+    def decode_arrays(
+        self,
+        arbitration_id: int,
+        timestamps: np.ndarray,
+        payloads: np.ndarray,
+        is_extended_id: bool = False,
+        lengths: np.ndarray | None = None,
+    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Vectorized :meth:`decode` of N frames of one CAN ID, in time order.
+
+        ``payloads`` is (N, L) uint8 with L <= 8 (shorter frames zero-padded), ``lengths``
+        their DLCs (default: all L).  Returns ``{quantity: (timestamps, values)}`` of the
+        accepted samples; rejections, and the counter history, are exactly as N calls of
+        :meth:`decode` would leave them.  Unknown IDs give ``{}``.
+        """
+        plan = self._plans.get(arbitration_id | _EXT if is_extended_id else arbitration_id)
+        if plan is None:
+            return {}
+        t = np.asarray(timestamps, dtype=np.float64)
+        p = np.asarray(payloads, dtype=np.uint8)
+        n = t.shape[0]
+        dl = np.full(n, p.shape[1], dtype=np.int64) if lengths is None else np.asarray(lengths, dtype=np.int64)
+        if p.shape[1] < plan.length:
+            pad = np.zeros((n, plan.length), dtype=np.uint8)
+            pad[:, : p.shape[1]] = p
+            p = pad
+        p = p[:, : plan.length]
+        ok = dl == plan.length
+        self._count(plan, "dlc", int(n - ok.sum()))
+        if plan.crc_data_id >= 0:
+            table = np.asarray(_CRC_TABLE, dtype=np.uint8)
+            crc = np.full(n, table[0xFF ^ (plan.crc_data_id & 0xFF)], dtype=np.uint8)
+            crc = table[crc ^ np.uint8(plan.crc_data_id >> 8)]
+            for j in range(1, min(8, plan.length)):
+                crc = table[crc ^ p[:, j]]
+            good = (crc ^ np.uint8(0xFF)) == p[:, 0]
+            self._count(plan, "crc", int((ok & ~good).sum()))
+            ok &= good
+        little = payload_words(p, "little")
+        big = payload_words(p, "big")
+        if plan.counter is not None:
+            ok = self._counter_arrays(plan, t, big if plan.counter.big else little, ok)
+        out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        simple = {entry[0]: entry for entry in plan.simple}
+        for qp in plan.quantities:
+            keep = ok.copy()
+            entry = simple.get(qp.quantity)
+            if entry is not None:
+                # the very float operations of decode(), so replay and daemon agree to the bit
+                _q, word_is_big, shift, mask, sna, sign_bit, lo, hi, k, c0 = entry
+                raw = ((big if word_is_big else little) >> shift) & mask
+                bad_sna = np.zeros(n, dtype=bool)
+                for v in sna:
+                    bad_sna |= raw == v
+                b = raw ^ sign_bit
+                bad_range = ~bad_sna & ((b < lo) | (b > hi))
+                for reason, bad in (("sna", bad_sna), ("range", bad_range)):
+                    cnt = int((keep & bad).sum())
+                    if cnt:
+                        self.rejections[(qp.quantity, reason)] += cnt
+                keep &= ~(bad_sna | bad_range)
+                out[qp.quantity] = (t[keep], b[keep] * k + c0)
+                continue
+            if qp.mux is not None:
+                mraw = qp.mux.codec.raw(big if qp.mux.big else little)
+                keep &= np.isin(mraw, np.fromiter(qp.mux.values, dtype=np.uint64))
+            total = np.zeros(n, dtype=np.float64)
+            bad_sna = np.zeros(n, dtype=bool)
+            bad_range = np.zeros(n, dtype=bool)
+            for part in qp.parts:
+                c = part.codec
+                raw = c.raw(big if part.big else little)
+                s = c.is_sna(raw) & ~bad_sna & ~bad_range
+                bad_sna |= s
+                bad_range |= ~c.in_range(raw) & ~bad_sna & ~bad_range
+                total += c.physical(raw)
+            if qp.sign_part is not None:
+                sc = qp.sign_part.codec
+                sraw = sc.raw(big if qp.sign_part.big else little)
+                s = sc.is_sna(sraw) & ~bad_sna & ~bad_range
+                bad_sna |= s
+                total = np.where(sraw == qp.sign_negative_raw, -total, total)
+            values = total * qp.factor
+            bad_fin = ~np.isfinite(values) & ~bad_sna & ~bad_range
+            for reason, bad in (("sna", bad_sna), ("range", bad_range), ("decode", bad_fin)):
+                cnt = int((keep & bad).sum())
+                if cnt:
+                    self.rejections[(qp.quantity, reason)] += cnt
+            keep &= ~(bad_sna | bad_range | bad_fin)
+            out[qp.quantity] = (t[keep], values[keep])
+        return out
+
+    def _count(self, plan: _MessagePlan, reason: str, count: int) -> None:
+        if count:
+            for name in plan.names:
+                self.rejections[(name, reason)] += count
+
+    def _counter_arrays(self, plan: _MessagePlan, t: np.ndarray, words: np.ndarray, ok: np.ndarray) -> np.ndarray:
+        assert plan.counter is not None
+        c = plan.counter.codec
+        idx = np.flatnonzero(ok)
+        if idx.size == 0:
+            return ok
+        value = c.raw(words[idx]).astype(np.int64)
+        tt = t[idx]
+        # the reference of frame k is the previous frame that passed DLC/CRC, as in decode()
+        prev_val = np.concatenate(([plan.last_counter], value[:-1]))
+        prev_t = np.concatenate(([plan.last_time], tt[:-1]))
+        dt = tt - prev_t
+        checked = (prev_val >= 0) & (dt >= 0.0) & (dt <= plan.counter_gap)
+        wrong = checked & (((value - prev_val) & c.mask) != 1)
+        self._count(plan, "counter", int(wrong.sum()))
+        out = ok.copy()
+        out[idx[wrong]] = False
+        plan.last_counter = int(value[-1])
+        plan.last_time = float(tt[-1])
+        return out
+
+
+# --------------------------------------------------------------------------- encoder
+
+
+class Encoder:
+    """Builds one CVSI_Status payload per tick from a :class:`TickOutput` (SPEC §7)."""
+
+    # status-bit signals per input group (CVSI_Status in dbc/cvsi.dbc); absent ones are skipped
+    _GROUP_SIGNAL: ClassVar[dict[str, str]] = {
+        "steering_wheel_angle": "SteeringWheelAngle",
+        "wheel_speed": "WheelSpeed",
+        "yaw_rate": "YawRate",
+        "lateral_accel": "LateralAccel",
+    }
+    CHAR_VELOCITY_LIMIT = 300.0  # m/s: |vch| beyond this is "neutral steer", reported saturated
+
+    def __init__(self, config: Config) -> None:
+        out = config.output
+        db = load_dbc(out.dbc, key="output.dbc")
+        msg = _get_message(db, out.message, key="output.message", dbc_path=out.dbc)
+        self.message_name: str = msg.name
+        self.length: int = int(msg.length)
+        self.can_id: int = out.can_id if out.can_id >= 0 else int(msg.frame_id)
+        self.is_extended_id: bool = bool(msg.is_extended_frame) or self.can_id > 0x7FF
+        self.data_id: int = out.data_id if out.data_id >= 0 else self.can_id & 0xFFFF
+        self.cycle_time: float | None = float(msg.cycle_time) / 1000.0 if msg.cycle_time else None
+        self.counter: int = 0
+        self._codecs: dict[str, SignalCodec] = {
+            s.name: SignalCodec.from_cantools(s, self.length, where=f"output.message ({s.name})") for s in msg.signals
+        }
+        for required in ("Valid", "CVSI"):
+            if required not in self._codecs:
+                raise ConfigError(f"output message {msg.name} has no signal {required}", key="output.message")
+        crc = self._codecs.get("CRC")
+        if crc is not None and not (crc.byteorder == "little" and crc.shift == 0 and crc.length == 8):
+            raise ConfigError(f"{msg.name}.CRC must be byte 0 (0|8@1+) for the SPEC §7 CRC", key="output.message")
+        counter = self._codecs.get("Counter")
+        self._counter_mask = counter.mask if counter is not None else 0xF
+
+    def _sna(self, name: str) -> int:
+        c = self._codecs[name]
+        return min(c.sna) if c.sna else c.mask
+
+    def _put(self, words: dict[str, int], name: str, raw: int) -> None:
+        c = self._codecs.get(name)
+        if c is not None:
+            words[c.byteorder] = c.insert(words[c.byteorder], raw)
+
+    def _put_physical(self, words: dict[str, int], name: str, value: float | None) -> None:
+        c = self._codecs.get(name)
+        if c is None:
+            return
+        raw = self._sna(name) if value is None or math.isnan(value) else c.raw_from_physical(value)
+        words[c.byteorder] = c.insert(words[c.byteorder], raw)
+
+    @staticmethod
+    def char_velocity(vch2: float | None) -> float | None:
+        """sign(vch²)·√|vch²| saturating at ±300 m/s; None when vch² is undefined."""
+        if vch2 is None or math.isnan(vch2):
+            return None
+        v = math.copysign(math.sqrt(abs(vch2)), vch2) if math.isfinite(vch2) else math.copysign(math.inf, vch2)
+        return max(-Encoder.CHAR_VELOCITY_LIMIT, min(Encoder.CHAR_VELOCITY_LIMIT, v))
+
+    def encode(self, out: TickOutput) -> bytes:
+        """The CVSI_Status payload for ``out``; advances the alive counter (wraps 15 → 0)."""
+        words = {"little": 0, "big": 0}
+        self._put(words, "Counter", self.counter)
+        self.counter = (self.counter + 1) & self._counter_mask
+        valid = bool(out.valid) and out.cvsi is not None
+        self._put(words, "Valid", int(valid))
+        if valid:
+            assert out.cvsi is not None
+            self._put_physical(words, "CVSI", float(int(out.cvsi)))
+        else:
+            self._put(words, "CVSI", self._sna("CVSI"))
+        self._put(words, "Estimator", int(out.estimator))
+        stale = {_group(q) for q in out.stale}
+        implausible = {_group(q) for q in out.implausible}
+        for group in INPUT_GROUPS:
+            suffix = self._GROUP_SIGNAL[group]
+            self._put(words, f"Stale{suffix}", int(group in stale))
+            self._put(words, f"Implausible{suffix}", int(group in implausible))
+        self._put(words, "Transient", int(out.transient))
+        self._put(words, "LowExcitation", int(out.low_excitation))
+        self._put_physical(words, "CharVelocity", self.char_velocity(out.vch2))
+        speed = out.speed
+        self._put_physical(words, "VehicleSpeed", None if not math.isfinite(speed) else max(0.0, speed))
+        n = self.length
+        word = words["little"] | int.from_bytes(words["big"].to_bytes(n, "big"), "little")
+        data = bytearray(word.to_bytes(n, "little"))
+        if "CRC" in self._codecs:
+            data[0] = e2e_crc(self.data_id, data)
+        return bytes(data)
+
+
+def _group(quantity: str) -> str:
+    return "wheel_speed" if quantity.startswith("wheel_speed") else quantity
+

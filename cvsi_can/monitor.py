@@ -1,0 +1,552 @@
+"""``cvsi-can monitor``: a live view of the bus as the daemon sees it.
+
+Two sources for the indicator:
+
+* **watch** — decode a running daemon's ``CVSI_Status`` frames (cantools, the output DBC of
+  the profile), checking their CRC and alive counter;
+* **core** — run :class:`~cvsi_can.core.MonitorCore` here on the received inputs, with the
+  replay timeline rule (ticks at t0 + k/rate on the frames' clock, frames with timestamp ≤ a
+  tick fed first); when the bus goes quiet the receive clock drives the ticks, so a dead
+  input turns stale exactly as in the daemon.
+
+Either way every input of the profile is shown with its value (engineer units), rate and
+freshness (age against the core's staleness timeout), plus fault counters (decoder
+rejections by signal and reason, error frames, status CRC/counter faults, stale ticks).
+
+:class:`BusMonitor` is clock-free (every time is passed in) so tests and captures are
+deterministic; :func:`run_monitor` is the loop on a python-can bus.  :func:`render_text` is
+plain text (no dependency; ``--once`` and captures); :func:`render_rich` needs the
+``[monitor]`` extra (rich), imported lazily.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from .config import Config
+from .core import MonitorCore
+from .crc import e2e_crc
+from .io.dbc import Decoder, load_dbc
+from .params import QUANTITIES
+from .types import INPUT_GROUPS, Cvsi, EstimatorKind, TickOutput
+
+__all__ = [
+    "DISPLAY_UNITS",
+    "BusMonitor",
+    "InputView",
+    "MissingDependencyError",
+    "Snapshot",
+    "StatusView",
+    "render_rich",
+    "render_text",
+    "run_monitor",
+]
+
+# (display unit, factor from SI): what an engineer reads on a bus trace.
+DISPLAY_UNITS: dict[str, tuple[str, float]] = {
+    "steering_wheel_angle": ("deg", 180.0 / math.pi),
+    "wheel_speed": ("km/h", 3.6),
+    "yaw_rate": ("deg/s", 180.0 / math.pi),
+    "lateral_accel": ("m/s²", 1.0),
+}
+# CVSI_Status status-bit suffix per input group (dbc/cvsi.dbc).
+_GROUP_SIGNAL = {
+    "steering_wheel_angle": "SteeringWheelAngle",
+    "wheel_speed": "WheelSpeed",
+    "yaw_rate": "YawRate",
+    "lateral_accel": "LateralAccel",
+}
+RATE_WINDOW = 1.0  # s over which input and status rates are measured
+MAX_CATCH_UP = 2.0  # s of ticks replayed at most after a gap; beyond, the tick grid jumps ahead
+CLOCK_MISMATCH = 5.0  # s: a first frame this far from the receive clock is on a device clock
+
+
+class MissingDependencyError(ImportError):
+    """The ``[monitor]`` extra (rich) is not installed."""
+
+
+def _family(quantity: str) -> str:
+    return "wheel_speed" if quantity.startswith("wheel_speed") else quantity
+
+
+@dataclass(frozen=True)
+class InputView:
+    """One input quantity as last received."""
+
+    quantity: str
+    message: str
+    value: float  # SI; NaN before the first sample
+    frames: int
+    rate: float  # Hz over the last RATE_WINDOW
+    age: float | None  # s since the last sample; None = never received
+    timeout: float  # s: stale beyond this (the core's timeout)
+
+    @property
+    def state(self) -> str:
+        if self.age is None:
+            return "never"
+        return "STALE" if self.age > self.timeout else "fresh"
+
+    @property
+    def display(self) -> str:
+        if math.isnan(self.value):
+            return "-"
+        family = _family(self.quantity)
+        unit, k = DISPLAY_UNITS[family]
+        # ISO 8855 signs matter for the angle and rates; a speed is shown as a magnitude
+        return f"{self.value * k:.2f} {unit}" if family == "wheel_speed" else f"{self.value * k:+.2f} {unit}"
+
+
+@dataclass(frozen=True)
+class StatusView:
+    """The indicator: a daemon's decoded CVSI_Status, or this process's core output."""
+
+    source: str  # "daemon" or "core"
+    valid: bool
+    cvsi: Cvsi | None
+    vch: float | None  # m/s, sign(vch²)·√|vch²|; None = SNA / undefined
+    speed: float | None  # m/s
+    estimator: EstimatorKind
+    stale: frozenset[str]
+    implausible: frozenset[str]
+    transient: bool
+    low_excitation: bool
+    age: float  # s since this status
+    counter: int | None = None
+
+    @property
+    def class_name(self) -> str:
+        if not self.valid or self.cvsi is None:
+            return "n/a (not available)"
+        return f"{int(self.cvsi)} {self.cvsi.label}"
+
+    @property
+    def class_text(self) -> str:
+        return self.class_name + ("  UNSTABLE" if self.valid and self.cvsi is not None and self.cvsi.unstable else "")
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """Everything one screen shows, at ``now``."""
+
+    mode: str
+    bus: str
+    profile: str
+    now: float
+    elapsed: float
+    inputs: tuple[InputView, ...]
+    status: StatusView | None  # the mode's indicator
+    other: StatusView | None  # core mode: a daemon's status seen on the bus, if any
+    status_rate: float
+    classes: dict[str, int] = field(default_factory=dict)  # class text -> ticks/frames
+    faults: dict[str, int] = field(default_factory=dict)
+
+
+class _StatusDecoder:
+    """CVSI_Status frames of the profile's output message, via cantools."""
+
+    def __init__(self, config: Config) -> None:
+        out = config.output
+        db = load_dbc(out.dbc, key="output.dbc")
+        self.message = db.get_message_by_name(out.message)
+        self.can_id = out.can_id if out.can_id >= 0 else int(self.message.frame_id)
+        self.data_id = out.data_id if out.data_id >= 0 else self.can_id & 0xFFFF
+        self.signals = {s.name: s for s in self.message.signals}
+        self.has_crc = "CRC" in self.signals
+        self.last_counter: int | None = None
+        self.faults: collections.Counter[str] = collections.Counter()
+
+    def _sna(self, name: str, raw: int) -> bool:
+        s = self.signals.get(name)
+        if s is None or not s.choices:
+            return False
+        return any(str(v) == "SNA" and int(k) == raw for k, v in s.choices.items())
+
+    def _phys(self, name: str, raw: dict[str, int]) -> float | None:
+        s = self.signals.get(name)
+        if s is None or name not in raw or self._sna(name, raw[name]):
+            return None
+        return float(raw[name] * s.scale + s.offset)
+
+    def decode(self, data: bytes) -> StatusView | None:
+        if len(data) != self.message.length:
+            self.faults["status dlc"] += 1
+            return None
+        if self.has_crc and data[0] != e2e_crc(self.data_id, data):
+            self.faults["status crc"] += 1
+            return None
+        try:
+            raw = self.message.decode(bytes(data), decode_choices=False, scaling=False)
+        except Exception:  # cantools raises several types on a malformed payload
+            self.faults["status decode"] += 1
+            return None
+        raw = {k: int(v) for k, v in raw.items()}
+        counter = raw.get("Counter")
+        if counter is not None:
+            if self.last_counter is not None and (counter - self.last_counter) % 16 != 1:
+                self.faults["status counter"] += 1
+            self.last_counter = counter
+        valid = bool(raw.get("Valid", 0))
+        cvsi: Cvsi | None = None
+        if valid:
+            value = self._phys("CVSI", raw)
+            try:
+                cvsi = Cvsi(round(value)) if value is not None else None
+            except ValueError:
+                cvsi = None
+            if cvsi is None:
+                self.faults["status class out of range"] += 1
+                valid = False
+        est = raw.get("Estimator", 0)
+        stale = frozenset(g for g in INPUT_GROUPS if raw.get(f"Stale{_GROUP_SIGNAL[g]}", 0))
+        implausible = frozenset(g for g in INPUT_GROUPS if raw.get(f"Implausible{_GROUP_SIGNAL[g]}", 0))
+        return StatusView(
+            source="daemon",
+            valid=valid,
+            cvsi=cvsi,
+            vch=self._phys("CharVelocity", raw),
+            speed=self._phys("VehicleSpeed", raw),
+            estimator=EstimatorKind(est) if est in (0, 1, 2) else EstimatorKind.NONE,
+            stale=stale,
+            implausible=implausible,
+            transient=bool(raw.get("Transient", 0)),
+            low_excitation=bool(raw.get("LowExcitation", 0)),
+            age=0.0,
+            counter=counter,
+        )
+
+
+def _core_status(out: TickOutput, age: float) -> StatusView:
+    vch2 = out.vch2
+    vch = None if vch2 is None or math.isnan(vch2) else math.copysign(math.sqrt(abs(vch2)), vch2)
+    return StatusView(
+        source="core",
+        valid=out.valid,
+        cvsi=out.cvsi if out.valid else None,
+        vch=vch,
+        speed=out.speed if math.isfinite(out.speed) else None,
+        estimator=out.estimator,
+        stale=frozenset(_family(q) for q in out.stale),
+        implausible=frozenset(_family(q) for q in out.implausible),
+        transient=out.transient,
+        low_excitation=out.low_excitation,
+        age=age,
+    )
+
+
+class BusMonitor:
+    """Tracks the inputs, the indicator and the faults from the frames it is fed (no clock)."""
+
+    def __init__(self, config: Config, mode: str = "watch", bus_name: str = "") -> None:
+        if mode not in ("watch", "core"):
+            raise ValueError(f"mode must be 'watch' or 'core', got {mode!r}")
+        self.config = config
+        self.mode = mode
+        self.bus_name = bus_name
+        self.decoder = Decoder(config)
+        self.core = MonitorCore(config)  # its timeouts define "stale" in both modes
+        self.status_decoder = _StatusDecoder(config)
+        self.quantities = tuple(q for q in QUANTITIES if q in config.signals.sources)
+        self._value = dict.fromkeys(self.quantities, math.nan)
+        self._last: dict[str, float | None] = dict.fromkeys(self.quantities)
+        self._frames: collections.Counter[str] = collections.Counter()
+        self._recent: dict[str, collections.deque[float]] = {q: collections.deque() for q in self.quantities}
+        self._status_times: collections.deque[float] = collections.deque()
+        self._daemon: StatusView | None = None
+        self._daemon_time = math.nan
+        self._core_out: TickOutput | None = None
+        self._classes: collections.Counter[str] = collections.Counter()
+        self._counts: collections.Counter[str] = collections.Counter()
+        self.started_at: float | None = None  # elapsed time counts from here
+        self._t0: float | None = None
+        self._k = 0
+        self.rate = config.loop.rate
+
+    # -- input ----------------------------------------------------------------------------
+    def feed(
+        self,
+        timestamp: float,
+        arbitration_id: int,
+        data: bytes,
+        *,
+        is_extended_id: bool = False,
+        is_error_frame: bool = False,
+        is_remote_frame: bool = False,
+    ) -> None:
+        """One received frame, in arrival order."""
+        if self.started_at is None:
+            self.started_at = timestamp
+        self._counts["frames"] += 1
+        if is_error_frame:
+            self._counts["error frames"] += 1
+            return
+        if is_remote_frame:
+            self._counts["remote frames"] += 1
+            return
+        if arbitration_id == self.status_decoder.can_id:
+            status = self.status_decoder.decode(data)
+            if status is not None:
+                self._daemon = status
+                self._daemon_time = timestamp
+                self._push(self._status_times, timestamp)
+                if self.mode == "watch":
+                    self._classes[status.class_name] += 1
+            return
+        if arbitration_id not in self.decoder.frame_ids:
+            self._counts["unknown IDs"] += 1
+            return
+        if self.mode == "core":
+            self._tick_until(timestamp, inclusive=False)
+        for s in self.decoder.decode(timestamp, arbitration_id, data, is_extended_id):
+            self._value[s.quantity] = s.value
+            self._last[s.quantity] = s.timestamp
+            self._frames[s.quantity] += 1
+            self._push(self._recent[s.quantity], s.timestamp)
+            if self.mode == "core":
+                self.core.hold(s)
+
+    def idle(self, now: float) -> None:
+        """The bus is quiet: in core mode, tick up to ``now`` on the receive clock."""
+        if self.mode == "core" and self._t0 is not None:
+            self._tick_until(now, inclusive=True)
+
+    @staticmethod
+    def _push(window: collections.deque[float], t: float) -> None:
+        window.append(t)
+        while window and window[0] < t - RATE_WINDOW:
+            window.popleft()
+
+    def _tick_until(self, t: float, *, inclusive: bool) -> None:
+        if self._t0 is None:
+            self._t0 = t
+            self._k = 0
+        # After a long gap, skip whole ticks rather than evaluating seconds of stale holds.
+        behind = t - (self._t0 + self._k / self.rate)
+        if behind > MAX_CATCH_UP:
+            self._k += int((behind - MAX_CATCH_UP) * self.rate)
+        while True:
+            tick = self._t0 + self._k / self.rate
+            if tick > t or (tick == t and not inclusive):
+                break
+            out, _ = self.core.tick(tick)
+            self._core_out = out
+            self._classes[_core_status(out, 0.0).class_name] += 1
+            self._k += 1
+
+    # -- output ---------------------------------------------------------------------------
+    def _rate(self, window: collections.deque[float], now: float) -> float:
+        recent = [t for t in window if t >= now - RATE_WINDOW]
+        if len(recent) < 2:
+            return 0.0
+        span = recent[-1] - recent[0]
+        return (len(recent) - 1) / span if span > 0 else 0.0
+
+    def faults(self) -> dict[str, int]:
+        f: dict[str, int] = {k: self._counts[k] for k in ("error frames", "remote frames", "unknown IDs")}
+        for (name, reason), n in sorted(self.decoder.rejections.items()):
+            f[f"rejected {name}: {reason}"] = n
+        f.update(sorted(self.status_decoder.faults.items()))
+        if self.mode == "core":
+            st = self.core.stats
+            f["stale ticks"] = int(st["stale_ticks"])
+            f["implausible ticks"] = int(st["implausible_ticks"])
+        return f
+
+    def snapshot(self, now: float) -> Snapshot:
+        inputs = []
+        for q in self.quantities:
+            last = self._last[q]
+            inputs.append(
+                InputView(
+                    quantity=q,
+                    message=self.decoder.message_of(q) or "",
+                    value=self._value[q],
+                    frames=self._frames[q],
+                    rate=self._rate(self._recent[q], now),
+                    age=None if last is None else max(0.0, now - last),
+                    timeout=self.core.timeouts.get(q, math.inf),
+                )
+            )
+        daemon = self._daemon
+        if daemon is not None:
+            daemon = replace(daemon, age=max(0.0, now - self._daemon_time))
+        core: StatusView | None = None
+        if self._core_out is not None:
+            core = _core_status(self._core_out, max(0.0, now - self._core_out.time))
+        status, other = (daemon, None) if self.mode == "watch" else (core, daemon)
+        return Snapshot(
+            mode=self.mode,
+            bus=self.bus_name,
+            profile=self.config.profile,
+            now=now,
+            elapsed=0.0 if self.started_at is None else max(0.0, now - self.started_at),
+            inputs=tuple(inputs),
+            status=status,
+            other=other,
+            status_rate=self._rate(self._status_times, now),
+            classes=dict(self._classes.most_common()),
+            faults=self.faults(),
+        )
+
+
+# -------------------------------------------------------------------------------- rendering
+
+
+def _status_lines(s: StatusView | None, mode: str, can_id: int) -> list[str]:
+    if s is None:
+        if mode == "watch":
+            return [f"CVSI (daemon): no CVSI_Status frames (ID 0x{can_id:X}) seen -- is `cvsi-can run` up? "
+                    "(or use --core)"]
+        return ["CVSI (core): no tick yet (waiting for input frames)"]
+    vch = "n/a" if s.vch is None else f"{s.vch:+.1f} m/s"
+    v = "n/a" if s.speed is None else f"{s.speed:.1f} m/s ({s.speed * 3.6:.0f} km/h)"
+    est = s.estimator.name.lower()
+    head = f"CVSI ({s.source}): {s.class_text}"
+    lines = [
+        head,
+        f"  vch {vch}   v {v}   estimator {est}   age {s.age:.3f} s"
+        + ("" if s.counter is None else f"   counter {s.counter}"),
+        "  stale: " + (", ".join(sorted(s.stale)) or "-")
+        + "   implausible: " + (", ".join(sorted(s.implausible)) or "-")
+        + f"   transient {int(s.transient)}   low excitation {int(s.low_excitation)}",
+    ]
+    return lines
+
+
+def render_text(snap: Snapshot, status_can_id: int = 0x3E0) -> str:
+    """Plain-text screen (no colours): for ``--once``, logs and the README capture."""
+    lines = [
+        f"cvsi-can monitor -- {snap.bus or 'bus'} -- profile {snap.profile} -- mode {snap.mode} "
+        f"-- {snap.elapsed:.1f} s",
+        *_status_lines(snap.status, snap.mode, status_can_id),
+    ]
+    if snap.other is not None:
+        lines += [f"  (also on the bus) daemon: {snap.other.class_text}, age {snap.other.age:.3f} s"]
+    if snap.status is not None and snap.status.source == "daemon":
+        lines.append(f"  CVSI_Status rate {snap.status_rate:.1f} Hz")
+    lines.append("")
+    lines.append(f"{'input':<22}{'message':<20}{'value':>14}{'rate':>10}{'age':>10}  state")
+    for i in snap.inputs:
+        age = "-" if i.age is None else f"{i.age:.3f} s"
+        lines.append(
+            f"{i.quantity:<22}{i.message[:19]:<20}{i.display:>14}{i.rate:>7.1f} Hz{age:>10}  {i.state}"
+            f" (timeout {i.timeout * 1000:.0f} ms)"
+        )
+    lines.append("")
+    classes = ", ".join(f"{k}: {n}" for k, n in snap.classes.items()) or "-"
+    lines.append(f"classes seen ({'ticks' if snap.mode == 'core' else 'frames'}): {classes}")
+    lines.append("faults: " + ", ".join(f"{k} {n}" for k, n in snap.faults.items()))
+    return "\n".join(lines) + "\n"
+
+
+def _require_rich() -> None:
+    try:
+        import rich.console  # noqa: F401
+    except ImportError as exc:  # pragma: no cover - exercised only without the extra
+        raise MissingDependencyError(
+            "the live view needs rich: pip install 'cvsi-can[monitor]' (or use --once / --plain)"
+        ) from exc
+
+
+def render_rich(snap: Snapshot, status_can_id: int = 0x3E0) -> Any:
+    """A rich renderable of the screen (needs the ``[monitor]`` extra)."""
+    _require_rich()
+    from rich.console import Group
+    from rich.panel import Panel
+    from rich.table import Table
+    from rich.text import Text
+
+    s = snap.status
+    head = Text()
+    if s is None:
+        head.append(_status_lines(None, snap.mode, status_can_id)[0], style="yellow")
+    else:
+        style = "bold white on red" if s.valid and s.cvsi is not None and s.cvsi.unstable else (
+            "bold green" if s.valid else "bold yellow")
+        head.append(f"CVSI ({s.source}) ", style="bold")
+        head.append(f" {s.class_text} ", style=style)
+        for line in _status_lines(s, snap.mode, status_can_id)[1:]:
+            head.append("\n" + line)
+        if s.source == "daemon":
+            head.append(f"\n  CVSI_Status rate {snap.status_rate:.1f} Hz")
+    if snap.other is not None:
+        head.append(f"\n  (also on the bus) daemon: {snap.other.class_text}, age {snap.other.age:.3f} s")
+    table = Table(expand=False, show_edge=False, pad_edge=False)
+    for col, justify in (("input", "left"), ("message", "left"), ("value", "right"), ("rate", "right"),
+                         ("age", "right"), ("state", "left")):
+        table.add_column(col, justify=justify)  # type: ignore[arg-type]
+    for i in snap.inputs:
+        state_style = {"fresh": "green", "STALE": "bold red", "never": "yellow"}[i.state]
+        table.add_row(i.quantity, i.message, i.display, f"{i.rate:.1f} Hz",
+                      "-" if i.age is None else f"{i.age:.3f} s", Text(i.state, style=state_style))
+    classes = ", ".join(f"{k}: {n}" for k, n in snap.classes.items()) or "-"
+    faults = Text()
+    for k, n in snap.faults.items():
+        faults.append(f"{k} {n}  ", style="red" if n and k not in ("unknown IDs",) else "")
+    body = Group(head, Text(""), table, Text(""), Text(f"classes seen: {classes}"), Text("faults: ") + faults)
+    return Panel(body, title=f"cvsi-can monitor — {snap.bus} — profile {snap.profile} — mode {snap.mode}",
+                 subtitle=f"{snap.elapsed:.1f} s")
+
+
+# -------------------------------------------------------------------------------- the loop
+
+
+def run_monitor(
+    bus: Any,
+    monitor: BusMonitor,
+    *,
+    duration: float | None = None,
+    refresh: float = 0.25,
+    on_refresh: Callable[[Snapshot], None] | None = None,
+    clock: Callable[[], float] = time.time,
+    should_stop: Callable[[], bool] | None = None,
+) -> Snapshot:
+    """Receive from ``bus`` (python-can) into ``monitor`` until ``duration`` s pass or ``should_stop()``.
+
+    ``clock`` is the receive clock (``time.time``: socketcan and virtual stamp frames on it); frame
+    timestamps on another clock are shifted onto it by the offset seen at the first frame.
+    Calls ``on_refresh(snapshot)`` every ``refresh`` s; returns the final snapshot.
+    """
+    start = clock()
+    if monitor.started_at is None:
+        monitor.started_at = start
+    end = math.inf if duration is None else start + duration
+    next_refresh = start + refresh
+    offset: float | None = None
+    while True:
+        now = clock()
+        if now >= end or (should_stop is not None and should_stop()):
+            break
+        wait = max(0.0, min(next_refresh, end) - now)
+        if monitor.mode == "core":
+            wait = min(wait, 1.0 / monitor.rate)
+        msg = bus.recv(timeout=wait)
+        if msg is not None:
+            ts = float(msg.timestamp)
+            if offset is None:
+                # Some interfaces stamp frames on a device clock, not the epoch: map it onto
+                # ``clock`` once, keeping the device's own spacing between frames.
+                lag = clock() - ts
+                offset = lag if abs(lag) > CLOCK_MISMATCH else 0.0
+            monitor.feed(
+                ts + offset,
+                int(msg.arbitration_id),
+                bytes(msg.data),
+                is_extended_id=bool(msg.is_extended_id),
+                is_error_frame=bool(msg.is_error_frame),
+                is_remote_frame=bool(msg.is_remote_frame),
+            )
+        else:
+            monitor.idle(clock())
+        now = clock()
+        if on_refresh is not None and now >= next_refresh:
+            on_refresh(monitor.snapshot(now))
+            next_refresh = max(next_refresh + refresh, now)
+    now = clock()
+    monitor.idle(now)
+    return monitor.snapshot(now)

@@ -1,0 +1,790 @@
+"""Offline replay of CAN logs through :class:`~cvsi_can.core.MonitorCore` (docs/replay.md).
+
+Deterministic: the log's own timestamps drive everything, so the same log and config give
+byte-identical outputs.  Two readers give the same result (tested):
+
+* the **per-frame path** — every frame goes to ``MonitorCore.feed`` in file order, with the
+  ticks interleaved (any python-can format, and ``--ticks-from-log``);
+* the **vectorized path** (candump text) — blocks of lines are parsed with numpy
+  (:func:`~cvsi_can.io.candump.iter_chunks`), only the profile's frames are kept, they are
+  decoded per CAN ID with :meth:`Decoder.decode_arrays`, and before each tick the core is
+  given, per quantity, the latest sample at or before the tick (``MonitorCore.hold``).  The
+  core holds the latest value per quantity, so this is the same as feeding every frame.
+
+**Timeline** (integer microseconds, docs/ARCHITECTURE.md "Timeline rule").  Ticks are at
+``t0 + round(k * 1e6 / rate)`` µs, ``t0`` = the first frame's timestamp; every frame with
+timestamp <= the tick time is fed before that tick; the last tick is the last one at or
+before the last frame.  Timestamps are made monotonic first:
+
+* a frame up to ``max_gap`` *earlier* than the latest one so far is fed in file order at the
+  latest time (counted as ``backwards``);
+* a step of more than ``max_gap`` (either way) between consecutive frames is a **gap**: the
+  replay clock advances by exactly ``max_gap`` across it (so the inputs go stale and the
+  output shows it for ``max_gap * rate`` ticks, instead of ticking through hours), then the
+  log continues; output timestamps stay on the log's own clock (each stretch is shifted back).
+
+``--ticks-from-log`` (a daemon's ``--record``): the frames with the output message's ID are
+not fed; each is a tick instant, and all lines before it in the file are fed before it, which
+reproduces the live output byte for byte.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from typing import IO
+
+import numpy as np
+
+from .config import Config
+from .core import MonitorCore
+from .io.candump import (
+    F_ERR,
+    F_EXT,
+    F_RTR,
+    AtomicFile,
+    BadLines,
+    CandumpError,
+    CandumpWriter,
+    Frame,
+    FrameChunk,
+    format_line,
+    iter_chunks,
+    iter_frames,
+    timestamp_to_us,
+)
+from .types import Cvsi, Sample, TickOutput
+
+__all__ = [
+    "CSV_HEADER",
+    "ReplayOptions",
+    "ReplaySummary",
+    "Timeline",
+    "is_candump",
+    "replay_file",
+    "replay_frames",
+]
+
+CSV_HEADER = "time,speed,steering_wheel_angle,yaw_rate,lateral_accel,vch2,cvsi,valid"
+CANDUMP_SUFFIXES = (".log", ".candump", ".txt")
+DEFAULT_MAX_GAP = 2.0  # s
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    """How to replay (everything else comes from the :class:`Config`)."""
+
+    max_gap: float = DEFAULT_MAX_GAP  # s; see the module doc
+    ticks_from_log: bool = False
+    skip_bad: bool = False
+    merge: bool = False  # -o carries the input frames too
+    vectorized: bool = True  # use the numpy reader for candump text (ticks_from_log: never)
+    chunk_bytes: int = 4 << 20
+
+
+# --------------------------------------------------------------------------- timeline
+
+
+class Timeline:
+    """Maps log timestamps (µs) to the monotonic replay clock (module doc: backwards, gaps)."""
+
+    def __init__(self, max_gap_us: int) -> None:
+        self.max_gap_us = max_gap_us
+        self.offset = 0  # replay clock - log clock of the current stretch
+        self.last: int | None = None  # replay time of the latest frame
+        self.backwards = 0
+        self.max_backwards_us = 0
+        self.gaps = 0
+        self.gap_skipped_us = 0  # |jump| - max_gap, summed
+
+    def map(self, ts_us: int) -> int:
+        last = self.last
+        if last is None:
+            self.last = ts_us
+            return ts_us
+        cand = ts_us + self.offset
+        d = cand - last
+        j = self.max_gap_us
+        if d > j or d < -j:
+            self.gaps += 1
+            self.gap_skipped_us += abs(d) - j
+            eff = last + j
+            self.offset += eff - cand
+        elif d < 0:
+            self.backwards += 1
+            self.max_backwards_us = max(self.max_backwards_us, -d)
+            eff = last
+        else:
+            eff = cand
+        self.last = eff
+        return eff
+
+    def map_array(self, ts_us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Vectorized :meth:`map`: (replay times, offset in force before each frame)."""
+        n = ts_us.shape[0]
+        eff = np.empty(n, dtype=np.int64)
+        off = np.empty(n, dtype=np.int64)
+        j = self.max_gap_us
+        i = 0
+        while i < n:
+            if self.last is None:
+                off[i] = self.offset
+                eff[i] = self.map(int(ts_us[i]))
+                i += 1
+                continue
+            cand = ts_us[i:] + self.offset
+            prev = np.empty_like(cand)
+            prev[0] = self.last
+            if cand.shape[0] > 1:
+                np.maximum(np.maximum.accumulate(cand[:-1]), self.last, out=prev[1:])
+            d = cand - prev
+            jumps = np.flatnonzero((d > j) | (d < -j))
+            m = int(jumps[0]) if jumps.size else cand.shape[0]
+            if m:
+                seg = np.maximum(cand[:m], prev[:m])
+                eff[i : i + m] = seg
+                off[i : i + m] = self.offset
+                back = d[:m] < 0
+                nb = int(back.sum())
+                if nb:
+                    self.backwards += nb
+                    self.max_backwards_us = max(self.max_backwards_us, int(-(d[:m][back]).min()))
+                self.last = int(seg[-1])
+                i += m
+            if jumps.size:
+                off[i] = self.offset
+                eff[i] = self.map(int(ts_us[i]))
+                i += 1
+        return eff, off
+
+
+# --------------------------------------------------------------------------- summary
+
+
+@dataclass
+class ReplaySummary:
+    """What a replay saw and did (printed to stderr by the CLI)."""
+
+    path: str
+    channel: str = ""
+    frames: int = 0
+    relevant: int = 0  # frames with one of the profile's IDs (data frames)
+    error_frames: int = 0
+    remote_frames: int = 0
+    blank_lines: int = 0
+    bad: BadLines = field(default_factory=BadLines)
+    rejections: collections.Counter[tuple[str, str]] = field(default_factory=collections.Counter)
+    ticks: int = 0
+    log_ticks: int = 0  # --ticks-from-log: output frames found in the log
+    stale_ticks: int = 0
+    invalid_ticks: int = 0
+    classes: collections.Counter[str] = field(default_factory=collections.Counter)
+    backwards: int = 0
+    max_backwards_us: int = 0
+    gaps: int = 0
+    gap_skipped_us: int = 0
+    first_us: int | None = None
+    last_us: int | None = None
+    rate: float = 0.0
+    vectorized: bool = False
+    seconds: float = 0.0  # wall time of the run
+    outputs: tuple[str, ...] = ()
+
+    @property
+    def unstable_ticks(self) -> int:
+        return sum(n for c, n in self.classes.items() if c in ("-1", "4", "5"))
+
+    def format(self) -> str:
+        dur = ((self.last_us or 0) - (self.first_us or 0)) / 1e6
+        lines = [
+            f"{self.path}: {self.frames} frames over {dur:.3f} s on {self.channel or '-'}"
+            f" ({self.relevant} relevant, {self.error_frames} error, {self.remote_frames} remote)",
+        ]
+        if self.bad.total:
+            kinds = ", ".join(f"{k} {n}" for k, n in sorted(self.bad.counts.items()))
+            lines.append(f"  skipped {self.bad.total} malformed lines ({kinds}); first: {self.bad.examples[0]}")
+        if self.blank_lines:
+            lines.append(f"  {self.blank_lines} blank lines ignored")
+        if self.rejections:
+            by_reason: collections.Counter[str] = collections.Counter()
+            for (_, reason), n in self.rejections.items():
+                by_reason[reason] += n
+            detail = ", ".join(f"{q}:{r} {n}" for (q, r), n in sorted(self.rejections.items()))
+            lines.append(
+                "  rejected samples: " + ", ".join(f"{r} {n}" for r, n in sorted(by_reason.items())) + f" ({detail})"
+            )
+        else:
+            lines.append("  rejected samples: none")
+        tick_src = f"{self.log_ticks} from the log" if self.log_ticks else f"at {self.rate:g} Hz"
+        lines.append(
+            f"  ticks: {self.ticks} ({tick_src}), stale {self.stale_ticks}, not valid {self.invalid_ticks}"
+        )
+        names = {str(int(c)): c.label for c in Cvsi}
+        hist = ", ".join(
+            (f"not available: {n}" if c == "sna" else f"{c} {names.get(c, '?')}: {n}")
+            for c, n in sorted(self.classes.items(), key=lambda kv: (kv[0] == "sna", kv[0]))
+        )
+        lines.append(f"  classes: {hist or 'none'}")
+        if self.backwards or self.gaps:
+            lines.append(
+                f"  timeline: {self.backwards} frames earlier than their predecessor"
+                f" (fed at the latest time; largest step back {self.max_backwards_us / 1e6:.6f} s),"
+                f" {self.gaps} gaps > max-gap ({self.gap_skipped_us / 1e6:.3f} s skipped)"
+            )
+        if self.seconds > 0:
+            lines.append(
+                f"  {self.frames / self.seconds:,.0f} frames/s ({'vectorized' if self.vectorized else 'per-frame'})"
+            )
+        return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+def _fmt_float(x: float | None) -> str:
+    if x is None or math.isnan(x):
+        return ""
+    return repr(float(x))
+
+
+def _us_text(us: int) -> str:
+    sec, frac = divmod(us, 1_000_000)
+    return f"{sec}.{frac:06d}"
+
+
+class _Outputs:
+    """The -o candump log (status frames, optionally merged with the input) and the CSV."""
+
+    def __init__(self, log_path: str | None, csv_path: str | None, merge: bool, can_id: int, extended: bool) -> None:
+        self.log: CandumpWriter | None = CandumpWriter(log_path) if log_path else None
+        self.csv: AtomicFile | None = None
+        try:
+            if csv_path:
+                self.csv = AtomicFile(csv_path)
+                self.csv.write(CSV_HEADER + "\n")
+        except BaseException:
+            self.abort()
+            raise
+        self.merge = merge and self.log is not None
+        self.channel = "can0"
+        self.ident = f"{can_id:08X}" if extended else f"{can_id:03X}"
+        self._lines: list[str] = []
+
+    def tick(self, log_us: int, out: TickOutput, payload: bytes) -> None:
+        ts = _us_text(log_us)
+        if self.log is not None:
+            self.log.fh.write(f"({ts}) {self.channel} {self.ident}#{payload.hex().upper()}\n")
+        if self.csv is not None:
+            valid = bool(out.valid) and out.cvsi is not None
+            cvsi = str(int(out.cvsi)) if valid and out.cvsi is not None else ""
+            self.csv.fh.write(
+                f"{ts},{_fmt_float(out.speed)},{_fmt_float(out.steering_wheel_angle)},{_fmt_float(out.yaw_rate)},"
+                f"{_fmt_float(out.lateral_accel)},{_fmt_float(out.vch2)},{cvsi},{int(valid)}\n"
+            )
+
+    def input_text(self, text: str) -> None:
+        """Input lines (merge), each ending in a newline."""
+        if self.merge and self.log is not None:
+            self.log.fh.write(text)
+
+    def commit(self) -> list[str]:
+        done = []
+        for f in (self.log, self.csv):
+            if f is not None:
+                f.commit()
+                done.append(str(f.path))
+        return done
+
+    def abort(self) -> None:
+        for f in (self.log, self.csv):
+            if f is not None:
+                f.abort()
+
+
+# --------------------------------------------------------------------------- engine
+
+
+class _Engine:
+    """Shared tick bookkeeping of both paths."""
+
+    def __init__(self, config: Config, options: ReplayOptions, outputs: _Outputs, summary: ReplaySummary) -> None:
+        self.core = MonitorCore(config)
+        self.options = options
+        self.outputs = outputs
+        self.summary = summary
+        self.rate = float(config.loop.rate)
+        self.period_us = 1e6 / self.rate
+        self.timeline = Timeline(timestamp_to_us(options.max_gap))
+        self.t0: int | None = None
+        self.k = 0
+        self.out_id = self.core.encoder.can_id
+        self.out_ext = self.core.encoder.is_extended_id
+        self.frame_ids = self.core.decoder.frame_ids
+        summary.rate = self.rate
+
+    def tick_us(self, k: int) -> int:
+        assert self.t0 is not None
+        return self.t0 + round(k * self.period_us)
+
+    def do_tick(self, now_us: int, log_us: int) -> None:
+        out, payload = self.core.tick(now_us / 1_000_000)
+        self.outputs.tick(log_us, out, payload)
+
+    def run_ticks_before(self, eff: int, offset: int) -> None:
+        """Every tick strictly before ``eff`` (replay clock); output on the log clock."""
+        if self.t0 is None:
+            return
+        while True:
+            t = self.tick_us(self.k)
+            if t >= eff:
+                return
+            self.do_tick(t, t - offset)
+            self.k += 1
+
+    def run_ticks_through(self, eff: int, offset: int) -> None:
+        if self.t0 is None:
+            return
+        while True:
+            t = self.tick_us(self.k)
+            if t > eff:
+                return
+            self.do_tick(t, t - offset)
+            self.k += 1
+
+    def finish(self) -> None:
+        s = self.summary
+        st = self.core.stats
+        s.ticks = st["ticks"]
+        s.stale_ticks = st["stale_ticks"]
+        s.invalid_ticks = st["invalid_ticks"]
+        s.classes = collections.Counter(st["classes"])
+        s.rejections = collections.Counter(self.core.decoder.rejections)
+        tl = self.timeline
+        s.backwards, s.max_backwards_us, s.gaps, s.gap_skipped_us = (
+            tl.backwards,
+            tl.max_backwards_us,
+            tl.gaps,
+            tl.gap_skipped_us,
+        )
+
+
+def _frame_text(raw: bytes | None, frame: Frame) -> str:
+    if raw is not None:
+        return raw.decode("ascii") + "\n"
+    return format_line(
+        None,
+        frame.channel,
+        frame.arbitration_id,
+        frame.data,
+        is_extended_id=frame.is_extended_id,
+        is_remote_frame=frame.is_remote_frame,
+        is_error_frame=frame.is_error_frame,
+        is_fd=frame.is_fd,
+        bitrate_switch=frame.bitrate_switch,
+        error_state_indicator=frame.error_state_indicator,
+        dlc=frame.dlc if frame.dlc >= 0 else None,
+        timestamp_us=frame.timestamp_us,
+    )
+
+
+def _run_per_frame(eng: _Engine, frames: Iterable[tuple[bytes | None, Frame]]) -> None:
+    s = eng.summary
+    core = eng.core
+    tl = eng.timeline
+    outputs = eng.outputs
+    from_log = eng.options.ticks_from_log
+    frame_ids = eng.frame_ids
+    offset = 0
+    for raw, fr in frames:
+        if s.first_us is None:
+            s.first_us = fr.timestamp_us
+            s.channel = fr.channel
+            outputs.channel = fr.channel
+        s.last_us = fr.timestamp_us
+        offset_before = tl.offset
+        eff = tl.map(fr.timestamp_us)
+        offset = tl.offset
+        if eng.t0 is None:
+            eng.t0 = eff
+        if (
+            from_log
+            and fr.arbitration_id == eng.out_id
+            and fr.is_extended_id == eng.out_ext
+            and not (fr.is_error_frame or fr.is_remote_frame)
+        ):
+            s.log_ticks += 1
+            eng.do_tick(eff, fr.timestamp_us)
+            continue
+        if not from_log:
+            eng.run_ticks_before(eff, offset_before)
+        s.frames += 1
+        if fr.is_error_frame:
+            s.error_frames += 1
+        elif fr.is_remote_frame:
+            s.remote_frames += 1
+        elif fr.arbitration_id in frame_ids:
+            s.relevant += 1
+        core.feed(
+            eff / 1_000_000,
+            fr.arbitration_id,
+            fr.data,
+            is_extended_id=fr.is_extended_id,
+            is_error_frame=fr.is_error_frame,
+            is_remote_frame=fr.is_remote_frame,
+        )
+        if outputs.merge:
+            outputs.input_text(_frame_text(raw, fr))
+    if not from_log and tl.last is not None:
+        eng.run_ticks_through(tl.last, offset)
+
+
+@dataclass
+class _Held:
+    """Accepted samples of one quantity from one block, in time order."""
+
+    t_us: np.ndarray
+    t: np.ndarray
+    v: np.ndarray
+    done: int = -1  # index of the latest sample already given to the core
+
+
+def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
+    s = eng.summary
+    core = eng.core
+    dec = core.decoder
+    tl = eng.timeline
+    outputs = eng.outputs
+    ids = np.fromiter(sorted(eng.frame_ids), dtype=np.uint32) if eng.frame_ids else np.zeros(0, np.uint32)
+    offset = 0
+    for ch in chunks:
+        s.blank_lines += ch.blank_lines
+        n = len(ch)
+        if n == 0:
+            continue
+        if s.first_us is None:
+            s.first_us = int(ch.ts_us[0])
+            s.channel = ch.channels[int(ch.channel_idx[0])]
+            outputs.channel = s.channel
+        s.last_us = int(ch.ts_us[-1])
+        eff, off = tl.map_array(ch.ts_us)
+        offset = tl.offset
+        if eng.t0 is None:
+            eng.t0 = int(eff[0])
+        s.frames += n
+        flags = ch.flags
+        special = (flags & (F_ERR | F_RTR)) != 0
+        relevant = np.isin(ch.can_id, ids) & ~special
+        s.relevant += int(relevant.sum())
+        s.error_frames += int(((flags & F_ERR) != 0).sum())
+        s.remote_frames += int(((flags & F_RTR) != 0).sum())
+
+        # decode the profile's frames per (ID, extended), in time order within each
+        held: list[tuple[str, _Held]] = []
+        rel = np.flatnonzero(relevant)
+        if rel.size:
+            key = ch.can_id[rel].astype(np.int64) | ((flags[rel] & F_EXT).astype(np.int64) << 32)
+            for k in np.unique(key).tolist():
+                rows = rel[key == k]
+                t_f = eff[rows].astype(np.float64) / 1e6
+                res = dec.decode_arrays(
+                    int(k & 0xFFFFFFFF), t_f, ch.payload[rows], bool(k >> 32), lengths=ch.length[rows]
+                )
+                for q, (tq, vq) in res.items():
+                    if tq.size:
+                        held.append((q, _Held(np.rint(tq * 1e6).astype(np.int64), tq, vq)))
+        spec_rows = np.flatnonzero(special)
+
+        # ticks strictly before the block's last frame: all their frames are in this block or earlier
+        last_eff = int(eff[-1])
+        k0 = eng.k
+        k1 = max(k0, int((last_eff - eng.t0) / eng.period_us) - 1)
+        while eng.tick_us(k1) < last_eff:
+            k1 += 1
+        while k1 > k0 and eng.tick_us(k1 - 1) >= last_eff:
+            k1 -= 1
+        ticks = eng.t0 + np.rint(np.arange(k0, k1, dtype=np.float64) * eng.period_us).astype(np.int64)
+        _tick_block(eng, ch, ticks, eff, off, held, spec_rows)
+        eng.k = k1
+        # the rest of the block's samples precede every later tick
+        for q, h in held:
+            if h.done < h.t.size - 1:
+                i = h.t.size - 1
+                core.hold(Sample(q, float(h.v[i]), float(h.t[i])))
+        if outputs.merge:
+            _merge_lines(outputs, ch, int(np.searchsorted(eff, ticks[-1], "right")) if ticks.size else 0, n)
+        _feed_special(core, ch, spec_rows, eff, ticks)
+    if tl.last is not None:
+        eng.run_ticks_through(tl.last, offset)
+
+
+def _feed_special(core: MonitorCore, ch: FrameChunk, rows: np.ndarray, eff: np.ndarray, ticks: np.ndarray) -> None:
+    """Error and remote frames after the block's last tick (the others were fed in _tick_block)."""
+    if not rows.size:
+        return
+    last = int(ticks[-1]) if ticks.size else None
+    for i in rows.tolist():
+        if last is not None and int(eff[i]) <= last:
+            continue
+        fl = int(ch.flags[i])
+        core.feed(
+            int(eff[i]) / 1_000_000,
+            int(ch.can_id[i]),
+            ch.data(i),
+            is_extended_id=bool(fl & F_EXT),
+            is_error_frame=bool(fl & F_ERR),
+            is_remote_frame=bool(fl & F_RTR),
+        )
+
+
+def _merge_lines(outputs: _Outputs, ch: FrameChunk, lo: int, hi: int) -> None:
+    if hi > lo:
+        outputs.input_text("".join(ch.raw(i).decode("ascii") + "\n" for i in range(lo, hi)))
+
+
+def _tick_block(
+    eng: _Engine,
+    ch: FrameChunk,
+    ticks: np.ndarray,
+    eff: np.ndarray,
+    off: np.ndarray,
+    held: list[tuple[str, _Held]],
+    spec_rows: np.ndarray,
+) -> None:
+    if not ticks.size:
+        return
+    core = eng.core
+    outputs = eng.outputs
+    hold = core.hold
+    # per quantity: index of the latest sample at or before each tick
+    upto = [(q, h, np.searchsorted(h.t_us, ticks, "right") - 1) for q, h in held]
+    # offset of the stretch each tick belongs to: that of the first frame after it
+    nxt = np.searchsorted(eff, ticks, "right")
+    log_us = ticks - off[np.minimum(nxt, eff.shape[0] - 1)]
+    spec_upto = np.searchsorted(ticks, eff[spec_rows], "left") if spec_rows.size else None
+    spec_i = 0
+    spec_list = spec_rows.tolist()
+    merge_from = 0
+    merge = outputs.merge
+    ticks_l = ticks.tolist()
+    log_l = log_us.tolist()
+    nxt_l = nxt.tolist() if merge else []
+    upto_l = [(q, h, u.tolist()) for q, h, u in upto]
+    for j, t in enumerate(ticks_l):
+        for q, h, u in upto_l:
+            i = u[j]
+            if i > h.done:
+                h.done = i
+                hold(Sample(q, float(h.v[i]), float(h.t[i])))
+        while spec_upto is not None and spec_i < len(spec_list) and spec_upto[spec_i] <= j:
+            r = spec_list[spec_i]
+            fl = int(ch.flags[r])
+            core.feed(
+                int(eff[r]) / 1_000_000,
+                int(ch.can_id[r]),
+                ch.data(r),
+                is_extended_id=bool(fl & F_EXT),
+                is_error_frame=bool(fl & F_ERR),
+                is_remote_frame=bool(fl & F_RTR),
+            )
+            spec_i += 1
+        if merge:
+            _merge_lines(outputs, ch, merge_from, nxt_l[j])
+            merge_from = nxt_l[j]
+        out, payload = core.tick(t / 1_000_000)
+        outputs.tick(log_l[j], out, payload)
+
+
+# --------------------------------------------------------------------------- sources
+
+
+def is_candump(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` is read as candump text (by suffix; ``.gz`` allowed)."""
+    p = os.fspath(path).lower()
+    if p.endswith(".gz"):
+        p = p[:-3]
+    return p.endswith(CANDUMP_SUFFIXES)
+
+
+def _python_can_frames(path: str) -> Iterator[tuple[bytes | None, Frame]]:
+    import can
+
+    with can.LogReader(path) as reader:
+        for msg in reader:
+            ch = msg.channel
+            if ch is None:
+                channel = "can0"
+            elif isinstance(ch, int) or (isinstance(ch, str) and ch.isdigit()):
+                channel = f"can{ch}"
+            else:
+                channel = str(ch)
+            yield None, Frame(
+                timestamp_to_us(float(msg.timestamp)),
+                channel,
+                int(msg.arbitration_id),
+                bytes(msg.data) if not msg.is_remote_frame else b"",
+                bool(msg.is_extended_id),
+                bool(msg.is_remote_frame),
+                bool(msg.is_error_frame),
+                bool(msg.is_fd),
+                bool(msg.bitrate_switch),
+                bool(msg.error_state_indicator),
+                int(msg.dlc) if msg.is_remote_frame else -1,
+            )
+
+
+def _candump_frames(path: str, options: ReplayOptions, summary: ReplaySummary) -> Iterator[tuple[bytes | None, Frame]]:
+    blank = [0]
+    try:
+        for _, raw, fr in iter_frames(path, skip_bad=options.skip_bad, bad=summary.bad, blank=blank):
+            yield raw, fr
+    finally:
+        summary.blank_lines += blank[0]
+
+
+# --------------------------------------------------------------------------- entry points
+
+
+def replay_file(
+    path: str | os.PathLike[str],
+    config: Config,
+    *,
+    options: ReplayOptions | None = None,
+    log_out: str | os.PathLike[str] | None = None,
+    csv_out: str | os.PathLike[str] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> ReplaySummary:
+    """Replay one log; write ``log_out`` / ``csv_out`` atomically; return the summary.
+
+    Raises :class:`~cvsi_can.io.candump.CandumpError` on a malformed line (unless
+    ``options.skip_bad``); no output file is then created.  ``progress(done, total)`` is
+    called with bytes read (candump text, vectorized path only).
+    """
+    opts = options or ReplayOptions()
+    name = os.fspath(path)
+    summary = ReplaySummary(name)
+    started = time.perf_counter()
+    core_probe = _probe_output(config)
+    outputs = _Outputs(
+        os.fspath(log_out) if log_out else None,
+        os.fspath(csv_out) if csv_out else None,
+        opts.merge,
+        *core_probe,
+    )
+    try:
+        eng = _Engine(config, opts, outputs, summary)
+        candump = is_candump(name)
+        if candump and opts.vectorized and not opts.ticks_from_log:
+            summary.vectorized = True
+            total = _size(name)
+            cb = (lambda done: progress(done, total)) if progress is not None else None
+            chunks = iter_chunks(
+                name, chunk_bytes=opts.chunk_bytes, skip_bad=opts.skip_bad, bad=summary.bad, progress=cb
+            )
+            _run_vectorized(eng, chunks)
+        elif candump:
+            _run_per_frame(eng, _candump_frames(name, opts, summary))
+        else:
+            _run_per_frame(eng, _python_can_frames(name))
+        eng.finish()
+        summary.seconds = time.perf_counter() - started
+        summary.outputs = tuple(outputs.commit())
+    except BaseException:
+        outputs.abort()
+        raise
+    return summary
+
+
+def replay_frames(
+    frames: Iterable[Frame],
+    config: Config,
+    *,
+    options: ReplayOptions | None = None,
+    log_out: str | os.PathLike[str] | None = None,
+    csv_out: str | os.PathLike[str] | None = None,
+    on_tick: Callable[[int, TickOutput, bytes], None] | None = None,
+) -> ReplaySummary:
+    """Per-frame replay of in-memory frames (tests, tools); ``on_tick(log_us, out, payload)``."""
+    opts = options or ReplayOptions()
+    summary = ReplaySummary("<frames>")
+    outputs = _Outputs(
+        os.fspath(log_out) if log_out else None,
+        os.fspath(csv_out) if csv_out else None,
+        opts.merge,
+        *_probe_output(config),
+    )
+    if on_tick is not None:
+        base = outputs.tick
+
+        def tick(log_us: int, out: TickOutput, payload: bytes) -> None:
+            base(log_us, out, payload)
+            on_tick(log_us, out, payload)
+
+        outputs.tick = tick  # type: ignore[method-assign]
+    try:
+        eng = _Engine(config, opts, outputs, summary)
+        _run_per_frame(eng, ((None, f) for f in frames))
+        eng.finish()
+        summary.outputs = tuple(outputs.commit())
+    except BaseException:
+        outputs.abort()
+        raise
+    return summary
+
+
+def _probe_output(config: Config) -> tuple[int, bool]:
+    from .io.dbc import Encoder
+
+    enc = Encoder(config)
+    return enc.can_id, enc.is_extended_id
+
+
+def _size(path: str) -> int:
+    try:
+        return os.path.getsize(path)
+    except OSError:
+        return 0
+
+
+# --------------------------------------------------------------------------- progress bar
+
+
+class ProgressBar:
+    """A one-line progress bar on a terminal's stderr; silent when stderr is not a tty."""
+
+    def __init__(self, label: str, stream: IO[str] | None = None, interval: float = 0.2) -> None:
+        self.stream = stream if stream is not None else sys.stderr
+        self.enabled = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.label = label
+        self.interval = interval
+        self._last = 0.0
+        self._start = time.monotonic()
+        self._shown = False
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now - self._last < self.interval and done < total:
+            return
+        self._last = now
+        frac = min(1.0, done / total) if total > 0 else 0.0
+        width = 30
+        fill = int(frac * width)
+        rate = done / max(now - self._start, 1e-9) / 1e6
+        label = self.label if len(self.label) <= 30 else "..." + self.label[-27:]
+        self.stream.write(f"\r{label} [{'#' * fill}{'.' * (width - fill)}] {frac * 100:5.1f}% {rate:6.1f} MB/s")
+        self.stream.flush()
+        self._shown = True
+
+    def close(self) -> None:
+        if self.enabled and self._shown:
+            self.stream.write("\r\x1b[K")
+            self.stream.flush()
+
+
+__all__ += ["CandumpError", "ProgressBar"]

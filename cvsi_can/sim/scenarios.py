@@ -1,0 +1,299 @@
+"""The drives of ``cvsi-can simulate --scenario NAME`` (pure builders of :class:`Scenario`).
+
+Every builder takes the vehicle, the duration and a seeded ``numpy.random.Generator``
+(used for the driver's small irregularities, so ``--seed`` makes a drive reproducible) and
+returns a :class:`~cvsi_can.sim.vehicle.Scenario`.  Speeds in m/s, angles in rad
+(δst = steering *wheel* angle), ISO 8855 signs (left turn positive).
+
+``straight``           22 m/s, the driver's small lane-keeping corrections (±1.5°).
+``circle``             ISO 4138 constant radius (40 m), speed rising slowly 5 → 17 m/s.
+``ramp-steer``         20 m/s, steering wheel ramped at 10°/s from straight to the limit.
+``slalom``             the paper's experiment: 0.5 Hz, 60° steering wheel, 15 m/s.
+``sine-dwell``         FMVSS 126: 0.7 Hz sine, 500 ms dwell at the second peak, 80 km/h,
+                       amplitude 6.5 × the angle giving 0.3 g (linear model), ≤ 270°.
+``mu-split``           straight braking from 25 m/s, left wheels µ = 1.0, right µ = 0.2,
+                       brakes at half the friction of each wheel,
+                       steering wheel held at 0: the brake-force difference yaws the car.
+``breakaway``          µ = 0.5 curve (R = 100 m, 18 m/s); the rear wheels cross a 0.6 s
+                       ice patch (µ 0.15), the rear slides, the driver counter-steers after
+                       0.2 s and catches it; grip returns and the car is understeering again.
+``oversteer-vehicle``  a car with cR lR < c'F lF (cR = 33 kN/rad, critical speed 20.0 m/s),
+                       constant 6° steering wheel, speed rising 14 → 26 m/s.
+
+Without ESC, the Table 1 car *spins* in the FMVSS 126 sine with dwell (its rear saturates in
+the fast reversal): ``sine-dwell`` is therefore scored as a drive with true instability.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import model
+from ..params import VehicleParams
+from .vehicle import Road, Scenario, State
+
+__all__ = ["SCENARIOS", "ScenarioSpec", "build_scenario", "scenario_names", "UNSTABLE_SCENARIOS"]
+
+_DEG = math.pi / 180.0
+
+
+def _smoothstep(t: float, t0: float, width: float) -> float:
+    """0 before t0, 1 after t0 + width, C¹ in between (no step in a rate)."""
+    if t <= t0:
+        return 0.0
+    if t >= t0 + width:
+        return 1.0
+    s = (t - t0) / width
+    return s * s * (3.0 - 2.0 * s)
+
+
+def _wobble(rng: np.random.Generator, amplitude: float, freqs: tuple[float, ...]) -> Callable[[float], float]:
+    """A driver's irregular small corrections: a few sines with seeded phases."""
+    phases = rng.uniform(0.0, 2.0 * math.pi, size=len(freqs))
+    weights = rng.uniform(0.6, 1.0, size=len(freqs))
+    weights = weights / weights.sum()
+    terms = [(amplitude * float(w), 2.0 * math.pi * f, float(ph)) for w, f, ph in zip(weights, freqs, phases, strict=True)]
+
+    def f(t: float) -> float:
+        return sum(a * math.sin(w * t + ph) for a, w, ph in terms)
+
+    return f
+
+
+def _feedforward(p: VehicleParams, v: float, curvature: float) -> float:
+    """Steering wheel angle holding ``curvature`` at speed v in the linear steady state (Eq. 9)."""
+    v2 = model.vch2(p)
+    q = 0.0 if math.isinf(v2) else v * v / v2
+    return p.steering_ratio * p.wheelbase * curvature * (1.0 + q)
+
+
+def _speed_driver(profile: Callable[[float], tuple[float, float]]) -> Callable[[float, State], float]:
+    """Drive/engine-brake command tracking a ground-speed profile ``(v_ref, a_ref)(t)``.
+
+    The driver lifts off once the car slides (|β| > 0.25 rad): a spinning car is not powered
+    on, and it then slows down by itself.
+    """
+
+    def accel(t: float, x: State) -> float:
+        vx, vy, _r, _z = x
+        v_ref, a_ref = profile(t)
+        a = a_ref + 1.5 * (v_ref - math.hypot(vx, vy))
+        if abs(math.atan2(vy, max(vx, 0.5))) > 0.25:
+            return min(a, -0.5)
+        return min(max(a, -4.0), 3.0)
+
+    return accel
+
+
+def _constant_speed(v: float) -> Callable[[float, State], float]:
+    return _speed_driver(lambda t: (v, 0.0))
+
+
+def _ramp_speed(v0: float, v1: float, t0: float, a: float) -> Callable[[float, State], float]:
+    def profile(t: float) -> tuple[float, float]:
+        v = v0 + a * max(t - t0, 0.0)
+        return (v1, 0.0) if v >= v1 else (v, a if t > t0 else 0.0)
+
+    return _speed_driver(profile)
+
+
+def _steady_start(p: VehicleParams, v: float, swa: float) -> State:
+    if swa == 0.0:
+        return (v, 0.0, 0.0, 0.0)
+    vy, r = (float(c) for c in model.steady_state(p, v, swa))
+    return (v, vy, r, 0.0)
+
+
+# --------------------------------------------------------------------------- builders
+
+
+def _straight(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
+    v0 = 22.0
+    wob = _wobble(rng, 1.5 * _DEG, (0.13, 0.31, 0.57))
+
+    w = 2.0 * math.pi * 0.05
+    accel = _speed_driver(lambda t: (v0 + 0.3 / w * (1.0 - math.cos(w * t)), 0.3 * math.sin(w * t)))
+    return Scenario("straight", "straight run at 22 m/s with small lane-keeping corrections", duration, p,
+                    (v0, 0.0, 0.0, 0.0), steering=lambda t, x: wob(t), accel=accel, notes={"speed": v0})
+
+
+def _path_driver(
+    p: VehicleParams, curvature: Callable[[float], float], kp: float, ki: float
+) -> tuple[Callable[[float, State], float], Callable[[float, State], float]]:
+    """Feed-forward of the linear model plus PI on the yaw-rate error (v κ − ψ̇)."""
+
+    def steering(t: float, x: State) -> float:
+        vx, _vy, r, z = x
+        k = curvature(t)
+        return _feedforward(p, vx, k) + kp * (vx * k - r) + ki * z
+
+    def rate(t: float, x: State) -> float:
+        vx, _vy, r, _z = x
+        return vx * curvature(t) - r
+
+    return steering, rate
+
+
+def _circle(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
+    radius, v0, v1 = 40.0, 5.0, 17.0
+    a = (v1 - v0) / max(duration - 1.0, 1.0)
+    wob = _wobble(rng, 0.5 * _DEG, (0.21, 0.43))
+    steer, rate = _path_driver(p, lambda t: 1.0 / radius, kp=1.0, ki=1.0)
+
+    accel = _ramp_speed(v0, v1, 1.0, a)
+    swa0 = _feedforward(p, v0, 1.0 / radius)
+    return Scenario("circle", f"ISO 4138 constant radius {radius:g} m, {v0:g} -> {v1:g} m/s", duration, p,
+                    _steady_start(p, v0, swa0), steering=lambda t, x: steer(t, x) + wob(t), accel=accel,
+                    driver_rate=rate, notes={"radius": radius})
+
+
+def _ramp_steer(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
+    v0, t0, rate_ = 20.0, 1.0, 10.0 * _DEG
+    limit = 150.0 * _DEG
+    wob = _wobble(rng, 0.3 * _DEG, (0.37, 0.71))
+
+    def steering(t: float, x: State) -> float:
+        return min(max(t - t0, 0.0) * rate_, limit) + wob(t)
+
+    return Scenario("ramp-steer", "20 m/s, steering wheel ramped at 10 deg/s", duration, p, (v0, 0.0, 0.0, 0.0),
+                    steering=steering, accel=_constant_speed(v0), notes={"speed": v0, "ramp_start": t0})
+
+
+def _slalom(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
+    v0, t0, amp, freq = 15.0, 1.0, 60.0 * _DEG, 0.5
+    wob = _wobble(rng, 0.5 * _DEG, (0.17, 1.3))
+
+    def steering(t: float, x: State) -> float:
+        return (amp * math.sin(2.0 * math.pi * freq * (t - t0)) if t > t0 else 0.0) + wob(t)
+
+    return Scenario("slalom", "paper slalom: 0.5 Hz, 60 deg steering wheel, 15 m/s", duration, p, (v0, 0.0, 0.0, 0.0),
+                    steering=steering, accel=_constant_speed(v0), notes={"speed": v0, "amplitude": amp, "frequency": freq})
+
+
+def _sine_dwell(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
+    v0, t0, freq, dwell = 80.0 / 3.6, 1.0, 0.7, 0.5
+    swa_03g = 0.3 * 9.80665 / model.lateral_accel_gain(p, v0)
+    amp = min(6.5 * swa_03g, 270.0 * _DEG)
+    w = 2.0 * math.pi * freq
+    t_peak2 = t0 + 0.75 / freq  # second (negative) peak
+    t_end = t_peak2 + dwell + 0.25 / freq
+    jitter = float(rng.uniform(-0.005, 0.005))  # the steering robot starts within ±5 ms
+
+    def steering(t: float, x: State) -> float:
+        s = t - jitter
+        if s <= t0 or s >= t_end:
+            return 0.0
+        if s < t_peak2:
+            return amp * math.sin(w * (s - t0))
+        if s < t_peak2 + dwell:
+            return -amp
+        return amp * math.sin(w * (s - t0 - dwell))
+
+    hold = _constant_speed(v0)
+
+    def accel(t: float, x: State) -> float:
+        # FMVSS 126: the throttle is released as the steering starts (coasting)
+        return hold(t, x) if t < t0 + jitter else min(hold(t, x), -0.2)
+
+    return Scenario("sine-dwell", f"FMVSS 126 sine with dwell, 80 km/h, amplitude {amp / _DEG:.0f} deg", duration, p,
+                    (v0, 0.0, 0.0, 0.0), steering=steering, accel=accel, notes={"speed": v0, "amplitude": amp, "end": t_end})
+
+
+def _mu_split(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
+    v0, t0, usage, mu_hi, mu_lo, v_release = 25.0, 1.0, 0.5, 1.0, 0.2, 3.0
+    t_brake = t0 + float(rng.uniform(0.0, 0.05))
+
+    def road(t: float, x: State) -> Road:
+        k = usage * _smoothstep(t, t_brake, 0.2) if x[0] > v_release else 0.0
+        return Road(mu_hi, mu_lo, mu_hi, mu_lo, brake=k)
+
+    return Scenario("mu-split", "straight braking on split friction (left 1.0, right 0.2), no steering", duration, p,
+                    (v0, 0.0, 0.0, 0.0), steering=lambda t, x: 0.0, road=road,
+                    notes={"speed": v0, "brake_start": t_brake})
+
+
+def _breakaway(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
+    radius, v0, mu, mu_ice = 100.0, 18.0, 0.5, 0.15
+    t_ice = 3.0 + float(rng.uniform(0.0, 0.1))
+    t_grip = t_ice + 0.6  # a 0.6 s ice patch under the rear wheels
+    reaction, yaw_gain, slip_gain = 0.2, 3.0, 8.0
+    steer, rate = _path_driver(p, lambda t: 1.0 / radius, kp=0.5, ki=0.5)
+    limit = 400.0 * _DEG
+
+    def road(t: float, x: State) -> Road:
+        drop = _smoothstep(t, t_ice, 0.2) - _smoothstep(t, t_grip, 0.3)
+        return Road.axles(mu, mu + (mu_ice - mu) * drop)
+
+    def steering(t: float, x: State) -> float:
+        vx, vy, r, _z = x
+        # after a reaction time the driver counter-steers against the yaw-rate excess and the slip
+        w = _smoothstep(t, t_ice + reaction, 0.15)
+        counter = w * (yaw_gain * (vx / radius - r) + slip_gain * math.atan2(vy, vx))
+        return max(-limit, min(limit, steer(t, x) + counter))
+
+    swa0 = _feedforward(p, v0, 1.0 / radius)
+    return Scenario("breakaway", "µ 0.5 curve, rear wheels on ice (µ 0.15) for 0.6 s, driver counter-steers", duration, p,
+                    _steady_start(p, v0, swa0), steering=steering, accel=_constant_speed(v0), road=road,
+                    driver_rate=rate, notes={"ice": t_ice, "grip": t_grip, "speed": v0})
+
+
+def _oversteer_vehicle(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
+    # e.g. a heavy load over the rear axle: the rear tyres' effective stiffness falls behind
+    po = dataclasses.replace(p, rear_cornering_stiffness=33000.0)
+    v0, v1, swa = 14.0, 26.0, 6.0 * _DEG
+    a = (v1 - v0) / max(duration - 1.0, 1.0)
+    wob = _wobble(rng, 0.2 * _DEG, (0.29, 0.61))
+
+    accel = _ramp_speed(v0, v1, 1.0, a)
+    vcrit = model.critical_speed(po)
+    return Scenario("oversteer-vehicle", f"oversteering car (critical speed {vcrit or 0:.1f} m/s), 6 deg, {v0:g} -> {v1:g} m/s",
+                    duration, po, _steady_start(po, v0, swa), steering=lambda t, x: swa + wob(t), accel=accel,
+                    notes={"critical_speed": vcrit or math.nan})
+
+
+Builder = Callable[[VehicleParams, float, np.random.Generator], Scenario]
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    name: str
+    builder: Builder
+    duration: float  # default, s (short: bench --scenario all runs them all in real time)
+    stable: bool  # the default car stays stable: every unstable CVSI is a false alarm
+
+
+SCENARIOS: dict[str, ScenarioSpec] = {
+    s.name: s
+    for s in (
+        ScenarioSpec("straight", _straight, 8.0, True),
+        ScenarioSpec("circle", _circle, 20.0, True),
+        ScenarioSpec("ramp-steer", _ramp_steer, 12.0, True),
+        ScenarioSpec("slalom", _slalom, 12.0, True),
+        ScenarioSpec("sine-dwell", _sine_dwell, 6.0, False),
+        ScenarioSpec("mu-split", _mu_split, 3.5, False),
+        ScenarioSpec("breakaway", _breakaway, 8.0, False),
+        ScenarioSpec("oversteer-vehicle", _oversteer_vehicle, 10.0, False),
+    )
+}
+UNSTABLE_SCENARIOS = frozenset(n for n, s in SCENARIOS.items() if not s.stable)
+
+
+def scenario_names() -> list[str]:
+    return list(SCENARIOS)
+
+
+def build_scenario(name: str, vehicle: VehicleParams, *, duration: float | None = None, seed: int = 0) -> Scenario:
+    """The scenario ``name`` for ``vehicle``; ``seed`` fixes the driver's irregularities."""
+    spec = SCENARIOS.get(name)
+    if spec is None:
+        raise KeyError(f"unknown scenario {name!r}; expected one of {', '.join(SCENARIOS)}")
+    d = spec.duration if duration is None else duration
+    if not (d > 0.0 and math.isfinite(d)):
+        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+    rng = np.random.default_rng([seed, 0x5C1])
+    return spec.builder(vehicle, d, rng)

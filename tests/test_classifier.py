@@ -1,0 +1,427 @@
+"""CVSI decision logic (SPEC §6): totality, symmetry, and the guards against false
+unstable classes — checked on a linear-model slalom and straight run with a yaw-rate
+offset and sensor noise, against real divergences that must be flagged within 200 ms."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cvsi_can import model
+from cvsi_can.classifier import ClassifierInput, ClassifierOutput, ClassifierState, band, classify
+from cvsi_can.config import load_config
+from cvsi_can.core import StepContext, StepInputs, StepState, step
+from cvsi_can.params import ClassifierParams, VehicleParams
+from cvsi_can.types import Cvsi, TickOutput
+
+P = VehicleParams()
+CP = ClassifierParams()
+DEG = math.pi / 180
+TICK = 0.01
+# the paper's static formula with every guard switched off
+RAW = dataclasses.replace(
+    CP,
+    reference="static",
+    excitation_floor=0.0,
+    unstable_yaw_rate_margin=0.0,
+    band_hysteresis=0.0,
+    steering_wheel_angle_hysteresis=0.0,
+    yaw_rate_threshold_hysteresis=0.0,
+    unstable_dwell=0.0,
+)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def simulate_linear(
+    p: VehicleParams, v: float, steering: Callable[[float], float], duration: float, h: float = 0.001
+) -> dict[str, np.ndarray]:
+    """The linear single-track model (Eq. 1), own RK4 at 1 kHz with the steering evaluated
+    continuously, sampled every 10 ms (the DBC cycle of steering and ESP sensors)."""
+    a, b = model.state_matrices(p, v)
+    a11, a12, a21, a22 = (float(z) for z in a.ravel())
+    b1, b2 = float(b[0]), float(b[1])
+
+    def f(t: float, x1: float, x2: float) -> tuple[float, float]:
+        u = steering(t)
+        return a11 * x1 + a12 * x2 + b1 * u, a21 * x1 + a22 * x2 + b2 * u
+
+    x1 = x2 = 0.0
+    out: dict[str, list[float]] = {"time": [], "delta": [], "yaw_rate": [], "lateral_accel": []}
+    n = round(duration / h)
+    every = round(TICK / h)
+    for k in range(n):
+        t = k * h
+        if k % every == 0:
+            d1, _ = f(t, x1, x2)
+            out["time"].append(t)
+            out["delta"].append(steering(t))
+            out["yaw_rate"].append(x2)
+            out["lateral_accel"].append(d1 + v * x2)
+        k1 = f(t, x1, x2)
+        k2 = f(t + h / 2, x1 + h / 2 * k1[0], x2 + h / 2 * k1[1])
+        k3 = f(t + h / 2, x1 + h / 2 * k2[0], x2 + h / 2 * k2[1])
+        k4 = f(t + h, x1 + h * k3[0], x2 + h * k3[1])
+        x1 += h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        x2 += h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+    return {k: np.array(val) for k, val in out.items()}
+
+
+def sensors(
+    sim: dict[str, np.ndarray],
+    v: float,
+    *,
+    seed: int = 0,
+    yaw_offset: float = 0.4 * DEG,
+    yaw_noise: float = 0.1 * DEG,
+    steering_quantum: float = 0.1 * DEG,
+    ay_noise: float = 0.05,
+) -> list[tuple[float, StepInputs]]:
+    """Realistic sensor view: yaw offset + white noise, steering quantised to the DBC's 0.1°,
+    wheel speeds quantised to 0.05 km/h with noise and sent every 20 ms (held between)."""
+    rng = np.random.default_rng(seed)
+    n = sim["time"].size
+    yaw = sim["yaw_rate"] + yaw_offset + rng.normal(0.0, yaw_noise, n)
+    delta = np.round(sim["delta"] / steering_quantum) * steering_quantum
+    ay = sim["lateral_accel"] + rng.normal(0.0, ay_noise, n)
+    q_wheel = 0.05 / 3.6
+    wheels = np.round((v + rng.normal(0.0, 0.02, (n, 4))) / q_wheel) * q_wheel
+    out = []
+    for k in range(n):
+        w = wheels[k - k % 2]  # 20 ms cycle: held for two ticks
+        out.append(
+            (
+                float(sim["time"][k]) + 0.005,  # tick 5 ms after the frames
+                StepInputs(
+                    float(delta[k]), float(w[0]), float(w[1]), float(w[2]), float(w[3]), float(yaw[k]), float(ay[k])
+                ),
+            )
+        )
+    return out
+
+
+def run_core(
+    inputs: Sequence[tuple[float, StepInputs]], classifier: ClassifierParams = CP, **est: object
+) -> list[TickOutput]:
+    cfg = load_config(None, "default")
+    cfg = cfg.replace(classifier=classifier, estimator=dataclasses.replace(cfg.estimator, **est))  # type: ignore[arg-type]
+    ctx = StepContext.from_config(cfg)
+    state = StepState()
+    outs = []
+    for t, inp in inputs:
+        state, out = step(state, t, inp, ctx)
+        outs.append(out)
+    return outs
+
+
+def unstable(outs: Sequence[TickOutput]) -> list[float]:
+    return [o.time for o in outs if o.cvsi is not None and o.cvsi.unstable]
+
+
+def slalom(t: float) -> float:
+    """Paper §6: 0.5 Hz slalom, 60° at the steering wheel, eased in over the first second."""
+    return 60 * DEG * min(1.0, t) * math.sin(2 * math.pi * 0.5 * t)
+
+
+# --------------------------------------------------------------------------- guard tests
+
+
+@pytest.fixture(scope="module")
+def slalom_sim() -> dict[str, np.ndarray]:
+    return simulate_linear(P, 15.0, slalom, 20.0)
+
+
+@pytest.mark.parametrize("source", ["yaw_rate", "lateral_accel"])
+def test_slalom_no_false_unstable(slalom_sim: dict[str, np.ndarray], source: str) -> None:
+    inputs = sensors(slalom_sim, 15.0, seed=1)
+    guarded = run_core(inputs, source=source)
+    assert unstable(guarded) == []
+    assert all(o.valid for o in guarded)
+    # the default car understeers at 15 m/s (q = 225/625 = 0.36): mostly class 1, and the
+    # zero crossings of the steering read as straight run (0)
+    classes = [o.cvsi for o in guarded]
+    assert classes.count(Cvsi.UNDERSTEER) > 0.75 * len(classes)
+    assert set(classes) <= {Cvsi.UNDERSTEER, Cvsi.STRAIGHT_STABLE, Cvsi.NEUTRAL}
+    # the guard visibly works: Transient is set on part of the drive
+    assert sum(o.transient for o in guarded) > 0.1 * len(guarded)
+
+
+def test_slalom_static_formula_alone_raises_false_alarms(slalom_sim: dict[str, np.ndarray]) -> None:
+    """The reason for the guards: the paper's quasi-steady-state formula, unguarded, calls
+    the yaw lag of a 0.5 Hz slalom oversteer / break-away on a sizeable share of ticks."""
+    inputs = sensors(slalom_sim, 15.0, seed=1)
+    raw = run_core(inputs, RAW)
+    share = len(unstable(raw)) / len(raw)
+    assert share > 0.05, share
+    # in the paper's case dwell and floors alone happen to hold it; the faster cases below
+    # show what the dynamic reference adds
+
+
+@pytest.mark.parametrize(("v", "freq"), [(25.0, 0.5), (15.0, 1.0)])
+def test_faster_slalom_needs_the_dynamic_reference(v: float, freq: float) -> None:
+    """More yaw lag (higher speed or frequency): the static reference with every other
+    guard (floors, margin, hysteresis, dwell) still raises false alarms; the dynamic
+    reference raises none."""
+    sim = simulate_linear(P, v, lambda t: 60 * DEG * min(1.0, t) * math.sin(2 * math.pi * freq * t), 12.0, h=0.002)
+    inputs = sensors(sim, v, seed=4)
+    static_guarded = run_core(inputs, dataclasses.replace(CP, reference="static"))
+    assert len(unstable(static_guarded)) > 0.03 * len(inputs)
+    assert unstable(run_core(inputs)) == []
+
+
+@pytest.mark.parametrize("seed", [2, 3])
+def test_straight_with_offset_and_noise_no_false_unstable(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    wobble = rng.normal(0.0, 1.0, 64)
+
+    def steer(t: float) -> float:  # driver corrections of ±1–2° around straight
+        return 1.5 * DEG * math.sin(0.7 * t + wobble[0]) + 0.5 * DEG * math.sin(3.1 * t + wobble[1])
+
+    for v in (3.0, 15.0, 35.0):
+        sim = simulate_linear(P, v, steer, 30.0, h=0.002)
+        outs = run_core(sensors(sim, v, seed=seed, yaw_offset=0.4 * DEG))
+        assert unstable(outs) == []
+        assert {o.cvsi for o in outs} <= {Cvsi.STRAIGHT_STABLE}
+        # larger offset still below ψ̇_thr: also no alarm
+        outs = run_core(sensors(sim, v, seed=seed, yaw_offset=2.0 * DEG, yaw_noise=0.3 * DEG))
+        assert unstable(outs) == []
+
+
+def _first_after(times: Sequence[float], t0: float) -> float:
+    later = [t for t in times if t >= t0]
+    return later[0] if later else math.inf
+
+
+def _synthetic(
+    duration: float, v: float, delta: Callable[[float], float], yaw: Callable[[float], float], seed: int = 5
+) -> list[tuple[float, StepInputs]]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(round(duration / TICK)):
+        t = k * TICK
+        d = round(delta(t) / (0.1 * DEG)) * 0.1 * DEG
+        r = yaw(t) + 0.4 * DEG + rng.normal(0.0, 0.1 * DEG)
+        out.append((t + 0.005, StepInputs(d, v, v, v, v, r, v * yaw(t))))
+    return out
+
+
+def test_spin_flagged_within_200ms() -> None:
+    """Steady left turn, then the rear lets go: the yaw rate grows exponentially far beyond
+    the kinematic value (constant steering).  Onset = the true signals entering the SPEC
+    band of high oversteer (ψ̇ ≥ 5 ψ̇_kin)."""
+    v, d0, t0 = 20.0, 0.3, 4.0
+    kin = v * d0 / (P.steering_ratio * P.wheelbase)
+    r0 = kin * model.yaw_rate_gain(P, v) * P.steering_ratio * P.wheelbase / v
+
+    def yaw(t: float) -> float:
+        return r0 if t < t0 else min(2.5, r0 * math.exp((t - t0) / 0.25))
+
+    inputs = _synthetic(7.0, v, lambda t: d0, yaw)
+    outs = run_core(inputs)
+    onset = next(t for t, _ in inputs if yaw(t - 0.005) >= 5 * kin)  # q_true ≤ −0.8
+    assert unstable([o for o in outs if o.time < onset]) == []
+    first = _first_after(unstable(outs), onset)
+    assert first - onset <= 0.200, (onset, first)
+
+
+def test_counter_steer_break_away_within_200ms() -> None:
+    """Yawing left far beyond the kinematic value (3.5×: oversteer) while the driver
+    counter-steers hard right: the yaw now opposes a large steering angle.  Onsets are the
+    noise-free signals entering SPEC's unstable bands (q ≤ −1/(1+η): 4 or 5; q < −(1+η): 5);
+    each must be reported within 200 ms."""
+    v, t0 = 18.0, 3.0
+    kin_gain = v / (P.steering_ratio * P.wheelbase)
+
+    def delta(t: float) -> float:  # 30° left, then counter-steer at 600°/s to 120° right
+        return 30 * DEG if t < t0 else max(-120 * DEG, 30 * DEG - 600 * DEG * (t - t0))
+
+    def yaw(t: float) -> float:
+        r_ss = 30 * DEG * model.yaw_rate_gain(P, v)
+        return r_ss if t < t0 - 0.5 else min(0.9, r_ss + 2.0 * (t - (t0 - 0.5)))
+
+    def q_true(t: float) -> float:
+        return kin_gain * delta(t) / yaw(t) - 1.0
+
+    inputs = _synthetic(5.0, v, delta, yaw)
+    outs = run_core(inputs)
+    eta = CP.high_oversteer_band
+    onset = next(t for t, _ in inputs if q_true(t - 0.005) <= -1 / (1 + eta))
+    onset5 = next(t for t, _ in inputs if q_true(t - 0.005) < -(1 + eta))
+    assert unstable([o for o in outs if o.time < onset]) == []
+    first = _first_after(unstable(outs), onset)
+    first5 = _first_after([o.time for o in outs if o.cvsi == Cvsi.BREAK_AWAY], onset5)
+    assert first - onset <= 0.200, (onset, first)
+    assert first5 - onset5 <= 0.200, (onset5, first5)
+
+
+def test_mu_split_flagged_within_200ms() -> None:
+    """Braking on split friction: no steering, a yaw disturbance ramping to 0.25 rad/s.
+    Onset = the true yaw rate reaching ψ̇_thr."""
+    v, t0 = 25.0, 3.0
+
+    def yaw(t: float) -> float:
+        return 0.0 if t < t0 else min(0.25, 1.0 * (t - t0))
+
+    inputs = _synthetic(5.0, v, lambda t: 0.0, yaw)
+    outs = run_core(inputs)
+    onset = next(t for t, _ in inputs if yaw(t - 0.005) >= CP.yaw_rate_threshold)
+    assert unstable([o for o in outs if o.time < t0]) == []
+    minus1 = [o.time for o in outs if o.cvsi == Cvsi.STRAIGHT_UNSTABLE]
+    assert _first_after(minus1, t0) - onset <= 0.200
+    assert {o.cvsi for o in outs if o.time > onset + 0.2} == {Cvsi.STRAIGHT_UNSTABLE}
+
+
+def test_straight_yaw_explained_by_recent_steering_is_not_mu_split() -> None:
+    """Slalom zero crossing: |δst| < δst,Lim but the yaw still carries the last steering —
+    the static rule says µ-split (−1), the dynamic reference explains the yaw."""
+    inp = ClassifierInput(15.0, 0.02, 0.2, 0.006, 0.05, 0.19, TICK)
+    st = ClassifierState()
+    for _ in range(20):
+        st, out = classify(st, inp, CP)
+    assert out.cvsi == Cvsi.STRAIGHT_STABLE
+    assert out.transient
+    st = ClassifierState()
+    for _ in range(20):
+        st, out = classify(st, inp, dataclasses.replace(CP, reference="static"))
+    assert out.cvsi == Cvsi.STRAIGHT_UNSTABLE
+
+
+# --------------------------------------------------------------------------- unit behaviour
+
+
+def feed(inputs: Sequence[ClassifierInput], params: ClassifierParams = CP) -> list[ClassifierOutput]:
+    st = ClassifierState()
+    outs = []
+    for inp in inputs:
+        st, out = classify(st, inp, params)
+        outs.append(out)
+    return outs
+
+
+def cin(v: float, delta: float, meas: float, dt: float = TICK) -> ClassifierInput:
+    kin = v * delta / (P.steering_ratio * P.wheelbase)
+    return ClassifierInput(v, delta, meas, kin, kin, meas, dt)
+
+
+def test_not_available_below_v_min_and_on_nan() -> None:
+    assert feed([cin(1.9, 0.3, 0.1)])[0].cvsi is None
+    assert feed([cin(2.0, 0.3, 0.01)])[0].cvsi is not None
+    for bad in (math.nan, math.inf, -math.inf):
+        assert feed([cin(20.0, 0.3, bad)])[0].cvsi is None
+        assert feed([ClassifierInput(bad, 0.3, 0.1, 0.2)])[0].cvsi is None
+        assert feed([ClassifierInput(20.0, bad, 0.1, 0.2)])[0].cvsi is None
+
+
+def test_dwell_suppresses_short_spikes_but_not_persistent_divergence() -> None:
+    normal = cin(20.0, 0.3, 0.1)  # kin 0.163, q 0.63: understeer
+    spike = cin(20.0, 0.3, -0.1)  # yaw opposite to steering: break-away candidate
+    n_dwell = math.ceil(CP.unstable_dwell / TICK)
+    outs = feed([normal] * 10 + [spike] * (n_dwell - 1) + [normal] * 10)
+    assert all(o.cvsi == Cvsi.UNDERSTEER for o in outs)
+    assert any(o.candidate == Cvsi.BREAK_AWAY for o in outs)
+    outs = feed([normal] * 10 + [spike] * (n_dwell + 1))
+    assert outs[-1].cvsi == Cvsi.BREAK_AWAY
+    assert outs[10 + n_dwell - 2].cvsi == Cvsi.UNDERSTEER
+
+
+def test_hysteresis_on_band_edges() -> None:
+    v, delta = 20.0, 0.3
+    kin = v * delta / (P.steering_ratio * P.wheelbase)
+    eps = CP.neutral_band
+    # q wobbling ±0.01 around ε does not flicker between understeer and neutral
+    seq = [ClassifierInput(v, delta, kin / (1 + eps + (0.01 if k % 2 else -0.01)), kin, kin, 0.0) for k in range(40)]
+    outs = feed([ClassifierInput(v, delta, kin / 1.5, kin, kin), *seq])
+    assert {o.cvsi for o in outs} == {Cvsi.UNDERSTEER}
+    # without hysteresis it does
+    outs = feed([ClassifierInput(v, delta, kin / 1.5, kin, kin), *seq], dataclasses.replace(CP, band_hysteresis=0.0))
+    assert {o.cvsi for o in outs} == {Cvsi.UNDERSTEER, Cvsi.NEUTRAL}
+
+
+def test_low_excitation_holds_last_stable_class() -> None:
+    outs = feed([cin(20.0, 0.3, 0.1)] * 5 + [ClassifierInput(20.0, 0.3, 0.01, 0.02, 0.02)] * 5)
+    assert outs[-1].cvsi == Cvsi.UNDERSTEER
+    assert outs[-1].low_excitation and outs[-1].q is None and outs[-1].vch2 is None
+
+
+def test_near_zero_yaw_sign_flip_is_not_break_away() -> None:
+    """The +∞ → −∞ jump of q: a near-zero yaw rate flipping sign on noise (large steering,
+    the car plows straight on) must read understeer, never break-away."""
+    outs = feed([cin(20.0, 0.3, 0.004 * (1 if k % 3 else -1)) for k in range(50)])
+    assert {o.cvsi for o in outs} == {Cvsi.UNDERSTEER}
+    outs = feed([cin(20.0, 0.3, 0.004 * (1 if k % 3 else -1)) for k in range(50)], RAW)
+    assert Cvsi.BREAK_AWAY in {o.cvsi for o in outs}  # what the guard prevents
+
+
+def test_band_table() -> None:
+    assert band(0.5, CP) == Cvsi.UNDERSTEER
+    assert band(0.1, CP) == Cvsi.NEUTRAL
+    assert band(-0.1, CP) == Cvsi.NEUTRAL
+    assert band(-0.5, CP) == Cvsi.OVERSTEER
+    assert band(-0.8, CP) == Cvsi.HIGH_OVERSTEER
+    assert band(-1.25, CP) == Cvsi.HIGH_OVERSTEER
+    assert band(-1.26, CP) == Cvsi.BREAK_AWAY
+    assert band(math.nan, CP) == Cvsi.NEUTRAL
+
+
+# --------------------------------------------------------------------------- properties
+
+any_float = st.floats(allow_nan=True, allow_infinity=True)
+finite = st.floats(min_value=-50.0, max_value=50.0, allow_nan=False)
+inputs_strategy = st.builds(ClassifierInput, *([any_float] * 7))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(inputs_strategy, min_size=1, max_size=12), st.sampled_from(["dynamic", "static"]))
+def test_total(seq: list[ClassifierInput], reference: str) -> None:
+    params = dataclasses.replace(CP, reference=reference)
+    st_ = ClassifierState()
+    for inp in seq:
+        st_, out = classify(st_, inp, params)
+        assert out.cvsi is None or isinstance(out.cvsi, Cvsi)
+        if not all(map(math.isfinite, (inp.speed, inp.steering_wheel_angle, inp.measured, inp.kinematic))):
+            assert out.cvsi is None
+        if out.q is not None:
+            assert math.isfinite(out.q)
+
+
+mirror_input = st.builds(
+    ClassifierInput,
+    st.floats(min_value=0.0, max_value=70.0),
+    finite,
+    finite,
+    finite,
+    st.one_of(finite, st.just(math.nan)),
+    st.one_of(finite, st.just(math.nan)),
+    st.floats(min_value=0.0, max_value=0.1),
+)
+
+
+def _mirror(inp: ClassifierInput) -> ClassifierInput:
+    return dataclasses.replace(
+        inp,
+        steering_wheel_angle=-inp.steering_wheel_angle,
+        measured=-inp.measured,
+        kinematic=-inp.kinematic,
+        reference=-inp.reference,
+        predicted=-inp.predicted,
+    )
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(mirror_input, min_size=1, max_size=15), st.sampled_from(["dynamic", "static"]))
+def test_mirror_symmetry(seq: list[ClassifierInput], reference: str) -> None:
+    params = dataclasses.replace(CP, reference=reference)
+    a, b = ClassifierState(), ClassifierState()
+    for inp in seq:
+        a, out_a = classify(a, inp, params)
+        b, out_b = classify(b, _mirror(inp), params)
+        assert out_a.cvsi == out_b.cvsi
+        assert out_a.q == out_b.q
+        assert out_a.transient == out_b.transient

@@ -1,0 +1,95 @@
+"""Config errors name the file and the key's dotted path (issue 2, SPEC §7)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from cvsi_can.config import ConfigError, load_config, profile_names
+
+
+def write(tmp_path: Path, text: str, name: str = "user.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+def error_of(path: Path | None, profile: str | None = None) -> ConfigError:
+    with pytest.raises(ConfigError) as info:
+        load_config(path, profile)
+    return info.value
+
+
+def test_defaults_and_profiles_load() -> None:
+    cfg = load_config(None, None)
+    assert cfg.profile == "default"
+    assert cfg.vehicle.mass == 1720.0
+    assert cfg.classifier.reference == "dynamic"
+    for name in profile_names():
+        assert load_config(None, name).profile == name
+
+
+def test_user_overrides(tmp_path: Path) -> None:
+    p = write(tmp_path, "[classifier]\nv_min = 3.5\nunstable_dwell = 0.08\n[vehicle]\nmass = 1500\n")
+    cfg = load_config(p)
+    assert cfg.classifier.v_min == 3.5
+    assert cfg.classifier.unstable_dwell == 0.08
+    assert cfg.vehicle.mass == 1500.0  # an integer is accepted for a float
+    assert cfg.vehicle.yaw_inertia == 2275.0  # untouched keys keep the profile's value
+
+
+@pytest.mark.parametrize(
+    ("text", "key", "fragment"),
+    [
+        ("[classifier]\nv_mni = 2.0\n", "classifier.v_mni", "unknown key"),
+        ("[classifier]\nv_min = \"fast\"\n", "classifier.v_min", "expected a number"),
+        ("[classifier]\nv_min = true\n", "classifier.v_min", "expected a number"),
+        ("[classifier]\nneutral_band = 5.0\n", "classifier.neutral_band", "expected a value in"),
+        ("[classifier]\nreference = \"magic\"\n", "classifier.reference", "expected one of"),
+        ("[classifier]\nunstable_dwell = -0.1\n", "classifier.unstable_dwell", "expected a value in"),
+        ("[estimator]\nyaw_rate_offset_steering_limit = 3.0\n", "estimator.yaw_rate_offset_steering_limit", "[0, 0.5]"),
+        ("[estimator]\nspeed_method = \"median\"\n", "estimator.speed_method", "expected one of"),
+        ("[vehicle]\nmass = -1.0\n", "vehicle.mass", "> 0"),
+        ("[vehicle]\nmass = nan\n", "vehicle.mass", "finite"),
+        ("[loop]\nrate = 1e6\n", "loop.rate", "expected a value in"),
+        ("[vehicle.mass]\nx = 1\n", "vehicle.mass", "expected a number"),
+        ("classifier = 3\n", "classifier", "expected a table"),
+        ("[signals.yaw_rate]\nunit = \"furlong/s\"\n", "signals.yaw_rate.unit", "expected one of"),
+        ("[signals.yaw_rate]\nmesage = \"X\"\n", "signals.yaw_rate.mesage", "unknown key"),
+        ("[nonsense]\na = 1\n", "nonsense", "unknown key"),
+    ],
+)
+def test_errors_name_file_and_key(tmp_path: Path, text: str, key: str, fragment: str) -> None:
+    p = write(tmp_path, text)
+    err = error_of(p)
+    assert err.key == key
+    assert str(p) in str(err)
+    assert key in str(err)
+    assert fragment in str(err)
+
+
+def test_value_is_quoted_in_the_message(tmp_path: Path) -> None:
+    err = error_of(write(tmp_path, "[classifier]\nexcitation_floor = 7.5\n"))
+    assert "7.5" in str(err) and "rad/s" in str(err)
+
+
+def test_unknown_profile(tmp_path: Path) -> None:
+    err = error_of(None, "no-such-car")
+    assert err.key == "profile"
+    assert "no-such-car" in str(err) and "default" in str(err)
+    p = write(tmp_path, 'profile = "no-such-car"\n')
+    err = error_of(p)
+    assert err.key == "profile" and "no-such-car" in str(err)
+
+
+def test_bad_toml_names_the_file(tmp_path: Path) -> None:
+    p = write(tmp_path, "[classifier\nv_min = 2\n")
+    err = error_of(p)
+    assert str(p) in str(err)
+    assert "TOML" in str(err)
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    err = error_of(tmp_path / "absent.toml")
+    assert "absent.toml" in str(err)

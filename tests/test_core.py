@@ -1,0 +1,237 @@
+"""MonitorCore end to end on real CAN frames of dbc/cvsi.dbc: sample & hold, staleness,
+estimator fallback, plausibility, counters, determinism and the CVSI_Status payload."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+import cantools
+import pytest
+
+from cvsi_can import model
+from cvsi_can.config import Config, load_config
+from cvsi_can.core import DEFAULT_TIMEOUT, MonitorCore
+from cvsi_can.crc import e2e_crc
+from cvsi_can.params import VehicleParams
+from cvsi_can.types import Cvsi, EstimatorKind, Sample
+
+DBC = Path(__file__).resolve().parents[1] / "cvsi_can" / "dbc" / "cvsi.dbc"
+DB: Any = cantools.database.load_file(str(DBC))
+P = VehicleParams()
+
+
+class Bus:
+    """Encodes the default vehicle's input frames (with Counter and CRC) via cantools."""
+
+    def __init__(self) -> None:
+        self.counters: dict[str, int] = {}
+
+    def frame(self, name: str, **signals: float) -> tuple[int, bytes]:
+        msg = DB.get_message_by_name(name)
+        values: dict[str, float] = {s.name: 0.0 for s in msg.signals}
+        values.update(signals)
+        c = self.counters.get(name, 0)
+        values["Counter"] = c
+        self.counters[name] = (c + 1) & 0xF
+        data = bytearray(msg.encode(values, scaling=True, strict=False))
+        data[0] = e2e_crc(msg.frame_id, data)
+        return msg.frame_id, bytes(data)
+
+
+def drive(
+    core: MonitorCore,
+    duration: float,
+    *,
+    speed: float,
+    steering_deg: float,
+    yaw_dps: float | None,
+    ay: float | None = 0.0,
+    t0: float = 0.0,
+    bus: Bus | None = None,
+) -> list:
+    """Feed frames at the DBC cycle times (10/10/20 ms) and tick at 100 Hz, 5 ms after."""
+    bus = bus or Bus()
+    outs = []
+    kmh = speed * 3.6
+    for k in range(round(duration / 0.01)):
+        t = t0 + k * 0.01
+        core.feed(t, *bus.frame("SteeringWheel", SteeringWheelAngle=steering_deg))
+        if yaw_dps is not None or ay is not None:
+            core.feed(
+                t,
+                *bus.frame("ESP_Sensors", YawRate=yaw_dps if yaw_dps is not None else 0.0, LateralAccel=ay or 0.0),
+            )
+        if k % 2 == 0:
+            core.feed(
+                t, *bus.frame("WheelSpeeds", WheelSpeedFL=kmh, WheelSpeedFR=kmh, WheelSpeedRL=kmh, WheelSpeedRR=kmh)
+            )
+        outs.append(core.tick(t + 0.005))
+    return outs
+
+
+@pytest.fixture
+def cfg() -> Config:
+    return load_config(None, "default")
+
+
+def test_steady_cornering_gives_eq11_vch2_and_a_valid_frame(cfg: Config) -> None:
+    core = MonitorCore(cfg)
+    v, delta_deg = 20.0, 45.0
+    r = math.degrees(math.radians(delta_deg) * model.yaw_rate_gain(P, v))
+    outs = drive(core, 3.0, speed=v, steering_deg=delta_deg, yaw_dps=r, ay=v * math.radians(r))
+    out, payload = outs[-1]
+    assert out.valid and out.cvsi == Cvsi.UNDERSTEER
+    assert out.estimator == EstimatorKind.YAW_RATE
+    # the bus quantises: 0.1° steering, 0.01 °/s yaw, 0.05 km/h wheels
+    assert out.vch2 == pytest.approx(model.vch2(P), rel=0.01)
+    assert out.speed == pytest.approx(v, abs=0.02)
+    assert not out.stale and not out.implausible
+    dec = DB.decode_message("CVSI_Status", payload, decode_choices=False)
+    assert dec["Valid"] == 1 and dec["CVSI"] == 1 and dec["Estimator"] == 1
+    assert dec["CharVelocity"] == pytest.approx(25.0, abs=0.2)
+    assert dec["VehicleSpeed"] == pytest.approx(v, abs=0.02)
+    assert payload[0] == e2e_crc(0x3E0, payload)
+    # the alive counter advances per tick
+    counters = [DB.decode_message("CVSI_Status", p)["Counter"] for _, p in outs[:20]]
+    assert counters == [k & 0xF for k in range(20)]
+    s = core.stats
+    assert s["frames"] == 300 + 300 + 150 and s["ticks"] == 300 and s["rejections"] == 0
+
+
+def test_not_available_below_v_min(cfg: Config) -> None:
+    core = MonitorCore(cfg)
+    out, payload = drive(core, 0.5, speed=1.0, steering_deg=90.0, yaw_dps=1.0)[-1]
+    assert not out.valid and out.cvsi is None
+    dec = DB.decode_message("CVSI_Status", payload, decode_choices=False)
+    assert dec["Valid"] == 0 and dec["CVSI"] == 14  # raw 15 = SNA, physical 15 − 1
+
+
+def test_stale_yaw_rate_makes_output_invalid_with_stale_bit(cfg: Config) -> None:
+    core = MonitorCore(cfg)
+    assert core.timeouts["yaw_rate"] == pytest.approx(cfg.loop.stale_factor * 0.010)
+    assert core.timeouts["wheel_speed_fl"] == pytest.approx(cfg.loop.stale_factor * 0.020)
+    bus = Bus()
+    drive(core, 1.0, speed=20.0, steering_deg=0.0, yaw_dps=0.0, bus=bus)
+    # now only steering and wheels keep coming: ESP_Sensors stops at t = 1.0
+    outs = []
+    for k in range(100, 120):
+        t = k * 0.01
+        core.feed(t, *bus.frame("SteeringWheel", SteeringWheelAngle=0.0))
+        if k % 2 == 0:
+            core.feed(t, *bus.frame("WheelSpeeds", WheelSpeedFL=72, WheelSpeedFR=72, WheelSpeedRL=72, WheelSpeedRR=72))
+        outs.append(core.tick(t + 0.005))
+    # last ESP sample at 0.99: still fresh at 0.99 + 0.03, stale after
+    fresh = [o for o, _ in outs if o.time <= 0.99 + 0.03 + 1e-9]
+    stale = [o for o, _ in outs if o.time > 0.99 + 0.03 + 1e-9]
+    assert all(o.valid for o in fresh) and stale
+    assert all(not o.valid and "yaw_rate" in o.stale and "lateral_accel" in o.stale for o in stale)
+    dec = DB.decode_message("CVSI_Status", outs[-1][1])
+    assert dec["StaleYawRate"] == 1 and dec["StaleLateralAccel"] == 1 and dec["Valid"] == 0
+    assert dec["StaleWheelSpeed"] == 0 and dec["StaleSteeringWheelAngle"] == 0
+    assert core.stats["stale_ticks"] == len(stale)
+
+
+def test_auto_falls_back_to_lateral_accel_when_yaw_is_stale(cfg: Config) -> None:
+    cfg = cfg.replace(
+        estimator=dataclasses.replace(cfg.estimator, source="auto"),
+        signals=dataclasses.replace(
+            cfg.signals,
+            sources={
+                **cfg.signals.sources,
+                "yaw_rate": dataclasses.replace(cfg.signals.sources["yaw_rate"], timeout=0.05),
+            },
+        ),
+    )
+    core = MonitorCore(cfg)
+    assert core.timeouts["yaw_rate"] == 0.05  # SignalSource.timeout wins over the DBC cycle
+    v, delta_deg = 20.0, 45.0
+    r = math.degrees(math.radians(delta_deg) * model.yaw_rate_gain(P, v))
+    outs = drive(core, 2.0, speed=v, steering_deg=delta_deg, yaw_dps=r, ay=v * math.radians(r))
+    assert outs[-1][0].estimator == EstimatorKind.YAW_RATE
+    # ESP_Sensors keeps sending, but the yaw rate is SNA (32767): only a_y arrives
+    msg = DB.get_message_by_name("ESP_Sensors")
+    bus = Bus()
+    last = None
+    for k in range(200, 400):
+        t = k * 0.01
+        core.feed(t, *bus.frame("SteeringWheel", SteeringWheelAngle=delta_deg))
+        ay = v * math.radians(r)
+        values = {"CRC": 0, "Counter": k & 0xF, "YawRate": 0, "LateralAccel": ay, "LongitudinalAccel": 0}
+        data = bytearray(msg.encode(values))
+        data[2:4] = (32767).to_bytes(2, "little")
+        data[0] = e2e_crc(msg.frame_id, data)
+        core.feed(t, msg.frame_id, bytes(data))
+        if k % 2 == 0:
+            kmh = v * 3.6
+            wheels = {"WheelSpeedFL": kmh, "WheelSpeedFR": kmh, "WheelSpeedRL": kmh, "WheelSpeedRR": kmh}
+            core.feed(t, *bus.frame("WheelSpeeds", **wheels))
+        last = core.tick(t + 0.005)[0]
+    assert last is not None
+    assert last.valid and last.estimator == EstimatorKind.LATERAL_ACCEL
+    assert "yaw_rate" in last.stale
+    assert last.cvsi == Cvsi.UNDERSTEER
+    assert last.vch2 == pytest.approx(model.vch2(P), rel=0.02)
+    assert core.stats["rejections_by_signal"].get("yaw_rate:sna", 0) == 200
+
+
+def test_counts_unknown_error_remote_and_rejected_frames(cfg: Config) -> None:
+    core = MonitorCore(cfg)
+    core.feed(0.0, 0x123, b"\x00" * 8)
+    core.feed(0.0, 0x0, b"", is_error_frame=True)
+    core.feed(0.0, 0xC2, b"", is_remote_frame=True)
+    fid, data = Bus().frame("SteeringWheel", SteeringWheelAngle=10.0)
+    core.feed(0.0, fid, data[:1] + bytes([data[1] ^ 0x40]) + data[2:])  # corrupt: CRC fails
+    core.feed(0.0, fid, data[:7])  # wrong DLC
+    s = core.stats
+    assert (s["frames"], s["unknown"], s["error_frames"], s["remote_frames"]) == (5, 1, 1, 1)
+    assert s["rejections_by_reason"] == {"crc": 1, "dlc": 1}
+    out, _ = core.tick(0.01)
+    assert not out.valid and "steering_wheel_angle" in out.stale  # the rejected frames held nothing
+
+
+def test_implausible_value_is_flagged(cfg: Config) -> None:
+    core = MonitorCore(cfg)
+    # 250 °/s passes the DBC range (±300) but no road car yaws like that
+    out, payload = drive(core, 0.3, speed=20.0, steering_deg=0.0, yaw_dps=250.0)[-1]
+    assert not out.valid and out.implausible == frozenset({"yaw_rate"})
+    assert DB.decode_message("CVSI_Status", payload)["ImplausibleYawRate"] == 1
+    assert core.stats["implausible_ticks"] > 0
+
+
+def test_hold_accepts_pre_decoded_samples_and_matches_feed(cfg: Config) -> None:
+    a, b = MonitorCore(cfg), MonitorCore(cfg)
+    bus = Bus()
+    outs_a, outs_b = [], []
+    for k in range(150):
+        t = k * 0.01
+        frames = [bus.frame("SteeringWheel", SteeringWheelAngle=30.0 * math.sin(t)),
+                  bus.frame("ESP_Sensors", YawRate=10.0 * math.sin(t - 0.1), LateralAccel=1.0)]
+        if k % 2 == 0:
+            frames.append(bus.frame("WheelSpeeds", WheelSpeedFL=60, WheelSpeedFR=60, WheelSpeedRL=60, WheelSpeedRR=60))
+        for fid, data in frames:
+            a.feed(t, fid, data)
+            for s in b.decoder.decode(t, fid, data):
+                b.hold(Sample(s.quantity, s.value, s.timestamp))
+        outs_a.append(a.tick(t + 0.005))
+        outs_b.append(b.tick(t + 0.005))
+    assert outs_a == outs_b
+
+
+def test_deterministic(cfg: Config) -> None:
+    runs = []
+    for _ in range(2):
+        core = MonitorCore(cfg)
+        runs.append([p for _, p in drive(core, 1.0, speed=15.0, steering_deg=60.0, yaw_dps=12.0)])
+    assert runs[0] == runs[1]
+
+
+def test_never_received_is_stale_and_default_timeout() -> None:
+    cfg = load_config(None, "default")
+    core = MonitorCore(cfg)
+    out, _ = core.tick(0.0)
+    assert not out.valid
+    assert out.stale == frozenset(core.timeouts)
+    assert DEFAULT_TIMEOUT > 0
