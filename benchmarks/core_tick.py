@@ -13,15 +13,17 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-import test_classifier as T  # type: ignore[import-not-found]  # noqa: E402, N812  (the test drives)
+T: Any = importlib.import_module("test_classifier")  # the test drives, one definition
 
 from cvsi_can import model  # noqa: E402
 from cvsi_can.config import load_config  # noqa: E402

@@ -1,16 +1,22 @@
-"""Real-time figures of the daemon's loop on python-can's ``virtual`` bus (in-process).
+"""Real-time figures of the daemon's loop (``cvsi_can.daemon.Daemon``), printed, measured in this run.
 
-Prints, each measured in this run:
   * tick jitter (lateness of each tick behind its absolute deadline) p50/p99/max at 100 Hz and
     1 kHz with the default vehicle's normal traffic (250 frames/s);
-  * the same at 100 Hz (and 1 kHz) under a flood of 8,000 frames/s on the profile's IDs
-    (classic CAN's ceiling at 1 Mbit/s), with missed ticks; goal: no missed tick, p99 < 1 ms;
+  * the same under a flood of 8,000 frames/s on the profile's IDs (classic CAN's ceiling at
+    1 Mbit/s), with missed ticks; goal at 100 Hz: no missed tick, p99 < 1 ms;
   * CPU time of the loop thread per received frame (flood minus normal traffic);
   * the alternative design, a reader thread + queue feeding the tick thread, under the flood;
   * time from stop() to the loop's end (the SIGTERM path), goal < 1 s.
 
-The sending "car" is a thread of this same process: it competes for the GIL with the
-daemon, so the figures are pessimistic against a real bus, where the kernel queues frames.
+Two frame sources:
+  ``process`` — a separate sender process writes the frames into a UNIX stream socket that the
+    daemon reads through a small python-can bus (select + one recv per frame, as SocketCAN);
+    the kernel queues frames and no GIL is shared: closest to a real bus (no vcan here).
+  ``virtual`` — python-can's virtual bus with the sender as a thread of the same process, as
+    the in-process bench runs it; the sender competes for the GIL, so this is pessimistic.
+
+"waiting for a CPU" is the loop thread's run-queue time (/proc schedstat): when the machine
+is busy with other work, that, not the loop, is what the jitter figures show.
 
     python benchmarks/daemon_jitter.py [--duration 5]
 """
@@ -22,10 +28,18 @@ import collections
 import dataclasses
 import gc
 import os
+import select
+import socket
 import statistics
+import struct
+import subprocess
+import sys
+import tempfile
 import threading
 import time
 import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +52,9 @@ from cvsi_can.daemon import Daemon
 
 ROOT = Path(__file__).resolve().parents[1]
 DB: Any = cantools.database.load_file(str(ROOT / "cvsi_can" / "dbc" / "cvsi.dbc"))
+RECORD = struct.Struct("<IB3x8s")  # one frame on the stream socket: ID, DLC, data (16 bytes)
+NORMAL = 250.0  # SteeringWheel + ESP_Sensors at 100 Hz, WheelSpeeds at 50 Hz
+FLOOD = 8000.0
 
 
 def frame_cycle() -> list[can.Message]:
@@ -57,48 +74,117 @@ def frame_cycle() -> list[can.Message]:
     return out
 
 
-class Sender:
-    """Sends ``fps`` frames/s in bursts every millisecond (absolute schedule)."""
+def paced(fps: float, stop: threading.Event | None = None) -> Iterator[int]:
+    """Yields how many frames to send now, every millisecond on an absolute schedule."""
+    step = 0.001
+    t = time.monotonic()
+    owed = 0.0
+    while stop is None or not stop.is_set():
+        owed += fps * step
+        n = int(owed)
+        owed -= n
+        yield n
+        t += step
+        d = t - time.monotonic()
+        if d > 0:
+            time.sleep(d)
 
+
+# ----------------------------------------------------------------------------- virtual bus source
+class ThreadSender:
     def __init__(self, channel: str, fps: float) -> None:
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.fps = fps
-        self.frames = frame_cycle()
         self.stop = threading.Event()
-        self.sent = 0
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
-        if self.fps <= 0:
-            return
-        step = 0.001
-        t = time.monotonic()
-        owed = 0.0
+        frames = frame_cycle()
         i = 0
-        frames = self.frames
-        n = len(frames)
-        while not self.stop.is_set():
-            owed += self.fps * step
-            while owed >= 1.0:
-                self.bus.send(frames[i % n])
+        for n in paced(self.fps, self.stop):
+            for _ in range(n):
+                self.bus.send(frames[i % len(frames)])
                 i += 1
-                owed -= 1.0
-            t += step
-            d = t - time.monotonic()
-            if d > 0:
-                time.sleep(d)
-        self.sent = i
-
-    def __enter__(self) -> Sender:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop.set()
-        self.thread.join(5)
-        self.bus.shutdown()
 
 
+@contextmanager
+def virtual_source(cfg: Config, fps: float, cls: type[Daemon]) -> Iterator[Daemon]:
+    channel = f"bench-{uuid.uuid4().hex[:8]}"
+    daemon = cls(cfg, interface="virtual", channel=channel)
+    sender = ThreadSender(channel, fps)
+    sender.thread.start()
+    try:
+        yield daemon
+    finally:
+        sender.stop.set()
+        sender.thread.join(5)
+        sender.bus.shutdown()
+
+
+# ----------------------------------------------------------------------------- process source
+class StreamBus(can.BusABC):
+    """A CAN bus fed by another process over a UNIX stream socket (kernel-queued, as SocketCAN)."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self._sock = sock
+        self.channel_info = "unix stream"
+        super().__init__(channel="stream")
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        ready, _, _ = select.select([self._sock], [], [], timeout)
+        if not ready:
+            return None, True
+        raw = self._sock.recv(RECORD.size, socket.MSG_WAITALL)
+        if len(raw) < RECORD.size:
+            raise can.CanOperationError("sender closed the stream")
+        arbitration_id, dlc, data = RECORD.unpack(raw)
+        # the sender writes only the profile's IDs: "filtered in the kernel", as SocketCAN does
+        msg = can.Message(timestamp=time.time(), arbitration_id=arbitration_id, is_extended_id=False, data=data[:dlc])
+        return msg, True
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        pass  # CVSI_Status goes nowhere
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self._sock.close()
+
+
+def sender_process(path: str, fps: float) -> None:
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock.connect(path)
+    frames = [RECORD.pack(m.arbitration_id, m.dlc, bytes(m.data)) for m in frame_cycle()]
+    i = 0
+    try:
+        for n in paced(fps):
+            for _ in range(n):
+                sock.sendall(frames[i % len(frames)])  # one write per frame, as a controller delivers them
+                i += 1
+    except (BrokenPipeError, ConnectionResetError):
+        return
+
+
+@contextmanager
+def process_source(cfg: Config, fps: float, cls: type[Daemon]) -> Iterator[Daemon]:
+    with tempfile.TemporaryDirectory() as tmp:
+        path = str(Path(tmp) / "bus.sock")
+        listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        listener.bind(path)
+        listener.listen(1)
+        child = subprocess.Popen([sys.executable, __file__, "--sender", path, str(fps)])
+        listener.settimeout(30)
+        conn, _ = listener.accept()
+        listener.close()
+        bus = StreamBus(conn)
+        try:
+            yield cls(cfg, bus)
+        finally:
+            child.terminate()
+            child.wait(10)
+            bus.shutdown()
+
+
+# ----------------------------------------------------------------------------- the alternative design
 class ThreadedDaemon(Daemon):
     """The rejected alternative: a reader thread stamps frames into a deque; the tick thread sleeps."""
 
@@ -127,36 +213,46 @@ class ThreadedDaemon(Daemon):
                 self._q.append((self._stamp(time.monotonic_ns()), msg))
 
 
+# ----------------------------------------------------------------------------- measurement
+def runqueue_wait(th: threading.Thread) -> float:
+    """Seconds the thread has spent runnable but waiting for a CPU (Linux schedstat)."""
+    try:
+        with open(f"/proc/self/task/{th.native_id}/schedstat") as fh:
+            return int(fh.read().split()[1]) / 1e9
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def thread_cpu(th: threading.Thread) -> float:
     assert th.ident is not None
     return time.clock_gettime(time.pthread_getcpuclockid(th.ident))
 
 
-def measure(rate: float, fps: float, duration: float, cls: type[Daemon] = Daemon) -> dict[str, float]:
+def measure(
+    rate: float, fps: float, duration: float, source: str = "process", cls: type[Daemon] = Daemon
+) -> dict[str, float]:
     cfg: Config = load_config(None, "default")
     cfg = cfg.replace(loop=dataclasses.replace(cfg.loop, rate=rate))
-    channel = f"bench-{uuid.uuid4().hex[:8]}"
-    daemon = cls(cfg, interface="virtual", channel=channel)
-    th = threading.Thread(target=daemon.run, daemon=True)
-    th.start()
-    with Sender(channel, fps):
-        time.sleep(1.0)  # warm-up: imports, caches, first ticks
+    src = process_source if source == "process" else virtual_source
+    with src(cfg, fps, cls) as daemon:
+        th = threading.Thread(target=daemon.run, daemon=True)
+        th.start()
+        time.sleep(1.0)  # warm-up: first ticks, caches, inputs arriving
         n0, ticks0, missed0, frames0 = len(daemon.lateness_ns), daemon.ticks, daemon.missed_ticks, daemon.frames
-        cpu0, t0 = thread_cpu(th), time.monotonic()
+        cpu0, wait0, t0 = thread_cpu(th), runqueue_wait(th), time.monotonic()
         time.sleep(duration)
-        cpu1, t1 = thread_cpu(th), time.monotonic()
-        lat = list(daemon.lateness_ns)[n0 - len(daemon.lateness_ns) :] if n0 else list(daemon.lateness_ns)
+        cpu1, wait1, t1 = thread_cpu(th), runqueue_wait(th), time.monotonic()
+        lat = list(daemon.lateness_ns)[n0:]
         ticks, missed, frames = daemon.ticks - ticks0, daemon.missed_ticks - missed0, daemon.frames - frames0
         valid = daemon.status.valid
-    t_stop = time.monotonic()
-    daemon.stop()
-    th.join(5)
-    stop_time = time.monotonic() - t_stop
+        t_stop = time.monotonic()
+        daemon.stop()
+        th.join(5)
+        stop_time = time.monotonic() - t_stop
     lat_us = sorted(x / 1000 for x in lat) or [0.0]
     elapsed = t1 - t0
     return {
         "rate": rate,
-        "fps_target": fps,
         "fps": frames / elapsed,
         "ticks": ticks,
         "missed": missed,
@@ -164,6 +260,7 @@ def measure(rate: float, fps: float, duration: float, cls: type[Daemon] = Daemon
         "p99": lat_us[min(len(lat_us) - 1, int(0.99 * len(lat_us)))],
         "max": lat_us[-1],
         "cpu_per_s": (cpu1 - cpu0) / elapsed,
+        "runq_per_s": (wait1 - wait0) / elapsed,
         "stop_s": stop_time,
         "valid": float(valid),
     }
@@ -171,36 +268,39 @@ def measure(rate: float, fps: float, duration: float, cls: type[Daemon] = Daemon
 
 def show(label: str, r: dict[str, float]) -> None:
     print(
-        f"{label:<34} {r['rate']:>6.0f} Hz {r['fps']:>7.0f} fr/s  "
-        f"ticks {r['ticks']:>6.0f}  missed {r['missed']:>3.0f}  "
-        f"jitter p50 {r['p50']:>7.1f} µs  p99 {r['p99']:>7.1f} µs  max {r['max']:>8.1f} µs  "
-        f"loop CPU {100 * r['cpu_per_s']:>5.1f} %  valid {r['valid']:.0f}"
+        f"{label:<38} {r['rate']:>5.0f} Hz {r['fps']:>6.0f} fr/s  "
+        f"ticks {r['ticks']:>5.0f} missed {r['missed']:>4.0f}  "
+        f"jitter p50 {r['p50']:>7.1f} µs p99 {r['p99']:>8.1f} µs max {r['max']:>9.1f} µs  "
+        f"loop CPU {100 * r['cpu_per_s']:>4.1f} %  waiting for a CPU {100 * r['runq_per_s']:>4.1f} %  "
+        f"valid {r['valid']:.0f}"
     )
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--duration", type=float, default=5.0, help="seconds measured per case (after 1 s warm-up)")
+    ap.add_argument("--sender", nargs=2, metavar=("SOCKET", "FPS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.sender:
+        sender_process(args.sender[0], float(args.sender[1]))
+        return
     gc.collect()
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
-    print(f"daemon loop on the virtual bus, {args.duration:g} s per case; lateness of each tick behind its deadline")
+    print(f"daemon loop, {args.duration:g} s per case; jitter = lateness of each tick behind its deadline")
     print(f"machine: {os.cpu_count()} CPUs, load average {load} (other work on the machine shows up as jitter)")
-    car = 250.0  # SteeringWheel + ESP_Sensors at 100 Hz, WheelSpeeds at 50 Hz
-    flood = 8000.0
-    r100 = measure(100.0, car, args.duration)
-    show("normal traffic", r100)
-    r1k = measure(1000.0, car, args.duration)
-    show("normal traffic", r1k)
-    f100 = measure(100.0, flood, args.duration)
-    show("flood 8000 frames/s", f100)
-    f1k = measure(1000.0, flood, args.duration)
-    show("flood 8000 frames/s", f1k)
-    t100 = measure(100.0, flood, args.duration, ThreadedDaemon)
-    show("flood, reader thread + queue (alt.)", t100)
-    per_frame = (f100["cpu_per_s"] - r100["cpu_per_s"]) / max(1.0, f100["fps"] - r100["fps"])
+    d = args.duration
+    n100 = measure(100.0, NORMAL, d)
+    show("normal traffic, sender process", n100)
+    show("normal traffic, sender process", measure(1000.0, NORMAL, d))
+    f100 = measure(100.0, FLOOD, d)
+    show("flood, sender process", f100)
+    f1k = measure(1000.0, FLOOD, d)
+    show("flood, sender process", f1k)
+    show("flood, virtual bus, sender thread", measure(100.0, FLOOD, d, "virtual"))
+    show("flood, alt. design: reader thread+queue", measure(100.0, FLOOD, d, "process", ThreadedDaemon))
+    per_frame = (f100["cpu_per_s"] - n100["cpu_per_s"]) / max(1.0, f100["fps"] - n100["fps"])
     print(f"loop CPU time per received frame: {per_frame * 1e6:.1f} µs (100 Hz, flood minus normal traffic)")
-    print(f"stop() to loop end: {max(r['stop_s'] for r in (r100, r1k, f100, f1k)) * 1000:.1f} ms (worst case)")
+    print(f"stop() to loop end: {max(r['stop_s'] for r in (n100, f100, f1k)) * 1000:.1f} ms (worst case)")
     goal = f100["missed"] == 0 and f100["p99"] < 1000.0
     print(f"goal at 100 Hz under the flood (no missed tick, p99 < 1 ms): {'met' if goal else 'NOT met'}")
 

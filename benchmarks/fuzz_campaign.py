@@ -16,6 +16,7 @@ defect was found.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import re
 import subprocess
@@ -27,7 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "fuzz"))
 
-import fuzz_targets as ft  # noqa: E402
+import fuzz_targets as ft  # type: ignore[import-not-found,unused-ignore]  # noqa: E402
 
 TARGETS = {"config": ft.config_one, "decoder": ft.decoder_one, "candump": ft.candump_one}
 
@@ -37,14 +38,20 @@ def plain(name: str, iterations: int, seed: int) -> dict[str, object]:
 
     def on_defect(data: bytes, exc: ft.Defect) -> None:
         # group by the message with numbers and hex blobs blanked out
-        key = re.sub(r"0x[0-9A-Fa-f]+|[0-9a-f]{8,}|\d+(\.\d+)?", "#", str(exc))[:160]
+        key = re.sub(r"0x[0-9A-Fa-f]+|[0-9a-f]{8,}|\d+(\.\d+)?", "#", str(exc)).split(": '", 1)[0][:90]
         found[key] = found.get(key, 0) + 1
 
     started = time.perf_counter()
     counts = ft.run_plain(TARGETS[name], ft.seed_corpus(name), iterations, seed, on_defect)
     seconds = time.perf_counter() - started
-    return {"target": name, "mode": "plain", **counts, "seconds": round(seconds, 1),
-            "inputs_per_s": round(counts["inputs"] / seconds), "defect_kinds": found}
+    return {
+        "target": name,
+        "mode": "plain",
+        **counts,
+        "seconds": round(seconds, 1),
+        "inputs_per_s": round(counts["inputs"] / seconds),
+        "defect_kinds": found,
+    }
 
 
 def atheris_run(name: str, runs: int, out: Path) -> dict[str, object]:
@@ -52,8 +59,18 @@ def atheris_run(name: str, runs: int, out: Path) -> dict[str, object]:
     corpus = Path(tempfile.mkdtemp(prefix=f"cvsi-corpus-{name}-"))
     for i, seed in enumerate(ft.seed_corpus(name)):
         (corpus / f"seed{i}").write_bytes(seed)
-    cmd = [sys.executable, str(ROOT / "fuzz" / f"fuzz_{name}.py"), f"-runs={runs}", f"-artifact_prefix={out}/{name}-",
-           "-rss_limit_mb=2048", "-timeout=10", str(corpus)]
+    cmd = [
+        sys.executable,
+        str(ROOT / "fuzz" / f"fuzz_{name}.py"),
+        f"-runs={runs}",
+        f"-artifact_prefix={out}/{name}-",
+        "-rss_limit_mb=2048",
+        "-timeout=10",
+        str(corpus),
+    ]
+    dictionary = ROOT / "fuzz" / f"{name}.dict"
+    if dictionary.is_file():
+        cmd.insert(2, f"-dict={dictionary}")
     started = time.perf_counter()
     r = subprocess.run(cmd, capture_output=True, text=True, check=False)
     seconds = time.perf_counter() - started
@@ -63,9 +80,15 @@ def atheris_run(name: str, runs: int, out: Path) -> dict[str, object]:
     tried = int(done[-1]) if done else (int(execs[-1]) if execs else 0)
     cov = re.findall(r"cov: (\d+)", text)
     crash = re.findall(r"(Defect: .*|Uncaught Python exception:.*\n.*)", text)
-    return {"target": name, "mode": "atheris", "inputs": tried, "seconds": round(seconds, 1),
-            "coverage_edges": int(cov[-1]) if cov else None, "exit": r.returncode,
-            "first_defect": crash[0][:300] if crash else None}
+    return {
+        "target": name,
+        "mode": "atheris",
+        "inputs": tried,
+        "seconds": round(seconds, 1),
+        "coverage_edges": int(cov[-1]) if cov else None,
+        "exit": r.returncode,
+        "first_defect": crash[0][:300] if crash else None,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -82,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         results.append(plain(name, args.iterations, args.seed))
         if args.atheris:
             try:
-                import atheris  # type: ignore[import-not-found]  # noqa: F401
+                importlib.import_module("atheris")
             except ImportError:
                 print("atheris is not installed: plain mode only", file=sys.stderr)
             else:
@@ -95,16 +118,24 @@ def main(argv: list[str] | None = None) -> int:
         if r["mode"] == "plain":
             kinds = r["defect_kinds"]
             assert isinstance(kinds, dict)
-            outcome = {k: v for k, v in r.items() if k not in ("target", "mode", "seconds", "inputs_per_s",
-                                                                "defect_kinds", "inputs", "defects")}
-            print(f"{r['target']:8s} plain   {r['inputs']:>7} inputs in {r['seconds']:>6} s "
-                  f"({r['inputs_per_s']}/s)  defects {r['defects']}  outcomes {outcome}")
+            outcome = {
+                k: v
+                for k, v in r.items()
+                if k not in ("target", "mode", "seconds", "inputs_per_s", "defect_kinds", "inputs", "defects")
+            }
+            print(
+                f"{r['target']:8s} plain   {r['inputs']:>7} inputs in {r['seconds']:>6} s "
+                f"({r['inputs_per_s']}/s)  defects {r['defects']}  outcomes {outcome}"
+            )
             for k, n in sorted(kinds.items(), key=lambda kv: -kv[1]):
                 print(f"           {n:>6} x {k}")
         else:
-            print(f"{r['target']:8s} atheris {r['inputs']:>7} inputs in {r['seconds']:>6} s  "
-                  f"coverage {r['coverage_edges']}  exit {r['exit']}  first defect: {r['first_defect']}")
-        defects += int(r.get("defects", 0) or 0) + (1 if r.get("first_defect") else 0)  # type: ignore[call-overload]
+            print(
+                f"{r['target']:8s} atheris {r['inputs']:>7} inputs in {r['seconds']:>6} s  "
+                f"coverage {r['coverage_edges']}  exit {r['exit']}  first defect: {r['first_defect']}"
+            )
+        n = r.get("defects", 0)
+        defects += (n if isinstance(n, int) else 0) + (1 if r.get("first_defect") else 0)
     return 1 if defects else 0
 
 

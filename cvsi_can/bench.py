@@ -37,6 +37,7 @@ truth tick at or before ``t``):
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
@@ -56,13 +57,15 @@ __all__ = [
     "Outputs",
     "RealtimeStats",
     "Score",
-    "class_table",
     "acceptable",
+    "class_table",
     "eq12_reference",
     "format_table",
     "run_offline",
     "run_realtime",
     "score",
+    "summary_table",
+    "write_text_atomic",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -106,10 +109,12 @@ class RealtimeStats:
     crc_errors: int
     counter_errors: int
     missed_ticks: int
+    lateness: FloatArray = field(default_factory=lambda: np.zeros(0))  # daemon: tick behind its deadline
 
     def summary(self) -> dict[str, float]:
-        lat, iv = self.latency, self.tick_interval
+        lat, iv, late = self.latency, self.tick_interval, self.lateness
         return {
+            "lateness_p99": float(np.percentile(late, 99)) if late.size else math.nan,
             "latency_median": float(np.median(lat)) if lat.size else math.nan,
             "latency_p99": float(np.percentile(lat, 99)) if lat.size else math.nan,
             "latency_max": float(lat.max()) if lat.size else math.nan,
@@ -179,7 +184,12 @@ def eq12_reference(truth: Truth, config: Config) -> IntArray:
 
 
 def acceptable(
-    truth: Truth, out: IntArray, config: Config, j: IntArray, *, yaw_tolerance: float = YAW_TOLERANCE,
+    truth: Truth,
+    out: IntArray,
+    config: Config,
+    j: IntArray,
+    *,
+    yaw_tolerance: float = YAW_TOLERANCE,
     steering_tolerance: float = STEERING_TOLERANCE,
 ) -> BoolArray:
     """Output ticks whose class is right within the sensors' accuracy.
@@ -269,9 +279,7 @@ def score(
     ref = eq12_reference(truth, config)
     ref_u = np.isin(ref, _UNSTABLE)
     ref_false = int(np.sum(ref_u & ~true_u & ~near))
-    ref_delay = (
-        _first_detection(onset, truth.time, ref_u, grace_before, detect_window) if onset is not None else None
-    )
+    ref_delay = _first_detection(onset, truth.time, ref_u, grace_before, detect_window) if onset is not None else None
     return Score(
         scenario=scenario,
         seed=seed,
@@ -355,7 +363,7 @@ class _OutputDecoder:
         self._last_counter = counter
         if not int(sig.get("Valid", 0)):
             return None
-        return int(round(float(sig["CVSI"])))
+        return round(float(sig["CVSI"]))
 
 
 def run_realtime(
@@ -378,8 +386,13 @@ def run_realtime(
         interface=interface,
         channel=channel,
         receive_own_messages=False,
-        can_filters=[{"can_id": dec.can_id, "can_mask": 0x1FFFFFFF if dec.is_extended_id else 0x7FF,
-                      "extended": dec.is_extended_id}],
+        can_filters=[
+            {
+                "can_id": dec.can_id,
+                "can_mask": 0x1FFFFFFF if dec.is_extended_id else 0x7FF,
+                "extended": dec.is_extended_id,
+            }
+        ],
     )
     daemon = Daemon(config, interface=interface, channel=channel)
     stop = threading.Event()
@@ -414,15 +427,15 @@ def run_realtime(
         while not rx_t and mono() < deadline and th.is_alive():
             receive(mono() + 0.05)
         if not rx_t:
-            raise RuntimeError(f"the daemon sent no CVSI_Status on {interface}:{channel} within 5 s")
+            why = f" (the daemon exited with status {result['rc']})" if "rc" in result else ""
+            raise RuntimeError(f"no CVSI_Status from the daemon on {interface}:{channel} within 5 s{why}")
         rx_t.clear()
         rx_c.clear()
         t_start = mono() + lead_in
         sent: list[float] = []
         frames: list[Frame] = drive.frames
         messages = [
-            can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=f.is_extended_id)
-            for f in frames
+            can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=f.is_extended_id) for f in frames
         ]
         for f, msg in zip(frames, messages, strict=True):
             receive(t_start + f.timestamp)
@@ -450,6 +463,7 @@ def run_realtime(
         crc_errors=dec.crc_errors,
         counter_errors=dec.counter_errors,
         missed_ticks=daemon.missed_ticks,
+        lateness=np.asarray(list(daemon.lateness_ns), dtype=float) / 1e9,
     )
     # an output received at t reflects the car up to t: put it on the drive clock
     outputs = Outputs.from_lists((rx - t_start).tolist(), rx_c)
@@ -457,6 +471,25 @@ def run_realtime(
 
 
 # --------------------------------------------------------------------------- tables
+
+
+def write_text_atomic(path: str, text: str) -> None:
+    """UTF-8 text that appears complete or not at all (temp file in the same directory + rename)."""
+    import os
+    import tempfile
+
+    directory = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".part", dir=directory)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def _pct(x: float) -> str:
@@ -471,28 +504,106 @@ def format_table(scores: Sequence[Score]) -> str:
     """The headline table (markdown): one row per drive."""
     rt = any(s.realtime for s in scores)
     head = [
-        "scenario", "seed", "ticks", "agree % (±5 %)", "quasi-steady agree % (±5 %) [ticks]",
+        "scenario",
+        "seed",
+        "ticks",
+        "agree % (±5 %)",
+        "quasi-steady agree % (±5 %) [ticks]",
         "false unstable ticks (events)",
-        "onset s", "delay ms", "Eq. 12 ref: false unstable ticks", "Eq. 12 ref: delay ms",
+        "onset s",
+        "delay ms",
+        "Eq. 12 ref: false unstable ticks",
+        "Eq. 12 ref: delay ms",
     ]
     if rt:
-        head += ["latency p50/p99 ms", "jitter σ/max ms"]
+        head += ["latency p50/p99 ms", "rx jitter σ/max ms", "daemon lateness p99 ms"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     for s in scores:
         delay = _ms(s.detection_delay) if s.onset is not None and s.detected else ("missed" if s.onset else "–")
         ref_delay = _ms(s.reference_delay) if s.onset is not None else "–"
         row = [
-            s.scenario, str(s.seed), str(s.ticks), f"{_pct(s.agreement)} ({_pct(s.agreement_tolerant)})",
+            s.scenario,
+            str(s.seed),
+            str(s.ticks),
+            f"{_pct(s.agreement)} ({_pct(s.agreement_tolerant)})",
             f"{_pct(s.quasi_steady_agreement)} ({_pct(s.quasi_steady_agreement_tolerant)}) [{s.quasi_steady_ticks}]",
             f"{s.false_alarm_ticks} ({s.false_alarm_events})",
-            "–" if s.onset is None else f"{s.onset:.2f}", delay,
-            str(s.reference_false_alarm_ticks), ref_delay,
+            "–" if s.onset is None else f"{s.onset:.2f}",
+            delay,
+            str(s.reference_false_alarm_ticks),
+            ref_delay,
         ]
         if rt:
             r = s.realtime
             row += [
                 f"{_ms(r.get('latency_median'))}/{_ms(r.get('latency_p99'))}",
                 f"{1000 * r.get('jitter_std', math.nan):.2f}/{1000 * r.get('jitter_max', math.nan):.2f}",
+                f"{1000 * r.get('lateness_p99', math.nan):.2f}",
+            ]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def summary_table(scores: Sequence[Score]) -> str:
+    """One row per scenario over all its seeds (markdown): sums of ticks and alarms, tick-weighted
+    agreement, the worst and the median detection delay."""
+    groups: dict[str, list[Score]] = {}
+    for s in scores:
+        groups.setdefault(s.scenario, []).append(s)
+    rt = any(s.realtime for s in scores)
+    head = [
+        "scenario",
+        "drives",
+        "ticks",
+        "agree % (±5 %)",
+        "quasi-steady agree % (±5 %) [ticks]",
+        "false unstable ticks (events)",
+        "delay ms median / max",
+        "Eq. 12 ref: false unstable ticks",
+        "Eq. 12 ref: delay ms median",
+    ]
+    if rt:
+        head += ["latency p50/p99 ms (worst drive)", "daemon lateness p99 ms (worst drive)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+
+    def wmean(vals: list[float], weights: list[int]) -> float:
+        pairs = [(v, w) for v, w in zip(vals, weights, strict=True) if w and math.isfinite(v)]
+        total = sum(w for _, w in pairs)
+        return sum(v * w for v, w in pairs) / total if total else math.nan
+
+    for name, ss in groups.items():
+        ticks = [s.ticks for s in ss]
+        qt = [s.quasi_steady_ticks for s in ss]
+        unstable = [s for s in ss if s.onset is not None]
+        if unstable:
+            delays = [s.detection_delay for s in unstable]
+            missed = sum(d is None for d in delays)
+            got = sorted(d for d in delays if d is not None)
+            delay = (f"{_ms(float(np.median(got)))} / {_ms(got[-1])}" if got else "–") + (
+                f", {missed} missed" if missed else ""
+            )
+            refs = [s.reference_delay for s in unstable if s.reference_delay is not None]
+            ref = _ms(float(np.median(refs))) if refs else "missed"
+        else:
+            delay, ref = "–", "–"
+        row = [
+            name,
+            str(len(ss)),
+            str(sum(ticks)),
+            f"{_pct(wmean([s.agreement for s in ss], ticks))} "
+            f"({_pct(wmean([s.agreement_tolerant for s in ss], ticks))})",
+            f"{_pct(wmean([s.quasi_steady_agreement for s in ss], qt))} "
+            f"({_pct(wmean([s.quasi_steady_agreement_tolerant for s in ss], qt))}) [{sum(qt)}]",
+            f"{sum(s.false_alarm_ticks for s in ss)} ({sum(s.false_alarm_events for s in ss)})",
+            delay,
+            str(sum(s.reference_false_alarm_ticks for s in ss)),
+            ref,
+        ]
+        if rt:
+            row += [
+                f"{_ms(max(s.realtime.get('latency_median', math.nan) for s in ss))}/"
+                f"{_ms(max(s.realtime.get('latency_p99', math.nan) for s in ss))}",
+                f"{1000 * max(s.realtime.get('lateness_p99', math.nan) for s in ss):.2f}",
             ]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)

@@ -20,8 +20,12 @@ Guards (why each exists, details in docs/theory.md):
   +∞ → −∞ jump of q (understeer ↔ break-away) on a noisy near-zero yaw rate;
 * **unstable margin** — high oversteer / break-away need |ψ̇ − reference| ≥
   ``unstable_yaw_rate_margin``; the µ-split class needs yaw the steering does not explain;
-* **hysteresis** on every band edge, on δst,Lim and on ψ̇_thr;
-* **dwell** — an unstable class is reported only once its condition held ``unstable_dwell``.
+* **hysteresis** on every band edge (on the safe side), on δst,Lim and on ψ̇_thr;
+* **dwell** — an unstable class is reported only once its condition held ``unstable_dwell``;
+* **release / recovery** — the static verdict stands when the yaw exceeds even the dynamic
+  reference by ψ̇_thr (a real divergence is not delayed by the reference's lag); a new
+  4 / 5 is held while |ψ̇| falls faster than ``recovery_yaw_acceleration`` (the car is
+  following the steering, later than the linear reference predicts).
 """
 
 from __future__ import annotations
@@ -58,6 +62,7 @@ class ClassifierInput:
     reference: float = math.nan
     predicted: float = math.nan
     dt: float = 0.01
+    settled: bool = True  # False while the dynamic reference is fresh from a (re)start
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,6 +73,8 @@ class ClassifierState:
     held: Cvsi = Cvsi.STRAIGHT_STABLE  # last stable class, held while excitation is low
     cornering: bool = False  # δst,Lim hysteresis
     pending: float = 0.0  # how long (s) an unstable condition has held while not yet reported
+    candidate: Cvsi | None = None  # last class before the dwell (the hysteresis reference)
+    measured: float = math.nan  # last measured yaw rate (the recovery guard's rate of change)
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,7 +164,9 @@ def _decide(
     params: ClassifierParams,
 ) -> tuple[Cvsi, float | None, bool]:
     """(candidate class, q, low excitation) for one reference, before the dwell."""
-    current = state.cvsi
+    # hysteresis is relative to the last candidate, so a q wobbling on an edge cannot keep
+    # resetting the dwell of an unstable class
+    current = state.candidate
     floor = params.excitation_floor
     if not cornering:
         q = _cornering_q(ref, meas, floor) if abs(ref) >= floor else None
@@ -188,23 +197,41 @@ def classify(
         static, q_static, static_low = _decide(cornering, kin, meas, math.nan, state, params)
         transient = static != candidate and not static_low
         if (
-            static in _UNSTABLE
+            cornering
+            and static in _UNSTABLE
             and candidate not in _UNSTABLE
-            and _unexplained(meas, pred) >= _yaw_threshold(state.cvsi, params)
+            and _unexplained(meas, inp.reference) >= _yaw_threshold(state.candidate, params)
         ):
-            # the yaw is not the lagging response the reference expects (it exceeds the
-            # prediction by the µ-split threshold): a real divergence, e.g. the driver
-            # counter-steering a sliding car — the static verdict stands, without the
-            # reference's lag
+            # the yaw is not the lagging response the reference expects: it exceeds even the
+            # dynamic kinematic (neutral-steer) reference by the µ-split threshold — a real
+            # divergence, e.g. the driver counter-steering a sliding car.  The static verdict
+            # stands, without the reference's lag.
             candidate, q, low_excitation, transient = static, q_static, static_low, False
     else:
         candidate, q, low_excitation = _decide(cornering, kin, meas, math.nan, state, params)
         transient = False
 
+    # recovery guard: a new high-oversteer / break-away verdict is held while |ψ̇| is falling
+    # fast — the car is following the steering, only later than the reference (a saturated
+    # front axle in a steering reversal); a sliding car's yaw does not fall like that.
+    # Settling guard: a reference fresh from a (re)start assumed a steady state it may not
+    # have had (start-up, a long input gap in a slalom): no new unstable verdict from it yet.
+    dt = inp.dt if (_isfinite(inp.dt) and inp.dt > 0.0) else 0.0
+    current = state.cvsi
+    if candidate in _UNSTABLE and not (current is not None and current.unstable):
+        recovering = (
+            cornering
+            and candidate is not Cvsi.STRAIGHT_UNSTABLE
+            and dt > 0.0
+            and _isfinite(state.measured)
+            and math.copysign(1.0, meas) * (meas - state.measured) <= -params.recovery_yaw_acceleration * dt
+        )
+        if recovering or (dynamic and not inp.settled):
+            candidate = current if current is not None else state.held
+            transient = True
+
     # dwell: an unstable class must persist before it is reported; switching among the
     # unstable classes (4 <-> 5, say) once one is reported needs no new dwell
-    current = state.cvsi
-    dt = inp.dt if (_isfinite(inp.dt) and inp.dt > 0.0) else 0.0
     pending = 0.0
     if candidate in _UNSTABLE:
         if current in _UNSTABLE:
@@ -224,5 +251,5 @@ def classify(
             vch2 = v * v / q if q != 0.0 else math.inf
         else:
             q = None
-    new_state = ClassifierState(reported, held, cornering, pending)
+    new_state = ClassifierState(reported, held, cornering, pending, candidate, meas)
     return new_state, ClassifierOutput(reported, q, vch2, transient, low_excitation, candidate)

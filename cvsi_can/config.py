@@ -316,3 +316,15 @@ def iter_reference() -> list[tuple[str, str, str, str]]:
 
     walk(Config, "")
     return rows
+
+
+def reference_markdown() -> str:
+    """The README's config reference table (kept in sync by tests/test_readme.py)."""
+    lines = ["| key | default | unit | meaning |", "|---|---|---|---|"]
+    for key, default, unit, doc in iter_reference():
+        lines.append(f"| `{key}` | `{default}` | {unit} | {doc.replace('|', '/')} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":  # python -m cvsi_can.config > reference.md
+    print(reference_markdown(), end="")

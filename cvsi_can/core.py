@@ -25,6 +25,7 @@ from typing import Any
 from .classifier import ClassifierInput, ClassifierState, classify
 from .config import Config
 from .estimator import (
+    REFERENCE_SETTLE_TIME,
     ReferenceState,
     ReferenceVehicle,
     YawOffsetState,
@@ -38,8 +39,11 @@ from .params import QUANTITIES
 from .types import EstimatorKind, Sample, TickOutput
 
 __all__ = [
+    "BABBLE_FACTOR",
+    "BABBLE_MARGIN",
     "DEFAULT_TIMEOUT",
     "PLAUSIBLE_LIMITS",
+    "PLAUSIBLE_RATES",
     "MonitorCore",
     "StepContext",
     "StepInputs",
@@ -64,6 +68,21 @@ PLAUSIBLE_LIMITS: dict[str, tuple[float, float]] = {
     "yaw_rate": (-3.0, 3.0),  # rad/s, ~170 deg/s: more than a spinning car
     "lateral_accel": (-15.0, 15.0),  # m/s², 1.5 g
 }
+
+# (largest physical rate of change, tolerance): a sample further from the last accepted one
+# than tolerance + rate × Δt cannot be the same quantity of a real car — a stray frame that
+# passed the DBC checks (a babbling node on a bus without CRC, a bit flip the CRC missed).
+# It is not held, it is counted, and the quantity reads implausible at the next tick.
+PLAUSIBLE_RATES: dict[str, tuple[float, float]] = {
+    "steering_wheel_angle": (30.0, 0.05),  # rad/s (~1700 deg/s), rad
+    "wheel_speed": (200.0, 1.0),  # m/s² (a wheel locking under ABS), m/s
+    "yaw_rate": (15.0, 0.03),  # rad/s² (a spin is ~5), rad/s
+    "lateral_accel": (300.0, 1.0),  # m/s³, m/s²
+}
+# more samples of one quantity between two ticks than BABBLE_FACTOR × (elapsed / cycle time)
+# + BABBLE_MARGIN means a second sender on its ID (a babbling node): implausible
+BABBLE_FACTOR = 3.0
+BABBLE_MARGIN = 3
 
 
 # --------------------------------------------------------------------------- pure core
@@ -119,6 +138,7 @@ class StepState:
     offset: YawOffsetState = _OFFSET0
     reference: ReferenceState = _REFERENCE0
     classifier: ClassifierState = _CLASSIFIER0
+    reference_time: float = _NAN  # when the reference was last advanced
 
 
 def _lp(y: float, x: float, alpha: float) -> float:
@@ -148,7 +168,15 @@ def step(state: StepState, now: float, inp: StepInputs, ctx: StepContext) -> tup
     delta = _lp(state.steering_wheel_angle, inp.steering_wheel_angle, alpha)
     yaw_f = _lp(state.yaw_rate, inp.yaw_rate, alpha)
     ay_f = _lp(state.lateral_accel, inp.lateral_accel, alpha)
-    ref = reference_step(state.reference, ctx.reference_vehicle, v, delta, dt)
+    # the reference keeps its state through a short loss of v or δst (frames lost, a stale
+    # input) and continues over the gap: restarting it from a steady state in the middle of
+    # a slalom would make it wrong exactly where it matters
+    if _isfinite(v) and _isfinite(delta):
+        ref_dt = now - state.reference_time if _isfinite(state.reference_time) else _NAN
+        ref = reference_step(state.reference, ctx.reference_vehicle, v, delta, ref_dt)
+        ref_time = now
+    else:
+        ref, ref_time = state.reference, state.reference_time
 
     # offset learner on the residual the reference model does not explain; frozen while an
     # unstable class is reported (a real yaw must never be learned away)
@@ -166,21 +194,21 @@ def step(state: StepState, now: float, inp: StepInputs, ctx: StepContext) -> tup
         kind = EstimatorKind.LATERAL_ACCEL
 
     kin = v * delta * ctx.kin_gain
+    settled = ref.age >= REFERENCE_SETTLE_TIME
     if kind is EstimatorKind.YAW_RATE:
-        cin = ClassifierInput(v, delta, yaw, kin, ref.kinematic_yaw_rate, ref.yaw_rate, dt)
+        cin = ClassifierInput(v, delta, yaw, kin, ref.kinematic_yaw_rate, ref.yaw_rate, dt, settled)
     elif kind is EstimatorKind.LATERAL_ACCEL and v > 0.0:
         # a_y / v: q = ÿ_kin/ÿ − 1 is unchanged and the yaw-rate floors apply (classifier doc)
         inv_v = 1.0 / v
-        cin = ClassifierInput(
-            v, delta, ay_f * inv_v, kin, ref.kinematic_lateral_accel * inv_v, ref.lateral_accel * inv_v, dt
-        )
+        ref_ay, pred_ay = ref.kinematic_lateral_accel * inv_v, ref.lateral_accel * inv_v
+        cin = ClassifierInput(v, delta, ay_f * inv_v, kin, ref_ay, pred_ay, dt, settled)
     else:
         cin = ClassifierInput(v, delta, _NAN, kin, _NAN, _NAN, dt)
     cstate, cout = classify(state.classifier, cin, cfg.classifier)
     if cout.cvsi is None:
         kind = EstimatorKind.NONE
 
-    new_state = StepState(now, v, delta, yaw_f, ay_f, offset, ref, cstate)
+    new_state = StepState(now, v, delta, yaw_f, ay_f, offset, ref, cstate, ref_time)
     out = TickOutput(
         time=now,
         valid=cout.cvsi is not None,
@@ -238,6 +266,13 @@ class MonitorCore:
         self._value: dict[str, float] = dict.fromkeys(self._quantities, _NAN)
         self._time: dict[str, float] = dict.fromkeys(self._quantities, -math.inf)
         self._limits = {q: PLAUSIBLE_LIMITS[_family(q)] for q in self._quantities}
+        self._rates = {q: PLAUSIBLE_RATES[_family(q)] for q in self._quantities}
+        self._cycles = {q: self.decoder.cycle_time(q) for q in self._quantities}
+        self._samples: dict[str, int] = dict.fromkeys(self._quantities, 0)  # since the last tick
+        self._jumped: set[str] = set()  # quantities with a rejected jump since the last tick
+        self._last_tick = math.nan
+        self._jump_rejections: collections.Counter[str] = collections.Counter()
+        self._babble_ticks: collections.Counter[str] = collections.Counter()
         wheels_needed = {
             "non_driven": {"rear": _WHEELS[:2], "front": _WHEELS[2:]}.get(config.vehicle.driven_axle, _WHEELS),
         }.get(config.estimator.speed_method, _WHEELS)
@@ -275,16 +310,25 @@ class MonitorCore:
         if arbitration_id not in self.decoder.frame_ids:
             self._unknown += 1
             return
-        value, time = self._value, self._time
         for s in self.decoder.decode(timestamp, arbitration_id, data, is_extended_id):
-            value[s.quantity] = s.value
-            time[s.quantity] = s.timestamp
+            self._accept(s.quantity, s.value, s.timestamp)
 
     def hold(self, sample: Sample) -> None:
         """Hold one pre-decoded sample (the batch/vectorized replay path)."""
         if sample.quantity in self._value:
-            self._value[sample.quantity] = sample.value
-            self._time[sample.quantity] = sample.timestamp
+            self._accept(sample.quantity, sample.value, sample.timestamp)
+
+    def _accept(self, q: str, x: float, t: float) -> None:
+        self._samples[q] += 1
+        last = self._value[q]
+        if last == last:  # not NaN: something held to compare with
+            rate, tol = self._rates[q]
+            if abs(x - last) > tol + rate * abs(t - self._time[q]):
+                self._jumped.add(q)
+                self._jump_rejections[q] += 1
+                return
+        self._value[q] = x
+        self._time[q] = t
 
     # -- output ---------------------------------------------------------------------------
     def tick(self, now: float) -> tuple[TickOutput, bytes]:
@@ -293,8 +337,16 @@ class MonitorCore:
         fresh: dict[str, float] = {}
         stale: list[str] = []
         implausible: list[str] = []
+        elapsed = now - self._last_tick
+        self._last_tick = now
+        samples, jumped, cycles = self._samples, self._jumped, self._cycles
         for q in self._quantities:
             x = value[q]
+            n = samples[q]
+            samples[q] = 0
+            if q in jumped:  # arriving, but implausibly: that, rather than stale
+                implausible.append(q)
+                continue
             if now - time[q] > timeouts[q]:
                 stale.append(q)
                 continue
@@ -302,7 +354,14 @@ class MonitorCore:
             if not (lo <= x <= hi):  # also NaN
                 implausible.append(q)
                 continue
+            cycle = cycles[q]
+            if cycle and elapsed == elapsed and n > BABBLE_FACTOR * elapsed / cycle + BABBLE_MARGIN:
+                implausible.append(q)
+                self._babble_ticks[q] += 1
+                continue
             fresh[q] = x
+        if jumped:
+            jumped.clear()
         get = fresh.get
         inp = StepInputs(
             get("steering_wheel_angle", _NAN),
@@ -352,6 +411,9 @@ class MonitorCore:
         for q in self._quantities:
             self._value[q] = _NAN
             self._time[q] = -math.inf
+            self._samples[q] = 0
+        self._jumped.clear()
+        self._last_tick = math.nan
         self.decoder.reset()
 
     @property
@@ -377,6 +439,8 @@ class MonitorCore:
             "stale_ticks": self._stale_ticks,
             "stale_by_quantity": dict(self._stale_by_quantity),
             "implausible_ticks": self._implausible_ticks,
+            "jump_rejections": dict(self._jump_rejections),
+            "babble_ticks": dict(self._babble_ticks),
             "invalid_ticks": self._invalid_ticks,
             "classes": dict(self._classes),
         }

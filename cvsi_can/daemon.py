@@ -6,9 +6,11 @@ One thread does everything, in this order, forever::
     tick(now) -> CVSI_Status -> bus.send(timeout=1 ms) -> record -> on_tick -> sd_notify
 
 Why a single thread with ``recv(timeout)`` rather than a reader thread or ``can.Notifier``:
-the tick thread sleeps in the same ``select``/condition wait that delivers frames, so no
-GIL hand-off stands between a deadline and its tick, and frames are fed in exactly the
-order they arrived with no queue in between (``benchmarks/daemon_jitter.py`` measures it).
+the tick thread sleeps in the same ``select``/condition wait that delivers frames and feeds
+each frame as it arrives, so at a deadline only the tick itself is left to do — no batch of
+queued frames to feed first, no lock around the core, no GIL hand-off between threads — and
+frames are fed in exactly their arrival order (``benchmarks/daemon_jitter.py`` measures the
+alternative: p50 jitter ~0.7 ms under an 8,000 frames/s flood against ~25 µs).
 
 **Clocks.**  Deadlines are absolute on :func:`time.monotonic_ns` (``t0 + k·period``, so no
 drift over hours).  The *tick clock* handed to the core is that same monotonic clock,
@@ -109,7 +111,9 @@ class DaemonStatus:
         return (
             f"{self.state}; CVSI {self.cvsi if self.valid else 'n/a'}; inputs {', '.join(bad) if bad else 'ok'}; "
             f"bus {self.bus_state}; ticks {self.ticks} (missed {self.missed_ticks}); frames {self.frames}; "
-            f"errors {self.error_frames} frames/{self.bus_errors} bus; tx dropped {self.tx_dropped}"
+            f"rejected {self.core_stats.get('rejections', 0)}; "
+            f"errors {self.error_frames} frames/{self.bus_errors} bus; "
+            f"reconnects {self.reconnects}; tx dropped {self.tx_dropped}"
         )
 
 

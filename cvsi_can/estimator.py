@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from .params import EstimatorParams, VehicleParams
 
 __all__ = [
+    "REFERENCE_SETTLE_TIME",
     "LowPassState",
     "ReferenceState",
     "ReferenceVehicle",
@@ -307,6 +308,7 @@ class ReferenceState:
     lateral_accel: float = _NAN
     kinematic_yaw_rate: float = _NAN
     kinematic_lateral_accel: float = _NAN
+    age: float = 0.0  # s since the reference (re)started from a steady state
 
     @property
     def initialised(self) -> bool:
@@ -318,6 +320,10 @@ class ReferenceState:
 REFERENCE_MIN_SPEED = 1.0
 # a gap longer than this (s) restarts the reference from steady state
 REFERENCE_MAX_DT = 0.5
+# after a (re)start from steady state the reference needs about this long (s) to have
+# forgotten the assumed initial state: ~2 time constants of the slowest pole (−2.8 s⁻¹ at
+# 100 km/h for Table 1); until then the classifier does not let it raise an unstable class
+REFERENCE_SETTLE_TIME = 0.5
 
 
 def _static_reference(rv: ReferenceVehicle, v: float, u: float) -> ReferenceState:
@@ -371,4 +377,4 @@ def reference_step(
     y2 = (-m21 * r1 + m11 * r2) / det
     ay = a11 * y1 + a12 * y2 + rv.b1 * u + v * y2
     s = 1.0 + v * v * rv.inv_vch2
-    return ReferenceState(y1, y2, u, ay, y2 * s, ay * s)
+    return ReferenceState(y1, y2, u, ay, y2 * s, ay * s, state.age + dt)

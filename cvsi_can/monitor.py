@@ -31,7 +31,7 @@ from typing import Any
 from .config import Config
 from .core import MonitorCore
 from .crc import e2e_crc
-from .io.dbc import Decoder, load_dbc
+from .io.dbc import Decoder, Encoder, load_dbc
 from .params import QUANTITIES
 from .types import INPUT_GROUPS, Cvsi, EstimatorKind, TickOutput
 
@@ -158,6 +158,8 @@ class _StatusDecoder:
         self.data_id = out.data_id if out.data_id >= 0 else self.can_id & 0xFFFF
         self.signals = {s.name: s for s in self.message.signals}
         self.has_crc = "CRC" in self.signals
+        counter = self.signals.get("Counter")
+        self.counter_modulo = 1 << int(counter.length) if counter is not None else 16
         self.last_counter: int | None = None
         self.faults: collections.Counter[str] = collections.Counter()
 
@@ -188,7 +190,7 @@ class _StatusDecoder:
         raw = {k: int(v) for k, v in raw.items()}
         counter = raw.get("Counter")
         if counter is not None:
-            if self.last_counter is not None and (counter - self.last_counter) % 16 != 1:
+            if self.last_counter is not None and (counter - self.last_counter) % self.counter_modulo != 1:
                 self.faults["status counter"] += 1
             self.last_counter = counter
         valid = bool(raw.get("Valid", 0))
@@ -222,8 +224,8 @@ class _StatusDecoder:
 
 
 def _core_status(out: TickOutput, age: float) -> StatusView:
-    vch2 = out.vch2
-    vch = None if vch2 is None or math.isnan(vch2) else math.copysign(math.sqrt(abs(vch2)), vch2)
+    # saturated as on the bus, so neutral steer (vch² = ±inf) reads ±300 m/s in both modes
+    vch = Encoder.char_velocity(out.vch2)
     return StatusView(
         source="core",
         valid=out.valid,
@@ -263,9 +265,15 @@ class BusMonitor:
         self._classes: collections.Counter[str] = collections.Counter()
         self._counts: collections.Counter[str] = collections.Counter()
         self.started_at: float | None = None  # elapsed time counts from here
+        self.last_timestamp: float | None = None  # of the latest frame fed
         self._t0: float | None = None
         self._k = 0
         self.rate = config.loop.rate
+
+    @property
+    def frames(self) -> int:
+        """Frames fed so far (all IDs)."""
+        return self._counts["frames"]
 
     # -- input ----------------------------------------------------------------------------
     def feed(
@@ -281,6 +289,7 @@ class BusMonitor:
         """One received frame, in arrival order."""
         if self.started_at is None:
             self.started_at = timestamp
+        self.last_timestamp = timestamp
         self._counts["frames"] += 1
         if is_error_frame:
             self._counts["error frames"] += 1

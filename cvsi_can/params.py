@@ -105,7 +105,8 @@ class EstimatorParams:
     yaw_rate_offset_steering_limit: float = field(
         default=0.035,
         metadata=meta(
-            "the offset is learned only while |steering wheel angle| is below this (about 2 deg) or the car stands still",
+            "the offset is learned only while |steering wheel angle| is below this (about 2 deg) "
+            "or the car stands still",
             "rad",
             (0.0, 0.5),
         ),
@@ -164,6 +165,15 @@ class ClassifierParams:
     )
     yaw_rate_threshold_hysteresis: float = field(
         default=0.02, metadata=meta("hysteresis on ψ̇_thr (straight run stable <-> µ-split)", "rad/s", (0.0, 1.0))
+    )
+    recovery_yaw_acceleration: float = field(
+        default=1.0,
+        metadata=meta(
+            "a new high-oversteer / break-away verdict is held while |yaw rate| falls faster than this: "
+            "the car is following the steering, only later than the reference (steering reversal at the limit)",
+            "rad/s^2",
+            (0.0, 100.0),
+        ),
     )
     unstable_dwell: float = field(
         default=0.05,

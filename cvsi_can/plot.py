@@ -583,7 +583,8 @@ def timeline_figure(
 
     Panels: steering wheel angle [deg]; yaw rate [deg/s] with the kinematic v δst/(i_st l)
     and the model's steady state (Eq. 9); lateral acceleration [m/s²] with its kinematic and
-    Eq. 10 counterparts; speed [km/h]; vch [m/s] (clipped, with the break-away line −v); CVSI.
+    Eq. 10 counterparts; speed [km/h]; vch [m/s] (clipped, with the break-away band −v < vch < 0);
+    CVSI. Spans where the indicator reported an unstable class are shaded red on every trace.
     """
     plt = _pyplot()
     m = _model()
@@ -642,6 +643,12 @@ def timeline_figure(
     ax_vch.set_ylabel(f"vch = sgn(vch²)√|vch²|\n[m/s], clipped ±{vch_clip:.0f}")
 
     _cvsi_axes(ax_cvsi, t, tl, truth_t, truth)
+    # Where the indicator reported an unstable class, shade every trace: what did the car do then?
+    unstable = np.isin(tl.cvsi, [int(k) for k in Cvsi if k.unstable])
+    for a, b in _runs(unstable):
+        right = t[b] if b < len(t) else t[-1]
+        for ax in axes[:-1]:
+            ax.axvspan(t[a], right, color=CLASS_COLOURS[Cvsi.BREAK_AWAY], alpha=0.08, lw=0)
 
     for ax in axes:
         ax.grid(True, alpha=0.3)

@@ -8,8 +8,8 @@ byte-identical outputs.  Two readers give the same result (tested):
 * the **vectorized path** (candump text) — blocks of lines are parsed with numpy
   (:func:`~cvsi_can.io.candump.iter_chunks`), only the profile's frames are kept, they are
   decoded per CAN ID with :meth:`Decoder.decode_arrays`, and before each tick the core is
-  given, per quantity, the latest sample at or before the tick (``MonitorCore.hold``).  The
-  core holds the latest value per quantity, so this is the same as feeding every frame.
+  given every sample at or before the tick, in time order per quantity (``MonitorCore.hold``):
+  the same as feeding every frame (the decoder's per-frame checks ran in ``decode_arrays``).
 
 **Timeline** (integer microseconds, docs/ARCHITECTURE.md "Timeline rule").  Ticks are at
 ``t0 + round(k * 1e6 / rate)`` µs, ``t0`` = the first frame's timestamp; every frame with
@@ -44,6 +44,7 @@ import numpy as np
 from .config import Config
 from .core import MonitorCore
 from .io.candump import (
+    DEFAULT_CHUNK_BYTES,
     F_ERR,
     F_EXT,
     F_RTR,
@@ -53,7 +54,7 @@ from .io.candump import (
     CandumpWriter,
     Frame,
     FrameChunk,
-    format_line,
+    format_frame,
     iter_chunks,
     iter_frames,
     timestamp_to_us,
@@ -84,7 +85,7 @@ class ReplayOptions:
     skip_bad: bool = False
     merge: bool = False  # -o carries the input frames too
     vectorized: bool = True  # use the numpy reader for candump text (ticks_from_log: never)
-    chunk_bytes: int = 4 << 20
+    chunk_bytes: int = DEFAULT_CHUNK_BYTES
 
 
 # --------------------------------------------------------------------------- timeline
@@ -182,14 +183,18 @@ class ReplaySummary:
     ticks: int = 0
     log_ticks: int = 0  # --ticks-from-log: output frames found in the log
     stale_ticks: int = 0
+    stale_by_quantity: dict[str, int] = field(default_factory=dict)
     invalid_ticks: int = 0
+    output_frames: int = 0  # frames with the output message's ID fed as inputs (no --ticks-from-log)
+    jump_rejections: dict[str, int] = field(default_factory=dict)  # the core's rate-of-change check
     classes: collections.Counter[str] = field(default_factory=collections.Counter)
     backwards: int = 0
     max_backwards_us: int = 0
     gaps: int = 0
     gap_skipped_us: int = 0
-    first_us: int | None = None
+    first_us: int | None = None  # log clock
     last_us: int | None = None
+    span_us: int = 0  # first to last frame on the replay clock (gaps count max_gap)
     rate: float = 0.0
     vectorized: bool = False
     seconds: float = 0.0  # wall time of the run
@@ -200,7 +205,7 @@ class ReplaySummary:
         return sum(n for c, n in self.classes.items() if c in ("-1", "4", "5"))
 
     def format(self) -> str:
-        dur = ((self.last_us or 0) - (self.first_us or 0)) / 1e6
+        dur = self.span_us / 1e6
         lines = [
             f"{self.path}: {self.frames} frames over {dur:.3f} s on {self.channel or '-'}"
             f" ({self.relevant} relevant, {self.error_frames} error, {self.remote_frames} remote)",
@@ -220,10 +225,21 @@ class ReplaySummary:
             )
         else:
             lines.append("  rejected samples: none")
+        if self.jump_rejections:
+            lines.append(
+                "  implausible jumps (core): " + ", ".join(f"{q} {n}" for q, n in sorted(self.jump_rejections.items()))
+            )
         tick_src = f"{self.log_ticks} from the log" if self.log_ticks else f"at {self.rate:g} Hz"
-        lines.append(
-            f"  ticks: {self.ticks} ({tick_src}), stale {self.stale_ticks}, not valid {self.invalid_ticks}"
-        )
+        lines.append(f"  ticks: {self.ticks} ({tick_src}), stale {self.stale_ticks}, not valid {self.invalid_ticks}")
+        if self.stale_by_quantity:
+            lines.append(
+                "  stale ticks by input: " + ", ".join(f"{q} {n}" for q, n in sorted(self.stale_by_quantity.items()))
+            )
+        if self.output_frames:
+            lines.append(
+                f"  note: the log already carries {self.output_frames} output frames (a daemon --record?);"
+                " --ticks-from-log replays them as the tick instants"
+            )
         names = {str(int(c)): c.label for c in Cvsi}
         hist = ", ".join(
             (f"not available: {n}" if c == "sna" else f"{c} {names.get(c, '?')}: {n}")
@@ -252,11 +268,6 @@ def _fmt_float(x: float | None) -> str:
     return repr(float(x))
 
 
-def _us_text(us: int) -> str:
-    sec, frac = divmod(us, 1_000_000)
-    return f"{sec}.{frac:06d}"
-
-
 class _Outputs:
     """The -o candump log (status frames, optionally merged with the input) and the CSV."""
 
@@ -276,7 +287,8 @@ class _Outputs:
         self._lines: list[str] = []
 
     def tick(self, log_us: int, out: TickOutput, payload: bytes) -> None:
-        ts = _us_text(log_us)
+        sec, frac = divmod(log_us, 1_000_000)
+        ts = f"{sec}.{frac:06d}"
         if self.log is not None:
             self.log.fh.write(f"({ts}) {self.channel} {self.ident}#{payload.hex().upper()}\n")
         if self.csv is not None:
@@ -325,6 +337,10 @@ class _Engine:
         self.out_id = self.core.encoder.can_id
         self.out_ext = self.core.encoder.is_extended_id
         self.frame_ids = self.core.decoder.frame_ids
+        # (ID, extended) of the profile's messages: what counts as "relevant"
+        self.relevant_keys = frozenset(
+            int(f["can_id"]) | (1 << 32 if f.get("extended") else 0) for f in self.core.decoder.can_filters()
+        )
         summary.rate = self.rate
 
     def tick_us(self, k: int) -> int:
@@ -361,10 +377,14 @@ class _Engine:
         st = self.core.stats
         s.ticks = st["ticks"]
         s.stale_ticks = st["stale_ticks"]
+        s.stale_by_quantity = dict(st.get("stale_by_quantity", {}))
+        s.jump_rejections = {q: n for q, n in dict(st.get("jump_rejections", {})).items() if n}
         s.invalid_ticks = st["invalid_ticks"]
         s.classes = collections.Counter(st["classes"])
         s.rejections = collections.Counter(self.core.decoder.rejections)
         tl = self.timeline
+        if self.t0 is not None and tl.last is not None:
+            s.span_us = tl.last - self.t0
         s.backwards, s.max_backwards_us, s.gaps, s.gap_skipped_us = (
             tl.backwards,
             tl.max_backwards_us,
@@ -374,22 +394,7 @@ class _Engine:
 
 
 def _frame_text(raw: bytes | None, frame: Frame) -> str:
-    if raw is not None:
-        return raw.decode("ascii") + "\n"
-    return format_line(
-        None,
-        frame.channel,
-        frame.arbitration_id,
-        frame.data,
-        is_extended_id=frame.is_extended_id,
-        is_remote_frame=frame.is_remote_frame,
-        is_error_frame=frame.is_error_frame,
-        is_fd=frame.is_fd,
-        bitrate_switch=frame.bitrate_switch,
-        error_state_indicator=frame.error_state_indicator,
-        dlc=frame.dlc if frame.dlc >= 0 else None,
-        timestamp_us=frame.timestamp_us,
-    )
+    return raw.decode("ascii") + "\n" if raw is not None else format_frame(frame)
 
 
 def _run_per_frame(eng: _Engine, frames: Iterable[tuple[bytes | None, Frame]]) -> None:
@@ -398,7 +403,7 @@ def _run_per_frame(eng: _Engine, frames: Iterable[tuple[bytes | None, Frame]]) -
     tl = eng.timeline
     outputs = eng.outputs
     from_log = eng.options.ticks_from_log
-    frame_ids = eng.frame_ids
+    relevant_keys = eng.relevant_keys
     offset = 0
     for raw, fr in frames:
         if s.first_us is None:
@@ -427,8 +432,10 @@ def _run_per_frame(eng: _Engine, frames: Iterable[tuple[bytes | None, Frame]]) -
             s.error_frames += 1
         elif fr.is_remote_frame:
             s.remote_frames += 1
-        elif fr.arbitration_id in frame_ids:
+        elif (fr.arbitration_id | (1 << 32 if fr.is_extended_id else 0)) in relevant_keys:
             s.relevant += 1
+        elif fr.arbitration_id == eng.out_id and fr.is_extended_id == eng.out_ext:
+            s.output_frames += 1
         core.feed(
             eff / 1_000_000,
             fr.arbitration_id,
@@ -459,7 +466,8 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
     dec = core.decoder
     tl = eng.timeline
     outputs = eng.outputs
-    ids = np.fromiter(sorted(eng.frame_ids), dtype=np.uint32) if eng.frame_ids else np.zeros(0, np.uint32)
+    keys = np.fromiter(sorted(eng.relevant_keys), dtype=np.int64, count=len(eng.relevant_keys))
+    out_key = eng.out_id | (1 << 32 if eng.out_ext else 0)
     offset = 0
     for ch in chunks:
         s.blank_lines += ch.blank_lines
@@ -478,8 +486,10 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
         s.frames += n
         flags = ch.flags
         special = (flags & (F_ERR | F_RTR)) != 0
-        relevant = np.isin(ch.can_id, ids) & ~special
+        row_key = ch.can_id.astype(np.int64) | ((flags & F_EXT).astype(np.int64) << 32)
+        relevant = np.isin(row_key, keys) & ~special
         s.relevant += int(relevant.sum())
+        s.output_frames += int(((row_key == out_key) & ~special).sum())
         s.error_frames += int(((flags & F_ERR) != 0).sum())
         s.remote_frames += int(((flags & F_RTR) != 0).sum())
 
@@ -487,7 +497,7 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
         held: list[tuple[str, _Held]] = []
         rel = np.flatnonzero(relevant)
         if rel.size:
-            key = ch.can_id[rel].astype(np.int64) | ((flags[rel] & F_EXT).astype(np.int64) << 32)
+            key = row_key[rel]
             for k in np.unique(key).tolist():
                 rows = rel[key == k]
                 t_f = eff[rows].astype(np.float64) / 1e6
@@ -512,9 +522,10 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
         eng.k = k1
         # the rest of the block's samples precede every later tick
         for q, h in held:
-            if h.done < h.t.size - 1:
-                i = h.t.size - 1
-                core.hold(Sample(q, float(h.v[i]), float(h.t[i])))
+            first = h.done + 1
+            for v, t in zip(h.v[first:].tolist(), h.t[first:].tolist(), strict=True):
+                core.hold(Sample(q, v, t))
+            h.done = h.t.size - 1
         if outputs.merge:
             _merge_lines(outputs, ch, int(np.searchsorted(eff, ticks[-1], "right")) if ticks.size else 0, n)
         _feed_special(core, ch, spec_rows, eff, ticks)
@@ -560,28 +571,38 @@ def _tick_block(
     core = eng.core
     outputs = eng.outputs
     hold = core.hold
-    # per quantity: index of the latest sample at or before each tick
-    upto = [(q, h, np.searchsorted(h.t_us, ticks, "right") - 1) for q, h in held]
+    m = ticks.shape[0]
+    # per tick, every sample since the previous tick, in time order per quantity (the core's
+    # per-sample checks, e.g. its rate-of-change limit, see each one as feed() would; the
+    # order across quantities does not matter, their states are separate)
+    todo: list[list[Sample]] = [[] for _ in range(m)]
+    for q, h in held:
+        first = h.done + 1
+        before = np.searchsorted(ticks, h.t_us[first:], "left")  # the tick each sample precedes
+        k = int(np.searchsorted(before, m, "left"))  # samples before the block's last tick
+        if k:
+            for j, v, t in zip(
+                before[:k].tolist(), h.v[first : first + k].tolist(), h.t[first : first + k].tolist(), strict=True
+            ):
+                todo[j].append(Sample(q, v, t))
+            h.done = first + k - 1
     # offset of the stretch each tick belongs to: that of the first frame after it
     nxt = np.searchsorted(eff, ticks, "right")
-    log_us = ticks - off[np.minimum(nxt, eff.shape[0] - 1)]
-    spec_upto = np.searchsorted(ticks, eff[spec_rows], "left") if spec_rows.size else None
-    spec_i = 0
-    spec_list = spec_rows.tolist()
-    merge_from = 0
+    log_l = (ticks - off[np.minimum(nxt, eff.shape[0] - 1)]).tolist()
+    spec: list[list[int]] = [[] for _ in range(m)]
+    if spec_rows.size:
+        for r, j in zip(spec_rows.tolist(), np.searchsorted(ticks, eff[spec_rows], "left").tolist(), strict=True):
+            if j < m:
+                spec[j].append(r)
     merge = outputs.merge
-    ticks_l = ticks.tolist()
-    log_l = log_us.tolist()
     nxt_l = nxt.tolist() if merge else []
-    upto_l = [(q, h, u.tolist()) for q, h, u in upto]
-    for j, t in enumerate(ticks_l):
-        for q, h, u in upto_l:
-            i = u[j]
-            if i > h.done:
-                h.done = i
-                hold(Sample(q, float(h.v[i]), float(h.t[i])))
-        while spec_upto is not None and spec_i < len(spec_list) and spec_upto[spec_i] <= j:
-            r = spec_list[spec_i]
+    merge_from = 0
+    tick = core.tick
+    out_tick = outputs.tick
+    for j, t in enumerate(ticks.tolist()):
+        for s in todo[j]:
+            hold(s)
+        for r in spec[j]:
             fl = int(ch.flags[r])
             core.feed(
                 int(eff[r]) / 1_000_000,
@@ -591,12 +612,11 @@ def _tick_block(
                 is_error_frame=bool(fl & F_ERR),
                 is_remote_frame=bool(fl & F_RTR),
             )
-            spec_i += 1
         if merge:
             _merge_lines(outputs, ch, merge_from, nxt_l[j])
             merge_from = nxt_l[j]
-        out, payload = core.tick(t / 1_000_000)
-        outputs.tick(log_l[j], out, payload)
+        out, payload = tick(t / 1_000_000)
+        out_tick(log_l[j], out, payload)
 
 
 # --------------------------------------------------------------------------- sources
@@ -622,25 +642,30 @@ def _python_can_frames(path: str) -> Iterator[tuple[bytes | None, Frame]]:
                 channel = f"can{ch}"
             else:
                 channel = str(ch)
-            yield None, Frame(
-                timestamp_to_us(float(msg.timestamp)),
-                channel,
-                int(msg.arbitration_id),
-                bytes(msg.data) if not msg.is_remote_frame else b"",
-                bool(msg.is_extended_id),
-                bool(msg.is_remote_frame),
-                bool(msg.is_error_frame),
-                bool(msg.is_fd),
-                bool(msg.bitrate_switch),
-                bool(msg.error_state_indicator),
-                int(msg.dlc) if msg.is_remote_frame else -1,
+            yield (
+                None,
+                Frame(
+                    timestamp_to_us(float(msg.timestamp)),
+                    channel,
+                    int(msg.arbitration_id),
+                    bytes(msg.data) if not msg.is_remote_frame else b"",
+                    bool(msg.is_extended_id),
+                    bool(msg.is_remote_frame),
+                    bool(msg.is_error_frame),
+                    bool(msg.is_fd),
+                    bool(msg.bitrate_switch),
+                    bool(msg.error_state_indicator),
+                    int(msg.dlc) if msg.is_remote_frame else -1,
+                ),
             )
 
 
-def _candump_frames(path: str, options: ReplayOptions, summary: ReplaySummary) -> Iterator[tuple[bytes | None, Frame]]:
+def _candump_frames(
+    path: str, options: ReplayOptions, summary: ReplaySummary, progress: Callable[[int], None] | None
+) -> Iterator[tuple[bytes | None, Frame]]:
     blank = [0]
     try:
-        for _, raw, fr in iter_frames(path, skip_bad=options.skip_bad, bad=summary.bad, blank=blank):
+        for _, raw, fr in iter_frames(path, skip_bad=options.skip_bad, bad=summary.bad, blank=blank, progress=progress):
             yield raw, fr
     finally:
         summary.blank_lines += blank[0]
@@ -662,7 +687,7 @@ def replay_file(
 
     Raises :class:`~cvsi_can.io.candump.CandumpError` on a malformed line (unless
     ``options.skip_bad``); no output file is then created.  ``progress(done, total)`` is
-    called with bytes read (candump text, vectorized path only).
+    called with the bytes of the file read so far (candump text).
     """
     opts = options or ReplayOptions()
     name = os.fspath(path)
@@ -678,16 +703,16 @@ def replay_file(
     try:
         eng = _Engine(config, opts, outputs, summary)
         candump = is_candump(name)
+        total = _size(name)
+        cb = (lambda done: progress(done, total)) if progress is not None else None
         if candump and opts.vectorized and not opts.ticks_from_log:
             summary.vectorized = True
-            total = _size(name)
-            cb = (lambda done: progress(done, total)) if progress is not None else None
             chunks = iter_chunks(
                 name, chunk_bytes=opts.chunk_bytes, skip_bad=opts.skip_bad, bad=summary.bad, progress=cb
             )
             _run_vectorized(eng, chunks)
         elif candump:
-            _run_per_frame(eng, _candump_frames(name, opts, summary))
+            _run_per_frame(eng, _candump_frames(name, opts, summary, cb))
         else:
             _run_per_frame(eng, _python_can_frames(name))
         eng.finish()

@@ -6,10 +6,10 @@
 1. paper Fig. 2–5 from the model (the same as ``cvsi-can model --plot docs/figures``);
 2. ``cvsi-can plot`` of the real RAV4 recording (comma2k19 (comma.ai), MIT licence) if
    ``../shared/data`` is present, and of two simulated drives with their truth overlaid;
-3. a capture of ``cvsi-can monitor --watch`` on a virtual bus while the real daemon
-   (:class:`cvsi_can.daemon.Daemon`) runs on the simulated break-away drive replayed in real time.
+3. a capture of ``cvsi-can monitor --watch`` during the simulated break-away drive, the
+   daemon's CVSI_Status frames alongside the inputs on a virtual bus (see :func:`monitor_capture`).
 
-Deterministic except the monitor capture (real time: ages and rates vary by a few ms).
+Deterministic: the same code gives the same files (the simulator is seeded).
 """
 
 from __future__ import annotations
@@ -19,10 +19,10 @@ import io
 import subprocess
 import sys
 import tempfile
-import threading
-import time
-import uuid
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ROOT / "docs" / "figures"
@@ -42,56 +42,91 @@ def simulate(scenario: str, seed: int, outdir: Path) -> tuple[Path, Path]:
 
 
 def monitor_capture(log: Path) -> tuple[str, str]:
-    """(plain text, SVG) of the monitor watching the daemon on ``log`` replayed in real time."""
+    """(plain text, SVG) of ``cvsi-can monitor --watch`` ``CAPTURE_AT`` s into ``log``.
+
+    Deterministic: the daemon's CVSI_Status frames are those ``cvsi-can replay -o`` produces
+    (the same core and timeline rule as ``cvsi-can run``; the replay reproduces a recorded
+    daemon byte for byte), merged with the input frames and played onto a virtual bus with
+    the log's own timestamps; the monitor's clock is the log clock (2 ms after the last frame).
+    """
     import can
     from rich.console import Console
 
     from cvsi_can.config import load_config
-    from cvsi_can.daemon import Daemon
     from cvsi_can.io.candump import iter_frames
     from cvsi_can.monitor import BusMonitor, render_rich, render_text, run_monitor
+    from cvsi_can.replay import ReplayOptions, replay_file
 
     config = load_config()
-    channel = f"figures-{uuid.uuid4().hex[:8]}"
-    daemon_bus = can.Bus(interface="virtual", channel=channel)
-    player_bus = can.Bus(interface="virtual", channel=channel)
-    monitor_bus = can.Bus(interface="virtual", channel=channel)
-    daemon = Daemon(config, bus=daemon_bus)
-    frames = [f for _, _, f in iter_frames(log)]
-    t_log0 = frames[0].timestamp
-    stop = threading.Event()
-
-    def play() -> None:
-        start = time.time()
-        for f in frames:
-            delay = start + (f.timestamp - t_log0) - time.time()
-            if delay > 0 and stop.wait(delay):
-                return
-            player_bus.send(can.Message(arbitration_id=f.arbitration_id, data=f.data,
-                                        is_extended_id=f.is_extended_id))
-
-    runner = threading.Thread(target=daemon.run, daemon=True)
-    player = threading.Thread(target=play, daemon=True)
+    merged = log.with_name(log.stem + "-with-status.log")
+    replay_file(log, config, options=ReplayOptions(merge=True), log_out=merged)
+    frames = [f for _, _, f in iter_frames(merged)]
+    t_cut = frames[0].timestamp + CAPTURE_AT
+    frames = [f for f in frames if f.timestamp <= t_cut]
+    # an in-process virtual bus: the name is only a label (nothing touches a real vcan0)
+    player = can.Bus(interface="virtual", channel="vcan0", preserve_timestamps=True)
+    monitor_bus = can.Bus(interface="virtual", channel="vcan0")
+    monitor = BusMonitor(config, "watch", "virtual:vcan0")
     try:
-        runner.start()
-        time.sleep(0.2)  # the daemon is up before the drive starts
-        monitor = BusMonitor(config, "watch", f"virtual:{channel}")
-        player.start()
-        snap = run_monitor(monitor_bus, monitor, duration=CAPTURE_AT)
+        for f in frames:
+            player.send(can.Message(timestamp=f.timestamp, arbitration_id=f.arbitration_id, data=f.data,
+                                    is_extended_id=f.is_extended_id))
+
+        def clock() -> float:
+            return (monitor.last_timestamp if monitor.last_timestamp is not None else frames[0].timestamp) + 0.002
+
+        snap = run_monitor(monitor_bus, monitor, clock=clock, should_stop=lambda: monitor.frames >= len(frames))
     finally:
-        stop.set()
-        daemon.stop()
-        player.join(5)
-        runner.join(5)
-        for bus in (player_bus, monitor_bus, daemon_bus):
-            bus.shutdown()
+        player.shutdown()
+        monitor_bus.shutdown()
     text = render_text(snap)
     console = Console(record=True, width=104, file=io.StringIO())
     console.print(render_rich(snap))
     return text, console.export_svg(title="cvsi-can monitor")
 
 
-def write_markdown(pngs: list[Path], capture: str) -> Path:
+def class_histogram(tl: Any) -> str:
+    """'0 straight stable 97.1 %, 1 understeer 2.9 %' over the ticks of a timeline (n/a included)."""
+    from cvsi_can.types import Cvsi
+
+    n = len(tl.cvsi)
+
+    def pct(c: int) -> str:
+        return f"{100.0 * c / n:.1f} %" if 100.0 * c / n >= 0.1 else f"{c} tick{'s' if c > 1 else ''}"
+
+    parts = []
+    for k in Cvsi:
+        c = int(np.sum(tl.cvsi == int(k)))
+        if c:
+            parts.append(f"{int(k)} {k.label} {pct(c)}")
+    na = int(np.sum(np.isnan(tl.cvsi)))
+    if na:
+        parts.append(f"not available {pct(na)}")
+    unstable = int(np.sum(np.isin(tl.cvsi, [int(k) for k in Cvsi if k.unstable])))
+    return ", ".join(parts) + f" of {n} ticks; {unstable} ticks of an unstable class (−1, 4, 5)"
+
+
+def first_unstable(t: np.ndarray, cvsi: np.ndarray) -> str:
+    idx = np.flatnonzero(np.isin(cvsi, (-1, 4, 5)))
+    return "never" if idx.size == 0 else f"{t[idx[0]] - t[0]:.2f} s"
+
+
+def class_sequence(cvsi: np.ndarray, rate: float, min_ticks: int = 1) -> str:
+    """Run-length sequence of classes: '1 (3.30 s) → 3 (0.05 s) → …'."""
+    out: list[str] = []
+    i = 0
+    while i < len(cvsi):
+        j = i
+        while j < len(cvsi) and (cvsi[j] == cvsi[i] or (np.isnan(cvsi[j]) and np.isnan(cvsi[i]))):
+            j += 1
+        if j - i >= min_ticks:
+            name = "n/a" if np.isnan(cvsi[i]) else str(int(cvsi[i]))
+            out.append(f"{name} ({(j - i) / rate:.2f} s)")
+        i = j
+    return " → ".join(out)
+
+
+def write_markdown(pngs: list[Path], capture: str, notes: dict[str, str]) -> Path:
     def img(name: str, alt: str) -> str:
         return f"![{alt}](docs/figures/{name})" if (FIGURES / name).exists() else f"*({name} not generated)*"
 
@@ -144,23 +179,21 @@ cvsi-can plot drive.log --truth truth.csv -o breakaway.png
 
 {img("sim-breakaway.png", "Simulated break-away with the truth overlaid")}
 
-Simulated break-away (default vehicle, steady cornering at 18 m/s until the rear lets go):
-compare the CVSI step line with the truth's — the classes pass through oversteer and
-high oversteer to break-away and back to understeer after the counter-steer; the lag behind
-the truth is the input filtering and the guards against false alarms.
+Simulated break-away (default vehicle, steady cornering at 18 m/s until the rear lets go, then
+the driver counter-steers). Class sequence, indicator: {notes.get("breakaway", "-")};
+truth: {notes.get("breakaway_truth", "-")}; {notes.get("breakaway_first", "")}.
 
 {img("sim-slalom.png", "Simulated slalom with the truth overlaid")}
 
 Simulated slalom (0.5 Hz, the paper's experiment): the yaw rate lags the steering wheel, so the
-kinematic and steady-state curves lead the measured one; the indicator should read understeer
-in the arcs and straight run 0 at the zero crossings, never an unstable class.
+kinematic and steady-state curves lead the measured one. Classes over the drive:
+{notes.get("slalom", "-")}.
 
 {img("rav4-commute.png", "Real RAV4 commute")}
 
 A real drive: 60 s of a 2017 Toyota RAV4 commute, comma2k19 (comma.ai), MIT licence
 (`cvsi-can plot ../shared/data/rav4-comma2k19-seg40.log --profile toyota-rav4 -o rav4.png`).
-The steering wheel stays within ±5°, so the indicator reads straight run 0 throughout —
-no unstable class on a normal drive.
+The steering wheel stays within ±5°; classes over the drive: {notes.get("rav4", "-")}.
 
 ### Live monitor (`cvsi-can monitor`)
 
@@ -168,9 +201,10 @@ no unstable class on a normal drive.
 (from the daemon's CVSI_Status frames with `--watch`, the default, CRC and alive counter checked;
 or from the core run locally on the inputs with `--core`), vch, every input with its value,
 rate and freshness against its staleness timeout, and the fault counters. `--once` prints one
-plain-text snapshot (below: the simulated break-away replayed in real time on a virtual bus,
-with `cvsi-can run`'s daemon, {CAPTURE_AT} s into the drive); without a terminal it prints plain
-text every `--refresh` seconds. The live view needs the `[monitor]` extra (rich); `docs/figures/monitor.svg` is the same
+plain-text snapshot; without a terminal it prints plain text every `--refresh` seconds. Below:
+{CAPTURE_AT} s into the simulated break-away, the daemon's CVSI_Status frames (as `cvsi-can replay -o`
+reproduces them) on the bus with the inputs — the car is sliding while the driver
+counter-steers. The live view needs the `[monitor]` extra (rich); `docs/figures/monitor.svg` is the same
 snapshot as rich draws it.
 
 ![cvsi-can monitor](docs/figures/monitor.svg)
@@ -189,21 +223,33 @@ def main() -> int:
     parser.add_argument("--no-monitor", action="store_true", help="skip the monitor capture (takes ~5 s)")
     args = parser.parse_args()
     from cvsi_can.config import load_config
-    from cvsi_can.plot import model_figures, plot_drive
+    from cvsi_can.plot import load_timeline, model_figures, read_truth_csv, save_figure, timeline_figure
 
     FIGURES.mkdir(parents=True, exist_ok=True)
     pngs = model_figures(load_config().vehicle, FIGURES)
+    notes: dict[str, str] = {}
     with tempfile.TemporaryDirectory() as tmp:
         logs = {}
         for scenario, seed in SIM:
-            log, truth = simulate(scenario, seed, Path(tmp))
+            cfg = load_config()
+            log, truth_csv = simulate(scenario, seed, Path(tmp))
             logs[scenario] = log
-            pngs.append(plot_drive(log, FIGURES / f"sim-{scenario}.png", load_config(), truth=truth,
-                                   title=f"cvsi-can simulate --scenario {scenario} --seed {seed} (default vehicle)"))
+            tl, truth = load_timeline(log, cfg), read_truth_csv(truth_csv)
+            title = f"cvsi-can simulate --scenario {scenario} --seed {seed} (default vehicle)"
+            pngs.append(save_figure(timeline_figure(tl, cfg.vehicle, truth, title), FIGURES / f"sim-{scenario}.png"))
+            notes[scenario] = class_histogram(tl)
+            if scenario == "breakaway":
+                notes["breakaway"] = class_sequence(tl.cvsi, cfg.loop.rate)
+                notes["breakaway_truth"] = class_sequence(truth.cvsi_true, cfg.loop.rate)
+                notes["breakaway_first"] = (f"first unstable class at {first_unstable(tl.time, tl.cvsi)} "
+                                            f"(truth: {first_unstable(truth.time, truth.cvsi_true)})")
         rav4 = DATA / "rav4-comma2k19-seg40.log"
         if rav4.is_file():
-            pngs.append(plot_drive(rav4, FIGURES / "rav4-commute.png", load_config(profile="toyota-rav4"),
-                                   title="2017 Toyota RAV4 commute — comma2k19 (comma.ai), MIT licence"))
+            cfg = load_config(profile="toyota-rav4")
+            tl = load_timeline(rav4, cfg)
+            title = "2017 Toyota RAV4 commute — comma2k19 (comma.ai), MIT licence"
+            pngs.append(save_figure(timeline_figure(tl, cfg.vehicle, None, title), FIGURES / "rav4-commute.png"))
+            notes["rav4"] = class_histogram(tl)
         else:
             print(f"note: {rav4} not found; rav4-commute.png not regenerated", file=sys.stderr)
         capture_txt = FIGURES / "monitor.txt"
@@ -212,7 +258,7 @@ def main() -> int:
             capture_txt.write_text(text, encoding="utf-8")
             (FIGURES / "monitor.svg").write_text(svg, encoding="utf-8")
     capture = capture_txt.read_text(encoding="utf-8") if capture_txt.exists() else "(no capture)"
-    md = write_markdown(pngs, capture)
+    md = write_markdown(pngs, capture, notes)
     for p in [*pngs, md]:
         print(f"{p.relative_to(ROOT)}  {p.stat().st_size // 1024} KB")
     return 0

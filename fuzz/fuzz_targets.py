@@ -26,16 +26,17 @@ DBC_PATH = ROOT / "dbc" / "cvsi.dbc"
 
 __all__ = [
     "Defect",
+    "candump_one",
     "config_one",
     "decoder_one",
-    "candump_one",
+    "harness_main",
     "mutate",
     "run_plain",
     "seed_corpus",
 ]
 
 
-class Defect(AssertionError):
+class Defect(AssertionError):  # noqa: N818 - a finding, not an error of the harness
     """An input made a part of cvsi-can break its contract."""
 
 
@@ -89,7 +90,7 @@ def config_one(data: bytes, workdir: str | Path | None = None, profile: str | No
             cfg = load_config(path, profile)
         except ConfigError as exc:
             text = str(exc)
-            if not text or str(path) not in text and "profile" not in text:
+            if not text or (str(path) not in text and "profile" not in text):
                 raise Defect(f"ConfigError without the file name: {text!r}") from exc
             return "ConfigError"
         except Exception as exc:
@@ -108,8 +109,17 @@ def config_one(data: bytes, workdir: str | Path | None = None, profile: str | No
 PROFILES = ("default", "toyota-rav4")
 _DEG = math.pi / 180.0
 # bus unit -> SI, written out here independently of cvsi_can.io.dbc.UNIT_FACTORS
-_SI = {"deg": _DEG, "rad": 1.0, "km/h": 1 / 3.6, "m/s": 1.0, "mph": 0.44704, "deg/s": _DEG, "rad/s": 1.0,
-       "m/s^2": 1.0, "g": 9.80665}
+_SI = {
+    "deg": _DEG,
+    "rad": 1.0,
+    "km/h": 1 / 3.6,
+    "m/s": 1.0,
+    "mph": 0.44704,
+    "deg/s": _DEG,
+    "rad/s": 1.0,
+    "m/s^2": 1.0,
+    "g": 9.80665,
+}
 _CACHE: dict[str, Any] = {}
 
 
@@ -143,8 +153,10 @@ class DecoderOracle:
             key = (int(msg.frame_id), bool(msg.is_extended_frame))
             m = self.messages.setdefault(key, {"msg": msg, "quantities": {}, "last": None})
             m["quantities"][q] = src
-        self.gap = {k: config.loop.stale_factor * (m["msg"].cycle_time / 1000.0 if m["msg"].cycle_time else 0)
-                    for k, m in self.messages.items()}
+        self.gap = {
+            k: config.loop.stale_factor * (m["msg"].cycle_time / 1000.0 if m["msg"].cycle_time else 0)
+            for k, m in self.messages.items()
+        }
 
     def decode(self, ts: float, can_id: int, data: bytes, ext: bool) -> tuple[dict[str, float], dict[str, str]]:
         """(accepted SI values per quantity, rejection reason per quantity)."""
@@ -183,8 +195,10 @@ class DecoderOracle:
                 s = msg.get_signal_by_name(name)
                 r = int(raw[name])
                 unsigned = r & ((1 << s.length) - 1)
-                if any(str(v).strip().lower() == "sna" and (int(k) & ((1 << s.length) - 1)) == unsigned
-                       for k, v in (s.choices or {}).items()):
+                if any(
+                    str(v).strip().lower() == "sna" and (int(k) & ((1 << s.length) - 1)) == unsigned
+                    for k, v in (s.choices or {}).items()
+                ):
                     bad = "sna"
                     break
                 v = float(phys[name])
@@ -199,8 +213,11 @@ class DecoderOracle:
                 continue
             if src.sign_signal and int(raw[src.sign_signal]) == src.sign_negative_value:
                 total = -total
-            factor = _SI[src.unit] if src.unit in _SI else self.config.vehicle.tyre_radius * (
-                1.0 if src.unit == "rad/s" else 2 * math.pi / 60)
+            factor = (
+                _SI[src.unit]
+                if src.unit in _SI
+                else self.config.vehicle.tyre_radius * (1.0 if src.unit == "rad/s" else 2 * math.pi / 60)
+            )
             values[q] = total * factor * src.sign
         return values, reasons
 
@@ -227,8 +244,9 @@ def decoder_frames(data: bytes, oracle: DecoderOracle) -> list[tuple[float, int,
             can_id, ext = keys[sel % len(keys)]
         else:
             ext = bool(flags & 0x40)
-            can_id = (int.from_bytes(data[pos : pos + 4].ljust(4, b"\0"), "little") if ext else
-                      sel * 8 + (flags & 7)) & (0x1FFFFFFF if ext else 0x7FF)
+            can_id = (
+                int.from_bytes(data[pos : pos + 4].ljust(4, b"\0"), "little") if ext else sel * 8 + (flags & 7)
+            ) & (0x1FFFFFFF if ext else 0x7FF)
         dlc = flags & 0x0F
         payload = bytearray(data[pos : pos + dlc].ljust(dlc, b"\0"))
         pos += dlc
@@ -275,8 +293,9 @@ def decoder_one(data: bytes) -> str:
         try:
             samples = dec.decode(ts, can_id, payload, ext)
         except Exception as exc:
-            raise Defect(f"{profile}: decode(0x{can_id:X}, {payload.hex()}, ext={ext}) raised "
-                         f"{type(exc).__name__}: {exc}") from exc
+            raise Defect(
+                f"{profile}: decode(0x{can_id:X}, {payload.hex()}, ext={ext}) raised {type(exc).__name__}: {exc}"
+            ) from exc
         want, reasons = oracle.decode(ts, can_id, payload, ext)
         got = {}
         for s in samples:
@@ -287,8 +306,10 @@ def decoder_one(data: bytes) -> str:
         for q, r in reasons.items():
             want_rej[(q, r)] = want_rej.get((q, r), 0) + 1
         if set(got) != set(want) or any(not math.isclose(got[q], want[q], rel_tol=1e-9, abs_tol=1e-9) for q in got):
-            raise Defect(f"{profile}: frame 0x{can_id:X}{'x' if ext else ''}#{payload.hex()} at {ts}: "
-                         f"decoder {got} != cantools oracle {want} (oracle rejected {reasons})")
+            raise Defect(
+                f"{profile}: frame 0x{can_id:X}{'x' if ext else ''}#{payload.hex()} at {ts}: "
+                f"decoder {got} != cantools oracle {want} (oracle rejected {reasons})"
+            )
         accepted += bool(got)
     rej = {k: v for k, v in dec.rejections.items() if v}
     if rej != want_rej:
@@ -313,8 +334,10 @@ def decoder_one(data: bytes) -> str:
             vec_all.setdefault(q, []).extend(zip(tt.tolist(), vv.tolist(), strict=True))
     for q in set(got_all) | set(vec_all):
         a, b = sorted(got_all.get(q, [])), sorted(vec_all.get(q, []))
-        if len(a) != len(b) or any(x[0] != y[0] or not math.isclose(x[1], y[1], rel_tol=1e-12, abs_tol=1e-12)
-                                   for x, y in zip(a, b, strict=True)):
+        if len(a) != len(b) or any(
+            x[0] != y[0] or not math.isclose(x[1], y[1], rel_tol=1e-12, abs_tol=1e-12)
+            for x, y in zip(a, b, strict=True)
+        ):
             raise Defect(f"{profile}: decode_arrays gives {len(b)} {q} samples, decode gives {len(a)}")
     vrej = {k: v for k, v in vec.rejections.items() if v}
     if vrej != rej:
@@ -337,7 +360,9 @@ def _candump_oracle(data: bytes) -> Any:
     """
     import re
 
-    strict = re.compile(r"\((\d{1,12})\.(\d{6})\) ([A-Za-z0-9_\-]{1,16}) ([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#((?:[0-9A-Fa-f]{2}){0,8})\r*")
+    strict = re.compile(
+        r"\((\d{1,12})\.(\d{6})\) ([A-Za-z0-9_\-]{1,16}) ([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#((?:[0-9A-Fa-f]{2}){0,8})\r*"
+    )
     lenient = re.compile(
         r"\s*\(\d+\.\d+\)\s+[^\s#()]+\s+(?:[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#"
         r"(?:(?:[0-9A-Fa-f]{2})*|[0-9A-Fa-f]{2}(?:\.[0-9A-Fa-f]{2})*|[Rr](?:[0-8](?:_[0-9A-Fa-f])?)?"
@@ -384,14 +409,17 @@ def candump_one(data: bytes, workdir: str | Path | None = None) -> str:
     path = tmp / "in.log"
     try:
         path.write_bytes(data)
-        results = []
+        results: list[tuple[str, Any]] = []
         for reader in ("exact", "vector"):
             try:
                 if reader == "exact":
                     got = [_frame_key(f) for _, _, f in candump.iter_frames(path)]
                 else:
-                    got = [_frame_key(ch.frame(i)) for ch in candump.iter_chunks(path, chunk_bytes=64)
-                           for i in range(len(ch))]
+                    got = [
+                        _frame_key(ch.frame(i))
+                        for ch in candump.iter_chunks(path, chunk_bytes=64)
+                        for i in range(len(ch))
+                    ]
                 results.append(("frames", got))
             except candump.CandumpError as exc:
                 text = str(exc)
@@ -421,14 +449,21 @@ def candump_one(data: bytes, workdir: str | Path | None = None) -> str:
 
 
 def _frame_key(f: Any) -> tuple[int, int, bool, bytes, bool, bool, bool]:
-    return (int(f.timestamp_us), int(f.arbitration_id), bool(f.is_extended_id), bytes(f.data),
-            bool(f.is_remote_frame), bool(f.is_error_frame), bool(f.is_fd))
+    return (
+        int(f.timestamp_us),
+        int(f.arbitration_id),
+        bool(f.is_extended_id),
+        bytes(f.data),
+        bool(f.is_remote_frame),
+        bool(f.is_error_frame),
+        bool(f.is_fd),
+    )
 
 
 # --------------------------------------------------------------------------- plain runner
 
 
-def mutate(rng: random.Random, data: bytes, max_len: int = 4096) -> bytes:
+def mutate(rng: random.Random, data: bytes, max_len: int = 8192) -> bytes:
     """A small libFuzzer-like byte mutator (for the plain runner; atheris has its own)."""
     buf = bytearray(data)
     for _ in range(rng.randint(1, 4)):
@@ -449,7 +484,24 @@ def mutate(rng: random.Random, data: bytes, max_len: int = 4096) -> bytes:
             buf[i:i] = buf[i:j]
         elif op == 5 and buf:  # interesting numbers as text
             i = rng.randrange(len(buf) + 1)
-            buf[i:i] = rng.choice([b"nan", b"inf", b"-1", b"1e999", b"9" * 40, b"0x7FF", b"~", b"../", b"\x00"])
+            buf[i:i] = rng.choice(
+                [
+                    b"nan",
+                    b"inf",
+                    b"-1",
+                    b"1e999",
+                    b"9" * 40,
+                    b"9" * 400,
+                    b"[" * 1200,
+                    b"{a=" * 800,
+                    b"0x7FF",
+                    b"~nouser/",
+                    b"../",
+                    b"\x00",
+                    b"\\u0000",
+                    b"(" + b"1" * 25 + b".000000)",
+                ]
+            )
         elif op == 6 and len(buf) > 1:  # swap two bytes
             i, j = rng.randrange(len(buf)), rng.randrange(len(buf))
             buf[i], buf[j] = buf[j], buf[i]
@@ -534,8 +586,10 @@ def harness_main(target_name: str, one: Callable[[bytes], str], argv: list[str] 
     import sys
 
     args = list(sys.argv[1:] if argv is None else argv)
+    import importlib
+
     try:
-        import atheris  # type: ignore[import-not-found]
+        atheris: Any = importlib.import_module("atheris")  # optional, not a project dependency
     except ImportError:
         atheris = None
     if "--plain" in args or atheris is None:
@@ -565,7 +619,10 @@ def harness_main(target_name: str, one: Callable[[bytes], str], argv: list[str] 
     def test_one_input(data: bytes) -> None:
         one(data)
 
-    atheris.instrument_all()
+    # coverage of the project's code only: instrumenting numpy/cantools too costs minutes at start-up
+    with atheris.instrument_imports(include=["cvsi_can", "tomllib"]):
+        for module in ("cvsi_can.config", "cvsi_can.crc", "cvsi_can.io.candump", "cvsi_can.io.dbc"):
+            importlib.import_module(module)
     atheris.Setup([sys.argv[0], *args], test_one_input)
     atheris.Fuzz()
     return 0

@@ -17,6 +17,7 @@ from cvsi_can.bench import (
     run_offline,
     run_realtime,
     score,
+    summary_table,
 )
 from cvsi_can.cli import main
 from cvsi_can.config import load_config
@@ -27,8 +28,16 @@ RATE = CFG.loop.rate
 NA = NOT_AVAILABLE
 
 
-def _truth(classes: list[int], *, diverging: list[bool] | None = None, q: list[float] | None = None,
-           swa: float = 0.5, yaw: float = 0.2, speed: float = 15.0, quasi: bool = True) -> Truth:
+def _truth(
+    classes: list[int],
+    *,
+    diverging: list[bool] | None = None,
+    q: list[float] | None = None,
+    swa: float = 0.5,
+    yaw: float = 0.2,
+    speed: float = 15.0,
+    quasi: bool = True,
+) -> Truth:
     n = len(classes)
     qs = np.asarray(q if q is not None else [0.36] * n, dtype=float)
     div = np.asarray(diverging if diverging is not None else [c in (-1, 5) for c in classes])
@@ -137,6 +146,9 @@ def test_tables_name_every_drive_and_class() -> None:
     assert "| demo | 3 |" in table and "delay ms" in table
     ct = class_table([s])
     assert all(f"| {c} |" in ct for c in CLASSES)
+    missed = score(truth, _outputs([1] * 100), CFG, scenario="demo", seed=4)
+    summary = summary_table([s, missed])
+    assert "| demo | 2 | 200 |" in summary and "0 / 0, 1 missed" in summary
 
 
 def test_offline_run_on_a_straight_drive_is_quiet() -> None:
@@ -172,3 +184,20 @@ def test_bench_cli_offline_writes_markdown(tmp_path, capsys) -> None:  # type: i
 def test_bench_cli_rejects_unknown_scenario(capsys) -> None:  # type: ignore[no-untyped-def]
     assert main(["bench", "--scenario", "nope", "--offline"]) == 2
     assert "unknown scenario" in capsys.readouterr().err
+
+
+def test_offline_runner_gives_what_cvsi_can_replay_gives(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import csv
+
+    from cvsi_can.sim import write_log
+
+    drive = simulate_drive(CFG, "breakaway", seed=0, duration=5.0)
+    log, out_csv = tmp_path / "b.log", tmp_path / "b.csv"
+    write_log(log, drive.frames)
+    assert main(["replay", str(log), "--csv", str(out_csv)]) == 0
+    with out_csv.open() as fh:
+        rows = list(csv.DictReader(fh))
+    replayed = [int(r["cvsi"]) if r["valid"] == "1" else NA for r in rows]
+    ours = run_offline(drive, CFG)
+    assert replayed == ours.cvsi.tolist()
+    assert [float(r["time"]) for r in rows] == pytest.approx(ours.time.tolist(), abs=1e-6)

@@ -75,6 +75,7 @@ def test_accepted_variants() -> None:
         ("1.000000 can0 123#00", "timestamp", "expected a timestamp '(SECONDS.MICROSECONDS)'"),
         ("(1,000000) can0 123#00", "timestamp", "expected a timestamp"),
         ("(-1.000000) can0 123#00", "timestamp", "expected a timestamp"),
+        ("(1000000000000.000000) can0 123#00", "timestamp", "at most 12 digits of seconds"),
         ("(1.000000) can0", "fields", "expected 3 fields"),
         ("(1.000000) can0 123#00 X", "fields", "expected 3 fields"),
         ("(1.000000) can0 12300", "frame", "expected a frame 'ID#DATA'"),
@@ -146,8 +147,16 @@ def data_frames(draw: st.DrawFn) -> Frame:
         return Frame(ts, ch, can_id, b"", ext, True, dlc=draw(st.integers(0, 8)))
     if kind == "fd":
         n = draw(st.sampled_from(sorted(FD_LENGTHS)))
-        return Frame(ts, ch, can_id, draw(st.binary(min_size=n, max_size=n)), ext, is_fd=True,
-                     bitrate_switch=draw(st.booleans()), error_state_indicator=draw(st.booleans()))
+        return Frame(
+            ts,
+            ch,
+            can_id,
+            draw(st.binary(min_size=n, max_size=n)),
+            ext,
+            is_fd=True,
+            bitrate_switch=draw(st.booleans()),
+            error_state_indicator=draw(st.booleans()),
+        )
     return Frame(ts, ch, can_id, draw(st.binary(max_size=8)), ext)
 
 
@@ -220,8 +229,17 @@ _weird = st.sampled_from(
     ]
 )
 _bad = st.sampled_from(
-    ["garbage", "(1.000000) can0 123#1", "(1.000000) can0 800#00", "(x.000000) can0 123#00", "(1.000000) can0 123#0Z",
-     "(1.000000) cän0 123#00", "(1.000000) can0 1FFFFFFFF#00", "(1.000000) can0 123#R9", "(1.000000) can0 123"]
+    [
+        "garbage",
+        "(1.000000) can0 123#1",
+        "(1.000000) can0 800#00",
+        "(x.000000) can0 123#00",
+        "(1.000000) can0 123#0Z",
+        "(1.000000) cän0 123#00",
+        "(1.000000) can0 1FFFFFFFF#00",
+        "(1.000000) can0 123#R9",
+        "(1.000000) can0 123",
+    ]
 )
 
 

@@ -5,6 +5,7 @@ offset and sensor noise, against real divergences that must be flagged within 20
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections.abc import Callable, Sequence
 
@@ -171,8 +172,11 @@ def test_faster_slalom_needs_the_dynamic_reference(v: float, freq: float) -> Non
     reference raises none."""
     sim = simulate_linear(P, v, lambda t: 60 * DEG * min(1.0, t) * math.sin(2 * math.pi * freq * t), 12.0, h=0.002)
     inputs = sensors(sim, v, seed=4)
-    static_guarded = run_core(inputs, dataclasses.replace(CP, reference="static"))
-    assert len(unstable(static_guarded)) > 0.03 * len(inputs)
+    # (the recovery guard off: it is itself a transient guard, built for the limit handling
+    # where the linear reference is wrong; here the point is the reference)
+    static = dataclasses.replace(CP, reference="static", recovery_yaw_acceleration=100.0)
+    assert len(unstable(run_core(inputs, static))) > 0.03 * len(inputs)
+    assert unstable(run_core(inputs, dataclasses.replace(CP, recovery_yaw_acceleration=100.0))) == []
     assert unstable(run_core(inputs)) == []
 
 
@@ -281,7 +285,8 @@ def test_mu_split_flagged_within_200ms() -> None:
 def test_straight_yaw_explained_by_recent_steering_is_not_mu_split() -> None:
     """Slalom zero crossing: |δst| < δst,Lim but the yaw still carries the last steering —
     the static rule says µ-split (−1), the dynamic reference explains the yaw."""
-    inp = ClassifierInput(15.0, 0.02, 0.2, 0.006, 0.05, 0.19, TICK)
+    q_nom = 15.0**2 / model.vch2(P)
+    inp = ClassifierInput(15.0, 0.02, 0.2, 0.006, 0.19 * (1 + q_nom), 0.19, TICK)
     st = ClassifierState()
     for _ in range(20):
         st, out = classify(st, inp, CP)
@@ -331,17 +336,35 @@ def test_dwell_suppresses_short_spikes_but_not_persistent_divergence() -> None:
     assert outs[10 + n_dwell - 2].cvsi == Cvsi.UNDERSTEER
 
 
+def _transitions(outs: Sequence[ClassifierOutput]) -> int:
+    return sum(a.cvsi != b.cvsi for a, b in itertools.pairwise(outs))
+
+
 def test_hysteresis_on_band_edges() -> None:
+    """q wobbling ±0.01 around an edge does not flicker; the milder class is left at the
+    nominal edge (no delay toward the severe side) and regained only past edge + h.
+    (Recovery guard off: a yaw rate jumping ±5 % every tick would trip it.)"""
+    cp = dataclasses.replace(CP, recovery_yaw_acceleration=100.0)
     v, delta = 20.0, 0.3
     kin = v * delta / (P.steering_ratio * P.wheelbase)
-    eps = CP.neutral_band
-    # q wobbling ±0.01 around ε does not flicker between understeer and neutral
-    seq = [ClassifierInput(v, delta, kin / (1 + eps + (0.01 if k % 2 else -0.01)), kin, kin, 0.0) for k in range(40)]
-    outs = feed([ClassifierInput(v, delta, kin / 1.5, kin, kin), *seq])
-    assert {o.cvsi for o in outs} == {Cvsi.UNDERSTEER}
-    # without hysteresis it does
-    outs = feed([ClassifierInput(v, delta, kin / 1.5, kin, kin), *seq], dataclasses.replace(CP, band_hysteresis=0.0))
-    assert {o.cvsi for o in outs} == {Cvsi.UNDERSTEER, Cvsi.NEUTRAL}
+    start = ClassifierInput(v, delta, kin / 1.5, kin, kin)  # q = 0.5: understeer
+    for edge, milder, severe in ((CP.neutral_band, Cvsi.UNDERSTEER, Cvsi.NEUTRAL),
+                                 (-1 / (1 + CP.high_oversteer_band), Cvsi.OVERSTEER, Cvsi.HIGH_OVERSTEER)):
+        seq = [ClassifierInput(v, delta, kin / (1 + edge + (0.01 if k % 2 else -0.01)), kin, kin) for k in range(40)]
+        outs = feed([start, *seq], cp)
+        assert _transitions(outs[1:]) <= 1, edge
+        assert outs[-1].cvsi == severe
+        bare = feed([start, *seq], dataclasses.replace(cp, band_hysteresis=0.0))
+        if severe.unstable:
+            # without it the candidate flickers and keeps resetting the dwell: never reported
+            assert severe not in {o.cvsi for o in bare}
+        else:
+            assert _transitions(bare[1:]) > 10
+        # back to the milder class only once q is past the edge by the hysteresis
+        back = [ClassifierInput(v, delta, kin / (1 + edge + 0.02), kin, kin)] * 10
+        assert feed([start, *seq, *back], cp)[-1].cvsi == severe
+        back = [ClassifierInput(v, delta, kin / (1 + edge + CP.band_hysteresis + 0.01), kin, kin)] * 10
+        assert feed([start, *seq, *back], cp)[-1].cvsi == milder
 
 
 def test_low_excitation_holds_last_stable_class() -> None:
@@ -425,3 +448,57 @@ def test_mirror_symmetry(seq: list[ClassifierInput], reference: str) -> None:
         assert out_a.cvsi == out_b.cvsi
         assert out_a.q == out_b.q
         assert out_a.transient == out_b.transient
+
+
+def test_recovery_guard_holds_new_unstable_verdict_while_yaw_falls_fast() -> None:
+    """Steering reversal at the limit: the reference has already turned while the car's yaw
+    rate, lagging, still falls fast toward it — not a break-away.  A yaw rate that does not
+    fall (a sliding car, the driver counter-steering) is flagged."""
+    v = 22.0
+    n_dwell = math.ceil(CP.unstable_dwell / TICK) + 2
+
+    def seq(yaw_step: float) -> list[ClassifierInput]:
+        out = [ClassifierInput(v, 0.6, 0.5, 0.6, 0.8, 0.5, TICK)] * 5  # understeering left turn
+        yaw = 0.5
+        for _ in range(n_dwell):  # the steering and the reference have reversed
+            yaw += yaw_step
+            out.append(ClassifierInput(v, -0.6, yaw, -0.35, -0.3, -0.2, TICK))
+        return out
+
+    falling = feed(seq(-0.03))  # |ψ̇| falling at 3 rad/s²
+    assert not any(o.cvsi is not None and o.cvsi.unstable for o in falling)
+    assert any(o.transient for o in falling[5:])
+    steady = feed(seq(0.0))  # yaw does not respond: break-away
+    assert steady[-1].cvsi == Cvsi.BREAK_AWAY
+    off = feed(seq(-0.03), dataclasses.replace(CP, recovery_yaw_acceleration=100.0))
+    assert off[-1].cvsi == Cvsi.BREAK_AWAY
+
+
+@pytest.mark.parametrize("gap", [0.06, 0.3, 1.0])
+def test_input_gap_in_slalom_raises_no_false_alarm(slalom_sim: dict[str, np.ndarray], gap: float) -> None:
+    """Inputs lost mid-slalom (not available meanwhile): the reference carries its state over
+    a short gap; after a long one it restarts from a steady state the car is not in, and the
+    settling guard keeps that from raising an unstable class."""
+    inputs = sensors(slalom_sim, 15.0, seed=6)
+    nan = StepInputs(math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
+    for t_end in (6.0, 7.0, 7.05, 7.5):  # inputs back at / just after a steering reversal, at a peak
+        t0 = t_end - gap
+        cut = [(t, nan if t0 <= t < t_end else inp) for t, inp in inputs]
+        outs = run_core(cut)
+        assert unstable(outs) == [], (t_end, gap)
+        assert all(not o.valid for o in outs if t0 + 0.005 < o.time < t_end)
+
+
+def test_settling_guard_is_what_holds_a_restarted_reference(
+    slalom_sim: dict[str, np.ndarray], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A 1 s gap ending at a steering reversal restarts the reference from a steady state the
+    car is not in; without the settling guard that raises a false alarm."""
+    import cvsi_can.core as core_module
+
+    inputs = sensors(slalom_sim, 15.0, seed=6)
+    nan = StepInputs(math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
+    cut = [(t, nan if 5.0 <= t < 6.0 else inp) for t, inp in inputs]
+    assert unstable(run_core(cut)) == []
+    monkeypatch.setattr(core_module, "REFERENCE_SETTLE_TIME", 0.0)
+    assert unstable(run_core(cut)) != []

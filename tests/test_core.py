@@ -10,10 +10,12 @@ from typing import Any
 
 import cantools
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cvsi_can import model
 from cvsi_can.config import Config, load_config
-from cvsi_can.core import DEFAULT_TIMEOUT, MonitorCore
+from cvsi_can.core import DEFAULT_TIMEOUT, MonitorCore, StepContext, StepInputs, StepState, step
 from cvsi_can.crc import e2e_crc
 from cvsi_can.params import VehicleParams
 from cvsi_can.types import Cvsi, EstimatorKind, Sample
@@ -235,3 +237,50 @@ def test_never_received_is_stale_and_default_timeout() -> None:
     assert not out.valid
     assert out.stale == frozenset(core.timeouts)
     assert DEFAULT_TIMEOUT > 0
+
+
+any_float = st.floats(allow_nan=True, allow_infinity=True)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(any_float, *([any_float] * 7)), min_size=1, max_size=8))
+def test_step_is_total(rows: list[tuple[float, ...]]) -> None:
+    """The functional core never raises, whatever the held values and tick times."""
+    ctx = StepContext.from_config(load_config(None, "default"))
+    state = StepState()
+    for now, d, fl, fr, rl, rr, yaw, ay in rows:
+        state, out = step(state, now, StepInputs(d, fl, fr, rl, rr, yaw, ay), ctx)
+        assert out.valid == (out.cvsi is not None)
+
+
+def test_stray_sample_that_passed_the_dbc_checks_is_not_held(cfg: Config) -> None:
+    """A yaw rate jumping 100 °/s within 10 ms (within the DBC range, valid CRC and counter)
+    is no car's: not held, counted, the quantity implausible for that tick; the genuine
+    samples that follow are held again."""
+    core = MonitorCore(cfg)
+    bus = Bus()
+    v, delta_deg = 20.0, 45.0
+    r = math.degrees(math.radians(delta_deg) * model.yaw_rate_gain(P, v))
+    drive(core, 1.0, speed=v, steering_deg=delta_deg, yaw_dps=r, ay=v * math.radians(r), bus=bus)
+    t = 1.0
+    core.feed(t, *bus.frame("ESP_Sensors", YawRate=r + 100.0, LateralAccel=v * math.radians(r)))
+    out, _ = core.tick(t + 0.005)
+    assert not out.valid and out.implausible == frozenset({"yaw_rate"})
+    assert core.stats["jump_rejections"] == {"yaw_rate": 1}
+    outs = drive(core, 0.2, speed=v, steering_deg=delta_deg, yaw_dps=r, ay=v * math.radians(r), t0=1.01, bus=bus)
+    assert all(o.valid and o.cvsi == Cvsi.UNDERSTEER for o, _ in outs)
+
+
+def test_babbling_sender_makes_the_quantity_implausible(cfg: Config) -> None:
+    """Far more samples of one quantity between two ticks than its cycle time allows: a second
+    sender on the ID.  Plausible-looking values or not, the quantity is flagged."""
+    core = MonitorCore(cfg)
+    bus = Bus()
+    drive(core, 1.0, speed=20.0, steering_deg=0.0, yaw_dps=0.0, bus=bus)
+    for k in range(40):  # 40 frames within one 10 ms tick, all plausible values
+        core.feed(1.0 + k * 0.00025, *bus.frame("ESP_Sensors", YawRate=0.01 * k, LateralAccel=0.0))
+    out, _ = core.tick(1.005)
+    assert not out.valid and "yaw_rate" in out.implausible and "lateral_accel" in out.implausible
+    assert core.stats["babble_ticks"]["yaw_rate"] == 1
+    out, _ = drive(core, 0.1, speed=20.0, steering_deg=0.0, yaw_dps=0.0, t0=1.01, bus=bus)[-1]
+    assert out.valid

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import errno
 import itertools
+import logging
 import math
 import os
 import signal
@@ -31,6 +32,7 @@ import cantools
 import pytest
 from can.interfaces.virtual import VirtualBus
 
+from cvsi_can.cli import main as cli_main
 from cvsi_can.config import Config, load_config
 from cvsi_can.core import MonitorCore
 from cvsi_can.crc import e2e_crc
@@ -189,11 +191,17 @@ def channel() -> str:
 
 
 @pytest.fixture
-def config() -> Config:
+def config_file(tmp_path: Path) -> Path:
     # inputs go stale after 10 cycle times (not 3): the sender thread shares a loaded 2-core
     # machine with other test runs, and a 30 ms hiccup of the *sender* is not what is tested
-    cfg = load_config(None, "default")
-    return cfg.replace(loop=dataclasses.replace(cfg.loop, stale_factor=10.0))
+    path = tmp_path / "daemon-test.toml"
+    path.write_text('profile = "default"\n[loop]\nstale_factor = 10.0\n')
+    return path
+
+
+@pytest.fixture
+def config(config_file: Path) -> Config:
+    return load_config(config_file)
 
 
 def check_frame(t: Tick) -> dict[str, Any]:
@@ -203,7 +211,9 @@ def check_frame(t: Tick) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------------------- classes
-def test_steady_turns_and_straight_run_give_the_right_classes(config: Config, channel: str, tmp_path: Path) -> None:
+def test_steady_turns_and_straight_run_give_the_right_classes(
+    config: Config, config_file: Path, channel: str, tmp_path: Path
+) -> None:
     """Left and right turns at 20 m/s on the Table 1 car (q = v²/vch² = 0.64): understeer (1); straight: 0."""
     record = tmp_path / "run.log"
     with (
@@ -235,6 +245,12 @@ def test_steady_turns_and_straight_run_give_the_right_classes(config: Config, ch
     assert status.ticks == len(r.ticks) and status.tx_sent == status.ticks
     assert status.frames > 0 and status.bus_errors == 0
     assert_record_replays_byte_for_byte(config, record)
+    # and `cvsi-can replay --ticks-from-log` on the recording gives the live frames back
+    again = tmp_path / "again.log"
+    argv = ["replay", str(record), "--ticks-from-log", "-o", str(again), "--config", str(config_file), "--no-progress"]
+    assert cli_main(argv) == 0
+    replayed = [parse_line(line) for line in again.read_text().splitlines()]
+    assert [f.data for f in replayed if f is not None] == [t.payload for t in r.ticks]
 
 
 def assert_record_replays_byte_for_byte(config: Config, record: Path) -> None:
@@ -671,3 +687,20 @@ def test_unknown_interface_exits_2() -> None:
     )
     assert res.returncode == 2
     assert "no-such-interface" in res.stderr
+
+
+def test_repeated_faults_are_rate_limited(caplog: pytest.LogCaptureFixture) -> None:
+    from cvsi_can.daemon import _RateLimitedLog
+
+    rl = _RateLimitedLog(interval=3600.0)
+    with caplog.at_level(logging.WARNING, logger="cvsi_can.daemon"):
+        for i in range(5):
+            rl("bus", logging.WARNING, "bus receive failed: %d", i)
+        rl("tx-full", logging.WARNING, "TX queue full")  # another kind has its own budget
+        rl._last["bus"] -= 7200.0  # the interval has passed
+        rl("bus", logging.WARNING, "bus receive failed: %d", 5)
+    assert [r.getMessage() for r in caplog.records] == [
+        "bus receive failed: 0",
+        "TX queue full",
+        "bus receive failed: 5 (4 similar suppressed)",
+    ]

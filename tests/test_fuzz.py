@@ -25,7 +25,7 @@ from cvsi_can.params import QUANTITIES
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "fuzz"))
-import fuzz_targets as ft  # noqa: E402
+import fuzz_targets as ft  # type: ignore[import-not-found,unused-ignore]  # noqa: E402
 
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -82,8 +82,27 @@ _scalars = st.one_of(
     st.floats(min_value=-1e6, max_value=1e6),
     st.booleans(),
     st.text(max_size=20),
-    st.sampled_from(["yaw_rate", "lateral_accel", "auto", "deg", "rad", "km/h", "front", "rear", "robust",
-                     "mean", "cvsi.dbc", "../dbc/cvsi.dbc", "/dev/null", "~no_such_user_cvsi/x.dbc", "ESP_Sensors", "YawRate", "default"]),
+    st.sampled_from(
+        [
+            "yaw_rate",
+            "lateral_accel",
+            "auto",
+            "deg",
+            "rad",
+            "km/h",
+            "front",
+            "rear",
+            "robust",
+            "mean",
+            "cvsi.dbc",
+            "../dbc/cvsi.dbc",
+            "/dev/null",
+            "~no_such_user_cvsi/x.dbc",
+            "ESP_Sensors",
+            "YawRate",
+            "default",
+        ]
+    ),
     st.datetimes(min_value=dt.datetime(1, 1, 1), max_value=dt.datetime(9999, 1, 1)),
 )
 _values = st.one_of(
@@ -110,10 +129,7 @@ def _expected(cfg: Any, dotted: str) -> Any:
     obj = cfg
     parts = dotted.split(".")
     for part in parts:
-        if obj is cfg.signals and part in QUANTITIES:
-            obj = cfg.signals.sources[part]
-        else:
-            obj = getattr(obj, part)
+        obj = cfg.signals.sources[part] if obj is cfg.signals and part in QUANTITIES else getattr(obj, part)
     return obj
 
 
@@ -183,6 +199,7 @@ def test_config_mutated_profile(edits: list[tuple[int, int, str]]) -> None:
 @example(name="/etc/passwd")
 @example(name="default\x00")
 @example(name="")
+@example(name="x" * 300)  # found by fuzzing: OSError "File name too long" escaped
 def test_config_profile_names_are_data(name: str) -> None:
     """A profile name can only pick a shipped profile: no path, no traversal."""
     try:
@@ -203,6 +220,7 @@ _CRASHERS = {
     "dbc_unknown_user_home": '[signals]\ndbc = "~no_such_user_cvsi/x.dbc"\n',
     "dbc_nul_byte": '[signals]\ndbc = "a\\u0000b.dbc"\n',
     "output_dbc_nul_byte": '[output]\ndbc = "x\\u0000.dbc"\n',
+    "profile_name_too_long": 'profile = "' + "d" * 300 + '"\n',
 }
 
 
@@ -235,7 +253,7 @@ def test_config_is_data_not_code(tmp_path: Path) -> None:
     path.write_text(f"description = {_toml_str(payload)}\n", encoding="utf-8")
     assert load_config(path).description == payload
     path.write_text(f"[estimator]\nsource = {_toml_str(payload)}\n", encoding="utf-8")
-    with pytest.raises(ConfigError, match="estimator.source"):
+    with pytest.raises(ConfigError, match=r"estimator\.source"):
         load_config(path)
     assert not marker.exists()
 
@@ -302,7 +320,7 @@ def _valid_frame(name: str, counter: int, **values: float) -> tuple[int, bytes]:
 
     from cvsi_can.crc import e2e_crc
 
-    db = cantools.database.load_file(str(ROOT / "dbc" / "cvsi.dbc"))
+    db: Any = cantools.database.load_file(str(ROOT / "dbc" / "cvsi.dbc"))
     msg = db.get_message_by_name(name)
     base = {s.name: 0 for s in msg.signals}
     data = bytearray(msg.encode({**base, **values, "Counter": counter}, strict=False))
@@ -368,9 +386,21 @@ _GOOD_LINE = st.builds(
 )
 _ODD_LINE = st.one_of(
     st.text(alphabet="()0123456789.#abcdefABCDEF RrTt_-\t\r", max_size=60),
-    st.sampled_from(["", "   ", "(1.0) can0 123#R", "(1.0) can0 123##1AABB", "(1.0) can0 20000080#0000000000000000",
-                     "(1.000000) can0 123#11.22.33", "(1.0000001) can0 123#00 R", "(1.000000) can0 1234#00",
-                     "(1.000000) can0 800#00", "(1.000000) can0 123#0", "(1.000000) can0 123#001122334455667788"]),
+    st.sampled_from(
+        [
+            "",
+            "   ",
+            "(1.0) can0 123#R",
+            "(1.0) can0 123##1AABB",
+            "(1.0) can0 20000080#0000000000000000",
+            "(1.000000) can0 123#11.22.33",
+            "(1.0000001) can0 123#00 R",
+            "(1.000000) can0 1234#00",
+            "(1.000000) can0 800#00",
+            "(1.000000) can0 123#0",
+            "(1.000000) can0 123#001122334455667788",
+        ]
+    ),
 )
 
 
@@ -415,3 +445,39 @@ def test_candump_timestamp_beyond_int64_microseconds() -> None:
     """Found by fuzzing: 10^20 s overflowed the vectorized reader's int64 arrays (OverflowError)
     while the exact reader accepted it.  Both must give the same answer without crashing."""
     assert ft.candump_one(b"(1.000000) can0 123#00\n(99999999999999999999.000000) can0 123#00\n") in ("frames", "error")
+
+
+# --------------------------------------------------------------------------- monitor (status frames off the bus)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    mode=st.sampled_from(["watch", "core"]),
+    start=st.floats(0, 2e9),
+    frames=st.lists(
+        st.tuples(
+            st.sampled_from([0.001, 0.01, 0.02, -0.5, 5.0, 3600.0, -3600.0, 1e6]),
+            st.sampled_from([0x0C2, 0x130, 0x1A0, 0x3E0, 0x123]),
+            st.binary(max_size=8),
+            st.booleans(),
+        ),
+        max_size=40,
+    ),
+    later=st.floats(-10, 1e4),
+)
+def test_monitor_survives_arbitrary_frames_and_clock_jumps(
+    mode: str, start: float, frames: list[tuple[float, int, bytes, bool]], later: float
+) -> None:
+    """`cvsi-can monitor` decodes CVSI_Status and input frames off a bus it does not control: random
+    payloads (bad CRC, wrong DLC), error frames and receive-clock jumps of ±1 h never crash it, and a
+    jump forward is not ticked through (no hang)."""
+    from cvsi_can.monitor import BusMonitor, render_text
+
+    m = BusMonitor(load_config(None, "default"), mode)
+    ts = start
+    for dt_, can_id, data, err in frames:
+        ts += dt_
+        m.feed(ts, can_id, data, is_error_frame=err and can_id == 0x123)
+        m.idle(ts + 0.05)
+    text = render_text(m.snapshot(ts + later))
+    assert isinstance(text, str) and text

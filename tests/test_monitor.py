@@ -69,14 +69,24 @@ def channel() -> Iterator[str]:
     yield f"cvsi-monitor-{uuid.uuid4().hex[:8]}"
 
 
-def send_history(tx: can.BusABC, sender: Sender, seconds: float, *, status: bool, t_end: float) -> None:
-    """Frames of the last ``seconds`` before ``t_end``, 100 Hz, with their own timestamps."""
+def send_history(tx: can.BusABC, sender: Sender, seconds: float, *, status: bool, t_end: float) -> int:
+    """Frames of the last ``seconds`` before ``t_end``, 100 Hz, with their own timestamps; returns the count."""
     n = int(seconds * 100)
+    sent = 0
     for k in range(n):
         t = t_end - (n - k) * 0.01
         frames = sender.inputs(k) + ([sender.status_frame()] if status else [])
         for fid, data in frames:
             tx.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=t))
+            sent += 1
+    return sent
+
+
+def run_until_fed(rx: can.BusABC, mon: BusMonitor, n: int) -> Any:
+    """Run the monitor until it has taken all ``n`` queued frames (timeout only as a safety net)."""
+    snap = run_monitor(rx, mon, duration=30.0, should_stop=lambda: mon.frames >= n)
+    assert mon.frames == n
+    return snap
 
 
 def test_watch_mode_on_virtual_bus_shows_class_vch_and_inputs(channel: str) -> None:
@@ -84,9 +94,9 @@ def test_watch_mode_on_virtual_bus_shows_class_vch_and_inputs(channel: str) -> N
     tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     try:
         sender = Sender()
-        send_history(tx, sender, 0.5, status=True, t_end=time.time())
+        n = send_history(tx, sender, 0.5, status=True, t_end=time.time())
         mon = BusMonitor(CFG, "watch", f"virtual:{channel}")
-        snap = run_monitor(rx, mon, duration=0.3)
+        snap = run_until_fed(rx, mon, n)
     finally:
         tx.shutdown()
         rx.shutdown()
@@ -114,9 +124,10 @@ def test_core_mode_on_virtual_bus_classifies_the_inputs(channel: str) -> None:
     rx = can.Bus(interface="virtual", channel=channel)
     tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     try:
-        send_history(tx, Sender(), 2.0, status=False, t_end=time.time())
+        # ends 1 s ago: by the end of the run every input is older than its timeout
+        n = send_history(tx, Sender(), 2.0, status=False, t_end=time.time() - 1.0)
         mon = BusMonitor(CFG, "core", f"virtual:{channel}")
-        snap = run_monitor(rx, mon, duration=0.3)
+        snap = run_until_fed(rx, mon, n)
     finally:
         tx.shutdown()
         rx.shutdown()
@@ -145,7 +156,7 @@ def test_bad_status_crc_and_counter_jump_are_counted(channel: str) -> None:
         fid, later = s.status_frame(Cvsi.BREAK_AWAY, -100.0)
         tx.send(can.Message(arbitration_id=fid, data=later, is_extended_id=False))
         tx.send(can.Message(arbitration_id=0x7FF, data=b"\x00", is_extended_id=False))
-        snap = run_monitor(rx, BusMonitor(CFG, "watch"), duration=0.2)
+        snap = run_until_fed(rx, BusMonitor(CFG, "watch"), 4)
     finally:
         tx.shutdown()
         rx.shutdown()
@@ -242,8 +253,8 @@ def test_frames_on_a_device_clock_are_mapped_onto_the_receive_clock(channel: str
     rx = can.Bus(interface="virtual", channel=channel)
     tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     try:
-        send_history(tx, Sender(), 0.5, status=False, t_end=1000.0)
-        snap = run_monitor(rx, BusMonitor(CFG, "core"), duration=0.2)
+        n = send_history(tx, Sender(), 0.5, status=False, t_end=1000.0)
+        snap = run_until_fed(rx, BusMonitor(CFG, "core"), n)
     finally:
         tx.shutdown()
         rx.shutdown()

@@ -200,6 +200,13 @@ def test_drive_figure_panels_labels_and_data(tmp_path: Path) -> None:
     colours = {t.get_text(): t.get_color() for t in axes[5].get_yticklabels()}
     assert colours["5 break away"] == colours["-1 straight unstable"] == colours["4 high oversteer"] == "#a50f15"
     assert colours["1 understeer"] != "#a50f15"
+    # the one break-away run (rows 600..649, t = 6.00..6.50 s) is shaded on every trace
+    for ax in axes[:5]:
+        spans = [p for p in ax.patches if p.get_alpha() == 0.08]
+        assert len(spans) == 1
+        extent = spans[0].get_extents().transformed(ax.transData.inverted())
+        x0, x1 = extent.x0, extent.x1
+        assert (x0, x1) == (pytest.approx(6.0), pytest.approx(6.5))
     out = plot.save_figure(fig, tmp_path / "drive.png")
     assert png_size(out) == (1000, 1200)
     assert out.stat().st_size < 150_000

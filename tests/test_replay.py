@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import itertools
 import math
 import random
+import shutil
 import subprocess
 import sys
 import threading
@@ -25,7 +27,7 @@ from cvsi_can.cli import main
 from cvsi_can.config import Config, load_config
 from cvsi_can.core import MonitorCore
 from cvsi_can.crc import e2e_crc
-from cvsi_can.io.candump import CandumpError, Frame, format_line, iter_frames, parse_line
+from cvsi_can.io.candump import CandumpError, format_line, iter_frames, parse_line
 from cvsi_can.replay import CSV_HEADER, ProgressBar, ReplayOptions, ReplaySummary, replay_file, replay_frames
 
 pytestmark = pytest.mark.timeout(240)
@@ -67,15 +69,23 @@ def steady_turn_lines(
         t = t0 + k * 0.01
         frames = [
             (t + 0.0011, *enc.frame("SteeringWheel", SteeringWheelAngle=swa_deg, SteeringWheelSpeed=0.0)),
-            (t + 0.0023, *enc.frame("ESP_Sensors", YawRate=math.degrees(yaw), LateralAccel=v * yaw, LongitudinalAccel=0)),
+            (
+                t + 0.0023,
+                *enc.frame("ESP_Sensors", YawRate=math.degrees(yaw), LateralAccel=v * yaw, LongitudinalAccel=0),
+            ),
         ]
         if k % 2 == 0:
             kmh = v * 3.6
             frames.append(
-                (t + 0.0047, *enc.frame("WheelSpeeds", WheelSpeedFL=kmh, WheelSpeedFR=kmh, WheelSpeedRL=kmh, WheelSpeedRR=kmh))
+                (
+                    t + 0.0047,
+                    *enc.frame("WheelSpeeds", WheelSpeedFL=kmh, WheelSpeedFR=kmh, WheelSpeedRL=kmh, WheelSpeedRR=kmh),
+                )
             )
         for _ in range(noise):
-            frames.append((t + rnd.random() * 0.01, rnd.choice([0x100, 0x2A0, 0x7DF, 0x555]), rnd.randbytes(rnd.randint(0, 8))))
+            frames.append(
+                (t + rnd.random() * 0.01, rnd.choice([0x100, 0x2A0, 0x7DF, 0x555]), rnd.randbytes(rnd.randint(0, 8)))
+            )
         frames.sort(key=lambda f: f[0])
         out += [format_line(ts, "vcan0", fid, data) for ts, fid, data in frames]
     return out
@@ -135,7 +145,9 @@ def test_rav4_recording_no_unstable_class_and_valid_when_fresh(rav4: Config, tmp
     stale_names = ("StaleSteeringWheelAngle", "StaleWheelSpeed", "StaleYawRate")
     for t, sig, _ in ticks:
         assert sig["CVSI"] not in (-1, 4, 5), t  # a normal commute: never an unstable class
-        fresh = not any(sig[n] for n in stale_names) and not any(v for k, v in sig.items() if k.startswith("Implausible"))
+        fresh = not any(sig[n] for n in stale_names) and not any(
+            v for k, v in sig.items() if k.startswith("Implausible")
+        )
         if fresh:
             assert sig["Valid"] == 1, t
     # and it is fresh from the second tick on (all three messages arrive at ~89 Hz)
@@ -163,14 +175,14 @@ def nasty_log(tmp_path: Path) -> Path:
     """A drive with everything the readers must get right, in one file."""
     lines = steady_turn_lines(4.0, noise=2)
     enc = Encoder()
-    fid, good = enc.frame("ESP_Sensors", YawRate=50.0, LateralAccel=1.0, LongitudinalAccel=0)
+    _, good = enc.frame("ESP_Sensors", YawRate=50.0, LateralAccel=1.0, LongitudinalAccel=0)
     ts = [parse_line(x).timestamp_us for x in lines]  # type: ignore[union-attr]
 
     def at(i: int) -> float:
         return ts[i] / 1e6
 
     extra = {
-        50: format_line(at(50), "vcan0", 0x130, good[:7] + b"\x00"),  # bad CRC
+        50: format_line(at(50), "vcan0", 0x130, good[:7] + bytes([good[7] ^ 0xFF])),  # bad CRC
         60: format_line(at(60), "vcan0", 0x20000000 | 0x130, good, is_error_frame=True),  # error frame, class = ESP ID
         70: format_line(at(70), "vcan0", 0x130, b"", is_remote_frame=True, dlc=8),
         80: format_line(at(80), "vcan0", 0x130, good, is_extended_id=True),  # same number, extended: not ours
@@ -206,7 +218,39 @@ def test_vectorized_equals_per_frame_on_a_nasty_log(default: Config, tmp_path: P
     assert s.rejections[("steering_wheel_angle", "dlc")] == 1
     assert s.rejections[("yaw_rate", "dlc")] == 1  # the FD frame
     assert s.backwards == 1 and s.gaps == 1
-    assert s.relevant == 400 + 400 + 200 + 100 + 100 + 50 + 4  # 4 s + 1 s of the three messages + 4 bad ones
+    # 4 s + 1 s of the three messages, + CRC, FD, short and separated frames (not the extended one)
+    assert s.relevant == 400 + 400 + 200 + 100 + 100 + 50 + 4
+
+
+def test_inputs_faster_than_the_ticks_with_spikes(default: Config, tmp_path: Path) -> None:
+    """Several samples per quantity between ticks, some of them spikes the core rejects: both paths agree."""
+    enc = Encoder()
+    rnd = random.Random(5)
+    lines = []
+    for k in range(600):  # 1.2 s at 500 Hz (5 samples per tick)
+        t = 2000.0 + k * 0.002
+        swa = 30.0 + (400.0 if rnd.random() < 0.03 else 0.0)  # a 400 deg spike now and then
+        lines.append(
+            format_line(t + 0.0001, "can0", *enc.frame("SteeringWheel", SteeringWheelAngle=swa, SteeringWheelSpeed=0))
+        )
+        yaw = 9.5 + (90.0 if rnd.random() < 0.03 else 0.0)
+        lines.append(
+            format_line(
+                t + 0.0003, "can0", *enc.frame("ESP_Sensors", YawRate=yaw, LateralAccel=3.3, LongitudinalAccel=0)
+            )
+        )
+        if k % 4 == 0:
+            kmh = 72.0
+            w = enc.frame("WheelSpeeds", WheelSpeedFL=kmh, WheelSpeedFR=kmh, WheelSpeedRL=kmh, WheelSpeedRR=kmh)
+            lines.append(format_line(t + 0.0005, "can0", *w))
+    p = write(tmp_path / "fast.log", lines)
+    res = {}
+    for vec in (True, False):
+        o, c = tmp_path / f"{vec}.log", tmp_path / f"{vec}.csv"
+        s = replay_file(p, default, options=ReplayOptions(vectorized=vec, chunk_bytes=3000), log_out=o, csv_out=c)
+        res[vec] = (o.read_bytes(), c.read_bytes(), _fields(s))
+    assert res[True] == res[False]
+    assert sum(res[True][2]["jump_rejections"].values()) > 10  # the per-sample check was exercised
 
 
 def test_replay_twice_is_byte_identical(default: Config, tmp_path: Path) -> None:
@@ -242,8 +286,10 @@ def test_frames_at_a_tick_instant_are_fed_before_it(default: Config) -> None:
     lines = steady_turn_lines(0.5, noise=0)
     frames = [f for f in (parse_line(x) for x in lines) if f is not None]
     # move some frames exactly onto tick instants
-    frames = [dataclasses.replace(f, timestamp_us=f.timestamp_us - f.timestamp_us % 10_000 + 10_000) if i % 5 == 0 else f
-              for i, f in enumerate(frames)]
+    frames = [
+        dataclasses.replace(f, timestamp_us=f.timestamp_us - f.timestamp_us % 10_000 + 10_000) if i % 5 == 0 else f
+        for i, f in enumerate(frames)
+    ]
     frames.sort(key=lambda f: f.timestamp_us)
     got: list[tuple[int, bytes]] = []
     replay_frames(frames, default, on_tick=lambda t, out, payload: got.append((t, payload)))
@@ -280,7 +326,7 @@ def test_a_long_gap_goes_stale_and_is_not_ticked_through(default: Config, tmp_pa
     assert all(sig["Valid"] == 0 and sig["StaleYawRate"] == 1 for _, sig, _ in during[10:])
     # then the log's own clock again, with the same 10 ms spacing
     assert after[0][0] - b_first < 10_000
-    assert all(b[0] - a[0] == 10_000 for a, b in zip(after, after[1:], strict=False))
+    assert all(b[0] - a[0] == 10_000 for a, b in itertools.pairwise(after))
     assert len(ticks) == len(before) + 200 + len(after) < 700
     assert sum(1 for _, sig, _ in after if sig["Valid"] == 1) > 100  # fresh again after the gap
 
@@ -294,8 +340,10 @@ def test_a_small_step_back_is_fed_at_the_latest_time(default: Config, tmp_path: 
     q = write(tmp_path / "fwd.log", lines)
     s = replay_file(p, default, log_out=tmp_path / "p.log")
     replay_file(q, default, log_out=tmp_path / "q.log")
-    assert s.backwards == 1 and s.max_backwards_us == 500_000
-    # fed in file order at the latest time: identical to the frame arriving on time
+    prev = parse_line(lines[99])
+    assert prev is not None
+    assert s.backwards == 1 and s.max_backwards_us == prev.timestamp_us - (late.timestamp_us - 500_000)
+    # fed in file order at the latest time (that of the frame before it): here, the same output
     assert (tmp_path / "p.log").read_bytes() == (tmp_path / "q.log").read_bytes()
 
 
@@ -393,6 +441,22 @@ def test_merge_output_is_a_playable_candump_log(default: Config, tmp_path: Path)
             assert stamps[i - 1] <= stamps[i] < stamps[i + 1] or "3E0#" in merged[i + 1]
 
 
+@pytest.mark.skipif(shutil.which("log2long") is None, reason="can-utils (log2long, canplayer's parser) not installed")
+def test_can_utils_read_the_output(default: Config, tmp_path: Path) -> None:
+    """log2long uses can-utils' parse_canframe, the parser of canplayer."""
+    p = nasty_log(tmp_path)
+    o = tmp_path / "merged.log"
+    replay_file(p, default, options=ReplayOptions(merge=True), log_out=o)
+    lines = o.read_text().splitlines()
+    r = subprocess.run(["log2long"], input=o.read_text(), capture_output=True, text=True, check=True)
+    long = r.stdout.splitlines()
+    assert len(long) == len(lines)
+    assert sum("ERRORFRAME" in x for x in long) == 1
+    assert sum("remote request" in x for x in long) == 1
+    status = [x for x in long if " 3E0 " in x]
+    assert len(status) == sum(" 3E0#" in x for x in lines) > 400
+
+
 def test_csv_columns_and_classes_of_a_steady_turn(default: Config, tmp_path: Path) -> None:
     p = write(tmp_path / "turn.log", steady_turn_lines(4.0))
     c = tmp_path / "turn.csv"
@@ -432,14 +496,16 @@ def test_other_formats_through_python_can(default: Config, tmp_path: Path) -> No
     with can.BLFWriter(str(blf)) as w:
         for f in frames:
             w.on_message_received(
-                can.Message(timestamp=f.timestamp, arbitration_id=f.arbitration_id, data=f.data, channel=1)
+                can.Message(
+                    timestamp=f.timestamp, arbitration_id=f.arbitration_id, data=f.data, channel=1, is_extended_id=False
+                )
             )
     a = replay_file(blf, default, log_out=tmp_path / "blf.out.log")
     b = replay_file(write(tmp_path / "x.log", lines), default, log_out=tmp_path / "log.out.log")
     assert a.frames == b.frames and a.ticks == b.ticks
     pa = [d for _, _, d in status_frames(tmp_path / "blf.out.log")]
     pb = [d for _, _, d in status_frames(tmp_path / "log.out.log")]
-    # BLF stores nanoseconds: identical to the microsecond, identical output
+    # BLF keeps the relative times (to the microsecond here): identical output
     assert pa == pb
 
 
@@ -469,9 +535,7 @@ def test_candump_error_type_is_exported() -> None:
 # --------------------------------------------------------------------------- live vs replay
 
 
-def test_live_daemon_and_replay_of_its_recording_give_identical_status_frames(
-    default: Config, tmp_path: Path
-) -> None:
+def test_live_daemon_and_replay_of_its_recording_give_identical_status_frames(default: Config, tmp_path: Path) -> None:
     from cvsi_can.daemon import Daemon
 
     # a slow machine must not make the live inputs stale: this test is about identity, not timing
@@ -499,11 +563,31 @@ def test_live_daemon_and_replay_of_its_recording_give_identical_status_frames(
         tx.shutdown()
     assert not th.is_alive() and len(live) > 100
     out = tmp_path / "replayed.log"
-    rc = main(["replay", str(record), "--ticks-from-log", "-o", str(out)])
-    assert rc == 0
+    s = replay_file(record, config, options=ReplayOptions(ticks_from_log=True), log_out=out)
+    assert s.log_ticks == len(live) and s.ticks == len(live)
+    user = tmp_path / "slow.toml"
+    user.write_text("[loop]\nstale_factor = 10.0\n")
+    out_cli = tmp_path / "replayed-cli.log"
+    assert main(["replay", str(record), "--ticks-from-log", "--config", str(user), "-o", str(out_cli)]) == 0
+    assert out_cli.read_bytes() == out.read_bytes()
     replayed = [d for _, _, d in status_frames(out)]
     assert replayed == live
     assert any(STATUS.decode(p)["Valid"] == 1 for p in live)  # the drive was seen, not only "not available"
     # and the replayed log is the recording's status lines, byte for byte
     recorded = [x for x in record.read_text().splitlines() if " 3E0#" in x]
     assert out.read_text().splitlines() == recorded
+
+
+def test_replaying_a_replay_notes_the_output_frames(default: Config, tmp_path: Path) -> None:
+    merged = tmp_path / "merged.log"
+    first = replay_file(
+        write(tmp_path / "in.log", steady_turn_lines(1.0)), default, options=ReplayOptions(merge=True), log_out=merged
+    )
+    again = [replay_file(merged, default, options=ReplayOptions(vectorized=v)) for v in (True, False)]
+    assert again[0].output_frames == again[1].output_frames == first.ticks
+    assert "--ticks-from-log replays them" in again[0].format()
+    # and with --ticks-from-log the replay of a replay reproduces it
+    o = tmp_path / "again.log"
+    s = replay_file(merged, default, options=ReplayOptions(ticks_from_log=True), log_out=o)
+    assert s.log_ticks == first.ticks and s.output_frames == 0
+    assert o.read_text().splitlines() == [x for x in merged.read_text().splitlines() if " 3E0#" in x]

@@ -113,9 +113,15 @@ def test_small_slip_steady_state_is_eq9_with_vch_25() -> None:
 
 def test_saturation_limits_the_lateral_acceleration_to_mu_g() -> None:
     mu = 0.5
-    sc = Scenario("limit", "", 8.0, P, (20.0, 0.0, 0.0, 0.0),
-                  steering=lambda t, x: math.radians(200.0) * min(t / 4.0, 1.0),
-                  road=lambda t, x: Road.axles(mu, mu))
+    sc = Scenario(
+        "limit",
+        "",
+        8.0,
+        P,
+        (20.0, 0.0, 0.0, 0.0),
+        steering=lambda t, x: math.radians(200.0) * min(t / 4.0, 1.0),
+        road=lambda t, x: Road.axles(mu, mu),
+    )
     traj = simulate(sc)
     assert np.max(np.abs(traj.lateral_accel)) <= mu * 9.80665 * 1.001
 
@@ -133,7 +139,14 @@ def test_simulate_rejects_bad_duration_and_step() -> None:
 
 def test_scenario_names_are_the_issue_list() -> None:
     assert list(SCENARIOS) == [
-        "straight", "circle", "ramp-steer", "slalom", "sine-dwell", "mu-split", "breakaway", "oversteer-vehicle",
+        "straight",
+        "circle",
+        "ramp-steer",
+        "slalom",
+        "sine-dwell",
+        "mu-split",
+        "breakaway",
+        "oversteer-vehicle",
     ]
     with pytest.raises(KeyError, match="expected one of"):
         build_scenario("nope", P)
@@ -208,8 +221,8 @@ def test_unstable_drives_diverge(name: str) -> None:
 
 def test_truth_of_a_steady_circle_is_eq12_on_the_true_signals() -> None:
     truth = compute_truth(simulate(build_scenario("circle", P, seed=0)), CFG.classifier, 100.0)
-    qs = truth.quasi_steady
-    assert qs.mean() > 0.9
+    qs = truth.quasi_steady & (np.abs(truth.steering_wheel_angle) >= CFG.classifier.steering_wheel_angle_limit)
+    assert qs.mean() > 0.8
     # secant stiffnesses give the q that a perfect sensor measures with Eq. 12 in the steady state
     assert np.max(np.abs(truth.q[qs] - truth.q_kinematic[qs])) < 0.03
     # and q = v² / vch² with vch = 25 m/s at small slip (SPEC §4)

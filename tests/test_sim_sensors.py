@@ -46,7 +46,9 @@ def test_frames_decode_back_to_the_simulated_values_within_quantization(ramp_ide
         r, vx, vy = traj.yaw_rate[i], traj.vx[i], traj.vy[i]
         delta = traj.steering_wheel_angle[i] / p.steering_ratio
         if msg.name == "SteeringWheel":
-            assert sig["SteeringWheelAngle"] == pytest.approx(math.degrees(traj.steering_wheel_angle[i]), abs=0.05 + 1e-9)
+            assert sig["SteeringWheelAngle"] == pytest.approx(
+                math.degrees(traj.steering_wheel_angle[i]), abs=0.05 + 1e-9
+            )
         elif msg.name == "ESP_Sensors":
             assert sig["YawRate"] == pytest.approx(math.degrees(r), abs=0.005 + 1e-9)
             assert sig["LateralAccel"] == pytest.approx(traj.lateral_accel[i], abs=0.0005 + 1e-9)
@@ -129,20 +131,23 @@ def test_toyota_profile_frames_decode_with_the_products_decoder() -> None:
     i = round(last["steering_wheel_angle"].timestamp / drive.trajectory.dt)
     # steering: 1.5 deg coarse + 0.1 deg fine signals summed
     assert last["steering_wheel_angle"].value == pytest.approx(
-        drive.trajectory.steering_wheel_angle[i], abs=math.radians(0.1) + 4 * SensorParams().steering_wheel_angle_noise)
+        drive.trajectory.steering_wheel_angle[i], abs=math.radians(0.1) + 4 * SensorParams().steering_wheel_angle_noise
+    )
     # ACCEL_Y is positive to the right on the bus: the profile's sign flips it back
     assert np.sign(last["lateral_accel"].value) == np.sign(drive.trajectory.lateral_accel[i])
 
 
 def test_simulate_cli_writes_log_and_truth(tmp_path: Path) -> None:
     log, truth = tmp_path / "d.log", tmp_path / "t.csv"
-    rc = main(["simulate", "--scenario", "straight", "--duration", "1", "--seed", "4", "-o", str(log),
-               "--truth", str(truth)])
+    rc = main(
+        ["simulate", "--scenario", "straight", "--duration", "1", "--seed", "4", "-o", str(log), "--truth", str(truth)]
+    )
     assert rc == 0
     lines = log.read_text().splitlines()
     assert lines[0].startswith("(") and " vcan0 " in lines[0] and "#" in lines[0]
     assert truth.read_text().splitlines()[0] == (
-        "time,cvsi_true,vch2_true,speed,steering_wheel_angle,yaw_rate,lateral_accel,beta")
+        "time,cvsi_true,vch2_true,speed,steering_wheel_angle,yaw_rate,lateral_accel,beta"
+    )
     assert len(truth.read_text().splitlines()) == 102
     assert not list(tmp_path.glob(".*.part"))  # atomic writes leave no temp files
 
@@ -151,3 +156,19 @@ def test_simulate_cli_rejects_a_bad_duration(tmp_path: Path, capsys: pytest.Capt
     assert main(["simulate", "--scenario", "straight", "--duration", "-2", "-o", str(tmp_path / "x.log")]) == 2
     assert "--duration" in capsys.readouterr().err
     assert not (tmp_path / "x.log").exists()
+
+
+def test_stalls_deliver_the_delayed_frames_in_one_burst() -> None:
+    traj = simulate(build_scenario("straight", CFG.vehicle, seed=0, duration=5.0))
+    clean = sensor_frames(traj, CFG, SensorParams(stalls=0), seed=9)
+    stalled = sensor_frames(traj, CFG, SensorParams(stalls=3, stall_duration=0.05), seed=9)
+    assert [f.data for f in clean] == [f.data for f in stalled]  # same frames, same order
+    t_clean = np.array([f.timestamp for f in clean])
+    t_stall = np.array([f.timestamp for f in stalled])
+    assert np.all(np.diff(t_stall) >= 0)
+    moved = t_stall != t_clean
+    assert moved.any() and np.all(t_stall[moved] > t_clean[moved])
+    assert np.max(t_stall - t_clean) <= 0.05 + 1e-6
+    # each burst: several frames sharing one arrival time
+    _, counts = np.unique(t_stall[moved], return_counts=True)
+    assert len(counts) == 3 and np.all(counts >= 5)

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
 
 from .common import add_config_options, config_from_args
 
+if TYPE_CHECKING:
+    from ..sim import SensorParams
 
-def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+
+def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from ..sim.scenarios import SCENARIOS
 
     p = sub.add_parser(
@@ -18,35 +22,65 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "saturating tyres) and write the input frames its ECUs would send, encoded through the "
         "profile's DBC, as a candump -L log; optionally the ground truth per tick (SPEC §7).",
     )
-    p.add_argument("--scenario", required=True, choices=list(SCENARIOS), metavar="NAME",
-                   help="one of: " + ", ".join(SCENARIOS))
+    p.add_argument(
+        "--scenario", required=True, choices=list(SCENARIOS), metavar="NAME", help="one of: " + ", ".join(SCENARIOS)
+    )
     p.add_argument("--duration", type=float, metavar="S", help="seconds (default: the scenario's own)")
     p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed: same seed, same drive (default 0)")
     p.add_argument("-o", "--output", required=True, metavar="OUT.log", help="candump -L log to write")
     p.add_argument("--truth", metavar="T.csv", help="truth CSV to write (one row per tick)")
     p.add_argument("--channel", default="vcan0", help="interface name written in the log (default vcan0)")
-    p.add_argument("--yaw-rate-offset", type=float, metavar="DEG_S", default=None,
-                   help="yaw-rate sensor offset in deg/s (default 0.4)")
-    p.add_argument("--ideal-sensors", action="store_true", help="no noise, offset or jitter (quantization only)")
+    add_sensor_options(p)
     add_config_options(p)
     p.set_defaults(func=_run)
 
 
-def _run(args: argparse.Namespace) -> int:
+def add_sensor_options(p: argparse.ArgumentParser) -> None:
+    """Sensor imperfections of the simulated car (shared with ``bench``)."""
+    p.add_argument(
+        "--yaw-rate-offset",
+        type=float,
+        metavar="DEG_S",
+        default=None,
+        help="yaw-rate sensor offset in deg/s (default 0.4)",
+    )
+    p.add_argument("--ideal-sensors", action="store_true", help="no noise, offset or jitter (quantization only)")
+    p.add_argument(
+        "--stalls",
+        type=int,
+        default=0,
+        metavar="N",
+        help="N input stalls of 50 ms per drive: the frames due in a stall arrive at its end in one burst",
+    )
+
+
+def sensors_from_args(args: argparse.Namespace) -> SensorParams:
     import dataclasses
     import math
 
-    from ..sim import SensorError, SensorParams, simulate_drive, write_log, write_truth
+    from ..sim import SensorParams
 
-    config = config_from_args(args)
-    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
-        print(f"cvsi-can simulate: --duration must be a positive number of seconds, got {args.duration}",
-              file=sys.stderr)
-        return 2
     sensors = SensorParams.ideal() if args.ideal_sensors else SensorParams()
     if args.yaw_rate_offset is not None:
         sensors = dataclasses.replace(sensors, yaw_rate_offset=math.radians(args.yaw_rate_offset))
+    if args.stalls < 0:
+        raise ValueError(f"--stalls must be >= 0, got {args.stalls}")
+    return dataclasses.replace(sensors, stalls=args.stalls)
+
+
+def _run(args: argparse.Namespace) -> int:
+    import math
+
+    from ..sim import SensorError, simulate_drive, write_log, write_truth
+
+    config = config_from_args(args)
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        print(
+            f"cvsi-can simulate: --duration must be a positive number of seconds, got {args.duration}", file=sys.stderr
+        )
+        return 2
     try:
+        sensors = sensors_from_args(args)
         drive = simulate_drive(config, args.scenario, duration=args.duration, seed=args.seed, sensors=sensors)
     except (SensorError, ValueError, FloatingPointError) as exc:
         print(f"cvsi-can simulate: {exc}", file=sys.stderr)

@@ -18,11 +18,13 @@ data frame (python-can's ``CanutilsLogReader`` only recognises one with the bus-
 
 Timestamps are kept as integer microseconds (``Frame.timestamp_us``; candump's resolution),
 so a timeline computed from them is exact and a log written back reads back identically.
-More than 6 decimals are rounded half-up to the microsecond.
+More than 6 decimals are rounded half-up to the microsecond; at most 12 digits of seconds.
+Files ending in ``.gz`` are decompressed on the fly.
 
 Public API
 ----------
 ``parse_line(text) -> Frame | None``            one line (``None`` for a blank line); raises :class:`LineError`
+``parse_raw_line(raw: bytes) -> Frame | None``  the same on undecoded bytes (non-ASCII: ``LineError('encoding')``)
 ``iter_frames(path, skip_bad=False)``           exact per-line reader: yields ``(line_no, raw_line, Frame)``
 ``iter_chunks(path, chunk_bytes=...)``          vectorized reader: yields :class:`FrameChunk` (numpy arrays)
 ``format_line(timestamp, channel, arbitration_id, data, *, is_extended_id=False, ...) -> str``
@@ -59,6 +61,7 @@ __all__ = [
     "CAN_SFF_MASK",
     "FD_LENGTHS",
     "AtomicFile",
+    "BadLines",
     "CandumpError",
     "CandumpWriter",
     "Frame",
@@ -70,6 +73,7 @@ __all__ = [
     "iter_frames",
     "open_binary",
     "parse_line",
+    "parse_raw_line",
     "timestamp_to_us",
     "write_candump_line",
 ]
@@ -83,7 +87,8 @@ CANFD_BRS = 0x01
 CANFD_ESI = 0x02
 FD_LENGTHS: frozenset[int] = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
 MAX_LINE_BYTES = 4096  # an FD line is < 200 bytes; anything far longer is not candump
-DEFAULT_CHUNK_BYTES = 4 << 20
+DEFAULT_CHUNK_BYTES = 1 << 20  # 1 MiB: the block's working set stays in cache (4 MiB parses 2.5x slower)
+_MAX_SEC_DIGITS = 12  # seconds < 10**12: the µs fit an int64 and a float64 exactly
 
 # Frame.flags bits (also FrameChunk.flags)
 F_EXT = 1
@@ -169,6 +174,8 @@ def _parse_timestamp(tok: str) -> int:
     if len(tok) >= 4 and tok[0] == "(" and tok[-1] == ")":
         sec, dot, frac = tok[1:-1].partition(".")
         if dot and sec and frac and set(sec) <= _DIGITS and set(frac) <= _DIGITS:
+            if len(sec.lstrip("0")) > _MAX_SEC_DIGITS:
+                raise LineError("timestamp", f"expected at most {_MAX_SEC_DIGITS} digits of seconds, got {_show(tok)}")
             if len(frac) <= 6:
                 return int(sec) * 1_000_000 + int(frac.ljust(6, "0"))
             # round half up to the microsecond
@@ -237,8 +244,16 @@ def parse_line(text: str) -> Frame | None:
         if len(data) not in FD_LENGTHS:
             raise LineError("fd", f"expected a CAN FD length (0-8, 12, 16, 20, 24, 32, 48, 64 bytes), got {len(data)}")
         return Frame(
-            ts_us, channel, can_id, data, is_ext, False, False, True,
-            bool(fd_flags & CANFD_BRS), bool(fd_flags & CANFD_ESI),
+            ts_us,
+            channel,
+            can_id,
+            data,
+            is_ext,
+            False,
+            False,
+            True,
+            bool(fd_flags & CANFD_BRS),
+            bool(fd_flags & CANFD_ESI),
         )
     if rest[:1] in ("R", "r"):
         if is_err:
@@ -309,17 +324,36 @@ class BadLines:
         return sum(self.counts.values())
 
 
+def _file_position(fh: BinaryIO, consumed: int) -> int:
+    """Bytes of the file on disk read so far (for a .gz: of the compressed file)."""
+    raw = getattr(fh, "fileobj", None)
+    try:
+        return int(raw.tell()) if raw is not None else consumed
+    except (OSError, ValueError):
+        return consumed
+
+
 def iter_frames(
-    path: str | os.PathLike[str], *, skip_bad: bool = False, bad: BadLines | None = None, blank: list[int] | None = None
+    path: str | os.PathLike[str],
+    *,
+    skip_bad: bool = False,
+    bad: BadLines | None = None,
+    blank: list[int] | None = None,
+    progress: Any = None,
 ) -> Iterator[tuple[int, bytes, Frame]]:
     """Exact reader: ``(line_no, raw_line_without_eol, frame)`` per frame line.
 
     A malformed line raises :class:`CandumpError` unless ``skip_bad`` (then it is counted in
-    ``bad``).  ``blank`` (a one-element list) counts blank lines.
+    ``bad``).  ``blank`` (a one-element list) counts blank lines.  ``progress``, if given, is
+    called now and then with the bytes of the file read so far.
     """
     name = os.fspath(path)
+    consumed = 0
     with open_binary(path) as fh:
         for line_no, raw in enumerate(fh, 1):
+            consumed += len(raw)
+            if progress is not None and not line_no & 0x3FFF:
+                progress(_file_position(fh, consumed))
             raw = raw.rstrip(b"\r\n")
             try:
                 frame = parse_raw_line(raw)
@@ -338,8 +372,6 @@ def iter_frames(
 
 
 # --------------------------------------------------------------------------- vectorized reader
-
-_MAX_SEC_DIGITS = 12
 
 
 @dataclass
@@ -366,6 +398,7 @@ class FrameChunk:
     buf: bytes
     extra: dict[int, Frame]
     blank_lines: int = 0
+    n_lines: int = 0  # lines in the block, frames or not
 
     def __len__(self) -> int:
         return int(self.ts_us.shape[0])
@@ -409,78 +442,50 @@ _U97 = np.uint8(97)
 _U32 = np.uint8(0x20)
 
 
-def _hex_col(col: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(is a hex digit, its value) for one column of ASCII bytes (uint8 arithmetic, no lookup)."""
-    d = col - _U48
-    is_d = d < 10
-    u = (col | _U32) - _U97
-    is_x = u < 6
-    return is_d | is_x, np.where(is_d, d, u + np.uint8(10))
+def _hex_block(blk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(every byte of each column is a hex digit, the nibble values) of a (k, n) block of ASCII."""
+    valid = np.logical_and.reduce(((blk - _U48) < 10) | (((blk | _U32) - _U97) < 6), axis=0)
+    # '0'-'9' -> low nibble; 'A'-'F' / 'a'-'f' -> low nibble + 9 (bit 6 set); no np.where (slow on uint8)
+    return valid, (blk & np.uint8(0x0F)) + (blk >> np.uint8(6)) * np.uint8(9)
 
 
 def _fast_prefix(
-    rt: np.ndarray, ln: np.ndarray, c1: int, c2: int, pending: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Column-wise parse of every row assuming the spaces at ``c1`` and ``c2``.
+    rt: np.ndarray, ln: np.ndarray, c1: int, c2: int, ext: bool, pending: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Whole-block parse of every row assuming the spaces at ``c1``, ``c2`` and a 3- or 8-digit ID.
 
-    ``rt`` is the (L, n) transposed block of line bytes.  Returns (ok, ts_us, can_id,
-    payload (n, 8), length, is_ext); values are meaningful only where ok.
+    ``rt`` is the (L + 16, n) transposed block of line bytes, with every byte past a line's
+    end set to '0' (so short data read as zero-padded and need no mask).  Returns (ok, ts_us,
+    can_id, payload (n, 8), length); values are meaningful only where ok.
     """
-    n = rt.shape[1]
-    big_l = rt.shape[0]
     dot = c1 - 8
+    nid = 8 if ext else 3
+    hcol = c2 + 1 + nid
     ok = pending & (rt[0] == 40) & (rt[c1] == 32) & (rt[c2] == 32) & (rt[c1 - 1] == 41) & (rt[dot] == 46)
-    acc = np.zeros(n, dtype=np.int64)
-    for j in (*range(1, dot), *range(dot + 1, c1 - 1)):
-        d = rt[j] - _U48
-        ok &= d < 10
-        acc = acc * 10 + d
-    ts_us = acc
-    for j in range(c1 + 1, c2):
-        c = rt[j]  # interface: printable ASCII without '#', '(' or ')' (names are compared later)
-        ok &= (c > 32) & (c < 127) & (c != 35) & (c != 40) & (c != 41)
-    is_std = rt[c2 + 4] == 35 if c2 + 4 < big_l else np.zeros(n, dtype=bool)
-    is_ext = rt[c2 + 9] == 35 if c2 + 9 < big_l else np.zeros(n, dtype=bool)
-    ok &= is_std | is_ext
-    can_id = np.zeros(n, dtype=np.uint32)
-    id_ok = np.ones(n, dtype=bool)
-    nid = 8 if is_ext.any() else 3
-    for j in range(c2 + 1, c2 + 1 + nid):
-        valid, v = _hex_col(rt[j])
-        if nid == 8 and j >= c2 + 4:
-            id_ok &= valid | ~is_ext
-            can_id = np.where(is_ext, (can_id << np.uint32(4)) | v, can_id)
-        else:
-            id_ok &= valid
-            can_id = (can_id << np.uint32(4)) | v
+    ok &= rt[hcol] == 35
+    sec = rt[1:dot] - _U48
+    frac = rt[dot + 1 : c1 - 1] - _U48
+    ok &= (sec < 10).all(axis=0) & (frac < 10).all(axis=0)
+    # exact in float64 (< 2**53) and done by BLAS: far cheaper than an integer digit loop
+    nsec = dot - 1
+    whole = (10.0 ** np.arange(nsec - 1, -1, -1)) @ sec.astype(np.float64)
+    micros = (10.0 ** np.arange(5, -1, -1)) @ frac.astype(np.float64)
+    ts_us = whole.astype(np.int64) * 1_000_000 + micros.astype(np.int64)
+    name = rt[c1 + 1 : c2]  # interface: printable ASCII without '#', '(' or ')'
+    ok &= ((name > 32) & (name < 127) & (name != 35) & (name != 40) & (name != 41)).all(axis=0)
+    id_ok, nib = _hex_block(rt[c2 + 1 : hcol])
     ok &= id_ok
-    ok &= np.where(is_ext, can_id <= CAN_EFF_MASK, can_id <= CAN_SFF_MASK)
-    ds = np.where(is_ext, c2 + 10, c2 + 5)
-    nd = ln - ds
-    ok &= (nd >= 0) & (nd <= 16) & (nd % 2 == 0)
-    payload = np.zeros((8, n), dtype=np.uint8)
-    both = bool(is_ext.any() and is_std.any())
-    for j in range(16):
-        in_data = j < nd
-        if not in_data.any():
-            break
-        cs, ce = c2 + 5 + j, c2 + 10 + j
-        col_s = rt[cs] if cs < big_l else np.zeros(n, dtype=np.uint8)
-        if both:
-            col_e = rt[ce] if ce < big_l else np.zeros(n, dtype=np.uint8)
-            col = np.where(is_ext, col_e, col_s)
-        elif nid == 8:
-            col = rt[ce] if ce < big_l else np.zeros(n, dtype=np.uint8)
-        else:
-            col = col_s
-        valid, v = _hex_col(col)
-        ok &= valid | ~in_data
-        v = np.where(in_data, v, 0)
-        if j % 2 == 0:
-            payload[j // 2] = v << np.uint8(4)
-        else:
-            payload[j // 2] |= v
-    return ok, ts_us, can_id, np.ascontiguousarray(payload.T), (np.maximum(nd, 0) // 2).astype(np.int16), is_ext
+    can_id = (nib.astype(np.uint32) << _SHIFTS[8 - nid :, None]).sum(axis=0, dtype=np.uint32)
+    ok &= can_id <= (CAN_EFF_MASK if ext else CAN_SFF_MASK)
+    nd = ln - (hcol + 1)
+    ok &= (nd >= 0) & (nd <= 16) & ((nd & 1) == 0)
+    data_ok, dn = _hex_block(rt[hcol + 1 : hcol + 17])
+    ok &= data_ok
+    payload = np.ascontiguousarray(((dn[0::2] << np.uint8(4)) | dn[1::2]).T)
+    return ok, ts_us, can_id, payload, (np.maximum(nd, 0) // 2).astype(np.int16)
+
+
+_SHIFTS = (4 * np.arange(7, -1, -1)).astype(np.uint32)
 
 
 def _prefix_of(line: bytes) -> tuple[int, int] | None:
@@ -529,7 +534,10 @@ def _parse_block(
     if n:
         big_l = int(min(_WIN, max(int(ln.max()), 1)))
         w = np.lib.stride_tricks.sliding_window_view(a, _WIN)
-        rt = np.ascontiguousarray(w[starts, :big_l].T)
+        rt = np.empty((big_l + 16, n), dtype=np.uint8)
+        rt[:big_l] = w[starts, :big_l].T
+        rt[big_l:] = 48
+        np.copyto(rt[:big_l], _U48, where=np.arange(big_l)[:, None] >= ln[None, :])
         pending = (ln >= 17) & (ln <= _WIN)
         tried: set[tuple[int, int]] = set()
         while len(tried) < _MAX_PREFIXES:
@@ -544,35 +552,43 @@ def _parse_block(
                 break
             tried.add(prefix)
             c1, c2 = prefix
-            if c2 + 5 > big_l:
-                continue
-            g_ok, g_ts, g_id, g_pl, g_len, g_ext = _fast_prefix(rt, ln, c1, c2, pending)
-            rows = np.flatnonzero(g_ok)
-            if rows.size == 0:
-                continue
-            # interface names: the first row's name; rows with another name try the next layout
-            first = rt[c1 + 1 : c2, rows[0]]
-            same = (rt[c1 + 1 : c2, rows] == first[:, None]).all(axis=0)
-            rows = rows[same]
-            name = first.tobytes().decode("latin-1")
-            if name not in channels:
-                channels.append(name)
-            g_flags = np.where(g_ext, F_EXT, 0).astype(np.uint8)
-            if rows.size == n:  # the usual case: one layout for the whole block
-                ok[:] = True
-                pending[:] = False
-                # the digits of the seconds and the 6 decimals read as one integer are µs
-                ts_us, can_id, payload, length, flags = g_ts, g_id, g_pl, g_len, g_flags
-                channel_idx[:] = channels.index(name)
-                break
-            ok[rows] = True
-            pending[rows] = False
-            ts_us[rows] = g_ts[rows]
-            can_id[rows] = g_id[rows]
-            payload[rows] = g_pl[rows]
-            length[rows] = g_len[rows]
-            flags[rows] = g_flags[rows]
-            channel_idx[rows] = channels.index(name)
+            for ext in (False, True):
+                hcol = c2 + (9 if ext else 4)
+                if hcol >= big_l or not (rt[hcol] == 35)[pending].any():
+                    continue
+                g_ok, g_ts, g_id, g_pl, g_len = _fast_prefix(rt, ln, c1, c2, ext, pending)
+                rows = np.flatnonzero(g_ok)
+                if rows.size == 0:
+                    continue
+                names = rt[c1 + 1 : c2] if rows.size == n else rt[c1 + 1 : c2, rows]
+                if (names == names[:, :1]).all():
+                    uniq, inv = names[:, :1].T, np.zeros(rows.size, dtype=np.int64)
+                else:
+                    uniq, inv = np.unique(np.ascontiguousarray(names.T), axis=0, return_inverse=True)
+                    inv = inv.reshape(-1)
+                remap = []
+                for u in uniq:
+                    nm = u.tobytes().decode("ascii")
+                    if nm not in channels:
+                        channels.append(nm)
+                    remap.append(channels.index(nm))
+                chan = np.asarray(remap, dtype=np.uint16)[inv]
+                g_flags = np.uint8(F_EXT if ext else 0)
+                if rows.size == n:  # the usual case: one layout for the whole block
+                    ok[:] = True
+                    pending[:] = False
+                    ts_us, can_id, payload, length = g_ts, g_id, g_pl, g_len
+                    flags[:] = g_flags
+                    channel_idx[:] = chan
+                    break
+                ok[rows] = True
+                pending[rows] = False
+                ts_us[rows] = g_ts[rows]
+                can_id[rows] = g_id[rows]
+                payload[rows] = g_pl[rows]
+                length[rows] = g_len[rows]
+                flags[rows] = g_flags
+                channel_idx[rows] = chan
             if not pending.any():
                 break
 
@@ -630,6 +646,7 @@ def _parse_block(
         buf=buf,
         extra=extra,
         blank_lines=blank,
+        n_lines=n,
     )
 
 
@@ -673,10 +690,10 @@ def iter_chunks(
                     continue
             body, carry = data[:cut], data[cut:]
             chunk = _parse_block(body, line_no, name, skip_bad, bad, channels)
-            line_no += body.count(b"\n")
+            line_no += chunk.n_lines
             consumed += len(body)
             if progress is not None:
-                progress(consumed)
+                progress(_file_position(fh, consumed))
             yield chunk
             if eof:
                 break

@@ -79,8 +79,9 @@ def simulate_drive(
     return Drive(sc, seed, traj, truth, frames)
 
 
-def write_log(path: str | os.PathLike[str], frames: list[Frame], *, channel: str = "vcan0",
-              time_offset: float = 0.0) -> None:
+def write_log(
+    path: str | os.PathLike[str], frames: list[Frame], *, channel: str = "vcan0", time_offset: float = 0.0
+) -> None:
     """candump ``-L`` log of ``frames`` (atomic: temp file + rename)."""
     from ..io.candump import CandumpWriter
 

@@ -6,7 +6,8 @@ returns a :class:`~cvsi_can.sim.vehicle.Scenario`.  Speeds in m/s, angles in rad
 (δst = steering *wheel* angle), ISO 8855 signs (left turn positive).
 
 ``straight``           22 m/s, the driver's small lane-keeping corrections (±1.5°).
-``circle``             ISO 4138 constant radius (40 m), speed rising slowly 5 → 17 m/s.
+``circle``             ISO 4138 constant radius (40 m) after a 2 s straight approach, speed
+                       rising slowly 5 → 17 m/s.
 ``ramp-steer``         20 m/s, steering wheel ramped at 10°/s from straight to the limit.
 ``slalom``             the paper's experiment: 0.5 Hz, 60° steering wheel, 15 m/s.
 ``sine-dwell``         FMVSS 126: 0.7 Hz sine, 500 ms dwell at the second peak, 80 km/h,
@@ -17,7 +18,8 @@ returns a :class:`~cvsi_can.sim.vehicle.Scenario`.  Speeds in m/s, angles in rad
 ``breakaway``          µ = 0.5 curve (R = 100 m, 18 m/s); the rear wheels cross a 0.6 s
                        ice patch (µ 0.15), the rear slides, the driver counter-steers after
                        0.2 s and catches it; grip returns and the car is understeering again.
-``oversteer-vehicle``  a car with cR lR < c'F lF (cR = 33 kN/rad, critical speed 20.0 m/s),
+``oversteer-vehicle``  the car with cR lowered until cR lR < c'F lF and its critical speed is
+                       20.0 m/s (cR = 33 kN/rad for Table 1),
                        constant 6° steering wheel, speed rising 14 → 26 m/s.
 
 Without ESC, the Table 1 car *spins* in the FMVSS 126 sine with dwell (its rear saturates in
@@ -37,9 +39,10 @@ from .. import model
 from ..params import VehicleParams
 from .vehicle import Road, Scenario, State
 
-__all__ = ["SCENARIOS", "ScenarioSpec", "build_scenario", "scenario_names", "UNSTABLE_SCENARIOS"]
+__all__ = ["SCENARIOS", "UNSTABLE_SCENARIOS", "ScenarioSpec", "build_scenario", "scenario_names"]
 
 _DEG = math.pi / 180.0
+CRITICAL_SPEED = 20.0  # m/s, of the oversteer-vehicle scenario's car
 
 
 def _smoothstep(t: float, t0: float, width: float) -> float:
@@ -57,7 +60,9 @@ def _wobble(rng: np.random.Generator, amplitude: float, freqs: tuple[float, ...]
     phases = rng.uniform(0.0, 2.0 * math.pi, size=len(freqs))
     weights = rng.uniform(0.6, 1.0, size=len(freqs))
     weights = weights / weights.sum()
-    terms = [(amplitude * float(w), 2.0 * math.pi * f, float(ph)) for w, f, ph in zip(weights, freqs, phases, strict=True)]
+    terms = [
+        (amplitude * float(w), 2.0 * math.pi * f, float(ph)) for w, f, ph in zip(weights, freqs, phases, strict=True)
+    ]
 
     def f(t: float) -> float:
         return sum(a * math.sin(w * t + ph) for a, w, ph in terms)
@@ -118,19 +123,30 @@ def _straight(p: VehicleParams, duration: float, rng: np.random.Generator) -> Sc
 
     w = 2.0 * math.pi * 0.05
     accel = _speed_driver(lambda t: (v0 + 0.3 / w * (1.0 - math.cos(w * t)), 0.3 * math.sin(w * t)))
-    return Scenario("straight", "straight run at 22 m/s with small lane-keeping corrections", duration, p,
-                    (v0, 0.0, 0.0, 0.0), steering=lambda t, x: wob(t), accel=accel, notes={"speed": v0})
+    return Scenario(
+        "straight",
+        "straight run at 22 m/s with small lane-keeping corrections",
+        duration,
+        p,
+        (v0, 0.0, 0.0, 0.0),
+        steering=lambda t, x: wob(t),
+        accel=accel,
+        notes={"speed": v0},
+    )
 
 
 def _path_driver(
     p: VehicleParams, curvature: Callable[[float], float], kp: float, ki: float
 ) -> tuple[Callable[[float, State], float], Callable[[float, State], float]]:
     """Feed-forward of the linear model plus PI on the yaw-rate error (v κ − ψ̇)."""
+    v2 = model.vch2(p)
+    inv_vch2 = 0.0 if math.isinf(v2) else 1.0 / v2
+    gain = p.steering_ratio * p.wheelbase
 
     def steering(t: float, x: State) -> float:
         vx, _vy, r, z = x
         k = curvature(t)
-        return _feedforward(p, vx, k) + kp * (vx * k - r) + ki * z
+        return gain * k * (1.0 + vx * vx * inv_vch2) + kp * (vx * k - r) + ki * z
 
     def rate(t: float, x: State) -> float:
         vx, _vy, r, _z = x
@@ -140,16 +156,24 @@ def _path_driver(
 
 
 def _circle(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
-    radius, v0, v1 = 40.0, 5.0, 17.0
-    a = (v1 - v0) / max(duration - 1.0, 1.0)
+    # driven onto the circle from a 2 s straight approach (as on a test track), then the
+    # speed rises slowly while the driver holds the radius
+    radius, v0, v1, t_in, t_up = 40.0, 5.0, 17.0, 2.0, 3.5
+    a = (v1 - v0) / max(duration - t_up, 1.0)
     wob = _wobble(rng, 0.5 * _DEG, (0.21, 0.43))
-    steer, rate = _path_driver(p, lambda t: 1.0 / radius, kp=1.0, ki=1.0)
-
-    accel = _ramp_speed(v0, v1, 1.0, a)
-    swa0 = _feedforward(p, v0, 1.0 / radius)
-    return Scenario("circle", f"ISO 4138 constant radius {radius:g} m, {v0:g} -> {v1:g} m/s", duration, p,
-                    _steady_start(p, v0, swa0), steering=lambda t, x: steer(t, x) + wob(t), accel=accel,
-                    driver_rate=rate, notes={"radius": radius})
+    steer, rate = _path_driver(p, lambda t: _smoothstep(t, t_in, 1.0) / radius, kp=1.0, ki=1.0)
+    accel = _ramp_speed(v0, v1, t_up, a)
+    return Scenario(
+        "circle",
+        f"ISO 4138 constant radius {radius:g} m, {v0:g} -> {v1:g} m/s",
+        duration,
+        p,
+        (v0, 0.0, 0.0, 0.0),
+        steering=lambda t, x: steer(t, x) + wob(t),
+        accel=accel,
+        driver_rate=rate,
+        notes={"radius": radius},
+    )
 
 
 def _ramp_steer(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
@@ -160,8 +184,16 @@ def _ramp_steer(p: VehicleParams, duration: float, rng: np.random.Generator) -> 
     def steering(t: float, x: State) -> float:
         return min(max(t - t0, 0.0) * rate_, limit) + wob(t)
 
-    return Scenario("ramp-steer", "20 m/s, steering wheel ramped at 10 deg/s", duration, p, (v0, 0.0, 0.0, 0.0),
-                    steering=steering, accel=_constant_speed(v0), notes={"speed": v0, "ramp_start": t0})
+    return Scenario(
+        "ramp-steer",
+        "20 m/s, steering wheel ramped at 10 deg/s",
+        duration,
+        p,
+        (v0, 0.0, 0.0, 0.0),
+        steering=steering,
+        accel=_constant_speed(v0),
+        notes={"speed": v0, "ramp_start": t0},
+    )
 
 
 def _slalom(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
@@ -171,8 +203,16 @@ def _slalom(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scen
     def steering(t: float, x: State) -> float:
         return (amp * math.sin(2.0 * math.pi * freq * (t - t0)) if t > t0 else 0.0) + wob(t)
 
-    return Scenario("slalom", "paper slalom: 0.5 Hz, 60 deg steering wheel, 15 m/s", duration, p, (v0, 0.0, 0.0, 0.0),
-                    steering=steering, accel=_constant_speed(v0), notes={"speed": v0, "amplitude": amp, "frequency": freq})
+    return Scenario(
+        "slalom",
+        "paper slalom: 0.5 Hz, 60 deg steering wheel, 15 m/s",
+        duration,
+        p,
+        (v0, 0.0, 0.0, 0.0),
+        steering=steering,
+        accel=_constant_speed(v0),
+        notes={"speed": v0, "amplitude": amp, "frequency": freq},
+    )
 
 
 def _sine_dwell(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
@@ -200,8 +240,16 @@ def _sine_dwell(p: VehicleParams, duration: float, rng: np.random.Generator) -> 
         # FMVSS 126: the throttle is released as the steering starts (coasting)
         return hold(t, x) if t < t0 + jitter else min(hold(t, x), -0.2)
 
-    return Scenario("sine-dwell", f"FMVSS 126 sine with dwell, 80 km/h, amplitude {amp / _DEG:.0f} deg", duration, p,
-                    (v0, 0.0, 0.0, 0.0), steering=steering, accel=accel, notes={"speed": v0, "amplitude": amp, "end": t_end})
+    return Scenario(
+        "sine-dwell",
+        f"FMVSS 126 sine with dwell, 80 km/h, amplitude {amp / _DEG:.0f} deg",
+        duration,
+        p,
+        (v0, 0.0, 0.0, 0.0),
+        steering=steering,
+        accel=accel,
+        notes={"speed": v0, "amplitude": amp, "end": t_end},
+    )
 
 
 def _mu_split(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
@@ -212,9 +260,16 @@ def _mu_split(p: VehicleParams, duration: float, rng: np.random.Generator) -> Sc
         k = usage * _smoothstep(t, t_brake, 0.2) if x[0] > v_release else 0.0
         return Road(mu_hi, mu_lo, mu_hi, mu_lo, brake=k)
 
-    return Scenario("mu-split", "straight braking on split friction (left 1.0, right 0.2), no steering", duration, p,
-                    (v0, 0.0, 0.0, 0.0), steering=lambda t, x: 0.0, road=road,
-                    notes={"speed": v0, "brake_start": t_brake})
+    return Scenario(
+        "mu-split",
+        "straight braking on split friction (left 1.0, right 0.2), no steering",
+        duration,
+        p,
+        (v0, 0.0, 0.0, 0.0),
+        steering=lambda t, x: 0.0,
+        road=road,
+        notes={"speed": v0, "brake_start": t_brake},
+    )
 
 
 def _breakaway(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
@@ -237,23 +292,43 @@ def _breakaway(p: VehicleParams, duration: float, rng: np.random.Generator) -> S
         return max(-limit, min(limit, steer(t, x) + counter))
 
     swa0 = _feedforward(p, v0, 1.0 / radius)
-    return Scenario("breakaway", "µ 0.5 curve, rear wheels on ice (µ 0.15) for 0.6 s, driver counter-steers", duration, p,
-                    _steady_start(p, v0, swa0), steering=steering, accel=_constant_speed(v0), road=road,
-                    driver_rate=rate, notes={"ice": t_ice, "grip": t_grip, "speed": v0})
+    return Scenario(
+        "breakaway",
+        "µ 0.5 curve, rear wheels on ice (µ 0.15) for 0.6 s, driver counter-steers",
+        duration,
+        p,
+        _steady_start(p, v0, swa0),
+        steering=steering,
+        accel=_constant_speed(v0),
+        road=road,
+        driver_rate=rate,
+        notes={"ice": t_ice, "grip": t_grip, "speed": v0},
+    )
 
 
 def _oversteer_vehicle(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
-    # e.g. a heavy load over the rear axle: the rear tyres' effective stiffness falls behind
-    po = dataclasses.replace(p, rear_cornering_stiffness=33000.0)
+    # e.g. a heavy load over the rear axle: the rear tyres' effective stiffness falls until
+    # Eq. 11 gives vch² = −v_c² (solved for cR); 33 kN/rad for the Table 1 car
+    v_c = CRITICAL_SPEED
+    cf, lf, lr, m = p.front_cornering_stiffness, p.cg_to_front_axle, p.cg_to_rear_axle, p.mass
+    cr = v_c * v_c * m * cf * lf / (cf * p.wheelbase**2 + v_c * v_c * m * lr)
+    po = dataclasses.replace(p, rear_cornering_stiffness=cr)
     v0, v1, swa = 14.0, 26.0, 6.0 * _DEG
     a = (v1 - v0) / max(duration - 1.0, 1.0)
     wob = _wobble(rng, 0.2 * _DEG, (0.29, 0.61))
 
     accel = _ramp_speed(v0, v1, 1.0, a)
     vcrit = model.critical_speed(po)
-    return Scenario("oversteer-vehicle", f"oversteering car (critical speed {vcrit or 0:.1f} m/s), 6 deg, {v0:g} -> {v1:g} m/s",
-                    duration, po, _steady_start(po, v0, swa), steering=lambda t, x: swa + wob(t), accel=accel,
-                    notes={"critical_speed": vcrit or math.nan})
+    return Scenario(
+        "oversteer-vehicle",
+        f"oversteering car (critical speed {vcrit or 0:.1f} m/s), 6 deg, {v0:g} -> {v1:g} m/s",
+        duration,
+        po,
+        _steady_start(po, v0, swa),
+        steering=lambda t, x: swa + wob(t),
+        accel=accel,
+        notes={"critical_speed": vcrit or math.nan},
+    )
 
 
 Builder = Callable[[VehicleParams, float, np.random.Generator], Scenario]

@@ -36,7 +36,7 @@ from ..params import meta
 from .tyres import GRAVITY, axle_loads
 from .vehicle import Trajectory
 
-__all__ = ["Frame", "SensorParams", "SensorError", "sensor_frames", "sensor_values", "DEFAULT_CYCLE_TIME"]
+__all__ = ["DEFAULT_CYCLE_TIME", "Frame", "SensorError", "SensorParams", "sensor_frames", "sensor_values"]
 
 FloatArray = npt.NDArray[np.float64]
 _DEG = math.pi / 180.0
@@ -68,6 +68,14 @@ class SensorParams:
     lateral_accel_offset: float = field(default=0.0, metadata=meta("constant offset", "m/s^2"))
     wheel_speed_noise: float = field(default=0.05 / 3.6, metadata=meta("white noise σ per wheel", "m/s"))
     timestamp_jitter: float = field(default=0.0002, metadata=meta("σ of the frame timestamps", "s"))
+    stalls: int = field(
+        default=0,
+        metadata=meta(
+            "input stalls per drive: every frame due within a stall arrives at its end, in one burst "
+            "(a gateway or a loaded sender hiccups); placed at random from 1 s to 1 s before the end"
+        ),
+    )
+    stall_duration: float = field(default=0.05, metadata=meta("length of one stall", "s"))
 
     @staticmethod
     def ideal() -> SensorParams:
@@ -91,7 +99,7 @@ def _wheel_speeds(traj: Trajectory) -> dict[str, FloatArray]:
     # braking wheels run slower: slip grows with the share of their friction the brake uses
     brake_slip = -_ABS_SLIP * traj.brake
     fzf, fzr = axle_loads(p.mass, p.cg_to_front_axle, p.cg_to_rear_axle)
-    drive = np.where(traj.brake > 0.0, 0.0, np.maximum(traj.longitudinal_accel, 0.0)) * p.mass
+    drive = np.where(traj.brake > 0.0, 0.0, np.maximum(traj.drive_accel, 0.0)) * p.mass
     axle = {"front": ("fl", "fr"), "rear": ("rl", "rr"), "all": ("fl", "fr", "rl", "rr")}[p.driven_axle]
     driven_load = {"front": fzf, "rear": fzr, "all": fzf + fzr}[p.driven_axle]
     drive_slip = drive / (_SLIP_STIFFNESS * driven_load)
@@ -173,7 +181,12 @@ def _jobs(config: Config) -> list[_MessageJob]:
             if crc is not None and (crc.start != 0 or crc.length != 8 or crc.byte_order != "little_endian"):
                 raise SensorError(f"{dbc_path}: {msg.name}.{crc.name} is not byte 0; SPEC §7 puts the CRC there")
             chk = _find(msg, "CHECKSUM")
-            toyota = chk is not None and chk.length == 8 and chk.byte_order == "big_endian" and chk.start == 8 * msg.length - 1
+            toyota = (
+                chk is not None
+                and chk.length == 8
+                and chk.byte_order == "big_endian"
+                and chk.start == 8 * msg.length - 1
+            )
             job = _MessageJob(msg, [], cycle, counter, crc, toyota)
             jobs[(dbc_path, msg.name)] = job
         factor = src.sign * unit_factor(q, src.unit, config.vehicle.tyre_radius)
@@ -260,7 +273,7 @@ def sensor_frames(
     for job in _jobs(config):
         msg = job.message
         phase = float(rng.uniform(0.0, job.cycle))
-        n = int(math.floor((t_end - phase) / job.cycle)) + 1
+        n = math.floor((t_end - phase) / job.cycle) + 1
         nominal = phase + job.cycle * np.arange(max(n, 0))
         jitter = rng.normal(0.0, sensors.timestamp_jitter, nominal.size) if sensors.timestamp_jitter > 0 else 0.0
         stamps = nominal + np.clip(jitter, -0.25 * job.cycle, 0.25 * job.cycle)
@@ -285,4 +298,12 @@ def sensor_frames(
                 data[-1] = _toyota_checksum(frame_id, data)
             frames.append(Frame(round(float(ts) * 1e6) / 1e6, frame_id, bytes(data), bool(msg.is_extended_frame)))
     frames.sort(key=lambda f: f.timestamp)
+    if sensors.stalls > 0 and t_end > 2.0 + sensors.stall_duration:
+        starts = np.sort(rng.uniform(1.0, t_end - 1.0 - sensors.stall_duration, sensors.stalls))
+        stamps = np.array([f.timestamp for f in frames])
+        for s0 in starts:
+            end = round((float(s0) + sensors.stall_duration) * 1e6) / 1e6
+            stamps[(stamps >= s0) & (stamps < end)] = end
+        # the burst keeps the send order; stamps stay non-decreasing
+        frames = [f._replace(timestamp=float(ts)) for f, ts in zip(frames, stamps, strict=True)]
     return frames

@@ -125,7 +125,8 @@ def compute_truth(traj: Trajectory, cp: ClassifierParams, rate: float) -> Truth:
             v2, q = math.inf, 0.0
         else:
             v2 = cf * cr * l2 / den
-            q = v * v / v2 if v2 != 0.0 else -math.inf
+            # an axle with no grip left: vch² -> 0 from the side of the moment balance's sign
+            q = v * v / v2 if v2 != 0.0 else math.copysign(math.inf, den)
         vch2[k], qs[k] = v2, q
         if v < cp.v_min:
             cvsi[k] = NOT_AVAILABLE
@@ -165,8 +166,8 @@ def compute_truth(traj: Trajectory, cp: ClassifierParams, rate: float) -> Truth:
     quasi = ((bad[idx + 1] - bad[lo]) == 0) & (idx >= w)
     bad_t = np.concatenate(([0], np.cumsum(~calm_tick)))
     wt = max(round(QS_WINDOW * rate), 1)
-    k = np.arange(n_ticks)
-    quasi &= (bad_t[k + 1] - bad_t[np.maximum(k + 1 - wt, 0)]) == 0
+    ticks = np.arange(n_ticks)
+    quasi &= (bad_t[ticks + 1] - bad_t[np.maximum(ticks + 1 - wt, 0)]) == 0
     return Truth(
         time=tick_t,
         cvsi=cvsi,

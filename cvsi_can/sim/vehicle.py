@@ -11,9 +11,10 @@ integrate (e.g. the integral of its yaw-rate error).  ISO 8855 signs.
 With ``F_y = c α`` and small angles this is exactly paper Eq. 1 (the linear model of
 :mod:`cvsi_can.model`).  The longitudinal dynamics are
 ``v̇_x = a_drive + (F_xF cos δ − F_yF sin δ + F_xR)/m + v_y ψ̇``: the scenario's driver commands
-``a_drive`` (a speed controller; a spinning car slows down by itself), plus the brake forces (µ-split braking: each wheel brakes at ``brake`` times
-its own friction, the difference between the sides is the yaw moment; the braking
-wheels keep ``√(1 − brake²)`` of their side-force capacity — a friction circle).
+``a_drive`` (a speed controller; a spinning car slows down by itself).  Brakes (µ-split):
+each wheel brakes at ``brake`` times its own friction, the difference between the sides is
+the yaw moment, and the braking wheels keep ``√(1 − brake²)`` of their side-force capacity
+(a friction circle).  No load transfer: the axle loads are static.
 
 Pure: the scenario supplies functions of (t, x); :func:`simulate` returns arrays.
 """
@@ -30,7 +31,7 @@ import numpy.typing as npt
 from ..params import VehicleParams
 from .tyres import TyreParams, axle_loads, lateral_force
 
-__all__ = ["Road", "State", "Scenario", "Trajectory", "simulate", "DEFAULT_STEP"]
+__all__ = ["DEFAULT_STEP", "Road", "Scenario", "State", "Trajectory", "simulate"]
 
 FloatArray = npt.NDArray[np.float64]
 State = tuple[float, float, float, float]
@@ -101,6 +102,7 @@ class Trajectory:
     grip_rear: FloatArray
     yaw_moment: FloatArray  # external (brake) yaw moment, N·m
     brake: FloatArray
+    drive_accel: FloatArray  # the driver's drive (> 0) / engine-brake (< 0) command, m/s²
 
     @property
     def dt(self) -> float:
@@ -112,7 +114,7 @@ class Trajectory:
         return np.arctan2(self.vy, np.maximum(self.vx, _MIN_VX))
 
 
-_AUX = 11  # number of auxiliary outputs of _evaluate
+_AUX = 12  # number of auxiliary outputs of _evaluate
 
 
 def _evaluate(
@@ -143,16 +145,18 @@ def _evaluate(
     dvy = ay - vx * r
     dr = (lf * front_lat - lr * fyr + mz) / p.yaw_inertia
     # a_x = v̇_x − v_y ψ̇: the driver's drive/engine-brake command plus the tyre forces along x
-    ax = sc.accel(t, x) + (fxf * cd - fyf * sd + fxr) / p.mass
+    drive = sc.accel(t, x)
+    ax = drive + (fxf * cd - fyf * sd + fxr) / p.mass
     dvx = ax + vy * r
     if vx <= _MIN_VX and dvx < 0.0:
         dvx = 0.0  # a braked car stops; it does not reverse
     dz = sc.driver_rate(t, x)
-    return (dvx, dvy, dr, dz), (swa, ax, ay, alpha_f, alpha_r, fyf, fyr, grip_f, grip_r, mz, k)
+    return (dvx, dvy, dr, dz), (swa, ax, ay, alpha_f, alpha_r, fyf, fyr, grip_f, grip_r, mz, k, drive)
 
 
-def simulate(scenario: Scenario, *, duration: float | None = None, step: float = DEFAULT_STEP,
-             tyre: TyreParams | None = None) -> Trajectory:
+def simulate(
+    scenario: Scenario, *, duration: float | None = None, step: float = DEFAULT_STEP, tyre: TyreParams | None = None
+) -> Trajectory:
     """Integrate ``scenario`` with classical fixed-step RK4 (controls evaluated at every stage)."""
     tyre = tyre or TyreParams()
     duration = scenario.duration if duration is None else duration
@@ -162,7 +166,7 @@ def simulate(scenario: Scenario, *, duration: float | None = None, step: float =
         raise ValueError(f"integration step must be in (0, 0.01] s, got {step!r}")
     p = scenario.vehicle
     fz = axle_loads(p.mass, p.cg_to_front_axle, p.cg_to_rear_axle)
-    n = int(round(duration / step))
+    n = round(duration / step)
     states = np.empty((n + 1, 4))
     aux = np.empty((n + 1, _AUX))
     x: State = scenario.initial_state
@@ -188,7 +192,7 @@ def simulate(scenario: Scenario, *, duration: float | None = None, step: float =
         )
         if not all(math.isfinite(v) for v in x):
             raise FloatingPointError(f"scenario {scenario.name!r} diverged numerically at t = {t:.3f} s")
-    t_arr = np.arange(n + 1) * h
+    t_arr = np.arange(n + 1, dtype=np.float64) * h
     swa = aux[:, 0].copy()
     return Trajectory(
         vehicle=p,
@@ -210,4 +214,5 @@ def simulate(scenario: Scenario, *, duration: float | None = None, step: float =
         grip_rear=aux[:, 8].copy(),
         yaw_moment=aux[:, 9].copy(),
         brake=aux[:, 10].copy(),
+        drive_accel=aux[:, 11].copy(),
     )

@@ -8,14 +8,18 @@ collecting this suite whether the suite runs natively or inside the VM.
 from __future__ import annotations
 
 import contextlib
+import importlib
+import logging
 import os
 import re
 import shutil
+import signal
 import socket
 import subprocess
 import sys
 import threading
 import time
+import traceback
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -101,20 +105,104 @@ def link_down() -> None:
     subprocess.run(["ip", "link", "set", CHANNEL, "down"], check=True, capture_output=True, timeout=30)
 
 
-def cvsi_can(*args: str) -> list[str]:
-    """argv running the working tree's ``cvsi-can`` with the interpreter running the tests.
+_warm: list[bool] = []
 
-    ``python -m cvsi_can`` instead of the console script: inside the VM PATH is not the
-    host user's, but this interpreter and the tree are the same files.
+
+class CliProcess:
+    """``cvsi-can ARGS`` as a child process: a fork of this process calling ``cvsi_can.cli.main(ARGS)``.
+
+    That is the function the ``cvsi-can`` console script calls, in a process of its own
+    (own pid, own CPU accounting, own signal handlers; stdout and stderr to ``log``).
+    Forked rather than exec'd because inside the emulated VM a fresh interpreter spends
+    30-45 s importing numpy, python-can and cantools over 9p; this process has them already.
     """
-    return [sys.executable, "-m", "cvsi_can", *args]
+
+    def __init__(self, args: Sequence[str], log: Path, env: dict[str, str] | None = None) -> None:
+        from cvsi_can.cli import build_parser, main  # the console script's entry point
+
+        if not _warm:  # everything a subcommand imports lazily, once, in this process
+            build_parser()
+            for name in ("cvsi_can.daemon", "cvsi_can.replay", "cvsi_can.bench", "cvsi_can.sim", "cvsi_can.core"):
+                with contextlib.suppress(ImportError):
+                    importlib.import_module(name)
+            _warm.append(True)
+
+        self.args = list(args)
+        self.log_path = log
+        self.returncode: int | None = None
+        fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        pid = os.fork()
+        if pid == 0:  # the child: never returns into pytest
+            code = 70
+            try:
+                devnull = os.open(os.devnull, os.O_RDONLY)
+                os.dup2(devnull, 0)
+                os.dup2(fd, 1)
+                os.dup2(fd, 2)
+                # pytest's capture objects and log handlers are the parent's: start clean
+                sys.stdout = open(1, "w", buffering=1, closefd=False)  # noqa: SIM115
+                sys.stderr = open(2, "w", buffering=1, closefd=False)  # noqa: SIM115
+                root = logging.getLogger()
+                for handler in list(root.handlers):
+                    root.removeHandler(handler)
+                for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+                    signal.signal(sig, signal.SIG_DFL)
+                signal.signal(signal.SIGINT, signal.default_int_handler)
+                os.environ.update(env or {})
+                sys.argv = ["cvsi-can", *self.args]
+                code = int(main(self.args) or 0)
+            except SystemExit as exc:
+                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+            except BaseException:
+                traceback.print_exc()
+                code = 1
+            finally:
+                with contextlib.suppress(Exception):
+                    sys.stdout.flush()
+                    sys.stderr.flush()
+                os._exit(code)
+        os.close(fd)
+        self.pid = pid
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(["cvsi-can", *self.args], timeout or 0)
+            time.sleep(0.05)
+        assert self.returncode is not None
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            os.kill(self.pid, sig)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+    def output(self) -> str:
+        return self.log_path.read_text(errors="replace")
 
 
-def child_env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH", "")) if p)
-    env.setdefault("PYTHONDONTWRITEBYTECODE", "1")
-    return env
+def run_cli(args: Sequence[str], log: Path, *, timeout: float = 600.0) -> str:
+    """Run ``cvsi-can ARGS`` to completion; its output, or AssertionError naming the exit code."""
+    proc = CliProcess(args, log)
+    try:
+        code = proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        raise AssertionError(f"cvsi-can {' '.join(args)}: still running after {timeout} s:\n{proc.output()}") from None
+    if code != 0:
+        raise AssertionError(f"cvsi-can {' '.join(args)} exited {code}:\n{proc.output()}")
+    return proc.output()
 
 
 # ---------------------------------------------------------------------------------------
@@ -160,7 +248,9 @@ class Candump:
         self.out = out
         spec = CHANNEL
         if ids is not None:
-            spec += "," + ",".join(f"{i:03X}:7FF" for i in (*ids, SYNC_ID))
+            # mask C00007FF: ID bits plus the EFF and RTR flags, so a 29-bit frame whose low
+            # 11 bits happen to match does not pass (cangen floods random 29-bit IDs)
+            spec += "," + ",".join(f"{i:03X}:C00007FF" for i in (*ids, SYNC_ID))
         self._fh = out.open("wb")
         self.proc = subprocess.Popen(["candump", "-L", *extra, spec], stdout=self._fh, stderr=subprocess.PIPE)
         self._sync()
@@ -220,7 +310,7 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def stop_process(proc: subprocess.Popen[bytes], timeout: float = 60.0) -> int:
+def stop_process(proc: subprocess.Popen[bytes] | CliProcess, timeout: float = 60.0) -> int:
     """SIGINT (what a user or systemd sends first), then kill if it does not end."""
     if proc.poll() is None:
         proc.send_signal(2)
@@ -285,14 +375,12 @@ class DaemonProc:
     """
 
     def __init__(self, workdir: Path, *args: str, ready_timeout: float = 120.0) -> None:
-        self.log_path = workdir / "daemon.stderr"
+        self.log_path = workdir / "daemon.log"
         self.notify = Notifications(workdir / "notify.sock")
-        env = child_env()
-        env["NOTIFY_SOCKET"] = str(self.notify.path)
-        self._log = self.log_path.open("wb")
-        self.argv = cvsi_can("-v", "run", "-i", "socketcan", "-c", CHANNEL, *args)
-        self.proc = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT, env=env)
+        self.args = ["-v", "run", "-i", "socketcan", "-c", CHANNEL, *args]
+        self.proc = CliProcess(self.args, self.log_path, env={"NOTIFY_SOCKET": str(self.notify.path)})
         self.pid = self.proc.pid
+        self._stopped = False
         if not self.notify.wait_for(lambda f: f.get("READY") == "1", ready_timeout):
             self.stop()
             raise AssertionError(
@@ -300,25 +388,43 @@ class DaemonProc:
             )
 
     def log(self) -> str:
-        if not self._log.closed:
-            self._log.flush()
         return self.log_path.read_text(errors="replace")
+
+    def last_status(self) -> str:
+        statuses = self.notify.statuses()
+        return statuses[-1] if statuses else ""
+
+    def wait_fed(self, frames: int, timeout: float = 120.0) -> int:
+        """Wait until the daemon has taken ``frames`` frames off its socket (STATUS, once a second).
+
+        Under emulation the daemon can lag the player by seconds; stopping it before it has
+        read what is queued would look like loss. Returns the last count seen.
+        """
+        deadline = time.monotonic() + timeout
+        seen = -1
+        while time.monotonic() < deadline:
+            status = self.last_status()
+            seen = status_field(status, "frames") if status else -1
+            if seen >= frames:
+                break
+            time.sleep(0.3)
+        return seen
 
     def cpu_seconds(self) -> float:
         return cpu_seconds(self.pid)
 
     def stop(self) -> int:
         code = stop_process(self.proc)
-        self._log.close()
-        self.notify.close()
+        if not self._stopped:
+            self._stopped = True
+            self.notify.close()
         return code
 
     def __enter__(self) -> DaemonProc:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if self.proc.poll() is None or not self._log.closed:
-            self.stop()
+        self.stop()
 
 
 def canplayer(log: Path, *, timeout: float = 600.0) -> None:
@@ -328,15 +434,31 @@ def canplayer(log: Path, *, timeout: float = 600.0) -> None:
     subprocess.run(["canplayer", "-I", str(log), *mapping], check=True, capture_output=True, timeout=timeout)
 
 
-def slice_log(src: Path, dst: Path, seconds: float) -> Path:
-    """The first ``seconds`` of a candump -L log (keeps the VM part of CI short)."""
+def slice_log(src: Path, dst: Path, seconds: float, start: float = 0.0) -> Path:
+    """``seconds`` of a candump -L log from ``start`` s after its first frame (short VM runs)."""
     out = []
     t0 = None
     for line in src.read_text().splitlines():
         ts = float(line[1 : line.index(")")])
         t0 = ts if t0 is None else t0
-        if ts - t0 > seconds:
+        if ts - t0 > start + seconds:
             break
-        out.append(line)
+        if ts - t0 >= start:
+            out.append(line)
     dst.write_text("\n".join(out) + "\n")
     return dst
+
+
+def status_field(status: str, name: str) -> int:
+    """An integer from the daemon's STATUS= summary, e.g. ``frames 1259`` -> 1259."""
+    m = re.search(rf"\b{name} (\d+)", status)
+    if m is None:
+        raise AssertionError(f"no {name!r} in daemon status {status!r}")
+    return int(m.group(1))
+
+
+def kernel_can_tx_frames() -> int:
+    """Frames transmitted on all CAN interfaces since boot (/proc/net/can/stats, TXF)."""
+    m = re.search(r"(\d+) transmitted frames", Path("/proc/net/can/stats").read_text())
+    assert m is not None
+    return int(m.group(1))
