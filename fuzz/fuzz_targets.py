@@ -599,7 +599,12 @@ def harness_main(target_name: str, one: Callable[[bytes], str], argv: list[str] 
         ap.add_argument("--seed", type=int, default=0)
         ap.add_argument("--crash-dir", default="")
         ap.add_argument("corpus", nargs="?")
-        ns, _unknown = ap.parse_known_args(args)
+        ns, unknown = ap.parse_known_args(args)
+        for a in unknown:  # honour libFuzzer's bound when atheris is missing
+            if a.startswith("-runs="):
+                ns.iterations = int(a.split("=", 1)[1])
+            elif not a.startswith("-") and ns.corpus is None:
+                ns.corpus = a
         found: list[str] = []
 
         def on_defect(data: bytes, exc: Defect) -> None:

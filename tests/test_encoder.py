@@ -11,10 +11,13 @@ from typing import Any
 
 import cantools
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from cvsi_can.config import load_config
+from cvsi_can.config import ConfigError, load_config
 from cvsi_can.crc import crc8_sae_j1850, e2e_crc
 from cvsi_can.io.dbc import Decoder, Encoder
+from cvsi_can.params import QUANTITIES
 from cvsi_can.types import Cvsi, EstimatorKind, TickOutput
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -240,3 +243,136 @@ def test_output_decodes_with_python_m_cantools(enc: Encoder) -> None:
             assert g[key] == value, (k, key, g)
         data = bytes.fromhex(lines[k].split("#")[1])
         assert int(g["CRC"]) == bitwise_crc8_j1850(bytes([0xE0, 0x03]) + data[1:])
+
+
+# --------------------------------------------------------------------------- fast path vs cantools
+
+
+GROUP_SIGNALS = {
+    "steering_wheel_angle": "SteeringWheelAngle",
+    "wheel_speed": "WheelSpeed",
+    "yaw_rate": "YawRate",
+    "lateral_accel": "LateralAccel",
+}
+
+
+def reference_frame(msg: Any, out: TickOutput, counter: int, data_id: int | None) -> bytes:
+    """CVSI_Status for ``out`` built with cantools ``Message.encode`` from SPEC §7 and the DBC alone.
+
+    Saturation is done on physical values here (cantools then scales and rounds);
+    ``data_id`` None = the message has no CRC.
+    """
+    sig = {s.name: s for s in msg.signals}
+
+    def clamp(name: str, value: float) -> float:
+        return max(float(sig[name].minimum), min(float(sig[name].maximum), value))
+
+    valid = bool(out.valid) and out.cvsi is not None
+    stale = {"wheel_speed" if q.startswith("wheel_speed") else q for q in out.stale}
+    implausible = {"wheel_speed" if q.startswith("wheel_speed") else q for q in out.implausible}
+    values: dict[str, Any] = {
+        "CRC": 0,
+        "Counter": counter % 16,
+        "Valid": int(valid),
+        "CVSI": float(int(out.cvsi)) if valid and out.cvsi is not None else "SNA",
+        "Estimator": int(out.estimator),
+        "Transient": int(out.transient),
+        "LowExcitation": int(out.low_excitation),
+    }
+    for group, suffix in GROUP_SIGNALS.items():
+        values[f"Stale{suffix}"] = int(group in stale)
+        values[f"Implausible{suffix}"] = int(group in implausible)
+    vch2 = out.vch2
+    if vch2 is None or math.isnan(vch2):
+        values["CharVelocity"] = "SNA"
+    else:
+        values["CharVelocity"] = clamp("CharVelocity", max(-300.0, min(300.0, math.copysign(math.sqrt(abs(vch2)), vch2))))
+    values["VehicleSpeed"] = clamp("VehicleSpeed", out.speed) if math.isfinite(out.speed) else "SNA"
+    data = bytearray(msg.encode({name: values[name] for name in sig}, scaling=True, strict=True))
+    if data_id is not None:
+        data[0] = bitwise_crc8_j1850(bytes([data_id & 0xFF, data_id >> 8]) + bytes(data[1:8]))
+    return bytes(data)
+
+
+ODD_FLOATS = [0.0, -0.0, 1e-300, -1e-300, 1e-4, 89999.99, 90000.0, 90000.01, -90000.0, 1e308, -1e308, 99.995, 100.005]
+VCH2 = st.one_of(
+    st.none(), st.floats(), st.sampled_from(ODD_FLOATS + [math.inf, -math.inf, math.nan]), st.floats(-1e5, 1e5)
+)
+SPEED = st.one_of(st.floats(), st.sampled_from(ODD_FLOATS + [math.inf, -math.inf, math.nan]), st.floats(-10.0, 120.0))
+NAMES = st.frozensets(st.sampled_from((*QUANTITIES, "wheel_speed")), max_size=4)
+TICKS = st.builds(
+    TickOutput,
+    time=st.just(0.0),
+    valid=st.booleans(),
+    cvsi=st.one_of(st.none(), st.sampled_from(Cvsi)),
+    vch2=VCH2,
+    q=st.none(),
+    speed=SPEED,
+    estimator=st.sampled_from(EstimatorKind),
+    stale=NAMES,
+    implausible=NAMES,
+    transient=st.booleans(),
+    low_excitation=st.booleans(),
+)
+DEFAULT = load_config(None, "default")
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(TICKS, min_size=1, max_size=20))
+def test_encoder_equals_cantools_reference(outs: list[TickOutput]) -> None:
+    enc = Encoder(DEFAULT)
+    for k, out in enumerate(outs):
+        assert enc.encode(out) == reference_frame(STATUS, out, k, 0x3E0), out
+
+
+# A CVSI_Status laid out differently: Motorola fields (one spans three bytes), a 12-bit
+# speed, a CharVelocity offset, no LowExcitation signal.
+MIXED_DBC = """VERSION ""
+
+NS_ :
+
+BS_:
+
+BU_: CVSI
+
+BO_ 1000 CVSI_Status: 8 CVSI
+{crc} SG_ Counter : 11|4@0+ (1,0) [0|15] "" Vector__XXX
+ SG_ Estimator : 14|2@0+ (1,0) [0|3] "" Vector__XXX
+ SG_ Valid : 15|1@0+ (1,0) [0|1] "" Vector__XXX
+ SG_ StaleSteeringWheelAngle : 16|1@1+ (1,0) [0|1] "" Vector__XXX
+ SG_ StaleWheelSpeed : 17|1@0+ (1,0) [0|1] "" Vector__XXX
+ SG_ StaleYawRate : 18|1@1+ (1,0) [0|1] "" Vector__XXX
+ SG_ StaleLateralAccel : 19|1@0+ (1,0) [0|1] "" Vector__XXX
+ SG_ CVSI : 20|4@1+ (1,-1) [-1|5] "" Vector__XXX
+ SG_ ImplausibleSteeringWheelAngle : 24|1@1+ (1,0) [0|1] "" Vector__XXX
+ SG_ ImplausibleWheelSpeed : 25|1@1+ (1,0) [0|1] "" Vector__XXX
+ SG_ ImplausibleYawRate : 26|1@0+ (1,0) [0|1] "" Vector__XXX
+ SG_ ImplausibleLateralAccel : 27|1@1+ (1,0) [0|1] "" Vector__XXX
+ SG_ Transient : 28|1@0+ (1,0) [0|1] "" Vector__XXX
+ SG_ CharVelocity : 35|16@0- (0.02,-0.5) [-300|300] "m/s" Vector__XXX
+ SG_ VehicleSpeed : 51|12@0+ (0.05,0) [0|100] "m/s" Vector__XXX
+
+VAL_ 1000 CVSI 15 "SNA" ;
+VAL_ 1000 CharVelocity 32767 "SNA" ;
+VAL_ 1000 VehicleSpeed 4095 "SNA" ;
+"""
+
+
+@pytest.fixture(scope="module", params=[True, False], ids=["crc", "no-crc"])
+def mixed(request: Any, tmp_path_factory: Any) -> tuple[Encoder, Any, int | None]:
+    crc = request.param
+    d = tmp_path_factory.mktemp("mixed")
+    line = ' SG_ CRC : 0|8@1+ (1,0) [0|255] "" Vector__XXX\n' if crc else ""
+    (d / "mixed.dbc").write_text(MIXED_DBC.format(crc=line))
+    (d / "c.toml").write_text('[output]\ndbc = "mixed.dbc"\n')
+    msg = cantools.database.load_file(str(d / "mixed.dbc")).get_message_by_name("CVSI_Status")  # strict: no overlaps
+    return Encoder(load_config(d / "c.toml")), msg, 1000 if crc else None
+
+
+@settings(max_examples=60, deadline=None)
+@given(outs=st.lists(TICKS, min_size=1, max_size=20))
+def test_motorola_layout_equals_cantools_reference(mixed: tuple[Encoder, Any, int | None], outs: list[TickOutput]) -> None:
+    enc, msg, data_id = mixed
+    enc.counter = 0
+    for k, out in enumerate(outs):
+        assert enc.encode(out) == reference_frame(msg, out, k, data_id), out

@@ -340,6 +340,43 @@ def test_frozen_sensor_repeating_its_last_frame_is_stale() -> None:
     assert run.core.decoder.rejections[("yaw_rate", "counter")] >= 195
 
 
+@pytest.mark.parametrize(
+    "kind",
+    [
+        "yaw_stuck_at_last_value",
+        "esp_cluster_stuck_at_last_values",
+        "yaw_stuck_at_3dps",
+        "steering_stuck_at_last_value",
+    ],
+)
+def test_stuck_sensor_with_a_live_counter(kind: str) -> None:
+    """The sensor element freezes while its ECU keeps sending (counter and CRC correct): from 15 s in
+    the left turn the yaw rate (or the whole ESP cluster, or the steering angle) stays at its last
+    reading, or the yaw rate reads a constant 3 °/s from 6.5 s.  The car then drives straight and
+    turns right.  No unstable class may follow: the frozen value contradicts the other inputs
+    (ÿ ≈ v·ψ̇; the wheel-speed yaw rate ψ̇ ≈ (v_R − v_L)/track; ψ̇ ≈ v·δst/(i_st·l)/(1 + v²/vch²))."""
+    held: dict[str, float] = {}
+    message = "SteeringWheel" if kind.startswith("steering") else "ESP_Sensors"
+    names = {
+        "yaw_stuck_at_last_value": ("YawRate",),
+        "esp_cluster_stuck_at_last_values": ("YawRate", "LateralAccel"),
+        "steering_stuck_at_last_value": ("SteeringWheelAngle",),
+    }
+
+    def modify(n: str, t: float, v: dict[str, float]) -> dict[str, float]:
+        if n != message:
+            return v
+        if kind == "yaw_stuck_at_3dps":
+            return {**v, "YawRate": 3.0} if t >= 6.5 else v
+        if t < 15.0:
+            held.update({k: v[k] for k in names[kind]})
+            return v
+        return {**v, **held}
+
+    run = run_core(drive_frames(city_drive, CITY_DURATION, modify=modify), CITY_DURATION)
+    assert_no_unstable(run, f"stuck sensor ({kind})")
+
+
 # --------------------------------------------------------------------------- lost, duplicated, reordered frames
 
 
@@ -912,8 +949,8 @@ def test_killed_replay_leaves_no_file_that_looks_complete(tmp_path: Path) -> Non
     frames, _ = _clean()
     one = candump_text(frames)
     log = tmp_path / "big.log"
-    with log.open("w") as fh:  # 12 copies of the drive, back to back: 100 k frames, 408 s
-        for k in range(12):
+    with log.open("w") as fh:  # 20 copies of the drive, back to back: 170 k frames, 680 s
+        for k in range(20):
             fh.write(candump_text(frames, offset=1_700_000_000.0 + k * (CITY_DURATION + 0.01)) if k else one)
     out_log, out_csv = tmp_path / "out.log", tmp_path / "out.csv"
     proc = subprocess.Popen(
@@ -936,7 +973,7 @@ def test_killed_replay_leaves_no_file_that_looks_complete(tmp_path: Path) -> Non
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and proc.poll() is None:
         if len([p for p in tmp_path.iterdir() if p.name.endswith(".part")]) >= 2:
-            time.sleep(0.5)  # both outputs are open: let the replay get well into the log
+            time.sleep(0.3)  # both outputs are open: let the replay get into the log
             break
         time.sleep(0.002)
     assert proc.poll() is None, "the replay ended before it could be killed: make the log bigger"

@@ -190,6 +190,7 @@ def nasty_log(tmp_path: Path) -> Path:
         100: format_line(at(100), "vcan0", 0xC2, good[:4]),  # short frame
         110: f"({ts[110] // 1_000_000}.{ts[110] % 1_000_000:06d}) vcan0 130#{good.hex('.')}\n",  # separators
         120: format_line(at(120) - 0.3, "vcan0", 0x123, b"\x01"),  # 0.3 s backwards
+        130: format_line(at(130), "vcan0", 0x130, good, dlc=9),  # 8 bytes, DLC 9 (len8_dlc)
         200: "\n",
     }
     out = []
@@ -218,8 +219,8 @@ def test_vectorized_equals_per_frame_on_a_nasty_log(default: Config, tmp_path: P
     assert s.rejections[("steering_wheel_angle", "dlc")] == 1
     assert s.rejections[("yaw_rate", "dlc")] == 1  # the FD frame
     assert s.backwards == 1 and s.gaps == 1
-    # 4 s + 1 s of the three messages, + CRC, FD, short and separated frames (not the extended one)
-    assert s.relevant == 400 + 400 + 200 + 100 + 100 + 50 + 4
+    # 4 s + 1 s of the three messages, + CRC, FD, short, separated and len8_dlc frames (not the extended one)
+    assert s.relevant == 400 + 400 + 200 + 100 + 100 + 50 + 5
 
 
 def test_inputs_faster_than_the_ticks_with_spikes(default: Config, tmp_path: Path) -> None:

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import signal
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -187,15 +187,24 @@ def _run(args: argparse.Namespace) -> int:
                 ok &= _report(inp, status, result)
         else:
             files_bar = ProgressBar("files") if not args.no_progress else None
-            with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs)), initializer=_worker_init) as pool:
-                futures = [pool.submit(_job, inp, lo, co, config, options, False) for inp, lo, co in jobs]
-                for done, (fut, (inp, _, _)) in enumerate(zip(futures, jobs, strict=True), 1):
-                    status, result = fut.result()
+            # multiprocessing.Pool, not concurrent.futures: terminate() stops the workers at
+            # once on ^C / SIGTERM (their SIGTERM handler removes their partial outputs)
+            pool = multiprocessing.Pool(min(args.jobs, len(jobs)), initializer=_worker_init)
+            try:
+                pending = [pool.apply_async(_job, (inp, lo, co, config, options, False)) for inp, lo, co in jobs]
+                for done, (res, (inp, _, _)) in enumerate(zip(pending, jobs, strict=True), 1):
+                    status, result = res.get()
                     if files_bar is not None:
                         files_bar.close()
                     ok &= _report(inp, status, result)
                     if files_bar is not None:
                         files_bar(done, len(jobs))
+                pool.close()
+            except BaseException:
+                pool.terminate()
+                raise
+            finally:
+                pool.join()
             if files_bar is not None:
                 files_bar.close()
     except KeyboardInterrupt:

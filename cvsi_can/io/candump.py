@@ -614,7 +614,8 @@ def _parse_block(
         ts_us[i] = fr.timestamp_us
         can_id[i] = fr.arbitration_id
         flags[i] = fr.flags
-        length[i] = fr.length
+        # the payload length, as feed() sees it (a len8_dlc frame carries 8 bytes whatever its DLC)
+        length[i] = fr.length if fr.is_remote_frame else len(fr.data)
         payload[i, :] = 0
         if fr.data:
             head = fr.data[:8]

@@ -32,6 +32,7 @@ from __future__ import annotations
 import collections
 import math
 import os
+from math import sqrt as _sqrt
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -44,7 +45,7 @@ import numpy as np
 from ..config import Config, ConfigError
 from ..crc import TABLE as _CRC_TABLE
 from ..crc import e2e_crc
-from ..types import INPUT_GROUPS, Sample, TickOutput
+from ..types import INPUT_GROUPS, Cvsi, EstimatorKind, Sample, TickOutput
 
 __all__ = [
     "REASONS",
@@ -694,8 +695,39 @@ class Decoder:
 # --------------------------------------------------------------------------- encoder
 
 
+@dataclass(frozen=True, slots=True)
+class _Slot:
+    """Where one output field lands in the frame read as a little-endian integer.
+
+    ``visible`` is the field's mask in its own word (little- or big-endian, as the codec
+    reads it) minus the bits of fields written after it, so that OR-ing every field gives
+    what inserting them one after another in SPEC order gave before.
+    """
+
+    shift: int
+    visible: int
+    big: bool
+    length: int  # message length in bytes
+    keep: int  # frame bits a field may occupy (byte 0 is the CRC's when there is one)
+
+    def place(self, raw: int) -> int:
+        """``raw`` (any int; only its field bits count) positioned in the little-endian frame word."""
+        bits = (raw << self.shift) & self.visible
+        if self.big:
+            bits = int.from_bytes(bits.to_bytes(self.length, "big"), "little")
+        return bits & self.keep
+
+
 class Encoder:
-    """Builds one CVSI_Status payload per tick from a :class:`TickOutput` (SPEC §7)."""
+    """Builds one CVSI_Status payload per tick from a :class:`TickOutput` (SPEC §7).
+
+    Every field is compiled at start-up: the discrete ones (counter, Valid + CVSI,
+    estimator, status bits) to tables of their bits in the frame word, the two continuous
+    ones to a shift and a mask.  ``encode`` ORs them into one integer, converts it once
+    and adds the CRC; cantools is not called per tick.  ``python benchmarks/decode_speed.py``
+    (2-core shared machine, one run): 2.6 µs per encode against 33 µs for cantools
+    ``Message.encode`` (without CRC) and 30 µs for the field-by-field encoder this replaced.
+    """
 
     # status-bit signals per input group (CVSI_Status in dbc/cvsi.dbc); absent ones are skipped
     _GROUP_SIGNAL: ClassVar[dict[str, str]] = {
@@ -705,6 +737,7 @@ class Encoder:
         "lateral_accel": "LateralAccel",
     }
     CHAR_VELOCITY_LIMIT = 300.0  # m/s: |vch| beyond this is "neutral steer", reported saturated
+    _CACHE_LIMIT = 1024  # distinct stale/implausible sets remembered (a handful occur in practice)
 
     def __init__(self, config: Config) -> None:
         out = config.output
@@ -728,22 +761,91 @@ class Encoder:
             raise ConfigError(f"{msg.name}.CRC must be byte 0 (0|8@1+) for the SPEC §7 CRC", key="output.message")
         counter = self._codecs.get("Counter")
         self._counter_mask = counter.mask if counter is not None else 0xF
+        self._compile(crc is not None)
+
+    # -- compilation ------------------------------------------------------------------
+    def _write_order(self) -> list[str]:
+        """Fields in the order the encoder sets them; a later field wins where two overlap."""
+        names = ["Counter", "Valid", "CVSI", "Estimator"]
+        for group in INPUT_GROUPS:
+            suffix = self._GROUP_SIGNAL[group]
+            names += [f"Stale{suffix}", f"Implausible{suffix}"]
+        return names + ["Transient", "LowExcitation", "CharVelocity", "VehicleSpeed"]
+
+    def _compile(self, has_crc: bool) -> None:
+        n = self.length
+        keep = ((1 << (8 * n)) - 1) & ~(0xFF if has_crc else 0)
+        order = [name for name in self._write_order() if name in self._codecs]
+        slots: dict[str, _Slot] = {}
+        later = {"little": 0, "big": 0}
+        for name in reversed(order):
+            c = self._codecs[name]
+            field_bits = c.mask << c.shift
+            slots[name] = _Slot(c.shift, field_bits & ~later[c.byteorder], c.byteorder == "big", n, keep)
+            later[c.byteorder] |= field_bits
+        self._slots = slots
+        crc_constant, crc_tables = 0, None
+        if has_crc:
+            crc_constant, crc_tables = _crc_plan(self.data_id, min(n, 8) - 1)
+
+        def place(name: str, raw: int) -> int:
+            slot = slots.get(name)
+            return 0 if slot is None else slot.place(raw)
+
+        cm = self._counter_mask
+        # a wide counter would make a huge table; 12 bits covers every alive counter seen on a bus
+        self._counter_bits: list[int] | None = [place("Counter", k) for k in range(cm + 1)] if cm < 4096 else None
+        self._valid_bits: dict[int, int] = {
+            int(k): place("Valid", 1) | place("CVSI", self._codecs["CVSI"].raw_from_physical(float(int(k)))) for k in Cvsi
+        }
+        self._invalid_bits = place("Valid", 0) | place("CVSI", self._sna("CVSI"))
+        self._estimator_bits: dict[int, int] = {int(k): place("Estimator", int(k)) for k in EstimatorKind}
+        self._stale_group_bits = {g: place(f"Stale{self._GROUP_SIGNAL[g]}", 1) for g in INPUT_GROUPS}
+        self._implausible_group_bits = {g: place(f"Implausible{self._GROUP_SIGNAL[g]}", 1) for g in INPUT_GROUPS}
+        self._stale_cache: dict[frozenset[str], int] = {}
+        self._implausible_cache: dict[frozenset[str], int] = {}
+        self._plan = (
+            cm,
+            self._counter_bits,
+            self._valid_bits,
+            self._invalid_bits,
+            self._estimator_bits,
+            place("Transient", 1),
+            place("LowExcitation", 1),
+            self._continuous("CharVelocity"),
+            float(self.CHAR_VELOCITY_LIMIT),
+            self._continuous("VehicleSpeed"),
+            n,
+            crc_constant,
+            crc_tables,
+        )
+
+    def _continuous(
+        self, name: str
+    ) -> tuple[_Slot, float, float, int, int, int, int, int] | None:
+        """(slot, offset, scale, lowest raw, highest raw, SNA bits, shift, visible) of a physical field."""
+        c = self._codecs.get(name)
+        if c is None:
+            return None
+        slot = self._slots[name]
+        lo, hi = c.biased_min - c.sign_bit, c.biased_max - c.sign_bit  # signed raw bounds
+        shift, visible = (-1, 0) if slot.big else (slot.shift, slot.visible & slot.keep)
+        return slot, c.offset, c.scale, lo, hi, slot.place(self._sna(name)), shift, visible
 
     def _sna(self, name: str) -> int:
         c = self._codecs[name]
         return min(c.sna) if c.sna else c.mask
 
-    def _put(self, words: dict[str, int], name: str, raw: int) -> None:
-        c = self._codecs.get(name)
-        if c is not None:
-            words[c.byteorder] = c.insert(words[c.byteorder], raw)
-
-    def _put_physical(self, words: dict[str, int], name: str, value: float | None) -> None:
-        c = self._codecs.get(name)
-        if c is None:
-            return
-        raw = self._sna(name) if value is None or math.isnan(value) else c.raw_from_physical(value)
-        words[c.byteorder] = c.insert(words[c.byteorder], raw)
+    def _flag_bits(self, quantities: Any, group_bits: dict[str, int], cache: dict[frozenset[str], int]) -> int:
+        """Status bits of the input groups of ``quantities``, remembered per frozenset."""
+        bits = 0
+        for q in quantities:
+            bits |= group_bits.get(_group(q), 0)
+        if isinstance(quantities, frozenset):
+            if len(cache) >= self._CACHE_LIMIT:
+                cache.clear()
+            cache[quantities] = bits
+        return bits
 
     @staticmethod
     def char_velocity(vch2: float | None) -> float | None:
@@ -753,38 +855,103 @@ class Encoder:
         v = math.copysign(math.sqrt(abs(vch2)), vch2) if math.isfinite(vch2) else math.copysign(math.inf, vch2)
         return max(-Encoder.CHAR_VELOCITY_LIMIT, min(Encoder.CHAR_VELOCITY_LIMIT, v))
 
+    # -- per tick -----------------------------------------------------------------------
     def encode(self, out: TickOutput) -> bytes:
         """The CVSI_Status payload for ``out``; advances the alive counter (wraps 15 → 0)."""
-        words = {"little": 0, "big": 0}
-        self._put(words, "Counter", self.counter)
-        self.counter = (self.counter + 1) & self._counter_mask
-        valid = bool(out.valid) and out.cvsi is not None
-        self._put(words, "Valid", int(valid))
-        if valid:
-            assert out.cvsi is not None
-            self._put_physical(words, "CVSI", float(int(out.cvsi)))
+        # one attribute load for every constant: this runs once per tick in replay (~80 000 per log)
+        (counter_mask, counter_bits, valid_bits, invalid_bits, estimator_bits, transient_bits,
+         low_excitation_bits, cv, cv_limit, vs, length, crc, crc_tables) = self._plan  # fmt: skip
+        c = self.counter
+        self.counter = (c + 1) & counter_mask
+        word = counter_bits[c & counter_mask] if counter_bits is not None else self._slots["Counter"].place(c)
+        # ``x + 0`` turns an IntEnum member into its int key at a fifth of the cost of int(x);
+        # anything not in a table (another number) takes the general path, truncated by int()
+        cvsi = out.cvsi
+        if out.valid and cvsi is not None:
+            bits = valid_bits.get(cvsi + 0)
+            word |= bits if bits is not None else self._valid_number_bits(int(cvsi))
         else:
-            self._put(words, "CVSI", self._sna("CVSI"))
-        self._put(words, "Estimator", int(out.estimator))
-        stale = {_group(q) for q in out.stale}
-        implausible = {_group(q) for q in out.implausible}
-        for group in INPUT_GROUPS:
-            suffix = self._GROUP_SIGNAL[group]
-            self._put(words, f"Stale{suffix}", int(group in stale))
-            self._put(words, f"Implausible{suffix}", int(group in implausible))
-        self._put(words, "Transient", int(out.transient))
-        self._put(words, "LowExcitation", int(out.low_excitation))
-        self._put_physical(words, "CharVelocity", self.char_velocity(out.vch2))
-        speed = out.speed
-        self._put_physical(words, "VehicleSpeed", None if not math.isfinite(speed) else max(0.0, speed))
-        n = self.length
-        word = words["little"] | int.from_bytes(words["big"].to_bytes(n, "big"), "little")
-        data = bytearray(word.to_bytes(n, "little"))
-        if "CRC" in self._codecs:
-            data[0] = e2e_crc(self.data_id, data)
-        return bytes(data)
+            word |= invalid_bits
+        est = out.estimator
+        bits = estimator_bits.get(est + 0)
+        word |= bits if bits is not None else self._place("Estimator", int(est))
+        flags = out.stale
+        if flags:
+            bits = self._stale_cache.get(flags) if isinstance(flags, frozenset) else None
+            word |= bits if bits is not None else self._flag_bits(flags, self._stale_group_bits, self._stale_cache)
+        flags = out.implausible
+        if flags:
+            bits = self._implausible_cache.get(flags) if isinstance(flags, frozenset) else None
+            word |= bits if bits is not None else self._flag_bits(flags, self._implausible_group_bits, self._implausible_cache)
+        if out.transient:
+            word |= transient_bits
+        if out.low_excitation:
+            word |= low_excitation_bits
+
+        # the two physical fields, inlined: nearest raw (round half to even) saturated to the
+        # DBC range; comparing before round() also saturates a raw too large for a float
+        if cv is not None:
+            slot, offset, scale, lo, hi, sna_bits, shift, visible = cv
+            v = out.vch2
+            if v is None or v != v:  # undefined or NaN
+                word |= sna_bits
+            else:
+                v = _sqrt(v) if v >= 0.0 else -_sqrt(-v)  # sign(vch²)·√|vch²|, ±inf stays ±inf
+                v = cv_limit if v > cv_limit else (-cv_limit if v < -cv_limit else v)
+                x = (v - offset) / scale
+                r = hi if x >= hi else (lo if x <= lo else round(x))
+                word |= (r << shift) & visible if shift >= 0 else slot.place(r)
+        if vs is not None:
+            slot, offset, scale, lo, hi, sna_bits, shift, visible = vs
+            v = out.speed
+            if v - v != 0.0:  # NaN or ±inf
+                word |= sna_bits
+            else:
+                x = ((v if v > 0.0 else 0.0) - offset) / scale
+                r = hi if x >= hi else (lo if x <= lo else round(x))
+                word |= (r << shift) & visible if shift >= 0 else slot.place(r)
+
+        if crc_tables is None:
+            return word.to_bytes(length, "little")
+        # SPEC §7 CRC over bytes 1..7 by linearity: four 16-bit table look-ups instead of
+        # seven byte steps (a byte loop was a third of the whole encode)
+        t0, t1, t2, t3 = crc_tables
+        crc ^= t0[(word >> 8) & 0xFFFF] ^ t1[(word >> 24) & 0xFFFF] ^ t2[(word >> 40) & 0xFFFF] ^ t3[(word >> 56) & 0xFFFF]
+        return (word | crc).to_bytes(length, "little")
+
+    def _place(self, name: str, raw: int) -> int:
+        slot = self._slots.get(name)
+        return 0 if slot is None else slot.place(raw)
+
+    def _valid_number_bits(self, number: int) -> int:
+        """Valid = 1 and CVSI = ``number`` (an int that is no :class:`Cvsi`), saturated."""
+        return self._place("Valid", 1) | self._place("CVSI", self._codecs["CVSI"].raw_from_physical(float(number)))
 
 
 def _group(quantity: str) -> str:
     return "wheel_speed" if quantity.startswith("wheel_speed") else quantity
 
+
+@lru_cache(maxsize=16)
+def _crc_plan(data_id: int, count: int) -> tuple[int, tuple[bytes, bytes, bytes, bytes]]:
+    """SPEC §7 CRC of a frame whose bytes 1..``count`` are protected, split by linearity.
+
+    The CRC register update ``T[crc ^ b]`` is linear over GF(2), so the CRC is a constant
+    (data ID and init pushed through ``count`` zero bytes, then xorout) XOR one term per
+    payload byte.  Returns that constant and four tables indexed by the 16-bit pairs of
+    bytes (1,2), (3,4), (5,6), (7,8) of the frame word; bytes past ``count`` weigh nothing.
+    """
+    t = np.asarray(_CRC_TABLE, dtype=np.uint8)
+    state = t[t[0xFF ^ (data_id & 0xFF)] ^ ((data_id >> 8) & 0xFF)]
+    for _ in range(count):
+        state = t[state]
+    per_byte = []
+    for position in range(1, 9):
+        term = np.zeros(256, dtype=np.uint8)
+        if position <= count:
+            term = t[np.arange(256)]
+            for _ in range(count - position):
+                term = t[term]
+        per_byte.append(term)
+    pairs = [np.bitwise_xor.outer(per_byte[k + 1], per_byte[k]).tobytes() for k in range(0, 8, 2)]
+    return int(state) ^ 0xFF, (pairs[0], pairs[1], pairs[2], pairs[3])

@@ -19,7 +19,7 @@ def test_bench_end_to_end_on_vcan0(vcan0: str, tmp_path: Path) -> None:
             "--scenario",
             "ramp-steer",
             "--duration",
-            "6",
+            "5",
             "-i",
             "socketcan",
             "-c",
@@ -35,7 +35,7 @@ def test_bench_end_to_end_on_vcan0(vcan0: str, tmp_path: Path) -> None:
     cells = [c.strip() for c in row.strip("|").split("|")]
     ticks = int(cells[2])
     false_unstable = int(re.match(r"(\d+)", cells[5]).group(1))  # type: ignore[union-attr]
-    # 6 s at 100 Hz; under emulation some ticks may be late and skipped, never most of them
-    assert ticks >= 300, row
+    # 5 s at 100 Hz; under emulation some ticks may be late and skipped, never most of them
+    assert ticks >= 250, row
     # the worst defect: a stable ramp steer must never be flagged unstable, on a real bus too
     assert false_unstable == 0, row

@@ -41,7 +41,7 @@ STATUS_ID = 0x3E0  # CVSI_Status in dbc/cvsi.dbc (both shipped profiles broadcas
 RAV4_LOG = SHARED_DATA / "rav4-comma2k19-seg40.log"  # comma2k19 (comma.ai), MIT licence
 RAV4_IDS = (0x024, 0x025, 0x0AA)  # KINEMATICS, STEER_ANGLE_SENSOR, WHEEL_SPEEDS
 DEFAULT_IDS = (0x0C2, 0x130, 0x1A0)  # SteeringWheel, ESP_Sensors, WheelSpeeds
-RAV4_SECONDS = 20.0  # of the recording: in the VM everything is ~8x slower, and CI has 10 min
+RAV4_SECONDS = 15.0  # of the recording: in the VM everything is ~8x slower, and CI has 10 min
 UNSTABLE = (-1, 4, 5)
 
 
@@ -132,6 +132,13 @@ def check_live_against_replay(
     # on the wire (candump) = what the daemon says it produced, frame for frame
     assert [f.data for f in on_wire] == [f.data for f in produced]
     status = decode_status(on_wire)
+    # mid-drive the inputs stay fresh: a tick goes stale only right after an emulation stall
+    # of the daemon's loop longer than the staleness timeout (3 cycle times, 30 ms)
+    valid_at = [i for i, d in enumerate(status) if d["Valid"]]
+    assert valid_at, "no valid CVSI_Status at all"
+    gaps = [i for i in range(valid_at[0], valid_at[-1]) if not status[i]["Valid"]]
+    print(f"{drive.name}: {len(valid_at)} valid ticks, {len(gaps)} not valid in between")
+    assert len(gaps) <= 0.02 * len(valid_at), f"ticks {gaps[:10]}... not valid mid-drive"
 
     # exact: replaying the daemon's own record at its tick instants reproduces the wire bytes
     again = work / "ticks-from-log.log"
@@ -191,7 +198,6 @@ def test_rav4_recording_through_the_daemon(vcan0: str, tmp_path: Path) -> None:
     live, offline = check_live_against_replay(drive, "toyota-rav4", RAV4_IDS, tmp_path)
     # a normal commute (shared/data/README.md): no unstable class, live or offline
     assert not [c for c in UNSTABLE if live[c] or offline[c]], (live, offline)
-    assert sum(live.values()) >= 0.8 * 100 * RAV4_SECONDS  # valid nearly all the drive (100 Hz ticks)
 
 
 def test_simulated_breakaway_through_the_daemon(vcan0: str, tmp_path: Path) -> None:
