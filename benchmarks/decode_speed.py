@@ -3,7 +3,9 @@
 Reads the RAV4 recording (comma2k19 (comma.ai), MIT licence), keeps the frames the
 ``toyota-rav4`` profile uses, and times (1) ``Decoder.decode`` per frame, (2) cantools
 ``Database.decode_message`` per frame, (3) ``Decoder.decode_arrays`` (vectorized, per ID).
-Also times the default profile on synthetic frames with CRC and counter checks.
+Also times the default profile on synthetic frames with CRC and counter checks, and the
+CVSI_Status encoder: ``Encoder.encode`` per tick against cantools ``Message.encode`` of the
+same frame (plus the SPEC §7 CRC, as the product needs it).
 Prints µs per frame and the ratios, all measured in this one run.
 
     python benchmarks/decode_speed.py
@@ -21,7 +23,8 @@ import numpy as np
 
 from cvsi_can.config import load_config
 from cvsi_can.crc import e2e_crc
-from cvsi_can.io.dbc import Decoder
+from cvsi_can.io.dbc import Decoder, Encoder
+from cvsi_can.types import Cvsi, EstimatorKind, TickOutput
 
 ROOT = Path(__file__).resolve().parents[1]
 LOG = ROOT / ".." / "shared" / "data" / "rav4-comma2k19-seg40.log"
@@ -109,6 +112,68 @@ def main() -> None:
     print(f"default (CRC + counter checked), {len(synth)} synthetic frames")
     print(f"  Decoder.decode           {a / len(synth) * 1e6:7.2f} us/frame")
     print(f"  cantools decode_message  {b / len(synth) * 1e6:7.2f} us/frame   (cantools/ours {b / a:.2f}, no checks)")
+
+    encode_section()
+
+
+def encode_section() -> None:
+    """Encoder.encode vs cantools Message.encode (+ CRC) on a mix of ticks."""
+    cfg = load_config(None, "default")
+    ddb: Any = cantools.database.load_file(str(ROOT / "cvsi_can" / "dbc" / "cvsi.dbc"))
+    msg = ddb.get_message_by_name("CVSI_Status")
+    outs = []
+    for k in range(2000):
+        valid = k % 7 != 0
+        outs.append(
+            TickOutput(
+                time=k * 0.01,
+                valid=valid,
+                cvsi=Cvsi(k % 7 - 1) if valid else None,
+                vch2=None if k % 11 == 0 else (k - 1000) * 3.7,
+                q=None,
+                speed=15.0 + (k % 50) * 0.3,
+                estimator=EstimatorKind(k % 3),
+                stale=frozenset({"yaw_rate"}) if k % 13 == 0 else frozenset(),
+                transient=k % 5 == 0,
+            )
+        )
+    # the same frames as cantools signal dicts (physical values, SNA by name)
+    dicts = []
+    for k, o in enumerate(outs):
+        v = Encoder.char_velocity(o.vch2)
+        d: dict[str, Any] = {s.name: 0 for s in msg.signals}
+        d.update(
+            Counter=k % 16,
+            Valid=int(o.valid),
+            CVSI=float(int(o.cvsi)) if o.cvsi is not None else "SNA",
+            Estimator=int(o.estimator),
+            StaleYawRate=int("yaw_rate" in o.stale),
+            Transient=int(o.transient),
+            CharVelocity="SNA" if v is None else v,
+            VehicleSpeed=o.speed,
+        )
+        dicts.append(d)
+
+    encode = Encoder(cfg).encode
+
+    def ours() -> None:
+        for o in outs:
+            encode(o)
+
+    def theirs() -> None:
+        me = msg.encode
+        for d in dicts:
+            data = bytearray(me(d))
+            data[0] = e2e_crc(0x3E0, data)
+
+    enc = Encoder(cfg)
+    mismatches = sum(enc.encode(o)[1:] != bytes(msg.encode(d))[1:] for o, d in zip(outs, dicts, strict=True))
+    a, b = best_of(ours), best_of(theirs)
+    n = len(outs)
+    print(f"CVSI_Status encode, {n} ticks")
+    print(f"  Encoder.encode           {a / n * 1e6:7.2f} us/tick")
+    print(f"  cantools Message.encode  {b / n * 1e6:7.2f} us/tick   (+ e2e_crc; cantools/ours {b / a:.1f})")
+    print(f"  frames differing from cantools outside the CRC byte: {mismatches}")
 
 
 if __name__ == "__main__":

@@ -38,7 +38,8 @@ def plain(name: str, iterations: int, seed: int) -> dict[str, object]:
 
     def on_defect(data: bytes, exc: ft.Defect) -> None:
         # group by the message with numbers and hex blobs blanked out
-        key = re.sub(r"0x[0-9A-Fa-f]+|[0-9a-f]{8,}|\d+(\.\d+)?", "#", str(exc)).split(": '", 1)[0][:90]
+        key = re.sub(r"0x[0-9A-Fa-f]+|[0-9a-f]{8,}|\d+(\.\d+)?", "#", str(exc))
+        key = re.split(r": ['\"]", key, maxsplit=1)[0][:90]
         found[key] = found.get(key, 0) + 1
 
     started = time.perf_counter()

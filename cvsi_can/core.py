@@ -44,6 +44,8 @@ __all__ = [
     "DEFAULT_TIMEOUT",
     "PLAUSIBLE_LIMITS",
     "PLAUSIBLE_RATES",
+    "STUCK_MOTION",
+    "STUCK_TIME",
     "MonitorCore",
     "StepContext",
     "StepInputs",
@@ -83,6 +85,20 @@ PLAUSIBLE_RATES: dict[str, tuple[float, float]] = {
 # + BABBLE_MARGIN means a second sender on its ID (a babbling node): implausible
 BABBLE_FACTOR = 3.0
 BABBLE_MARGIN = 3
+
+# A stuck sensor (its ECU still sending, counter and CRC fine): the held value has not changed
+# by a single bit for STUCK_TIME while an independent measurement of the car's yaw motion
+# (low-passed at STUCK_FILTER) moved STUCK_MOTION (rad/s) away from where it was when the
+# value last changed.  A live sensor's noise moves
+# its LSBs every frame; the independent measurements are ψ̇, ÿ/v and the wheel-speed yaw rate
+# ((v_FR − v_FL) + (v_RR − v_RL)) / (2 · track).  Never raised while an unstable class is
+# reported (a real alarm is not withdrawn by it).
+STUCK_TIME: dict[str, float] = {"yaw_rate": 1.0, "lateral_accel": 1.0, "steering_wheel_angle": 1.5}
+STUCK_MOTION = 0.1
+STUCK_FILTER = 1.0  # Hz
+STUCK_CONSISTENCY = 0.03  # rad/s: ψ̇, ÿ/v and the wheel yaw rate agree (the car is not sliding)
+STUCK_SNAPSHOT = 0.2  # s after a quantity last changed: the window its reference motion is taken in
+_MOTION_OF = {"yaw_rate": "yaw", "lateral_accel": "ay"}  # the motion signal a quantity itself gives
 
 
 # --------------------------------------------------------------------------- pure core
@@ -273,6 +289,15 @@ class MonitorCore:
         self._last_tick = math.nan
         self._jump_rejections: collections.Counter[str] = collections.Counter()
         self._babble_ticks: collections.Counter[str] = collections.Counter()
+        # stuck-sensor check (STUCK_TIME): when each held value last changed, the low-passed
+        # independent motion signals, and their range since each checked quantity last changed
+        self._changed: dict[str, float] = dict.fromkeys(self._quantities, -math.inf)
+        self._stuck_checked = tuple(q for q in STUCK_TIME if q in self._value)
+        self._motion: dict[str, float] = {"yaw": _NAN, "ay": _NAN, "wheels": _NAN}
+        self._motion_range: dict[str, dict[str, float]] = {q: {} for q in self._stuck_checked}
+        self._stuck_since: dict[str, float] = {}  # q -> its value's change time when found stuck
+        self._stuck_ticks: collections.Counter[str] = collections.Counter()
+        self._track = config.vehicle.track_width
         wheels_needed = {
             "non_driven": {"rear": _WHEELS[:2], "front": _WHEELS[2:]}.get(config.vehicle.driven_axle, _WHEELS),
         }.get(config.estimator.speed_method, _WHEELS)
@@ -327,6 +352,8 @@ class MonitorCore:
                 self._jumped.add(q)
                 self._jump_rejections[q] += 1
                 return
+        if x != last:
+            self._changed[q] = t
         self._value[q] = x
         self._time[q] = t
 
@@ -362,6 +389,8 @@ class MonitorCore:
             fresh[q] = x
         if jumped:
             jumped.clear()
+        if self._stuck_checked:
+            self._check_stuck(now, elapsed, fresh, implausible)
         get = fresh.get
         inp = StepInputs(
             get("steering_wheel_angle", _NAN),
@@ -396,6 +425,52 @@ class MonitorCore:
             self._classes[str(int(out.cvsi))] += 1
         return out, self.encoder.encode(out)
 
+    def _check_stuck(self, now: float, elapsed: float, fresh: dict[str, float], implausible: list[str]) -> None:
+        """Flag (and drop from ``fresh``) a quantity whose value is frozen while the car's yaw
+        motion, measured independently of it, changed (see STUCK_TIME)."""
+        get = fresh.get
+        wheels = [get(w, _NAN) for w in _WHEELS]
+        v = 0.25 * sum(wheels)
+        raw = {
+            "yaw": get("yaw_rate", _NAN),
+            "ay": get("lateral_accel", _NAN) / v if v >= 2.0 else _NAN,
+            "wheels": ((wheels[1] - wheels[0]) + (wheels[3] - wheels[2])) / (2.0 * self._track),
+        }
+        alpha = lowpass_alpha(elapsed, STUCK_FILTER) if elapsed == elapsed else 1.0
+        motion = self._motion
+        for m, x in raw.items():
+            motion[m] = _lp(motion[m], x, alpha)
+        prev = self._state.classifier.cvsi
+        alarm = prev is not None and prev.unstable
+        for q in self._stuck_checked:
+            snap = self._motion_range[q]
+            since = now - self._changed[q]
+            own = _MOTION_OF.get(q)
+            if since < STUCK_SNAPSHOT:
+                # the motion when q last moved, taken over a short window so that a step of
+                # every signal at once (frames of different cycle times) is not a change
+                for m, x in raw.items():
+                    if m != own and _isfinite(x):
+                        snap[m] = x
+                continue
+            if self._stuck_since.get(q) == self._changed[q]:
+                stuck = True  # once found stuck, stuck until the value moves again
+            else:
+                stuck = any(
+                    abs(motion[m] - x0) >= STUCK_MOTION for m, x0 in snap.items() if _isfinite(motion[m])
+                )
+            if stuck and q == "steering_wheel_angle":
+                # a steering wheel held still while the yaw changes is also what a spin or a
+                # µ-split looks like: only call it stuck while the car is plainly turning,
+                # not sliding (ψ̇ ≈ ÿ/v ≈ the wheel-speed yaw rate)
+                y, a, w = motion["yaw"], motion["ay"], motion["wheels"]
+                stuck = abs(y - a) < STUCK_CONSISTENCY and abs(y - w) < STUCK_CONSISTENCY
+            if stuck and not alarm and q in fresh and since >= STUCK_TIME[q]:
+                self._stuck_since[q] = self._changed[q]
+                del fresh[q]
+                implausible.append(q)
+                self._stuck_ticks[q] += 1
+
     def _needed(self, fresh: dict[str, float]) -> tuple[str, ...]:
         source = self.config.estimator.source
         if source == "yaw_rate":
@@ -412,6 +487,11 @@ class MonitorCore:
             self._value[q] = _NAN
             self._time[q] = -math.inf
             self._samples[q] = 0
+            self._changed[q] = -math.inf
+        for q in self._stuck_checked:
+            self._motion_range[q].clear()
+        self._stuck_since.clear()
+        self._motion = {"yaw": _NAN, "ay": _NAN, "wheels": _NAN}
         self._jumped.clear()
         self._last_tick = math.nan
         self.decoder.reset()
@@ -441,6 +521,7 @@ class MonitorCore:
             "implausible_ticks": self._implausible_ticks,
             "jump_rejections": dict(self._jump_rejections),
             "babble_ticks": dict(self._babble_ticks),
+            "stuck_ticks": dict(self._stuck_ticks),
             "invalid_ticks": self._invalid_ticks,
             "classes": dict(self._classes),
         }

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import cantools
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -284,3 +285,50 @@ def test_babbling_sender_makes_the_quantity_implausible(cfg: Config) -> None:
     assert core.stats["babble_ticks"]["yaw_rate"] == 1
     out, _ = drive(core, 0.1, speed=20.0, steering_deg=0.0, yaw_dps=0.0, t0=1.01, bus=bus)[-1]
     assert out.valid
+
+
+def test_stuck_sensor_is_implausible_but_a_hands_off_mu_split_is_still_flagged(cfg: Config) -> None:
+    """The steering sensor value bit-identical for seconds is normal on a straight road with
+    the hands off; it becomes 'stuck' only when the car's yaw motion changes meanwhile.  A
+    µ-split yaw with the wheel held exactly still must still be flagged within 200 ms (the
+    alarm comes first), and a yaw-rate sensor frozen through a turn is flagged implausible."""
+    rng = np.random.default_rng(8)
+    v, kmh = 25.0, 25.0 * 3.6
+
+    def run(yaw_true: Any, steer: Any, freeze_yaw_after: float = math.inf, sliding: bool = False) -> list[Any]:
+        core = MonitorCore(cfg)
+        bus = Bus()
+        outs = []
+        frozen = None
+        for k in range(800):
+            t = k * 0.01
+            r = yaw_true(t)
+            half = 0.5 * P.track_width * r * 3.6
+            yaw_dps = math.degrees(r) + rng.normal(0.0, 0.1)
+            if t >= freeze_yaw_after:
+                frozen = yaw_dps if frozen is None else frozen
+                yaw_dps = frozen
+            core.feed(t, *bus.frame("SteeringWheel", SteeringWheelAngle=steer(t)))
+            # µ-split: the car rotates about its path, little lateral acceleration yet
+            ay = (0.0 if sliding else v * r) + rng.normal(0.0, 0.05)
+            core.feed(t, *bus.frame("ESP_Sensors", YawRate=yaw_dps, LateralAccel=ay))
+            if k % 2 == 0:
+                wheels = {"WheelSpeedFL": kmh - half, "WheelSpeedFR": kmh + half,
+                          "WheelSpeedRL": kmh - half, "WheelSpeedRR": kmh + half}
+                core.feed(t, *bus.frame("WheelSpeeds", **wheels))
+            outs.append(core.tick(t + 0.005)[0])
+        return outs
+
+    outs = run(lambda t: 0.0 if t < 5.0 else min(0.25, 1.0 * (t - 5.0)), lambda t: 0.0, sliding=True)
+    onset = 5.0 + 0.1  # true yaw reaches ψ̇_thr
+    first = next(o.time for o in outs if o.cvsi == Cvsi.STRAIGHT_UNSTABLE)
+    assert onset <= first <= onset + 0.2
+    assert all(o.valid for o in outs if o.time < 5.0)
+
+    def turn(t: float) -> float:  # steering 0 → 45° over 3..4 s; yaw follows (Eq. 9)
+        return min(45.0, max(0.0, 45.0 * (t - 3.0)))
+
+    outs = run(lambda t: math.radians(turn(t)) * model.yaw_rate_gain(P, v), turn, freeze_yaw_after=2.0)
+    flagged = [o for o in outs if "yaw_rate" in o.implausible]
+    assert flagged and not any(o.cvsi is not None and o.cvsi.unstable for o in outs)
+    assert all(not o.valid for o in outs if o.time > flagged[0].time)

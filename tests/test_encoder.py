@@ -286,7 +286,8 @@ def reference_frame(msg: Any, out: TickOutput, counter: int, data_id: int | None
     if vch2 is None or math.isnan(vch2):
         values["CharVelocity"] = "SNA"
     else:
-        values["CharVelocity"] = clamp("CharVelocity", max(-300.0, min(300.0, math.copysign(math.sqrt(abs(vch2)), vch2))))
+        vch = math.copysign(math.sqrt(abs(vch2)), vch2)
+        values["CharVelocity"] = clamp("CharVelocity", max(-300.0, min(300.0, vch)))
     values["VehicleSpeed"] = clamp("VehicleSpeed", out.speed) if math.isfinite(out.speed) else "SNA"
     data = bytearray(msg.encode({name: values[name] for name in sig}, scaling=True, strict=True))
     if data_id is not None:
@@ -294,11 +295,23 @@ def reference_frame(msg: Any, out: TickOutput, counter: int, data_id: int | None
     return bytes(data)
 
 
+def ties(scale: float, offset: float, count: int) -> st.SearchStrategy[float]:
+    """Physical values whose raw is (mostly exactly) k + 0.5: rounding must be half to even."""
+    return st.integers(0, count).map(lambda k: (k + 0.5) * scale + offset)
+
+
+TIES = st.one_of(ties(0.01, 0.0, 9000), ties(0.02, -0.5, 4000), ties(0.05, 0.0, 1800))  # scales of both DBCs
 ODD_FLOATS = [0.0, -0.0, 1e-300, -1e-300, 1e-4, 89999.99, 90000.0, 90000.01, -90000.0, 1e308, -1e308, 99.995, 100.005]
 VCH2 = st.one_of(
-    st.none(), st.floats(), st.sampled_from(ODD_FLOATS + [math.inf, -math.inf, math.nan]), st.floats(-1e5, 1e5)
+    st.none(),
+    st.floats(),
+    st.sampled_from([*ODD_FLOATS, math.inf, -math.inf, math.nan]),
+    st.floats(-1e5, 1e5),
+    st.tuples(TIES, st.booleans()).map(lambda t: -t[0] * t[0] if t[1] else t[0] * t[0]),  # √ gives the tie back
 )
-SPEED = st.one_of(st.floats(), st.sampled_from(ODD_FLOATS + [math.inf, -math.inf, math.nan]), st.floats(-10.0, 120.0))
+SPEED = st.one_of(
+    st.floats(), st.sampled_from([*ODD_FLOATS, math.inf, -math.inf, math.nan]), st.floats(-10.0, 120.0), TIES
+)
 NAMES = st.frozensets(st.sampled_from((*QUANTITIES, "wheel_speed")), max_size=4)
 TICKS = st.builds(
     TickOutput,
@@ -365,14 +378,26 @@ def mixed(request: Any, tmp_path_factory: Any) -> tuple[Encoder, Any, int | None
     line = ' SG_ CRC : 0|8@1+ (1,0) [0|255] "" Vector__XXX\n' if crc else ""
     (d / "mixed.dbc").write_text(MIXED_DBC.format(crc=line))
     (d / "c.toml").write_text('[output]\ndbc = "mixed.dbc"\n')
-    msg = cantools.database.load_file(str(d / "mixed.dbc")).get_message_by_name("CVSI_Status")  # strict: no overlaps
+    db: Any = cantools.database.load_file(str(d / "mixed.dbc"))  # strict: no overlapping signals
+    msg = db.get_message_by_name("CVSI_Status")
     return Encoder(load_config(d / "c.toml")), msg, 1000 if crc else None
 
 
 @settings(max_examples=60, deadline=None)
 @given(outs=st.lists(TICKS, min_size=1, max_size=20))
-def test_motorola_layout_equals_cantools_reference(mixed: tuple[Encoder, Any, int | None], outs: list[TickOutput]) -> None:
+def test_motorola_layout_equals_cantools_reference(
+    mixed: tuple[Encoder, Any, int | None], outs: list[TickOutput]
+) -> None:
     enc, msg, data_id = mixed
     enc.counter = 0
     for k, out in enumerate(outs):
         assert enc.encode(out) == reference_frame(msg, out, k, data_id), out
+
+
+def test_fields_sharing_bits_across_byte_orders_are_rejected(tmp_path: Path) -> None:
+    # Intel bit 15 is Motorola bit 15 (Valid): the two cannot both be written
+    clash = MIXED_DBC.format(crc="").replace("Transient : 28|1@0+", "Transient : 15|1@1+")
+    (tmp_path / "clash.dbc").write_text(clash)
+    (tmp_path / "c.toml").write_text('[output]\ndbc = "clash.dbc"\n')
+    with pytest.raises(ConfigError, match="Valid and Transient share bits"):
+        Encoder(load_config(tmp_path / "c.toml"))

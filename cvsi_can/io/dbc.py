@@ -32,10 +32,10 @@ from __future__ import annotations
 import collections
 import math
 import os
-from math import sqrt as _sqrt
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
+from math import sqrt as _sqrt
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
@@ -44,7 +44,6 @@ import numpy as np
 
 from ..config import Config, ConfigError
 from ..crc import TABLE as _CRC_TABLE
-from ..crc import e2e_crc
 from ..types import INPUT_GROUPS, Cvsi, EstimatorKind, Sample, TickOutput
 
 __all__ = [
@@ -700,8 +699,10 @@ class _Slot:
     """Where one output field lands in the frame read as a little-endian integer.
 
     ``visible`` is the field's mask in its own word (little- or big-endian, as the codec
-    reads it) minus the bits of fields written after it, so that OR-ing every field gives
-    what inserting them one after another in SPEC order gave before.
+    reads it) minus the bits of fields written after it: where two fields overlap the later
+    one wins, as when they were inserted one after another in SPEC order.  With a CRC,
+    :meth:`place` also puts the field's own CRC term into byte 0 (the CRC is linear, see
+    :func:`_crc_plan`), so a frame is the XOR of its placed fields and one constant.
     """
 
     shift: int
@@ -709,24 +710,31 @@ class _Slot:
     big: bool
     length: int  # message length in bytes
     keep: int  # frame bits a field may occupy (byte 0 is the CRC's when there is one)
+    crc_tables: tuple[bytes, bytes, bytes, bytes] | None
 
-    def place(self, raw: int) -> int:
+    def frame_bits(self, raw: int) -> int:
         """``raw`` (any int; only its field bits count) positioned in the little-endian frame word."""
         bits = (raw << self.shift) & self.visible
         if self.big:
             bits = int.from_bytes(bits.to_bytes(self.length, "big"), "little")
         return bits & self.keep
 
+    def place(self, raw: int) -> int:
+        """:meth:`frame_bits` plus their CRC term in byte 0."""
+        bits = self.frame_bits(raw)
+        return bits if self.crc_tables is None else bits | _crc_term(self.crc_tables, bits)
+
 
 class Encoder:
     """Builds one CVSI_Status payload per tick from a :class:`TickOutput` (SPEC §7).
 
     Every field is compiled at start-up: the discrete ones (counter, Valid + CVSI,
-    estimator, status bits) to tables of their bits in the frame word, the two continuous
-    ones to a shift and a mask.  ``encode`` ORs them into one integer, converts it once
-    and adds the CRC; cantools is not called per tick.  ``python benchmarks/decode_speed.py``
-    (2-core shared machine, one run): 2.6 µs per encode against 33 µs for cantools
-    ``Message.encode`` (without CRC) and 30 µs for the field-by-field encoder this replaced.
+    estimator, status bits) to tables of their bits in the frame word, CRC term included;
+    the two physical ones to a shift, a mask and a table of CRC terms by raw value.
+    ``encode`` XORs them into one integer and converts it once; cantools is not called per
+    tick.  ``python benchmarks/decode_speed.py`` (2-core shared machine, load ~4, one run):
+    2.9 µs per encode against 47 µs for cantools ``Message.encode`` + ``e2e_crc``; the
+    field-by-field encoder this replaced took 33 µs (measured against it during the change).
     """
 
     # status-bit signals per input group (CVSI_Status in dbc/cvsi.dbc); absent ones are skipped
@@ -770,23 +778,33 @@ class Encoder:
         for group in INPUT_GROUPS:
             suffix = self._GROUP_SIGNAL[group]
             names += [f"Stale{suffix}", f"Implausible{suffix}"]
-        return names + ["Transient", "LowExcitation", "CharVelocity", "VehicleSpeed"]
+        return [*names, "Transient", "LowExcitation", "CharVelocity", "VehicleSpeed"]
 
     def _compile(self, has_crc: bool) -> None:
         n = self.length
         keep = ((1 << (8 * n)) - 1) & ~(0xFF if has_crc else 0)
+        crc_constant, crc_tables = _crc_plan(self.data_id, min(n, 8) - 1) if has_crc else (0, None)
         order = [name for name in self._write_order() if name in self._codecs]
         slots: dict[str, _Slot] = {}
         later = {"little": 0, "big": 0}
         for name in reversed(order):
             c = self._codecs[name]
             field_bits = c.mask << c.shift
-            slots[name] = _Slot(c.shift, field_bits & ~later[c.byteorder], c.byteorder == "big", n, keep)
+            slots[name] = _Slot(c.shift, field_bits & ~later[c.byteorder], c.byteorder == "big", n, keep, crc_tables)
             later[c.byteorder] |= field_bits
+        # fields are combined by XOR (that is what carries the CRC terms), so no frame bit may
+        # belong to two of them; within one byte order the later field already owns shared bits
+        owner: dict[int, str] = {}
+        for name in order:
+            bits = slots[name].frame_bits(-1)
+            for other_bits, other in owner.items():
+                if bits & other_bits:
+                    raise ConfigError(
+                        f"{self.message_name}: signals {other} and {name} share bits in different byte orders",
+                        key="output.message",
+                    )
+            owner[bits] = name
         self._slots = slots
-        crc_constant, crc_tables = 0, None
-        if has_crc:
-            crc_constant, crc_tables = _crc_plan(self.data_id, min(n, 8) - 1)
 
         def place(name: str, raw: int) -> int:
             slot = slots.get(name)
@@ -795,10 +813,11 @@ class Encoder:
         cm = self._counter_mask
         # a wide counter would make a huge table; 12 bits covers every alive counter seen on a bus
         self._counter_bits: list[int] | None = [place("Counter", k) for k in range(cm + 1)] if cm < 4096 else None
+        cvsi_raw = self._codecs["CVSI"].raw_from_physical
         self._valid_bits: dict[int, int] = {
-            int(k): place("Valid", 1) | place("CVSI", self._codecs["CVSI"].raw_from_physical(float(int(k)))) for k in Cvsi
+            int(k): place("Valid", 1) ^ place("CVSI", cvsi_raw(float(int(k)))) for k in Cvsi
         }
-        self._invalid_bits = place("Valid", 0) | place("CVSI", self._sna("CVSI"))
+        self._invalid_bits = place("Valid", 0) ^ place("CVSI", self._sna("CVSI"))
         self._estimator_bits: dict[int, int] = {int(k): place("Estimator", int(k)) for k in EstimatorKind}
         self._stale_group_bits = {g: place(f"Stale{self._GROUP_SIGNAL[g]}", 1) for g in INPUT_GROUPS}
         self._implausible_group_bits = {g: place(f"Implausible{self._GROUP_SIGNAL[g]}", 1) for g in INPUT_GROUPS}
@@ -817,20 +836,27 @@ class Encoder:
             self._continuous("VehicleSpeed"),
             n,
             crc_constant,
-            crc_tables,
         )
 
-    def _continuous(
-        self, name: str
-    ) -> tuple[_Slot, float, float, int, int, int, int, int] | None:
-        """(slot, offset, scale, lowest raw, highest raw, SNA bits, shift, visible) of a physical field."""
+    def _continuous(self, name: str) -> tuple[_Slot, float, float, int, int, int, int, int, int, bytes] | None:
+        """(slot, offset, scale, lowest raw, highest raw, SNA bits, shift, visible, mask, CRC terms).
+
+        ``shift`` is -1 (use ``slot.place``) for a big-endian field or one too wide for a
+        table of CRC terms indexed by its raw value.
+        """
         c = self._codecs.get(name)
         if c is None:
             return None
         slot = self._slots[name]
         lo, hi = c.biased_min - c.sign_bit, c.biased_max - c.sign_bit  # signed raw bounds
-        shift, visible = (-1, 0) if slot.big else (slot.shift, slot.visible & slot.keep)
-        return slot, c.offset, c.scale, lo, hi, slot.place(self._sna(name)), shift, visible
+        sna = slot.place(self._sna(name))
+        if slot.big or c.length > 16:
+            return slot, c.offset, c.scale, lo, hi, sna, -1, 0, 0, b""
+        terms = np.zeros(1 << c.length, dtype=np.uint8)
+        for i in range(c.length):  # by linearity: the term of raw r is the XOR of its bits' terms
+            bit = slot.place(1 << i) & 0xFF if slot.crc_tables is not None else 0
+            terms[1 << i : 2 << i] = terms[: 1 << i] ^ np.uint8(bit)
+        return slot, c.offset, c.scale, lo, hi, sna, slot.shift, slot.visible & slot.keep, c.mask, terms.tobytes()
 
     def _sna(self, name: str) -> int:
         c = self._codecs[name]
@@ -839,8 +865,8 @@ class Encoder:
     def _flag_bits(self, quantities: Any, group_bits: dict[str, int], cache: dict[frozenset[str], int]) -> int:
         """Status bits of the input groups of ``quantities``, remembered per frozenset."""
         bits = 0
-        for q in quantities:
-            bits |= group_bits.get(_group(q), 0)
+        for group in {_group(q) for q in quantities}:
+            bits ^= group_bits.get(group, 0)
         if isinstance(quantities, frozenset):
             if len(cache) >= self._CACHE_LIMIT:
                 cache.clear()
@@ -860,7 +886,7 @@ class Encoder:
         """The CVSI_Status payload for ``out``; advances the alive counter (wraps 15 → 0)."""
         # one attribute load for every constant: this runs once per tick in replay (~80 000 per log)
         (counter_mask, counter_bits, valid_bits, invalid_bits, estimator_bits, transient_bits,
-         low_excitation_bits, cv, cv_limit, vs, length, crc, crc_tables) = self._plan  # fmt: skip
+         low_excitation_bits, cv, cv_limit, vs, length, crc_constant) = self._plan  # fmt: skip
         c = self.counter
         self.counter = (c + 1) & counter_mask
         word = counter_bits[c & counter_mask] if counter_bits is not None else self._slots["Counter"].place(c)
@@ -869,55 +895,50 @@ class Encoder:
         cvsi = out.cvsi
         if out.valid and cvsi is not None:
             bits = valid_bits.get(cvsi + 0)
-            word |= bits if bits is not None else self._valid_number_bits(int(cvsi))
+            word ^= bits if bits is not None else self._valid_number_bits(int(cvsi))
         else:
-            word |= invalid_bits
+            word ^= invalid_bits
         est = out.estimator
         bits = estimator_bits.get(est + 0)
-        word |= bits if bits is not None else self._place("Estimator", int(est))
+        word ^= bits if bits is not None else self._place("Estimator", int(est))
         flags = out.stale
         if flags:
-            bits = self._stale_cache.get(flags) if isinstance(flags, frozenset) else None
-            word |= bits if bits is not None else self._flag_bits(flags, self._stale_group_bits, self._stale_cache)
+            cache = self._stale_cache
+            bits = cache.get(flags) if isinstance(flags, frozenset) else None
+            word ^= bits if bits is not None else self._flag_bits(flags, self._stale_group_bits, cache)
         flags = out.implausible
         if flags:
-            bits = self._implausible_cache.get(flags) if isinstance(flags, frozenset) else None
-            word |= bits if bits is not None else self._flag_bits(flags, self._implausible_group_bits, self._implausible_cache)
+            cache = self._implausible_cache
+            bits = cache.get(flags) if isinstance(flags, frozenset) else None
+            word ^= bits if bits is not None else self._flag_bits(flags, self._implausible_group_bits, cache)
         if out.transient:
-            word |= transient_bits
+            word ^= transient_bits
         if out.low_excitation:
-            word |= low_excitation_bits
+            word ^= low_excitation_bits
 
         # the two physical fields, inlined: nearest raw (round half to even) saturated to the
         # DBC range; comparing before round() also saturates a raw too large for a float
         if cv is not None:
-            slot, offset, scale, lo, hi, sna_bits, shift, visible = cv
+            slot, offset, scale, lo, hi, sna_bits, shift, visible, mask, terms = cv
             v = out.vch2
             if v is None or v != v:  # undefined or NaN
-                word |= sna_bits
+                word ^= sna_bits
             else:
                 v = _sqrt(v) if v >= 0.0 else -_sqrt(-v)  # sign(vch²)·√|vch²|, ±inf stays ±inf
                 v = cv_limit if v > cv_limit else (-cv_limit if v < -cv_limit else v)
                 x = (v - offset) / scale
                 r = hi if x >= hi else (lo if x <= lo else round(x))
-                word |= (r << shift) & visible if shift >= 0 else slot.place(r)
+                word ^= ((r << shift) & visible) ^ terms[r & mask] if shift >= 0 else slot.place(r)
         if vs is not None:
-            slot, offset, scale, lo, hi, sna_bits, shift, visible = vs
+            slot, offset, scale, lo, hi, sna_bits, shift, visible, mask, terms = vs
             v = out.speed
             if v - v != 0.0:  # NaN or ±inf
-                word |= sna_bits
+                word ^= sna_bits
             else:
                 x = ((v if v > 0.0 else 0.0) - offset) / scale
                 r = hi if x >= hi else (lo if x <= lo else round(x))
-                word |= (r << shift) & visible if shift >= 0 else slot.place(r)
-
-        if crc_tables is None:
-            return word.to_bytes(length, "little")
-        # SPEC §7 CRC over bytes 1..7 by linearity: four 16-bit table look-ups instead of
-        # seven byte steps (a byte loop was a third of the whole encode)
-        t0, t1, t2, t3 = crc_tables
-        crc ^= t0[(word >> 8) & 0xFFFF] ^ t1[(word >> 24) & 0xFFFF] ^ t2[(word >> 40) & 0xFFFF] ^ t3[(word >> 56) & 0xFFFF]
-        return (word | crc).to_bytes(length, "little")
+                word ^= ((r << shift) & visible) ^ terms[r & mask] if shift >= 0 else slot.place(r)
+        return (word ^ crc_constant).to_bytes(length, "little")
 
     def _place(self, name: str, raw: int) -> int:
         slot = self._slots.get(name)
@@ -925,11 +946,17 @@ class Encoder:
 
     def _valid_number_bits(self, number: int) -> int:
         """Valid = 1 and CVSI = ``number`` (an int that is no :class:`Cvsi`), saturated."""
-        return self._place("Valid", 1) | self._place("CVSI", self._codecs["CVSI"].raw_from_physical(float(number)))
+        return self._place("Valid", 1) ^ self._place("CVSI", self._codecs["CVSI"].raw_from_physical(float(number)))
 
 
 def _group(quantity: str) -> str:
     return "wheel_speed" if quantity.startswith("wheel_speed") else quantity
+
+
+def _crc_term(tables: tuple[bytes, bytes, bytes, bytes], word: int) -> int:
+    """The linear part of the SPEC §7 CRC of a frame word (bytes 1..8 read in 16-bit pairs)."""
+    t0, t1, t2, t3 = tables
+    return t0[(word >> 8) & 0xFFFF] ^ t1[(word >> 24) & 0xFFFF] ^ t2[(word >> 40) & 0xFFFF] ^ t3[(word >> 56) & 0xFFFF]
 
 
 @lru_cache(maxsize=16)
