@@ -340,36 +340,32 @@ def test_frozen_sensor_repeating_its_last_frame_is_stale() -> None:
     assert run.core.decoder.rejections[("yaw_rate", "counter")] >= 195
 
 
-@pytest.mark.parametrize(
-    "kind",
-    [
-        "yaw_stuck_at_last_value",
-        "esp_cluster_stuck_at_last_values",
-        "yaw_stuck_at_3dps",
-        "steering_stuck_at_last_value",
-    ],
-)
+_STUCK = {  # kind: (message, frozen signals, from t; or a constant yaw rate in °/s from 6.5 s)
+    "yaw_at_last_value_in_the_left_turn": ("ESP_Sensors", ("YawRate",), 15.0),
+    "esp_cluster_at_last_values_in_the_right_turn": ("ESP_Sensors", ("YawRate", "LateralAccel"), 27.0),
+    "steering_at_last_value_in_the_left_turn": ("SteeringWheel", ("SteeringWheelAngle",), 15.0),
+    "steering_at_zero_on_the_straight": ("SteeringWheel", ("SteeringWheelAngle",), 21.0),
+    "yaw_constant_minus_3dps": ("ESP_Sensors", ("YawRate",), -3.0),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(_STUCK))
 def test_stuck_sensor_with_a_live_counter(kind: str) -> None:
-    """The sensor element freezes while its ECU keeps sending (counter and CRC correct): from 15 s in
-    the left turn the yaw rate (or the whole ESP cluster, or the steering angle) stays at its last
-    reading, or the yaw rate reads a constant 3 °/s from 6.5 s.  The car then drives straight and
-    turns right.  No unstable class may follow: the frozen value contradicts the other inputs
+    """The sensor element freezes while its ECU keeps sending (counter and CRC correct): the yaw rate,
+    the whole ESP cluster or the steering angle stays at its last reading from some instant of the
+    city drive (straight, left turn, straight, right turn, straight), or the yaw rate reads a constant
+    −3 °/s from 6.5 s.  No unstable class may follow: the frozen value contradicts the other inputs
     (ÿ ≈ v·ψ̇; the wheel-speed yaw rate ψ̇ ≈ (v_R − v_L)/track; ψ̇ ≈ v·δst/(i_st·l)/(1 + v²/vch²))."""
+    message, names, when = _STUCK[kind]
     held: dict[str, float] = {}
-    message = "SteeringWheel" if kind.startswith("steering") else "ESP_Sensors"
-    names = {
-        "yaw_stuck_at_last_value": ("YawRate",),
-        "esp_cluster_stuck_at_last_values": ("YawRate", "LateralAccel"),
-        "steering_stuck_at_last_value": ("SteeringWheelAngle",),
-    }
 
     def modify(n: str, t: float, v: dict[str, float]) -> dict[str, float]:
         if n != message:
             return v
-        if kind == "yaw_stuck_at_3dps":
-            return {**v, "YawRate": 3.0} if t >= 6.5 else v
-        if t < 15.0:
-            held.update({k: v[k] for k in names[kind]})
+        if kind.startswith("yaw_constant"):
+            return {**v, "YawRate": when} if t >= 6.5 else v
+        if t < when:
+            held.update({k: v[k] for k in names})
             return v
         return {**v, **held}
 

@@ -39,7 +39,7 @@ _NATIVE, _WHY = _vcan_tools().native_status()
 def test_socketcan_suite_in_vm(capsys: pytest.CaptureFixture[str]) -> None:
     env = dict(os.environ, CVSI_VM_PYTHON=sys.executable, CVSI_VM_TIMEOUT=str(VM_TIMEOUT))
     proc = subprocess.run(
-        [str(RUN_IN_VM), "-q", "-rA", "--durations=0"],
+        ["bash", str(RUN_IN_VM), "-q", "-rA", "--durations=0"],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,

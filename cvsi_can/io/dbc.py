@@ -732,9 +732,9 @@ class Encoder:
     estimator, status bits) to tables of their bits in the frame word, CRC term included;
     the two physical ones to a shift, a mask and a table of CRC terms by raw value.
     ``encode`` XORs them into one integer and converts it once; cantools is not called per
-    tick.  ``python benchmarks/decode_speed.py`` (2-core shared machine, load ~4, one run):
-    2.9 µs per encode against 47 µs for cantools ``Message.encode`` + ``e2e_crc``; the
-    field-by-field encoder this replaced took 33 µs (measured against it during the change).
+    tick.  ``python benchmarks/decode_speed.py`` (2-core shared machine, load ~3, one run):
+    3.1 µs per encode against 49 µs for cantools ``Message.encode`` + ``e2e_crc`` (16x);
+    the field-by-field encoder this replaced took 26-33 µs against 3.0 µs in the same runs.
     """
 
     # status-bit signals per input group (CVSI_Status in dbc/cvsi.dbc); absent ones are skipped

@@ -51,14 +51,19 @@ def decode_status(frames: list[Frame], *, counter_gaps: int = 0) -> list[dict[st
     ``counter_gaps``: how many counter discontinuities are expected (frames the daemon
     computed while the bus was down were never sent).
     """
-    message = cantools.database.load_file(str(CVSI_DBC)).get_message_by_name("CVSI_Status")
+    db = cantools.database.load_file(str(CVSI_DBC))
+    assert isinstance(db, cantools.database.can.Database)
+    message = db.get_message_by_name("CVSI_Status")
     assert message.frame_id == STATUS_ID
     decoded: list[dict[str, float]] = []
     gaps = 0
     for i, f in enumerate(frames):
         assert f.arbitration_id == STATUS_ID and not f.is_extended_id and len(f.data) == 8, f
         assert f.data[0] == e2e_crc(STATUS_ID, f.data), f"frame {i}: CRC {f.data[0]:02X} wrong: {f.data.hex()}"
-        d = message.decode(f.data, decode_choices=False)
+        raw = message.decode(f.data, decode_choices=False)
+        assert isinstance(raw, dict)
+        d = {name: float(value) for name, value in raw.items() if isinstance(value, int | float)}
+        assert len(d) == len(raw), raw  # decode_choices=False: numbers only
         if decoded and d["Counter"] != (decoded[-1]["Counter"] + 1) % 16:
             gaps += 1
         if d["Valid"]:

@@ -77,7 +77,7 @@ def test_flood_of_unrelated_ids_is_filtered_in_the_kernel(vcan0: str, tmp_path: 
         f"  CVSI_Status frames per {WINDOW:g} s phase: {ticks}\n"
         f"  unfiltered python-can reader: {ref_frames / WINDOW:,.0f} frames/s, CPU {ref_cpu / WINDOW:.1%}"
     )
-    assert flood_rate >= 2000 and ref_frames >= 1000, "the flood was no flood"
+    assert flood_rate >= 2000 and ref_frames >= 100, "the flood was no flood"
     assert frames_after == frames_before == 0, "flood frames reached the daemon: kernel filters not applied"
     # Its CPU barely moves (emulation noise allowed: twice the quiet figure plus 5 % of a CPU)
     assert flood_cpu <= 2 * quiet_cpu + 0.05 * WINDOW

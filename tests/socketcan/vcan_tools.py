@@ -319,7 +319,9 @@ def stop_process(proc: subprocess.Popen[bytes] | CliProcess, timeout: float = 60
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
-    return proc.returncode
+    code = proc.poll()
+    assert code is not None
+    return code
 
 
 class Notifications:
