@@ -1,4 +1,4 @@
-"""Regenerate the accuracy tables of docs/accuracy.md (the README's headline table).
+"""Regenerate the accuracy tables of docs/accuracy.md and the README's headline table.
 
 Runs, with the default profile:
 
@@ -76,7 +76,10 @@ def main() -> int:
         print(f"\n{name}:\n{table}")
         text = _replace(text, name, table)
     out.write_text(text, encoding="utf-8")
-    print(f"\nwrote {out} in {time.monotonic() - t0:.0f} s", file=sys.stderr)
+    # the headline table lives in the README too, between the same markers
+    readme = ROOT / "README.md"
+    readme.write_text(_replace(readme.read_text(encoding="utf-8"), "offline", tables["offline"]), encoding="utf-8")
+    print(f"\nwrote {out} and {readme.name} in {time.monotonic() - t0:.0f} s", file=sys.stderr)
     return 0
 
 

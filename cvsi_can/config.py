@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import stat
 import tomllib
 from dataclasses import dataclass, field, fields
 from importlib import resources
@@ -41,8 +43,8 @@ __all__ = [
     "load_config",
     "profile_names",
     "profile_path",
-    "shipped_dbc_dir",
     "resolve_dbc",
+    "shipped_dbc_dir",
 ]
 
 MAX_CONFIG_BYTES = 1_000_000
@@ -164,7 +166,9 @@ def _type_name(tp: Any) -> str:
 def _coerce(value: Any, tp: Any, key: str, md: dict[str, Any]) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"got {value!r}; expected a number" + (f" in {md['unit']}" if md.get("unit") else ""), key=key)
+            raise ConfigError(
+                f"got {value!r}; expected a number" + (f" in {md['unit']}" if md.get("unit") else ""), key=key
+            )
         value = float(value)
         if not math.isfinite(value):
             raise ConfigError(f"got {value!r}; expected a finite number", key=key)
@@ -234,7 +238,31 @@ def _build(cls: type, table: Any, prefix: str) -> Any:
     return cls(**kwargs)
 
 
+MAX_DBC_BYTES = 64 * 1024 * 1024
+
+
+def check_dbc_path(path: str, key: str) -> None:
+    """A DBC named in config must be a readable regular file of sane size (not a FIFO, a
+    device or a directory: reading those blocks or never ends)."""
+    if not path:
+        raise ConfigError("no DBC file given", key=key)
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise ConfigError(f"cannot read DBC {path}: {exc.strerror}", key=key) from None
+    if not stat.S_ISREG(st.st_mode):
+        raise ConfigError(f"DBC {path} is not a regular file", key=key)
+    if st.st_size > MAX_DBC_BYTES:
+        raise ConfigError(f"DBC {path} is {st.st_size} bytes; at most {MAX_DBC_BYTES} are read", key=key)
+
+
 def _validate(cfg: Config) -> None:
+    check_dbc_path(cfg.output.dbc, "output.dbc")
+    for q, src in cfg.signals.sources.items():
+        if src.dbc:
+            check_dbc_path(src.dbc, f"signals.{q}.dbc")
+        else:
+            check_dbc_path(cfg.signals.dbc, "signals.dbc")
     for q, src in cfg.signals.sources.items():
         if not src.message:
             raise ConfigError("missing; expected the DBC message name", key=f"signals.{q}.message")
@@ -244,9 +272,7 @@ def _validate(cfg: Config) -> None:
 
         family = "wheel_speed" if q.startswith("wheel_speed") else q
         if src.unit not in UNITS[family]:
-            raise ConfigError(
-                f"got {src.unit!r}; expected one of {', '.join(UNITS[family])}", key=f"signals.{q}.unit"
-            )
+            raise ConfigError(f"got {src.unit!r}; expected one of {', '.join(UNITS[family])}", key=f"signals.{q}.unit")
     missing = [q for q in QUANTITIES[:5] if q not in cfg.signals.sources]
     if missing:
         raise ConfigError(f"the profile gives no source for {', '.join(missing)}", key="signals")
@@ -255,7 +281,10 @@ def _validate(cfg: Config) -> None:
     need = {"yaw_rate": ("yaw_rate",), "lateral_accel": ("lateral_accel",), "auto": ()}[cfg.estimator.source]
     for q in need:
         if q not in cfg.signals.sources:
-            raise ConfigError(f"estimator.source is {cfg.estimator.source!r} but signals.{q} is not configured", key="estimator.source")
+            raise ConfigError(
+                f"estimator.source is {cfg.estimator.source!r} but signals.{q} is not configured",
+                key="estimator.source",
+            )
 
 
 def load_config(path: str | Path | None = None, profile: str | None = None) -> Config:

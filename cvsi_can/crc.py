@@ -7,7 +7,7 @@ payload bytes 1..7; the CRC itself sits in byte 0.
 
 from __future__ import annotations
 
-__all__ = ["crc8_sae_j1850", "e2e_crc", "TABLE"]
+__all__ = ["TABLE", "crc8_sae_j1850", "e2e_crc"]
 
 
 def _make_table() -> tuple[int, ...]:

@@ -174,7 +174,7 @@ class LowPassState:
 def lowpass_alpha(dt: float, cutoff: float) -> float:
     """Smoothing factor 1 − exp(−2π f_c dt): exact for an input held over ``dt``.
 
-    Time constant τ = 1/(2π f_c): 80 ms at the default 2 Hz; its group delay at low
+    Time constant τ = 1/(2π f_c): 32 ms at the default 5 Hz (80 ms at 2 Hz); its group delay at low
     frequency is τ, the same for every signal it is applied to.
     """
     if not dt > 0.0:  # also NaN: no time has passed, keep the output

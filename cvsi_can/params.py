@@ -31,9 +31,7 @@ class VehicleParams:
     """
 
     mass: float = field(default=1720.0, metadata=meta("vehicle mass m", "kg", positive=True))
-    yaw_inertia: float = field(
-        default=2275.0, metadata=meta("moment of inertia about z, Jz", "kg*m^2", positive=True)
-    )
+    yaw_inertia: float = field(default=2275.0, metadata=meta("moment of inertia about z, Jz", "kg*m^2", positive=True))
     front_cornering_stiffness: float = field(
         default=50000.0, metadata=meta("effective front axle cornering stiffness c'F", "N/rad", (0.0, None))
     )
@@ -87,10 +85,12 @@ class EstimatorParams:
     )
     wheel_speed_tolerance: float = field(
         default=0.15,
-        metadata=meta("robust speed: a wheel deviating more than this fraction from the median is rejected", "", (0.01, 1.0)),
+        metadata=meta(
+            "robust speed: a wheel deviating more than this fraction from the median is rejected", "", (0.01, 1.0)
+        ),
     )
     filter_cutoff: float = field(
-        default=2.0,
+        default=5.0,
         metadata=meta("first-order low-pass cut-off applied to δst, ψ̇, ÿ and v before Eq. 12/13", "Hz", (0.05, 50.0)),
     )
     yaw_rate_offset_learning: bool = field(
@@ -100,7 +100,8 @@ class EstimatorParams:
         default=20.0, metadata=meta("time constant of the yaw-rate offset learner", "s", (0.5, 3600.0))
     )
     yaw_rate_offset_limit: float = field(
-        default=0.05, metadata=meta("largest yaw-rate offset the learner will accept (about 3 deg/s)", "rad/s", (0.0, 0.5))
+        default=0.05,
+        metadata=meta("largest yaw-rate offset the learner will accept (about 3 deg/s)", "rad/s", (0.0, 0.5)),
     )
     yaw_rate_offset_steering_limit: float = field(
         default=0.035,
@@ -124,9 +125,7 @@ class ClassifierParams:
     yaw_rate_threshold: float = field(
         default=0.1, metadata=meta("ψ̇_thr: yaw rate that makes a straight run unstable (µ-split)", "rad/s", (0.0, 2.0))
     )
-    neutral_band: float = field(
-        default=0.1, metadata=meta("ε: |q| <= ε is neutral steer", "", (0.0, 0.9))
-    )
+    neutral_band: float = field(default=0.1, metadata=meta("ε: |q| <= ε is neutral steer", "", (0.0, 0.9)))
     high_oversteer_band: float = field(
         default=0.25, metadata=meta("η: -(1+η) <= q <= -1/(1+η) is high oversteer", "", (0.01, 2.0))
     )
@@ -187,7 +186,9 @@ class ClassifierParams:
 class LoopParams:
     """The fixed-step real-time loop."""
 
-    rate: float = field(default=100.0, metadata=meta("tick rate of the loop (one CVSI_Status frame per tick)", "Hz", (10.0, 1000.0)))
+    rate: float = field(
+        default=100.0, metadata=meta("tick rate of the loop (one CVSI_Status frame per tick)", "Hz", (10.0, 1000.0))
+    )
     stale_factor: float = field(
         default=3.0, metadata=meta("an input is stale after this many of its DBC cycle times", "", (1.0, 100.0))
     )
@@ -197,9 +198,13 @@ class LoopParams:
 class BusParams:
     """Bus defaults; explicit CLI flags win, unset keys fall back to python-can's own config."""
 
-    interface: str = field(default="", metadata=meta("python-can interface (socketcan, virtual, ...); empty = python-can config"))
+    interface: str = field(
+        default="", metadata=meta("python-can interface (socketcan, virtual, ...); empty = python-can config")
+    )
     channel: str = field(default="", metadata=meta("channel (can0, vcan0, ...); empty = python-can config"))
-    bitrate: int = field(default=0, metadata=meta("bitrate in bit/s; 0 = leave the interface as it is", "bit/s", (0, 8_000_000)))
+    bitrate: int = field(
+        default=0, metadata=meta("bitrate in bit/s; 0 = leave the interface as it is", "bit/s", (0, 8_000_000))
+    )
     receive_own_messages: bool = field(default=False, metadata=meta("also receive the frames this process sends"))
 
 
@@ -208,9 +213,14 @@ class OutputParams:
     """The CVSI_Status output frame."""
 
     enabled: bool = field(default=True, metadata=meta("send CVSI_Status on the bus (false = listen only)"))
-    dbc: str = field(default="cvsi.dbc", metadata=meta("DBC holding the output message (relative to the config file, or a shipped DBC)"))
+    dbc: str = field(
+        default="cvsi.dbc",
+        metadata=meta("DBC holding the output message (relative to the config file, or a shipped DBC)"),
+    )
     message: str = field(default="CVSI_Status", metadata=meta("output message name in that DBC"))
-    can_id: int = field(default=-1, metadata=meta("override the message's CAN ID; -1 = the DBC's", "", (-1, 0x1FFFFFFF)))
+    can_id: int = field(
+        default=-1, metadata=meta("override the message's CAN ID; -1 = the DBC's", "", (-1, 0x1FFFFFFF))
+    )
     data_id: int = field(default=-1, metadata=meta("CRC data ID; -1 = the frame's CAN ID", "", (-1, 0xFFFF)))
 
 
@@ -242,22 +252,47 @@ class SignalSource:
     ``sign`` maps the car's convention onto ISO 8855 (-1 flips the axis).
     """
 
-    enabled: bool = field(default=True, metadata=meta("false removes this quantity inherited from the profile (a car without it)"))
+    enabled: bool = field(
+        default=True, metadata=meta("false removes this quantity inherited from the profile (a car without it)")
+    )
     message: str = field(default="", metadata=meta("DBC message name"))
-    signal: tuple[str, ...] = field(default=(), metadata=meta("DBC signal name, or a list of names whose values are summed"))
-    unit: str = field(default="", metadata=meta("unit of the signal on the bus (deg, rad, km/h, m/s, mph, rad/s, rpm, deg/s, m/s^2, g)"))
+    signal: tuple[str, ...] = field(
+        default=(), metadata=meta("DBC signal name, or a list of names whose values are summed")
+    )
+    unit: str = field(
+        default="",
+        metadata=meta("unit of the signal on the bus (deg, rad, km/h, m/s, mph, rad/s, rpm, deg/s, m/s^2, g)"),
+    )
     sign: int = field(default=1, metadata=meta("+1 if the bus already follows ISO 8855, -1 to flip", choices=(1, -1)))
     sign_signal: str = field(default="", metadata=meta("separate sign-bit signal; empty = none"))
     sign_negative_value: int = field(default=1, metadata=meta("raw value of sign_signal meaning negative"))
     dbc: str = field(default="", metadata=meta("DBC file for this signal; empty = [signals].dbc"))
-    timeout: float = field(default=0.0, metadata=meta("staleness timeout; 0 = stale_factor x the DBC cycle time", "s", (0.0, 60.0)))
+    timeout: float = field(
+        default=0.0, metadata=meta("staleness timeout; 0 = stale_factor x the DBC cycle time", "s", (0.0, 60.0))
+    )
 
 
 @dataclass(frozen=True)
 class SignalsParams:
     """The signal profile: which DBC signals carry the inputs."""
 
-    dbc: str = field(default="cvsi.dbc", metadata=meta("default DBC for every input (relative to the config file, or a shipped DBC)"))
-    counter_signal: str = field(default="Counter", metadata=meta("name of the alive-counter signal, checked where a message has it"))
-    crc_signal: str = field(default="CRC", metadata=meta("name of the CRC-8/SAE-J1850 signal, checked where a message has it"))
-    sources: dict[str, SignalSource] = field(default_factory=dict, metadata=meta("per-quantity sources (the sub-tables)"))
+    dbc: str = field(
+        default="cvsi.dbc", metadata=meta("default DBC for every input (relative to the config file, or a shipped DBC)")
+    )
+    counter_signal: str = field(
+        default="Counter", metadata=meta("name of the alive-counter signal, checked where a message has it")
+    )
+    crc_signal: str = field(
+        default="CRC", metadata=meta("name of the CRC-8/SAE-J1850 signal, checked where a message has it")
+    )
+    max_counter_jump: int = field(
+        default=3,
+        metadata=meta(
+            "largest accepted alive-counter step (1 = no frame may be lost; as AUTOSAR E2E MaxDeltaCounter); "
+            "a repeat (duplicate) or a step back (reordered) is always rejected",
+            range=(1, 14),
+        ),
+    )
+    sources: dict[str, SignalSource] = field(
+        default_factory=dict, metadata=meta("per-quantity sources (the sub-tables)")
+    )

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import NamedTuple
 
-__all__ = ["Cvsi", "EstimatorKind", "Sample", "TickOutput", "INPUT_GROUPS"]
+__all__ = ["INPUT_GROUPS", "Cvsi", "EstimatorKind", "Sample", "TickOutput"]
 
 
 class Cvsi(IntEnum):

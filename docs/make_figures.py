@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Regenerate docs/figures/*.png, the monitor capture and docs/figures.md.
+"""Regenerate docs/figures/*.png, the monitor capture and the README's Figures section.
 
     python docs/make_figures.py            # from the repository root; needs the [plot] and [monitor] extras
 
@@ -213,9 +213,11 @@ snapshot as rich draws it.
 {capture.rstrip()}
 ```
 """
-    out = ROOT / "docs" / "figures.md"
-    out.write_text(md, encoding="utf-8")
-    return out
+    sys.path.insert(0, str(ROOT / "tools"))
+    from sync_readme import README, replace_block
+
+    replace_block("FIGURES", md.split("\n", 1)[1] if md.startswith("<!--") else md)
+    return README
 
 
 def main() -> int:

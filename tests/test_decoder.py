@@ -209,9 +209,11 @@ def test_reject_counter_step_and_duplicates(dec: Decoder) -> None:
     assert send(0.02, 0) == 1  # wraps 15 -> 0
     assert send(0.03, 0) == 0  # repeated counter: a duplicated frame
     assert send(0.04, 1) == 1
-    assert send(0.05, 3) == 0  # skipped a value
-    assert send(0.06, 4) == 1  # resynchronised on the new value
-    assert send(0.07, 9) == 0
+    assert send(0.05, 3) == 1  # one frame lost (step 2 <= max_counter_jump 3): this one is good
+    assert send(0.06, 2) == 0  # a step back: a reordered (old) frame
+    assert send(0.07, 3) == 1  # resynchronised on the new value
+    assert send(0.08, 9) == 0  # step 6 > max_counter_jump
+    assert send(0.09, 10) == 1
     assert send(1.00, 2) == 1  # after a long gap (> stale_factor cycles) anything restarts
     assert dec.rejections == {("steering_wheel_angle", "counter"): 3}
 
@@ -222,7 +224,10 @@ def test_crc_failure_does_not_advance_the_counter(dec: Decoder) -> None:
     _, d2 = frame("SteeringWheel", 2)
     assert len(dec.decode(0.00, fid, d0)) == 1
     assert dec.decode(0.01, fid, bytes([d1[0] ^ 0xFF]) + d1[1:]) == []
-    assert dec.decode(0.02, fid, d2) == []  # 0 -> 2: the corrupted frame 1 never counted
+    _, d1_again = frame("SteeringWheel", 1)
+    assert len(dec.decode(0.02, fid, d2)) == 1  # 0 -> 2: frame 1 lost to the CRC, 2 is good
+    # the corrupted frame never advanced the counter: a late copy of 1 is a step back
+    assert dec.decode(0.03, fid, d1_again) == []
     assert dec.rejections == {("steering_wheel_angle", "crc"): 1, ("steering_wheel_angle", "counter"): 1}
 
 

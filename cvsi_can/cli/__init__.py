@@ -9,6 +9,7 @@ import sys
 from collections.abc import Sequence
 
 from .. import __version__
+from ..config import ConfigError
 
 # Subcommand modules, each with ``add_subparser(subparsers)`` registering ``func(args) -> int``.
 SUBCOMMANDS = ("model", "run", "replay", "simulate", "bench", "plot", "monitor")
@@ -35,6 +36,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=level, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
+    except ConfigError as exc:
+        # a config problem found after loading (e.g. a DBC that does not parse): same exit as load errors
+        print(f"cvsi-can: config error: {exc}", file=sys.stderr)
+        return 2
     except BrokenPipeError:
         return 0
 

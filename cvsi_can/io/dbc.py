@@ -16,9 +16,10 @@ trusted is dropped and counted in :attr:`Decoder.rejections` under ``(quantity, 
 
 ``dlc``      payload length differs from the DBC message length
 ``crc``      the message has the profile's ``crc_signal`` and the SPEC §7 CRC does not match
-``counter``  the message has the profile's ``counter_signal`` and it did not advance by one
-             (a repeated counter is a duplicated frame); the first frame, and the first after a
-             gap longer than ``loop.stale_factor`` cycle times, is accepted
+``counter``  the message has the profile's ``counter_signal`` and it did not advance by
+             1..``signals.max_counter_jump`` (a repeat is a duplicated frame, a step back a
+             reordered one); the first frame, and the first after a gap longer than
+             ``loop.stale_factor`` cycle times, is accepted
 ``sna``      a raw value the DBC names SNA (``VAL_``, case-insensitive)
 ``range``    the physical value lies outside the DBC signal's ``[min|max]``
 ``decode``   the value is not finite (cannot happen with integer raw values; kept as a guard)
@@ -42,7 +43,7 @@ from typing import Any, ClassVar, Literal
 import cantools
 import numpy as np
 
-from ..config import Config, ConfigError
+from ..config import Config, ConfigError, check_dbc_path
 from ..crc import TABLE as _CRC_TABLE
 from ..types import INPUT_GROUPS, Cvsi, EstimatorKind, Sample, TickOutput
 
@@ -253,12 +254,8 @@ def _load_dbc_cached(path: str, _mtime_ns: int, _size: int) -> Any:
 def load_dbc(path: str | Path, *, key: str = "signals.dbc") -> Any:
     """The cantools database of ``path``, cached per file version; ConfigError if unreadable."""
     p = str(path)
-    if not p:
-        raise ConfigError("no DBC file given", key=key)
-    try:
-        st = os.stat(p)
-    except OSError as exc:
-        raise ConfigError(f"cannot read DBC {p}: {exc.strerror}", key=key) from exc
+    check_dbc_path(p, key)
+    st = os.stat(p)
     try:
         return _load_dbc_cached(p, st.st_mtime_ns, st.st_size)
     except Exception as exc:  # cantools raises several parser error types
@@ -402,6 +399,7 @@ class Decoder:
                 )
             by_id[id_key] = plan
         self._plans = by_id
+        self._max_jump = self.config.signals.max_counter_jump
         self._by_quantity = quantity_messages
         self.frame_ids: frozenset[int] = frozenset(p.frame_id for p in by_id.values())
 
@@ -518,8 +516,10 @@ class Decoder:
             dt = timestamp - plan.last_time
             plan.last_counter = counter
             plan.last_time = timestamp
-            # a repeated value (step 0) is a duplicated frame; resynchronise on the new value
-            if last >= 0 and 0.0 <= dt <= plan.counter_gap and (counter - last) & c.mask != 1:
+            # step 0 is a duplicated frame, a step past max_counter_jump a reordered or stale
+            # one; a few lost frames do not make this (CRC-valid, fresh) one untrustworthy.
+            # Either way resynchronise on the new value.
+            if last >= 0 and 0.0 <= dt <= plan.counter_gap and not 1 <= (counter - last) & c.mask <= self._max_jump:
                 return self._reject(plan, "counter")
         out: list[Sample] = []
         for quantity, word_is_big, shift, mask, sna, sign_bit, lo, hi, k, c0 in plan.simple:
@@ -682,7 +682,8 @@ class Decoder:
         prev_t = np.concatenate(([plan.last_time], tt[:-1]))
         dt = tt - prev_t
         checked = (prev_val >= 0) & (dt >= 0.0) & (dt <= plan.counter_gap)
-        wrong = checked & (((value - prev_val) & c.mask) != 1)
+        step = (value - prev_val) & c.mask
+        wrong = checked & ((step < 1) | (step > self._max_jump))
         self._count(plan, "counter", int(wrong.sum()))
         out = ok.copy()
         out[idx[wrong]] = False
