@@ -32,11 +32,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from .params import ClassifierParams
 from .types import Cvsi
 
-__all__ = ["ClassifierInput", "ClassifierOutput", "ClassifierState", "band", "classify"]
+__all__ = ["ClassifierInput", "ClassifierOutput", "ClassifierState", "band", "classify", "classify_values"]
 
 _isfinite = math.isfinite
 _UNSTABLE = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))
@@ -65,9 +66,11 @@ class ClassifierInput:
     settled: bool = True  # False while the dynamic reference is fresh from a (re)start
 
 
-@dataclass(frozen=True, slots=True)
-class ClassifierState:
-    """What the decision logic remembers between ticks."""
+class ClassifierState(NamedTuple):
+    """What the decision logic remembers between ticks.
+
+    A NamedTuple (immutable; built every tick, where a frozen dataclass cost ~1 µs more).
+    """
 
     cvsi: Cvsi | None = None  # reported class
     held: Cvsi = Cvsi.STRAIGHT_STABLE  # last stable class, held while excitation is low
@@ -181,18 +184,53 @@ def classify(
     state: ClassifierState, inp: ClassifierInput, params: ClassifierParams
 ) -> tuple[ClassifierState, ClassifierOutput]:
     """One tick of the decision logic (SPEC §6).  Never raises."""
-    v, delta, meas, kin = inp.speed, inp.steering_wheel_angle, inp.measured, inp.kinematic
+    new_state, reported, q, vch2, transient, low_excitation, candidate = classify_values(
+        state,
+        inp.speed,
+        inp.steering_wheel_angle,
+        inp.measured,
+        inp.kinematic,
+        inp.reference,
+        inp.predicted,
+        inp.dt,
+        inp.settled,
+        params,
+    )
+    if new_state is _STATE0 and reported is None:
+        return new_state, NOT_AVAILABLE
+    return new_state, ClassifierOutput(reported, q, vch2, transient, low_excitation, candidate)
+
+
+_STATE0 = ClassifierState()
+_NOT_AVAILABLE_VALUES = (_STATE0, None, None, None, False, False, None)
+
+
+def classify_values(
+    state: ClassifierState,
+    v: float,
+    delta: float,
+    meas: float,
+    kin: float,
+    reference: float,
+    predicted: float,
+    dt: float,
+    settled: bool,
+    params: ClassifierParams,
+) -> tuple[ClassifierState, Cvsi | None, float | None, float | None, bool, bool, Cvsi | None]:
+    """:func:`classify` on plain arguments, returning (new state, cvsi, q, vch2, transient,
+    low_excitation, candidate): the per-tick path of :func:`cvsi_can.core.step`, which so
+    builds neither a ClassifierInput nor a ClassifierOutput (~2 µs a tick)."""
     if not (_isfinite(v) and _isfinite(delta) and _isfinite(meas) and _isfinite(kin)) or v < params.v_min:
-        return ClassifierState(), NOT_AVAILABLE
+        return _NOT_AVAILABLE_VALUES
     lim = params.steering_wheel_angle_limit
     if state.cornering:
         lim -= params.steering_wheel_angle_hysteresis
     cornering = abs(delta) >= lim
 
-    dynamic = params.reference == "dynamic" and _isfinite(inp.reference)
+    dynamic = params.reference == "dynamic" and _isfinite(reference)
     if dynamic:
-        pred = inp.predicted if _isfinite(inp.predicted) else math.nan
-        candidate, q, low_excitation = _decide(cornering, inp.reference, meas, pred, state, params)
+        pred = predicted if _isfinite(predicted) else math.nan
+        candidate, q, low_excitation = _decide(cornering, reference, meas, pred, state, params)
         # what the paper's static formula alone would say: differs = the guard holds the class
         static, q_static, static_low = _decide(cornering, kin, meas, math.nan, state, params)
         transient = static != candidate and not static_low
@@ -200,7 +238,7 @@ def classify(
             cornering
             and static in _UNSTABLE
             and candidate not in _UNSTABLE
-            and _unexplained(meas, inp.reference) >= _yaw_threshold(state.candidate, params)
+            and _unexplained(meas, reference) >= _yaw_threshold(state.candidate, params)
         ):
             # the yaw is not the lagging response the reference expects: it exceeds even the
             # dynamic kinematic (neutral-steer) reference by the µ-split threshold — a real
@@ -216,9 +254,10 @@ def classify(
     # front axle in a steering reversal); a sliding car's yaw does not fall like that.
     # Settling guard: a reference fresh from a (re)start assumed a steady state it may not
     # have had (start-up, a long input gap in a slalom): no new unstable verdict from it yet.
-    dt = inp.dt if (_isfinite(inp.dt) and inp.dt > 0.0) else 0.0
+    dt = dt if (_isfinite(dt) and dt > 0.0) else 0.0
     current = state.cvsi
-    if candidate in _UNSTABLE and not (current is not None and current.unstable):
+    current_unstable = current in _UNSTABLE  # None is not: Cvsi.unstable without the call
+    if candidate in _UNSTABLE and not current_unstable:
         recovering = (
             cornering
             and candidate is not Cvsi.STRAIGHT_UNSTABLE
@@ -226,7 +265,7 @@ def classify(
             and _isfinite(state.measured)
             and math.copysign(1.0, meas) * (meas - state.measured) <= -params.recovery_yaw_acceleration * dt
         )
-        if recovering or (dynamic and not inp.settled):
+        if recovering or (dynamic and not settled):
             candidate = current if current is not None else state.held
             transient = True
 
@@ -234,7 +273,7 @@ def classify(
     # unstable classes (4 <-> 5, say) once one is reported needs no new dwell
     pending = 0.0
     if candidate in _UNSTABLE:
-        if current in _UNSTABLE:
+        if current_unstable:
             reported = candidate
         else:
             pending = state.pending + dt
@@ -252,4 +291,4 @@ def classify(
         else:
             q = None
     new_state = ClassifierState(reported, held, cornering, pending, candidate, meas)
-    return new_state, ClassifierOutput(reported, q, vch2, transient, low_excitation, candidate)
+    return new_state, reported, q, vch2, transient, low_excitation, candidate

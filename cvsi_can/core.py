@@ -6,7 +6,10 @@ classifier -> encode``.
 Two layers:
 
 * :func:`step` — the pure functional core: (state, one tick's held inputs) -> (state,
-  :class:`~cvsi_can.types.TickOutput`).  Plain floats only: replay calls it ~100k times.
+  :class:`~cvsi_can.types.TickOutput`).  Plain floats only: replay calls it ~100k times
+  (:func:`step_values` is the same on unpacked inputs, the shell's per-tick path; the
+  speed-ups are commented where they are, and ``tests/test_core_golden.py`` holds them to
+  the outputs of the code before them bit for bit).
 * :class:`MonitorCore` — the thin imperative wrapper: owns the :class:`Decoder` /
   :class:`Encoder`, holds the latest sample per quantity with its timestamp, decides
   staleness and plausibility at each tick and counts what happened (:attr:`stats`).
@@ -18,11 +21,12 @@ output bytes.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
 
-from .classifier import ClassifierInput, ClassifierState, classify
+from .classifier import ClassifierState, classify_values
 from .config import Config
 from .estimator import (
     REFERENCE_SETTLE_TIME,
@@ -35,8 +39,8 @@ from .estimator import (
     yaw_rate_offset_step,
 )
 from .io.dbc import Decoder, Encoder
-from .params import QUANTITIES
-from .types import EstimatorKind, Sample, TickOutput
+from .params import QUANTITIES, ClassifierParams, EstimatorParams
+from .types import Cvsi, EstimatorKind, Sample, TickOutput
 
 __all__ = [
     "BABBLE_FACTOR",
@@ -51,12 +55,17 @@ __all__ = [
     "StepInputs",
     "StepState",
     "step",
+    "step_values",
 ]
 
 _NAN = math.nan
 _isfinite = math.isfinite
 _WHEELS = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
 _EMPTY: frozenset[str] = frozenset()
+_UNSTABLE = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))  # Cvsi.unstable
+_NONE, _YAW_RATE, _LATERAL_ACCEL = EstimatorKind.NONE, EstimatorKind.YAW_RATE, EstimatorKind.LATERAL_ACCEL
+_new_object = object.__new__
+_CLASS_KEY = {c: str(int(c)) for c in Cvsi}  # stats()["classes"] keys
 
 # staleness timeout (s) of a quantity whose DBC message gives no cycle time
 DEFAULT_TIMEOUT = 0.5
@@ -99,6 +108,15 @@ STUCK_FILTER = 1.0  # Hz
 STUCK_CONSISTENCY = 0.03  # rad/s: ψ̇, ÿ/v and the wheel yaw rate agree (the car is not sliding)
 STUCK_SNAPSHOT = 0.2  # s after a quantity last changed: the window its reference motion is taken in
 _MOTION_OF = {"yaw_rate": "yaw", "lateral_accel": "ay"}  # the motion signal a quantity itself gives
+# An unstable class (−1, 4, 5) is a car whose yaw is changing: a real yaw-rate or lateral-
+# acceleration sensor then moves by at least an LSB every few frames, even at the RAV4's
+# 0.244 °/s.  So when an unstable class is about to be raised on a measurement whose held
+# value has not changed for FROZEN_TIME — a sensor frozen while its ECU keeps sending — that
+# measurement is implausible instead (and stays so until its value moves).  Likewise a
+# steering wheel frozen that long while the car plainly turns (ψ̇ ≈ ÿ/v ≈ wheel-speed yaw
+# rate within STUCK_CONSISTENCY: not sliding, so not a µ-split) cannot make a straight run.
+# The general stuck check above needs STUCK_TIME; the dwell raises a class after 50 ms.
+FROZEN_TIME = 0.3  # s
 
 
 # --------------------------------------------------------------------------- pure core
@@ -106,16 +124,37 @@ _MOTION_OF = {"yaw_rate": "yaw", "lateral_accel": "ay"}  # the motion signal a q
 
 @dataclass(frozen=True, slots=True)
 class StepContext:
-    """Everything the step needs from the configuration, precomputed once."""
+    """Everything the step needs from the configuration, precomputed once (the per-tick
+    path reads these instead of walking ``config.estimator.…`` every tick)."""
 
     config: Config
     reference_vehicle: ReferenceVehicle
     kin_gain: float  # 1 / (i_st l)
+    filter_cutoff: float = 2.0
+    speed_method: str = "robust"
+    driven_axle: str = "rear"
+    wheel_speed_tolerance: float = 0.15
+    use_yaw_rate: bool = True  # estimator.source admits the yaw rate (Eq. 12)
+    use_lateral_accel: bool = False  # … or the lateral acceleration (Eq. 13)
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)
+    classifier: ClassifierParams = field(default_factory=ClassifierParams)
 
     @classmethod
     def from_config(cls, config: Config) -> StepContext:
-        p = config.vehicle
-        return cls(config, ReferenceVehicle.from_params(p), 1.0 / (p.steering_ratio * p.wheelbase))
+        p, est = config.vehicle, config.estimator
+        return cls(
+            config,
+            ReferenceVehicle.from_params(p),
+            1.0 / (p.steering_ratio * p.wheelbase),
+            est.filter_cutoff,
+            est.speed_method,
+            p.driven_axle,
+            est.wheel_speed_tolerance,
+            est.source in ("yaw_rate", "auto"),
+            est.source in ("lateral_accel", "auto"),
+            est,
+            config.classifier,
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,9 +181,12 @@ _REFERENCE0 = ReferenceState()
 _CLASSIFIER0 = ClassifierState()
 
 
-@dataclass(frozen=True, slots=True)
-class StepState:
-    """Filter states of the conditioning and the estimator/classifier states."""
+class StepState(NamedTuple):
+    """Filter states of the conditioning and the estimator/classifier states.
+
+    A NamedTuple rather than a frozen dataclass: as immutable, and built every tick (a
+    frozen dataclass's ``__init__`` of these 9 fields cost ~1.5 µs against ~0.4 µs).
+    """
 
     time: float = _NAN
     speed: float = _NAN  # low-pass outputs
@@ -165,30 +207,141 @@ def _lp(y: float, x: float, alpha: float) -> float:
     return y + alpha * (x - y)
 
 
+_FAST_TICK_OUTPUT = (
+    tuple(f.name for f in dataclasses.fields(TickOutput))
+    == (
+        "time",
+        "valid",
+        "cvsi",
+        "vch2",
+        "q",
+        "speed",
+        "steering_wheel_angle",
+        "yaw_rate",
+        "lateral_accel",
+        "estimator",
+        "stale",
+        "implausible",
+        "transient",
+        "low_excitation",
+    )
+    and not hasattr(TickOutput, "__post_init__")
+    and "__slots__" not in vars(TickOutput)
+)
+
+
+def _tick_output(
+    time: float,
+    cvsi: Cvsi | None,
+    vch2: float | None,
+    q: float | None,
+    speed: float,
+    steering_wheel_angle: float,
+    yaw_rate: float,
+    lateral_accel: float,
+    estimator: EstimatorKind,
+    stale: frozenset[str],
+    implausible: frozenset[str],
+    transient: bool,
+    low_excitation: bool,
+) -> TickOutput:
+    """``TickOutput(...)`` without its frozen-dataclass ``__init__``: that sets its 14 fields
+    one ``object.__setattr__`` at a time, 4.4–5.3 µs a tick here against 1.6 µs for filling
+    the instance's ``__dict__`` at once.  Same object (equal, same repr); should TickOutput
+    change shape (fields, slots, ``__post_init__``) the ordinary constructor is used."""
+    if not _FAST_TICK_OUTPUT:
+        return TickOutput(
+            time,
+            cvsi is not None,
+            cvsi,
+            vch2,
+            q,
+            speed,
+            steering_wheel_angle,
+            yaw_rate,
+            lateral_accel,
+            estimator,
+            stale,
+            implausible,
+            transient,
+            low_excitation,
+        )
+    out = _new_object(TickOutput)
+    out.__dict__.update(
+        time=time,
+        valid=cvsi is not None,
+        cvsi=cvsi,
+        vch2=vch2,
+        q=q,
+        speed=speed,
+        steering_wheel_angle=steering_wheel_angle,
+        yaw_rate=yaw_rate,
+        lateral_accel=lateral_accel,
+        estimator=estimator,
+        stale=stale,
+        implausible=implausible,
+        transient=transient,
+        low_excitation=low_excitation,
+    )
+    return out
+
+
 def step(state: StepState, now: float, inp: StepInputs, ctx: StepContext) -> tuple[StepState, TickOutput]:
     """One tick of the functional core.  Never raises on any float input."""
-    cfg = ctx.config
-    est = cfg.estimator
-    dt = now - state.time if _isfinite(state.time) else _NAN
-    alpha = lowpass_alpha(dt, est.filter_cutoff) if _isfinite(dt) else 1.0
-    v_raw = vehicle_speed(
+    return step_values(
+        state,
+        now,
+        inp.steering_wheel_angle,
         inp.wheel_speed_fl,
         inp.wheel_speed_fr,
         inp.wheel_speed_rl,
         inp.wheel_speed_rr,
-        est.speed_method,
-        cfg.vehicle.driven_axle,
-        est.wheel_speed_tolerance,
+        inp.yaw_rate,
+        inp.lateral_accel,
+        inp.stale,
+        inp.implausible,
+        ctx,
+    )
+
+
+def step_values(
+    state: StepState,
+    now: float,
+    steering_wheel_angle: float,
+    wheel_speed_fl: float,
+    wheel_speed_fr: float,
+    wheel_speed_rl: float,
+    wheel_speed_rr: float,
+    yaw_rate: float,
+    lateral_accel: float,
+    stale: frozenset[str],
+    implausible: frozenset[str],
+    ctx: StepContext,
+) -> tuple[StepState, TickOutput]:
+    """:func:`step` on the fields of :class:`StepInputs`: what :meth:`MonitorCore.tick` calls,
+    so that it need not build a StepInputs every tick (~1.5 µs)."""
+    t_prev = state.time
+    dt = now - t_prev if _isfinite(t_prev) else _NAN
+    alpha = lowpass_alpha(dt, ctx.filter_cutoff) if _isfinite(dt) else 1.0
+    v_raw = vehicle_speed(
+        wheel_speed_fl,
+        wheel_speed_fr,
+        wheel_speed_rl,
+        wheel_speed_rr,
+        ctx.speed_method,
+        ctx.driven_axle,
+        ctx.wheel_speed_tolerance,
     )
     v = _lp(state.speed, v_raw, alpha)
-    delta = _lp(state.steering_wheel_angle, inp.steering_wheel_angle, alpha)
-    yaw_f = _lp(state.yaw_rate, inp.yaw_rate, alpha)
-    ay_f = _lp(state.lateral_accel, inp.lateral_accel, alpha)
+    delta = _lp(state.steering_wheel_angle, steering_wheel_angle, alpha)
+    yaw_f = _lp(state.yaw_rate, yaw_rate, alpha)
+    ay_f = _lp(state.lateral_accel, lateral_accel, alpha)
     # the reference keeps its state through a short loss of v or δst (frames lost, a stale
     # input) and continues over the gap: restarting it from a steady state in the middle of
     # a slalom would make it wrong exactly where it matters
     if _isfinite(v) and _isfinite(delta):
-        ref_dt = now - state.reference_time if _isfinite(state.reference_time) else _NAN
+        ref_time = state.reference_time
+        ref_dt = now - ref_time if _isfinite(ref_time) else _NAN
         ref = reference_step(state.reference, ctx.reference_vehicle, v, delta, ref_dt)
         ref_time = now
     else:
@@ -197,50 +350,35 @@ def step(state: StepState, now: float, inp: StepInputs, ctx: StepContext) -> tup
     # offset learner on the residual the reference model does not explain; frozen while an
     # unstable class is reported (a real yaw must never be learned away)
     offset = state.offset
-    prev = state.classifier.cvsi
-    if _isfinite(yaw_f) and not (prev is not None and prev.unstable):
-        offset = yaw_rate_offset_step(offset, yaw_f, v, delta, dt, est, ref.yaw_rate)
+    cstate = state.classifier
+    if _isfinite(yaw_f) and cstate.cvsi not in _UNSTABLE:
+        offset = yaw_rate_offset_step(offset, yaw_f, v, delta, dt, ctx.estimator, ref.yaw_rate)
     yaw = yaw_f - offset.offset
 
-    source = est.source
-    kind = EstimatorKind.NONE
-    if (source == "yaw_rate" or source == "auto") and _isfinite(yaw):
-        kind = EstimatorKind.YAW_RATE
-    elif (source == "lateral_accel" or source == "auto") and _isfinite(ay_f):
-        kind = EstimatorKind.LATERAL_ACCEL
+    kind = _NONE
+    if ctx.use_yaw_rate and _isfinite(yaw):
+        kind = _YAW_RATE
+    elif ctx.use_lateral_accel and _isfinite(ay_f):
+        kind = _LATERAL_ACCEL
 
     kin = v * delta * ctx.kin_gain
     settled = ref.age >= REFERENCE_SETTLE_TIME
-    if kind is EstimatorKind.YAW_RATE:
-        cin = ClassifierInput(v, delta, yaw, kin, ref.kinematic_yaw_rate, ref.yaw_rate, dt, settled)
-    elif kind is EstimatorKind.LATERAL_ACCEL and v > 0.0:
+    params = ctx.classifier
+    if kind is _YAW_RATE:
+        result = classify_values(cstate, v, delta, yaw, kin, ref.kinematic_yaw_rate, ref.yaw_rate, dt, settled, params)
+    elif kind is _LATERAL_ACCEL and v > 0.0:
         # a_y / v: q = ÿ_kin/ÿ − 1 is unchanged and the yaw-rate floors apply (classifier doc)
         inv_v = 1.0 / v
         ref_ay, pred_ay = ref.kinematic_lateral_accel * inv_v, ref.lateral_accel * inv_v
-        cin = ClassifierInput(v, delta, ay_f * inv_v, kin, ref_ay, pred_ay, dt, settled)
+        result = classify_values(cstate, v, delta, ay_f * inv_v, kin, ref_ay, pred_ay, dt, settled, params)
     else:
-        cin = ClassifierInput(v, delta, _NAN, kin, _NAN, _NAN, dt)
-    cstate, cout = classify(state.classifier, cin, cfg.classifier)
-    if cout.cvsi is None:
-        kind = EstimatorKind.NONE
+        result = classify_values(cstate, v, delta, _NAN, kin, _NAN, _NAN, dt, True, params)
+    cstate, cvsi, q, vch2, transient, low_excitation, _ = result
+    if cvsi is None:
+        kind = _NONE
 
     new_state = StepState(now, v, delta, yaw_f, ay_f, offset, ref, cstate, ref_time)
-    out = TickOutput(
-        time=now,
-        valid=cout.cvsi is not None,
-        cvsi=cout.cvsi,
-        vch2=cout.vch2,
-        q=cout.q,
-        speed=v,
-        steering_wheel_angle=delta,
-        yaw_rate=yaw,
-        lateral_accel=ay_f,
-        estimator=kind,
-        stale=inp.stale,
-        implausible=inp.implausible,
-        transient=cout.transient,
-        low_excitation=cout.low_excitation,
-    )
+    out = _tick_output(now, cvsi, vch2, q, v, delta, yaw, ay_f, kind, stale, implausible, transient, low_excitation)
     return new_state, out
 
 
@@ -295,9 +433,18 @@ class MonitorCore:
         self._stuck_checked = tuple(q for q in STUCK_TIME if q in self._value)
         self._motion: dict[str, float] = {"yaw": _NAN, "ay": _NAN, "wheels": _NAN}
         self._motion_range: dict[str, dict[str, float]] = {q: {} for q in self._stuck_checked}
+        # (quantity, the motion it gives itself, its snapshot, STUCK_TIME): one tuple per check
+        self._stuck_plan = tuple(
+            (q, _MOTION_OF.get(q), self._motion_range[q], STUCK_TIME[q]) for q in self._stuck_checked
+        )
         self._stuck_since: dict[str, float] = {}  # q -> its value's change time when found stuck
+        self._frozen: dict[str, float] = {}  # q -> its value's change time when an alarm was vetoed
         self._stuck_ticks: collections.Counter[str] = collections.Counter()
         self._track = config.vehicle.track_width
+        self._two_track = 2.0 * self._track
+        # per quantity, what tick() checks it against, in one tuple (fewer dict look-ups)
+        self._checks = tuple((q, self.timeouts[q], *self._limits[q], self._cycles[q]) for q in self._quantities)
+        self._encode = self.encoder.encode
         wheels_needed = {
             "non_driven": {"rear": _WHEELS[:2], "front": _WHEELS[2:]}.get(config.vehicle.driven_axle, _WHEELS),
         }.get(config.estimator.speed_method, _WHEELS)
@@ -340,8 +487,24 @@ class MonitorCore:
 
     def hold(self, sample: Sample) -> None:
         """Hold one pre-decoded sample (the batch/vectorized replay path)."""
-        if sample.quantity in self._value:
-            self._accept(sample.quantity, sample.value, sample.timestamp)
+        # _accept inlined: this runs for every decoded sample of a replay (2.4 -> ~1 µs)
+        q, x, t = sample
+        samples = self._samples
+        if q not in samples:
+            return
+        samples[q] += 1
+        value = self._value
+        last = value[q]
+        if last == last:  # not NaN: something held to compare with
+            rate, tol = self._rates[q]
+            if abs(x - last) > tol + rate * abs(t - self._time[q]):
+                self._jumped.add(q)
+                self._jump_rejections[q] += 1
+                return
+        if x != last:
+            self._changed[q] = t
+        value[q] = x
+        self._time[q] = t
 
     def _accept(self, q: str, x: float, t: float) -> None:
         self._samples[q] += 1
@@ -360,29 +523,27 @@ class MonitorCore:
     # -- output ---------------------------------------------------------------------------
     def tick(self, now: float) -> tuple[TickOutput, bytes]:
         """Evaluate the held inputs at ``now``; returns the output and the CVSI_Status payload."""
-        value, time, timeouts, limits = self._value, self._time, self.timeouts, self._limits
+        value, time, samples, jumped = self._value, self._time, self._samples, self._jumped
         fresh: dict[str, float] = {}
         stale: list[str] = []
         implausible: list[str] = []
         elapsed = now - self._last_tick
         self._last_tick = now
-        samples, jumped, cycles = self._samples, self._jumped, self._cycles
-        for q in self._quantities:
+        babble = BABBLE_FACTOR * elapsed  # the same (BABBLE_FACTOR × elapsed) / cycle as per q
+        for q, timeout, lo, hi, cycle in self._checks:
             x = value[q]
             n = samples[q]
             samples[q] = 0
             if q in jumped:  # arriving, but implausibly: that, rather than stale
                 implausible.append(q)
                 continue
-            if now - time[q] > timeouts[q]:
+            if now - time[q] > timeout:
                 stale.append(q)
                 continue
-            lo, hi = limits[q]
             if not (lo <= x <= hi):  # also NaN
                 implausible.append(q)
                 continue
-            cycle = cycles[q]
-            if cycle and elapsed == elapsed and n > BABBLE_FACTOR * elapsed / cycle + BABBLE_MARGIN:
+            if cycle and elapsed == elapsed and n > babble / cycle + BABBLE_MARGIN:
                 implausible.append(q)
                 self._babble_ticks[q] += 1
                 continue
@@ -391,82 +552,118 @@ class MonitorCore:
             jumped.clear()
         if self._stuck_checked:
             self._check_stuck(now, elapsed, fresh, implausible)
-        get = fresh.get
-        inp = StepInputs(
-            get("steering_wheel_angle", _NAN),
-            get("wheel_speed_fl", _NAN),
-            get("wheel_speed_fr", _NAN),
-            get("wheel_speed_rl", _NAN),
-            get("wheel_speed_rr", _NAN),
-            get("yaw_rate", _NAN),
-            get("lateral_accel", _NAN),
-            frozenset(stale) if stale else _EMPTY,
-            frozenset(implausible) if implausible else _EMPTY,
-        )
-        if stale or implausible:
-            # a needed input that is missing makes the output not available — even where the
-            # robust speed could live with three wheels: the contract is "stale => Valid 0"
-            needed = self._needed(fresh)
-            missing = [q for q in needed if q not in fresh]
-            if missing:
-                inp = StepInputs(_NAN, _NAN, _NAN, _NAN, _NAN, _NAN, _NAN, inp.stale, inp.implausible)
-        self._state, out = step(self._state, now, inp, self._ctx)
+        frozen = self._frozen
+        if frozen:
+            for q, since in list(frozen.items()):
+                if self._changed[q] != since:
+                    del frozen[q]  # it moved again: alive
+                elif q in fresh:
+                    del fresh[q]
+                    implausible.append(q)
+        previous = self._state
+        self._state, out = self._step(previous, now, fresh, stale, implausible)
+        if out.cvsi in _UNSTABLE and previous.classifier.cvsi not in _UNSTABLE:
+            vetoed = self._frozen_inputs(now, fresh)
+            if vetoed:
+                for q in vetoed:
+                    frozen[q] = self._changed[q]
+                    del fresh[q]
+                    implausible.append(q)
+                    self._stuck_ticks[q] += 1
+                self._state, out = self._step(previous, now, fresh, stale, implausible)
         self._ticks += 1
         if stale:
             self._stale_ticks += 1
             self._stale_by_quantity.update(stale)
         if implausible:
             self._implausible_ticks += 1
-        if not out.valid:
+        cvsi = out.cvsi
+        if cvsi is None:  # == not out.valid
             self._invalid_ticks += 1
             self._classes["sna"] += 1
         else:
-            assert out.cvsi is not None
-            self._classes[str(int(out.cvsi))] += 1
-        return out, self.encoder.encode(out)
+            self._classes[_CLASS_KEY[cvsi]] += 1
+        return out, self._encode(out)
+
+    def _step(
+        self, state: StepState, now: float, fresh: dict[str, float], stale: list[str], implausible: list[str]
+    ) -> tuple[StepState, TickOutput]:
+        get = fresh.get
+        stale_set = frozenset(stale) if stale else _EMPTY
+        implausible_set = frozenset(implausible) if implausible else _EMPTY
+        swa = get("steering_wheel_angle", _NAN)
+        fl, fr = get("wheel_speed_fl", _NAN), get("wheel_speed_fr", _NAN)
+        rl, rr = get("wheel_speed_rl", _NAN), get("wheel_speed_rr", _NAN)
+        yaw, ay = get("yaw_rate", _NAN), get("lateral_accel", _NAN)
+        if stale or implausible:
+            # a needed input that is missing makes the output not available — even where the
+            # robust speed could live with three wheels: the contract is "stale => Valid 0"
+            needed = self._needed(fresh)
+            if any(q not in fresh for q in needed):
+                swa = fl = fr = rl = rr = yaw = ay = _NAN
+        return step_values(state, now, swa, fl, fr, rl, rr, yaw, ay, stale_set, implausible_set, self._ctx)
+
+    def _frozen_inputs(self, now: float, fresh: dict[str, float]) -> list[str]:
+        """The inputs an unstable class about to be raised rests on that are frozen (FROZEN_TIME)."""
+        changed = self._changed
+        frozen = [
+            q for q in ("yaw_rate", "lateral_accel") if q in fresh and now - changed.get(q, now) >= FROZEN_TIME
+        ]
+        q = "steering_wheel_angle"
+        if q in fresh and now - changed.get(q, now) >= FROZEN_TIME:
+            y, a, w = self._motion["yaw"], self._motion["ay"], self._motion["wheels"]
+            if abs(y - a) < STUCK_CONSISTENCY and abs(y - w) < STUCK_CONSISTENCY:
+                frozen.append(q)
+        return frozen
 
     def _check_stuck(self, now: float, elapsed: float, fresh: dict[str, float], implausible: list[str]) -> None:
         """Flag (and drop from ``fresh``) a quantity whose value is frozen while the car's yaw
         motion, measured independently of it, changed (see STUCK_TIME)."""
         get = fresh.get
-        wheels = [get(w, _NAN) for w in _WHEELS]
-        v = 0.25 * sum(wheels)
-        raw = {
-            "yaw": get("yaw_rate", _NAN),
-            "ay": get("lateral_accel", _NAN) / v if v >= 2.0 else _NAN,
-            "wheels": ((wheels[1] - wheels[0]) + (wheels[3] - wheels[2])) / (2.0 * self._track),
-        }
+        fl, fr = get("wheel_speed_fl", _NAN), get("wheel_speed_fr", _NAN)
+        rl, rr = get("wheel_speed_rl", _NAN), get("wheel_speed_rr", _NAN)
+        # (0.25 × the sum only decides v ≥ 2 and divides a_y: the sign of a zero is moot)
+        v = 0.25 * (fl + fr + rl + rr)
+        raw_yaw = get("yaw_rate", _NAN)
+        raw_ay = get("lateral_accel", _NAN) / v if v >= 2.0 else _NAN
+        raw_wheels = ((fr - fl) + (rr - rl)) / self._two_track
+        raw = (("yaw", raw_yaw), ("ay", raw_ay), ("wheels", raw_wheels))
         alpha = lowpass_alpha(elapsed, STUCK_FILTER) if elapsed == elapsed else 1.0
         motion = self._motion
-        for m, x in raw.items():
-            motion[m] = _lp(motion[m], x, alpha)
-        prev = self._state.classifier.cvsi
-        alarm = prev is not None and prev.unstable
-        for q in self._stuck_checked:
-            snap = self._motion_range[q]
-            since = now - self._changed[q]
-            own = _MOTION_OF.get(q)
+        motion["yaw"] = _lp(motion["yaw"], raw_yaw, alpha)
+        motion["ay"] = _lp(motion["ay"], raw_ay, alpha)
+        motion["wheels"] = _lp(motion["wheels"], raw_wheels, alpha)
+        alarm = self._state.classifier.cvsi in _UNSTABLE
+        changed, stuck_since = self._changed, self._stuck_since
+        known: list[tuple[str, float]] | None = None  # the finite raw motions, once a tick
+        for q, own, snap, stuck_time in self._stuck_plan:
+            since = now - changed[q]
             if since < STUCK_SNAPSHOT:
                 # the motion when q last moved, taken over a short window so that a step of
                 # every signal at once (frames of different cycle times) is not a change
-                for m, x in raw.items():
-                    if m != own and _isfinite(x):
+                if known is None:
+                    known = [(m, x) for m, x in raw if _isfinite(x)]
+                for m, x in known:
+                    if m != own:
                         snap[m] = x
                 continue
-            if self._stuck_since.get(q) == self._changed[q]:
+            if stuck_since.get(q) == changed[q]:
                 stuck = True  # once found stuck, stuck until the value moves again
             else:
-                stuck = any(
-                    abs(motion[m] - x0) >= STUCK_MOTION for m, x0 in snap.items() if _isfinite(motion[m])
-                )
+                stuck = False
+                for m, x0 in snap.items():
+                    xm = motion[m]
+                    if _isfinite(xm) and abs(xm - x0) >= STUCK_MOTION:
+                        stuck = True
+                        break
             if stuck and q == "steering_wheel_angle":
                 # a steering wheel held still while the yaw changes is also what a spin or a
                 # µ-split looks like: only call it stuck while the car is plainly turning,
                 # not sliding (ψ̇ ≈ ÿ/v ≈ the wheel-speed yaw rate)
                 y, a, w = motion["yaw"], motion["ay"], motion["wheels"]
                 stuck = abs(y - a) < STUCK_CONSISTENCY and abs(y - w) < STUCK_CONSISTENCY
-            if stuck and not alarm and q in fresh and since >= STUCK_TIME[q]:
-                self._stuck_since[q] = self._changed[q]
+            if stuck and not alarm and q in fresh and since >= stuck_time:
+                stuck_since[q] = changed[q]
                 del fresh[q]
                 implausible.append(q)
                 self._stuck_ticks[q] += 1
@@ -491,6 +688,7 @@ class MonitorCore:
         for q in self._stuck_checked:
             self._motion_range[q].clear()
         self._stuck_since.clear()
+        self._frozen.clear()
         self._motion = {"yaw": _NAN, "ay": _NAN, "wheels": _NAN}
         self._jumped.clear()
         self._last_tick = math.nan
@@ -525,4 +723,3 @@ class MonitorCore:
             "invalid_ticks": self._invalid_ticks,
             "classes": dict(self._classes),
         }
-

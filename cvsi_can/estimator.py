@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from .params import EstimatorParams, VehicleParams
 
@@ -134,8 +135,15 @@ def vehicle_speed(
       fewer than two survive (e.g. both driven wheels spinning) it falls back to the
       non-driven axle.  Non-finite wheels are ignored by every method.
     """
-    if method == "mean" and _isfinite(fl + fr + rl + rr):
-        return 0.25 * (fl + fr + rl + rr)  # the common case without building lists
+    if _isfinite(fl + fr + rl + rr):  # all four known: the common case, without the lists
+        if method == "mean":
+            return 0.25 * (fl + fr + rl + rr)
+        if method == "robust":
+            w0, w1, w2, w3 = sorted((fl, fr, rl, rr))
+            median = 0.5 * (w1 + w2)
+            band = tolerance * max(abs(median), 0.5)
+            if w3 - median <= band and median - w0 <= band:
+                return (0.0 + w0 + w1 + w2 + w3) / 4  # = sum(sorted wheels) / n below, bit for bit
     wheels = [w for w in (fl, fr, rl, rr) if _isfinite(w)]
     if not wheels:
         return _NAN
@@ -195,9 +203,12 @@ def lowpass_step(state: LowPassState, x: float, dt: float, cutoff: float) -> Low
 # --------------------------------------------------------------------------- yaw-rate offset
 
 
-@dataclass(frozen=True, slots=True)
-class YawOffsetState:
-    """Learned yaw-rate sensor offset (rad/s) and how long it has been learning (s)."""
+class YawOffsetState(NamedTuple):
+    """Learned yaw-rate sensor offset (rad/s) and how long it has been learning (s).
+
+    The per-tick states are NamedTuples, not frozen dataclasses: immutable all the same, and
+    built every tick, where a frozen dataclass's ``__init__`` cost ~1 µs against ~0.3 µs.
+    """
 
     offset: float = 0.0
     learned_time: float = 0.0
@@ -292,8 +303,7 @@ class ReferenceVehicle:
         )
 
 
-@dataclass(frozen=True, slots=True)
-class ReferenceState:
+class ReferenceState(NamedTuple):
     """State of the reference model and what it says about the current tick (rad/s, m/s²).
 
     ``yaw_rate`` / ``lateral_accel``: the reference vehicle's response to the recent δst.
@@ -352,11 +362,11 @@ def reference_step(
     """
     u = steering_wheel_angle
     if not (_isfinite(v) and _isfinite(u)):
-        return ReferenceState()
+        return _REFERENCE_NAN
     if (
         not rv.usable
         or abs(v) < REFERENCE_MIN_SPEED
-        or not state.initialised
+        or not _isfinite(state.lateral_velocity)  # not initialised
         or not (_isfinite(dt) and dt <= REFERENCE_MAX_DT)
     ):
         return _static_reference(rv, v, u)
@@ -364,10 +374,11 @@ def reference_step(
         return state
     a11, a12, a21, a22 = -rv.c1 / v, rv.c2 / v - v, rv.c3 / v, -rv.c4 / v
     h = 0.5 * dt
-    x1, x2 = state.lateral_velocity, state.yaw_rate
-    u_mean = 0.5 * (state.steering_wheel_angle + u) if _isfinite(state.steering_wheel_angle) else u
+    x1, x2, u_prev = state.lateral_velocity, state.yaw_rate, state.steering_wheel_angle
+    u_mean = 0.5 * (u_prev + u) if _isfinite(u_prev) else u
+    b1 = rv.b1
     # rhs = (I + hA) x + 2h b ū ; x' = (I − hA)⁻¹ rhs
-    r1 = x1 + h * (a11 * x1 + a12 * x2) + dt * rv.b1 * u_mean
+    r1 = x1 + h * (a11 * x1 + a12 * x2) + dt * b1 * u_mean
     r2 = x2 + h * (a21 * x1 + a22 * x2) + dt * rv.b2 * u_mean
     m11, m12, m21, m22 = 1.0 - h * a11, -h * a12, -h * a21, 1.0 - h * a22
     det = m11 * m22 - m12 * m21
@@ -375,6 +386,9 @@ def reference_step(
         return _static_reference(rv, v, u)
     y1 = (m22 * r1 - m12 * r2) / det
     y2 = (-m21 * r1 + m11 * r2) / det
-    ay = a11 * y1 + a12 * y2 + rv.b1 * u + v * y2
+    ay = a11 * y1 + a12 * y2 + b1 * u + v * y2
     s = 1.0 + v * v * rv.inv_vch2
     return ReferenceState(y1, y2, u, ay, y2 * s, ay * s, state.age + dt)
+
+
+_REFERENCE_NAN = ReferenceState()

@@ -135,8 +135,9 @@ def profile_config(profile: str) -> Any:
 class DecoderOracle:
     """An independent decoder of the profile's frames built on cantools' own ``decode``.
 
-    Same documented rules as :mod:`cvsi_can.io.dbc` (DLC, SPEC §7 CRC, alive counter with a
-    resynchronisation after ``stale_factor`` cycle times, SNA, DBC range), none of its code.
+    Same documented rules as :mod:`cvsi_can.io.dbc` (DLC, SPEC §7 CRC, alive counter advancing by
+    1..``signals.max_counter_jump`` with a resynchronisation after ``stale_factor`` cycle times,
+    SNA, DBC range), none of its code.
     """
 
     def __init__(self, config: Any) -> None:
@@ -184,7 +185,9 @@ class DecoderOracle:
             gap = self.gap[(can_id, ext)] or 1.0
             if last is not None and 0.0 <= ts - last[1] <= gap:
                 width = msg.get_signal_by_name(ctr_name).length
-                if (counter - last[0]) % (1 << width) != 1:
+                # a repeat (0) or a step back is rejected; lost frames (1..max_counter_jump) are not
+                max_jump = getattr(self.config.signals, "max_counter_jump", 1)
+                if not 1 <= (counter - last[0]) % (1 << width) <= max_jump:
                     return {}, dict.fromkeys(qs, "counter")
         values: dict[str, float] = {}
         reasons: dict[str, str] = {}

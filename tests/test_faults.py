@@ -386,8 +386,9 @@ def test_dropped_frames(drop: float) -> None:
     assert_no_unstable(run, f"{drop:.0%} dropped")
     valid_turn = [c for c in run.classes(*LEFT_TURN) + run.classes(*RIGHT_TURN) if c is not None]
     assert valid_turn and sum(c == Cvsi.UNDERSTEER for c in valid_turn) / len(valid_turn) > 0.9
-    # P(3 consecutive losses) = drop³ makes an input stale: at 10 % nearly always available
-    assert run.valid_share(*LEFT_TURN) > {0.1: 0.9, 0.3: 0.4, 0.5: 0.05}[drop]
+    # an input goes stale after 3 lost cycles (P = drop³ per frame); lost frames are not counter
+    # errors (signals.max_counter_jump = 3), so at 10 % the output is nearly always available
+    assert run.valid_share(*LEFT_TURN) > {0.1: 0.95, 0.3: 0.8, 0.5: 0.5}[drop]
     if drop >= 0.3:
         assert run.core.stats["stale_ticks"] > 0
 
