@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import stat
 import tomllib
 from dataclasses import dataclass, field, fields
@@ -93,8 +94,11 @@ def profile_names() -> list[str]:
     return sorted(p.stem for p in _profiles_dir().glob("*.toml"))
 
 
+_PROFILE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+
+
 def profile_path(name: str) -> Path:
-    if not name or "/" in name or "\\" in name or name.startswith("."):
+    if not _PROFILE_NAME.fullmatch(name) or ".." in name:
         raise ConfigError(f"invalid profile name {name!r}; expected one of {profile_names()}", key="profile")
     path = _profiles_dir() / f"{name}.toml"
     if not path.is_file():
@@ -106,7 +110,12 @@ def resolve_dbc(value: str, base_dir: Path | None) -> str:
     """Absolute path of a DBC named in a config file at ``base_dir``."""
     if not value:
         return value
-    p = Path(value).expanduser()
+    if "\x00" in value:
+        raise ConfigError(f"got {value!r}; a path cannot contain a NUL byte", key="dbc")
+    try:
+        p = Path(value).expanduser()
+    except RuntimeError as exc:  # "~nosuchuser/..."
+        raise ConfigError(f"got {value!r}: {exc}", key="dbc") from None
     if p.is_absolute():
         return str(p)
     if base_dir is not None and (base_dir / p).is_file():
@@ -123,6 +132,8 @@ def _read_toml(path: Path) -> dict[str, Any]:
         size = path.stat().st_size
     except OSError as exc:
         raise ConfigError(f"cannot read config: {exc.strerror}", file=path) from exc
+    except ValueError as exc:  # a NUL byte in the path
+        raise ConfigError(f"cannot read config: {exc}", file=repr(str(path))) from None
     if size > MAX_CONFIG_BYTES:
         raise ConfigError(f"file is {size} bytes; a config is at most {MAX_CONFIG_BYTES}", file=path)
     try:
@@ -130,6 +141,10 @@ def _read_toml(path: Path) -> dict[str, Any]:
             return tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"not valid TOML: {exc}", file=path) from exc
+    except RecursionError:
+        raise ConfigError("not a config: arrays or tables nested too deep", file=path) from None
+    except ValueError as exc:  # e.g. an integer beyond Python's int/str digit limit
+        raise ConfigError(f"not valid TOML: {exc}", file=path) from None
     except OSError as exc:
         raise ConfigError(f"cannot read config: {exc.strerror}", file=path) from exc
     except UnicodeDecodeError as exc:
@@ -142,11 +157,18 @@ def _absolutise_dbc(table: dict[str, Any], base_dir: Path) -> None:
         sec = table.get(section)
         if isinstance(sec, dict):
             if isinstance(sec.get("dbc"), str):
-                sec["dbc"] = resolve_dbc(sec["dbc"], base_dir)
+                sec["dbc"] = _resolve_at(sec["dbc"], base_dir, f"{section}.dbc")
             if section == "signals":
-                for sub in sec.values():
+                for name, sub in sec.items():
                     if isinstance(sub, dict) and isinstance(sub.get("dbc"), str):
-                        sub["dbc"] = resolve_dbc(sub["dbc"], base_dir)
+                        sub["dbc"] = _resolve_at(sub["dbc"], base_dir, f"signals.{name}.dbc")
+
+
+def _resolve_at(value: str, base_dir: Path, key: str) -> str:
+    try:
+        return resolve_dbc(value, base_dir)
+    except ConfigError as exc:
+        raise ConfigError(exc.message, key=key) from None
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -169,7 +191,11 @@ def _coerce(value: Any, tp: Any, key: str, md: dict[str, Any]) -> Any:
             raise ConfigError(
                 f"got {value!r}; expected a number" + (f" in {md['unit']}" if md.get("unit") else ""), key=key
             )
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:
+            bits = int(value).bit_length()
+            raise ConfigError(f"got an integer of {bits} bits; expected a finite number", key=key) from None
         if not math.isfinite(value):
             raise ConfigError(f"got {value!r}; expected a finite number", key=key)
     elif tp is int:
@@ -291,16 +317,21 @@ def load_config(path: str | Path | None = None, profile: str | None = None) -> C
     """Load a configuration: defaults < profile < ``path``; ``profile`` wins over the file's key."""
     user: dict[str, Any] = {}
     user_path: Path | None = None
-    if path is not None:
-        user_path = Path(path)
-        user = _read_toml(user_path)
-        _absolutise_dbc(user, user_path.resolve().parent)
-    name = profile
-    if name is None:
-        name = user.get("profile", "default")
-        if not isinstance(name, str):
-            raise ConfigError(f"got {name!r}; expected a profile name", key="profile", file=user_path)
-    ppath = profile_path(name)
+    try:
+        if path is not None:
+            user_path = Path(path)
+            user = _read_toml(user_path)
+            _absolutise_dbc(user, user_path.resolve().parent)
+        name = profile
+        if name is None:
+            name = user.get("profile", "default")
+            if not isinstance(name, str):
+                raise ConfigError(f"got {name!r}; expected a profile name", key="profile")
+        ppath = profile_path(name)
+    except ConfigError as exc:
+        if exc.file is None and user_path is not None:
+            raise ConfigError(exc.message, key=exc.key, file=user_path) from None
+        raise
     base = _read_toml(ppath)
     _absolutise_dbc(base, ppath.parent)
     if "profile" in base:

@@ -606,10 +606,10 @@ class MonitorCore:
     def _frozen_inputs(self, now: float, fresh: dict[str, float]) -> list[str]:
         """The inputs an unstable class about to be raised rests on that are frozen (FROZEN_TIME)."""
         changed = self._changed
-        frozen = [
+        frozen: list[str] = [
             q for q in ("yaw_rate", "lateral_accel") if q in fresh and now - changed.get(q, now) >= FROZEN_TIME
         ]
-        q = "steering_wheel_angle"
+        q: str = "steering_wheel_angle"
         if q in fresh and now - changed.get(q, now) >= FROZEN_TIME:
             y, a, w = self._motion["yaw"], self._motion["ay"], self._motion["wheels"]
             if abs(y - a) < STUCK_CONSISTENCY and abs(y - w) < STUCK_CONSISTENCY:

@@ -346,15 +346,26 @@ _STUCK = {  # kind: (message, frozen signals, from t; or a constant yaw rate in 
     "steering_at_last_value_in_the_left_turn": ("SteeringWheel", ("SteeringWheelAngle",), 15.0),
     "steering_at_zero_on_the_straight": ("SteeringWheel", ("SteeringWheelAngle",), 21.0),
     "yaw_constant_minus_3dps": ("ESP_Sensors", ("YawRate",), -3.0),
+    "yaw_constant_plus_8dps": ("ESP_Sensors", ("YawRate",), 8.0),
 }
 
 
-@pytest.mark.parametrize("kind", sorted(_STUCK))
+# D10 (docs/hardening.md), open: owner cvsi_can/core.py.  Strict: remove the mark once fixed.
+_D10 = pytest.mark.xfail(
+    strict=True,
+    reason="D10: yaw rate stepping to a constant +8 deg/s on a straight (ay/v and wheel yaw ~ 0) raises -1 (core)",
+)
+
+
+@pytest.mark.parametrize(
+    "kind", [pytest.param(k, marks=_D10) if k == "yaw_constant_plus_8dps" else k for k in sorted(_STUCK)]
+)
 def test_stuck_sensor_with_a_live_counter(kind: str) -> None:
     """The sensor element freezes while its ECU keeps sending (counter and CRC correct): the yaw rate,
     the whole ESP cluster or the steering angle stays at its last reading from some instant of the
     city drive (straight, left turn, straight, right turn, straight), or the yaw rate reads a constant
-    −3 °/s from 6.5 s.  No unstable class may follow: the frozen value contradicts the other inputs
+    −3 °/s or +8 °/s from 6.5 s (on the straight: only ÿ/v and the wheel-speed yaw rate, both ≈ 0,
+    can tell it from a real µ-split yaw).  No unstable class may follow: the frozen value contradicts the other inputs
     (ÿ ≈ v·ψ̇; the wheel-speed yaw rate ψ̇ ≈ (v_R − v_L)/track; ψ̇ ≈ v·δst/(i_st·l)/(1 + v²/vch²))."""
     message, names, when = _STUCK[kind]
     held: dict[str, float] = {}

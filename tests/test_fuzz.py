@@ -76,7 +76,7 @@ _LEAF_KEYS = sorted(
 
 _scalars = st.one_of(
     st.integers(min_value=-(2**70), max_value=2**70),
-    st.integers(min_value=10**300, max_value=10**320),
+    st.integers(min_value=10**300, max_value=10**400),  # beyond a float (D6, fixed)
     st.integers(min_value=-20, max_value=2000),
     st.floats(allow_nan=True, allow_infinity=True),
     st.floats(min_value=-1e6, max_value=1e6),
@@ -97,7 +97,7 @@ _scalars = st.one_of(
             "cvsi.dbc",
             "../dbc/cvsi.dbc",
             "/dev/null",
-            "~no_such_user_cvsi/x.dbc",
+            "~no_such_user_cvsi/x.dbc",  # D6, fixed
             "ESP_Sensors",
             "YawRate",
             "default",
@@ -195,11 +195,11 @@ def test_config_mutated_profile(edits: list[tuple[int, int, str]]) -> None:
 
 @FUZZ
 @given(name=st.text(max_size=30))
+@example(name="d" * 300)  # D6, fixed: "File name too long"
 @example(name="../profiles/default")
 @example(name="/etc/passwd")
 @example(name="default\x00")
 @example(name="")
-@example(name="x" * 300)  # found by fuzzing: OSError "File name too long" escaped
 def test_config_profile_names_are_data(name: str) -> None:
     """A profile name can only pick a shipped profile: no path, no traversal."""
     try:
