@@ -267,6 +267,13 @@ class SignalSource:
     sign_signal: str = field(default="", metadata=meta("separate sign-bit signal; empty = none"))
     sign_negative_value: int = field(default=1, metadata=meta("raw value of sign_signal meaning negative"))
     dbc: str = field(default="", metadata=meta("DBC file for this signal; empty = [signals].dbc"))
+    counter_signal: str = field(
+        default="",
+        metadata=meta("alive-counter signal of this quantity's message (VW: LWI_BZ); empty = [signals].counter_signal"),
+    )
+    crc_signal: str = field(
+        default="", metadata=meta("CRC signal of this quantity's message; empty = [signals].crc_signal")
+    )
     timeout: float = field(
         default=0.0, metadata=meta("staleness timeout; 0 = stale_factor x the DBC cycle time", "s", (0.0, 60.0))
     )

@@ -343,3 +343,27 @@ def test_decode_arrays_matches_decode(seqs: list[list[tuple[float, bytes]]]) -> 
         base = float(ts[-1])
     assert many.rejections == one.rejections
     assert many.decode_arrays(0x7FF, np.zeros(1), np.zeros((1, 8), np.uint8)) == {}
+
+
+def _vw_with_counters(tmp_path: Path, yaw_counter: str, accel_counter: str) -> Path:
+    text = (FILES / "vw_style.toml").read_text()
+    for q, name in (("yaw_rate", yaw_counter), ("lateral_accel", accel_counter)):
+        text = text.replace(f"[signals.{q}]\n", f'[signals.{q}]\ncounter_signal = "{name}"\n')
+    path = tmp_path / "vw_counters.toml"
+    path.write_text(text.replace('dbc = "vw_style.dbc"', f'dbc = "{FILES / "vw_style.dbc"}"', 1))
+    return path
+
+
+def test_per_message_counter_names(tmp_path: Path) -> None:
+    """VW names each message's alive counter (LWI_BZ, ESP_02_BZ): a source may name its own."""
+    dec = Decoder(load_config(_vw_with_counters(tmp_path, "ESP_02_BZ", "ESP_02_BZ")))
+    vw: Any = cantools.database.load_file(str(FILES / "vw_style.dbc"))
+    fid, data = frame("ESP_02", db=vw, ESP_Gierrate=20.0, ESP_02_BZ=4)
+    assert len(dec.decode(0.00, fid, data)) == 2
+    assert dec.decode(0.02, fid, data) == []  # the repeat is now caught: a duplicated frame
+    assert dec.rejections == {("yaw_rate", "counter"): 1, ("lateral_accel", "counter"): 1}
+
+
+def test_quantities_of_one_message_must_agree_on_its_counter(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="ESP_02"):
+        Decoder(load_config(_vw_with_counters(tmp_path, "ESP_02_BZ", "LWI_BZ")))

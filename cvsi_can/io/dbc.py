@@ -343,15 +343,25 @@ class Decoder:
         sig = config.signals
         plans: dict[tuple[str, str], _MessagePlan] = {}
         quantity_messages: dict[str, _MessagePlan] = {}
+        message_checks: dict[str, tuple[str, tuple[str, str]]] = {}
         for q, src in sig.sources.items():
             key = f"signals.{q}"
             dbc_path = src.dbc or sig.dbc
             db = load_dbc(dbc_path, key=f"{key}.dbc" if src.dbc else "signals.dbc")
             msg = _get_message(db, src.message, key=f"{key}.message", dbc_path=dbc_path)
+            checks = (src.counter_signal or sig.counter_signal, src.crc_signal or sig.crc_signal)
             plan = plans.get((dbc_path, msg.name))
             if plan is None:
-                plan = self._message_plan(msg, dbc_path, key)
+                plan = self._message_plan(msg, dbc_path, key, *checks)
                 plans[(dbc_path, msg.name)] = plan
+                message_checks[msg.name] = (q, checks)
+            elif message_checks[msg.name][1] != checks:
+                first = message_checks[msg.name][0]
+                raise ConfigError(
+                    f"message {msg.name} is shared with signals.{first}, which names counter/CRC signals "
+                    f"{message_checks[msg.name][1]}, not {checks}",
+                    key=f"{key}.counter_signal",
+                )
             parts = tuple(
                 self._part(msg, _get_signal(msg, s, key=f"{key}.signal", dbc_path=dbc_path), f"{key}.signal")
                 for s in src.signal
@@ -422,12 +432,11 @@ class Decoder:
         part = self._part(msg, mux_signal, f"{key}.signal")
         return _Mux(part.codec, part.big, frozenset(next(iter(ids))))
 
-    def _message_plan(self, msg: Any, dbc_path: str, key: str) -> _MessagePlan:
-        sig = self.config.signals
+    def _message_plan(self, msg: Any, dbc_path: str, key: str, counter_name: str, crc_name: str) -> _MessagePlan:
         cycle = float(msg.cycle_time) / 1000.0 if msg.cycle_time else None
         crc_data_id = -1
-        if _has_signal(msg, sig.crc_signal):
-            crc = _get_signal(msg, sig.crc_signal, key="signals.crc_signal", dbc_path=dbc_path)
+        if _has_signal(msg, crc_name):
+            crc = _get_signal(msg, crc_name, key="signals.crc_signal", dbc_path=dbc_path)
             if crc.byte_order != "little_endian" or crc.start != 0 or crc.length != 8 or msg.length < 2:
                 raise ConfigError(
                     f"{msg.name}.{crc.name} must be byte 0 (0|8@1+) for the SPEC §7 CRC; "
@@ -436,8 +445,8 @@ class Decoder:
                 )
             crc_data_id = int(msg.frame_id) & 0xFFFF
         counter = None
-        if _has_signal(msg, sig.counter_signal):
-            counter_sig = _get_signal(msg, sig.counter_signal, key="signals.counter_signal", dbc_path=dbc_path)
+        if _has_signal(msg, counter_name):
+            counter_sig = _get_signal(msg, counter_name, key="signals.counter_signal", dbc_path=dbc_path)
             counter = self._part(msg, counter_sig, "signals.counter_signal")
         # after this long without the message the sender may have restarted: resynchronise
         gap = self.config.loop.stale_factor * cycle if cycle else 1.0
