@@ -482,12 +482,13 @@ class MonitorCore:
         if arbitration_id not in self.decoder.frame_ids:
             self._unknown += 1
             return
+        hold = self.hold
         for s in self.decoder.decode(timestamp, arbitration_id, data, is_extended_id):
-            self._accept(s.quantity, s.value, s.timestamp)
+            hold(s)
 
     def hold(self, sample: Sample) -> None:
         """Hold one pre-decoded sample (the batch/vectorized replay path)."""
-        # _accept inlined: this runs for every decoded sample of a replay (2.4 -> ~1 µs)
+        # one flat function, no helper call: it runs for every decoded sample (2.4 -> ~1 µs)
         q, x, t = sample
         samples = self._samples
         if q not in samples:
@@ -504,20 +505,6 @@ class MonitorCore:
         if x != last:
             self._changed[q] = t
         value[q] = x
-        self._time[q] = t
-
-    def _accept(self, q: str, x: float, t: float) -> None:
-        self._samples[q] += 1
-        last = self._value[q]
-        if last == last:  # not NaN: something held to compare with
-            rate, tol = self._rates[q]
-            if abs(x - last) > tol + rate * abs(t - self._time[q]):
-                self._jumped.add(q)
-                self._jump_rejections[q] += 1
-                return
-        if x != last:
-            self._changed[q] = t
-        self._value[q] = x
         self._time[q] = t
 
     # -- output ---------------------------------------------------------------------------

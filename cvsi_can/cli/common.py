@@ -18,6 +18,17 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="F", help="a TOML config file (may name a profile and override any key)")
 
 
+def add_bus_options(parser: argparse.ArgumentParser) -> None:
+    """``-i/-c/-b``: explicit bus settings, winning over the config's ``[bus]`` and python-can's own config."""
+    parser.add_argument(
+        "-i", "--interface", metavar="INTERFACE", help="python-can interface: socketcan, virtual, pcan, ..."
+    )
+    parser.add_argument("-c", "--channel", metavar="CHANNEL", help="channel: can0, vcan0, ...")
+    parser.add_argument(
+        "-b", "--bitrate", metavar="BITRATE", type=int, help="bitrate in bit/s (interfaces that set it)"
+    )
+
+
 def config_from_args(args: argparse.Namespace) -> Config:
     """Load the config named by the arguments, or exit 2 with the error on stderr."""
     try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import add_config_options, config_from_args
+from .common import add_bus_options, add_config_options, config_from_args
 
 
 def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -20,9 +20,7 @@ def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
             "extra (rich); --once / --plain print plain text. Bus settings as for `cvsi-can run`."
         ),
     )
-    p.add_argument("-i", "--interface", metavar="INTERFACE", help="python-can interface: socketcan, virtual, ...")
-    p.add_argument("-c", "--channel", metavar="CHANNEL", help="channel: can0, vcan0, ...")
-    p.add_argument("-b", "--bitrate", metavar="BITRATE", type=int, help="bitrate in bit/s (interfaces that set it)")
+    add_bus_options(p)
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--watch", dest="mode", action="store_const", const="watch",
                       help="show a running daemon's CVSI_Status frames (default)")

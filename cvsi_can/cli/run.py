@@ -10,7 +10,7 @@ import sys
 from types import FrameType
 
 from ..config import Config, load_config
-from .common import add_config_options, config_from_args
+from .common import add_bus_options, add_config_options, config_from_args
 
 log = logging.getLogger("cvsi_can.run")
 
@@ -25,9 +25,7 @@ def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
             "CAN_CHANNEL, CAN_BITRATE). SIGTERM/SIGINT stop, SIGHUP reloads the config."
         ),
     )
-    p.add_argument("-i", "--interface", metavar="INTERFACE", help="python-can interface: socketcan, virtual, pcan, ...")
-    p.add_argument("-c", "--channel", metavar="CHANNEL", help="channel: can0, vcan0, ...")
-    p.add_argument("-b", "--bitrate", metavar="BITRATE", type=int, help="bitrate in bit/s (interfaces that set it)")
+    add_bus_options(p)
     p.add_argument(
         "--record",
         metavar="FILE",
