@@ -51,15 +51,11 @@ def best_of(fn: Callable[[], None], repeat: int = 5) -> float:
     return best
 
 
-def main() -> None:
-    cfg = load_config(None, "toyota-rav4")
-    frames = read_frames(Decoder(cfg).frame_ids)
-    n = len(frames)
-    db: Any = cantools.database.load_file(str(ROOT / "cvsi_can" / "dbc" / "toyota_rav4.dbc"))
+def time_decoders(cfg: Any, db: Any, frames: list[tuple[float, int, bytes]]) -> tuple[float, float]:
+    """Best-of seconds for Decoder.decode and cantools decode_message over the same frames."""
 
     def ours() -> None:
-        d = Decoder(cfg)
-        dec = d.decode
+        dec = Decoder(cfg).decode
         for t, i, data in frames:
             dec(t, i, data)
 
@@ -67,6 +63,15 @@ def main() -> None:
         dm = db.decode_message
         for _t, i, data in frames:
             dm(i, data)
+
+    return best_of(ours), best_of(theirs)
+
+
+def main() -> None:
+    cfg = load_config(None, "toyota-rav4")
+    frames = read_frames(Decoder(cfg).frame_ids)
+    n = len(frames)
+    db: Any = cantools.database.load_file(str(ROOT / "cvsi_can" / "dbc" / "toyota_rav4.dbc"))
 
     by_id: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for i in {f[1] for f in frames}:
@@ -78,7 +83,8 @@ def main() -> None:
         for i, (t, p) in by_id.items():
             d.decode_arrays(i, t, p)
 
-    t_ours, t_theirs, t_vec = best_of(ours), best_of(theirs), best_of(vectorized)
+    t_ours, t_theirs = time_decoders(cfg, db, frames)
+    t_vec = best_of(vectorized)
     print(f"toyota-rav4, {n} relevant frames of the recording")
     print(f"  Decoder.decode           {t_ours / n * 1e6:7.2f} us/frame")
     print(f"  cantools decode_message  {t_theirs / n * 1e6:7.2f} us/frame   (cantools/ours {t_theirs / t_ours:.2f})")
@@ -97,18 +103,7 @@ def main() -> None:
         data[0] = e2e_crc(m.frame_id, data)
         synth.append((k * 0.01 / 3, m.frame_id, bytes(data)))
 
-    def ours_default() -> None:
-        d = Decoder(dcfg)
-        dec = d.decode
-        for t, i, data in synth:
-            dec(t, i, data)
-
-    def theirs_default() -> None:
-        dm = ddb.decode_message
-        for _t, i, data in synth:
-            dm(i, data)
-
-    a, b = best_of(ours_default), best_of(theirs_default)
+    a, b = time_decoders(dcfg, ddb, synth)
     print(f"default (CRC + counter checked), {len(synth)} synthetic frames")
     print(f"  Decoder.decode           {a / len(synth) * 1e6:7.2f} us/frame")
     print(f"  cantools decode_message  {b / len(synth) * 1e6:7.2f} us/frame   (cantools/ours {b / a:.2f}, no checks)")
