@@ -199,27 +199,44 @@ def input_stage(path: Path) -> tuple[int, int, tuple[float, float]]:
     return n, samples, _since(start)
 
 
-def full_replay(path: Path, out: Path) -> tuple[object, tuple[float, float], float, int]:
-    from cvsi_can.core import MonitorCore
-    from cvsi_can.replay import replay_file
+class _TimedCore:
+    """MonitorCore with the CPU time inside ``tick`` summed (delegation: the compiled
+    MonitorCore is a native class, which can be neither patched nor subclassed)."""
 
-    spent = [0.0, 0]
-    orig = MonitorCore.tick
+    spent = 0.0
+    ticks = 0
 
-    def timed(self: MonitorCore, now: float) -> object:
+    def __init__(self, config: Any) -> None:
+        from cvsi_can.core import MonitorCore
+
+        self._core = MonitorCore(config)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._core, name)
+
+    def tick(self, now: float) -> Any:
         t = time.process_time()
-        r = orig(self, now)
-        spent[0] += time.process_time() - t
-        spent[1] += 1
+        r = self._core.tick(now)
+        _TimedCore.spent += time.process_time() - t
+        _TimedCore.ticks += 1
         return r
 
-    MonitorCore.tick = timed  # type: ignore[method-assign,assignment]
+
+def full_replay(path: Path, out: Path, timed: bool) -> tuple[object, tuple[float, float], float, int]:
+    """The replay as ``cvsi-can replay`` runs it; ``timed`` also sums the time inside the core's tick
+    (which costs the two clock reads per tick it measures, so the untimed run gives the rate)."""
+    from cvsi_can import replay
+
+    _TimedCore.spent, _TimedCore.ticks = 0.0, 0
+    orig = replay.MonitorCore
+    if timed:
+        replay.MonitorCore = _TimedCore  # type: ignore[misc,assignment]
     start = _now()
     try:
-        s = replay_file(path, load_config(None, "default"), log_out=out)
+        s = replay.replay_file(path, load_config(None, "default"), log_out=out)
     finally:
-        MonitorCore.tick = orig  # type: ignore[method-assign]
-    return s, _since(start), spent[0], int(spent[1])
+        replay.MonitorCore = orig  # type: ignore[misc]
+    return s, _since(start), _TimedCore.spent, _TimedCore.ticks
 
 
 _CHILD = """
@@ -235,6 +252,12 @@ s = replay_file(sys.argv[1], cfg, log_out=sys.argv[2])
 hwm = next(int(x.split()[1]) for x in open("/proc/self/status") if x.startswith("VmHWM:"))
 print(s.frames, s.ticks, time.perf_counter() - t, hwm)
 """
+
+
+def _core_kind() -> str:
+    from cvsi_can import core
+
+    return "compiled (mypyc)" if not core.__file__.endswith(".py") else "pure Python"
 
 
 def memory(path: Path, out: Path) -> tuple[int, int, float, int]:
@@ -274,19 +297,20 @@ def main() -> int:
             f"input     vectorized reader + decode_arrays:            {n / ti:>12,.0f} frames/s"
             f"  ({ti:.2f} s [{wi:.2f}], {samples:,} samples)"
         )
-        s, (wr, tr), t_core, ticks = full_replay(log, work / "out.log")
+        s, (wr, tr), _, _ = full_replay(log, work / "out.log", timed=False)
         assert s.frames == n and not s.rejections, s.format()  # type: ignore[attr-defined]
+        _, (_, tr_timed), t_core, ticks = full_replay(log, work / "out.log", timed=True)
         print(
             f"replay    cvsi-can replay -o OUT.log (vectorized):      {n / tr:>12,.0f} frames/s"
-            f"  ({tr:.2f} s [{wr:.2f}], {ticks:,} ticks)"
+            f"  ({tr:.2f} s [{wr:.2f}], {ticks:,} ticks; the core {_core_kind()})"
         )
         print(
-            f"          of which MonitorCore.tick: {t_core:.2f} s = {t_core / ticks * 1e6:.1f} us/tick"
-            f" ({t_core / tr * 100:.0f} % of the replay); the rest {(tr - t_core) / n * 1e6:.2f} us/frame"
+            f"          of which MonitorCore.tick (a second, timed run): {t_core:.2f} s"
+            f" = {t_core / ticks * 1e6:.1f} us/tick"
+            f" ({t_core / tr_timed * 100:.0f} % of that run); the rest {(tr_timed - t_core) / n * 1e6:.2f} us/frame"
         )
         print(
             f"ratio     input stage / baseline: {tb / ti:.1f}x    full replay / baseline: {tb / tr:.1f}x"
-            f"    replay without the core's time / baseline: {tb / (tr - t_core):.1f}x"
         )
         sizes = [int(x) for x in args.memory.split(",") if x.strip()]
         for size in sizes:

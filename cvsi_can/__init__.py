@@ -6,3 +6,21 @@ Functional core (no I/O, no clock): :mod:`cvsi_can.model`, :mod:`cvsi_can.estima
 """
 
 __version__ = "0.1.0"
+
+
+def _warn_if_stale() -> None:
+    from .compiled import stale
+
+    old = stale()
+    if old:
+        import warnings
+
+        warnings.warn(
+            f"cvsi_can: the compiled {', '.join(old)} predate(s) the source: the old code runs;"
+            " rebuild with `pip install -e .` (or delete cvsi_can/*.so for pure Python)",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+
+
+_warn_if_stale()

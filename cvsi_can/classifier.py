@@ -1,7 +1,7 @@
 """CVSI decision logic — paper Table 2 / Table 3 / Fig. 7, SPEC §6 — with its guards.
 
 Pure: :func:`classify` maps (state, one tick's conditioned inputs, thresholds) to
-(new state, output); the state is a frozen dataclass.  Total: any float input, NaN and
+(new state, output); the state is an immutable record.  Total: any float input, NaN and
 ±inf included, yields a class or ``None`` (not available) and never raises.
 
 All yaw quantities are in rad/s.  For the lateral-acceleration estimator (Eq. 13) the
@@ -32,9 +32,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Final
 
 from .params import ClassifierParams
+from .record import Record
 from .types import Cvsi
 
 __all__ = ["ClassifierInput", "ClassifierOutput", "ClassifierState", "band", "classify", "classify_values"]
@@ -66,18 +67,26 @@ class ClassifierInput:
     settled: bool = True  # False while the dynamic reference is fresh from a (re)start
 
 
-class ClassifierState(NamedTuple):
-    """What the decision logic remembers between ticks.
+class ClassifierState(Record):
+    """What the decision logic remembers between ticks (immutable; see :mod:`cvsi_can.record`)."""
 
-    A NamedTuple (immutable; built every tick, where a frozen dataclass cost ~1 µs more).
-    """
+    _fields = ("cvsi", "held", "cornering", "pending", "candidate", "measured")
 
-    cvsi: Cvsi | None = None  # reported class
-    held: Cvsi = Cvsi.STRAIGHT_STABLE  # last stable class, held while excitation is low
-    cornering: bool = False  # δst,Lim hysteresis
-    pending: float = 0.0  # how long (s) an unstable condition has held while not yet reported
-    candidate: Cvsi | None = None  # last class before the dwell (the hysteresis reference)
-    measured: float = math.nan  # last measured yaw rate (the recovery guard's rate of change)
+    def __init__(
+        self,
+        cvsi: Cvsi | None = None,
+        held: Cvsi = Cvsi.STRAIGHT_STABLE,
+        cornering: bool = False,
+        pending: float = 0.0,
+        candidate: Cvsi | None = None,
+        measured: float = math.nan,
+    ) -> None:
+        self.cvsi: Final[Cvsi | None] = cvsi  # reported class
+        self.held: Final[Cvsi] = held  # last stable class, held while excitation is low
+        self.cornering: Final[bool] = cornering  # δst,Lim hysteresis
+        self.pending: Final[float] = pending  # how long (s) an unstable condition has held, not yet reported
+        self.candidate: Final[Cvsi | None] = candidate  # last class before the dwell (the hysteresis reference)
+        self.measured: Final[float] = measured  # last measured yaw rate (the recovery guard's rate of change)
 
 
 @dataclass(frozen=True, slots=True)

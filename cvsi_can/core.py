@@ -21,10 +21,9 @@ output bytes.
 from __future__ import annotations
 
 import collections
-import dataclasses
 import math
-from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from dataclasses import dataclass
+from typing import Any, Final
 
 from .classifier import ClassifierState, classify_values
 from .config import Config
@@ -40,6 +39,7 @@ from .estimator import (
 )
 from .io.dbc import Decoder, Encoder
 from .params import QUANTITIES, ClassifierParams, EstimatorParams
+from .record import Record
 from .types import Cvsi, EstimatorKind, Sample, TickOutput
 
 __all__ = [
@@ -64,7 +64,6 @@ _WHEELS = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr
 _EMPTY: frozenset[str] = frozenset()
 _UNSTABLE = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))  # Cvsi.unstable
 _NONE, _YAW_RATE, _LATERAL_ACCEL = EstimatorKind.NONE, EstimatorKind.YAW_RATE, EstimatorKind.LATERAL_ACCEL
-_new_object = object.__new__
 _CLASS_KEY = {c: str(int(c)) for c in Cvsi}  # stats()["classes"] keys
 
 # staleness timeout (s) of a quantity whose DBC message gives no cycle time
@@ -122,22 +121,49 @@ FROZEN_TIME = 0.3  # s
 # --------------------------------------------------------------------------- pure core
 
 
-@dataclass(frozen=True, slots=True)
-class StepContext:
+class StepContext(Record):
     """Everything the step needs from the configuration, precomputed once (the per-tick
     path reads these instead of walking ``config.estimator.…`` every tick)."""
 
-    config: Config
-    reference_vehicle: ReferenceVehicle
-    kin_gain: float  # 1 / (i_st l)
-    filter_cutoff: float = 2.0
-    speed_method: str = "robust"
-    driven_axle: str = "rear"
-    wheel_speed_tolerance: float = 0.15
-    use_yaw_rate: bool = True  # estimator.source admits the yaw rate (Eq. 12)
-    use_lateral_accel: bool = False  # … or the lateral acceleration (Eq. 13)
-    estimator: EstimatorParams = field(default_factory=EstimatorParams)
-    classifier: ClassifierParams = field(default_factory=ClassifierParams)
+    _fields = (
+        "config",
+        "reference_vehicle",
+        "kin_gain",
+        "filter_cutoff",
+        "speed_method",
+        "driven_axle",
+        "wheel_speed_tolerance",
+        "use_yaw_rate",
+        "use_lateral_accel",
+        "estimator",
+        "classifier",
+    )
+
+    def __init__(
+        self,
+        config: Config,
+        reference_vehicle: ReferenceVehicle,
+        kin_gain: float,
+        filter_cutoff: float,
+        speed_method: str,
+        driven_axle: str,
+        wheel_speed_tolerance: float,
+        use_yaw_rate: bool,
+        use_lateral_accel: bool,
+        estimator: EstimatorParams,
+        classifier: ClassifierParams,
+    ) -> None:
+        self.config: Final[Config] = config
+        self.reference_vehicle: Final[ReferenceVehicle] = reference_vehicle
+        self.kin_gain: Final[float] = kin_gain  # 1 / (i_st l)
+        self.filter_cutoff: Final[float] = filter_cutoff
+        self.speed_method: Final[str] = speed_method
+        self.driven_axle: Final[str] = driven_axle
+        self.wheel_speed_tolerance: Final[float] = wheel_speed_tolerance
+        self.use_yaw_rate: Final[bool] = use_yaw_rate  # estimator.source admits the yaw rate (Eq. 12)
+        self.use_lateral_accel: Final[bool] = use_lateral_accel  # … or the lateral acceleration (Eq. 13)
+        self.estimator: Final[EstimatorParams] = estimator
+        self.classifier: Final[ClassifierParams] = classifier
 
     @classmethod
     def from_config(cls, config: Config) -> StepContext:
@@ -181,22 +207,42 @@ _REFERENCE0 = ReferenceState()
 _CLASSIFIER0 = ClassifierState()
 
 
-class StepState(NamedTuple):
-    """Filter states of the conditioning and the estimator/classifier states.
+class StepState(Record):
+    """Filter states of the conditioning and the estimator/classifier states (immutable)."""
 
-    A NamedTuple rather than a frozen dataclass: as immutable, and built every tick (a
-    frozen dataclass's ``__init__`` of these 9 fields cost ~1.5 µs against ~0.4 µs).
-    """
+    _fields = (
+        "time",
+        "speed",
+        "steering_wheel_angle",
+        "yaw_rate",
+        "lateral_accel",
+        "offset",
+        "reference",
+        "classifier",
+        "reference_time",
+    )
 
-    time: float = _NAN
-    speed: float = _NAN  # low-pass outputs
-    steering_wheel_angle: float = _NAN
-    yaw_rate: float = _NAN  # raw (offset not removed)
-    lateral_accel: float = _NAN
-    offset: YawOffsetState = _OFFSET0
-    reference: ReferenceState = _REFERENCE0
-    classifier: ClassifierState = _CLASSIFIER0
-    reference_time: float = _NAN  # when the reference was last advanced
+    def __init__(
+        self,
+        time: float = _NAN,
+        speed: float = _NAN,
+        steering_wheel_angle: float = _NAN,
+        yaw_rate: float = _NAN,
+        lateral_accel: float = _NAN,
+        offset: YawOffsetState = _OFFSET0,
+        reference: ReferenceState = _REFERENCE0,
+        classifier: ClassifierState = _CLASSIFIER0,
+        reference_time: float = _NAN,
+    ) -> None:
+        self.time: Final[float] = time
+        self.speed: Final[float] = speed  # low-pass outputs
+        self.steering_wheel_angle: Final[float] = steering_wheel_angle
+        self.yaw_rate: Final[float] = yaw_rate  # raw (offset not removed)
+        self.lateral_accel: Final[float] = lateral_accel
+        self.offset: Final[YawOffsetState] = offset
+        self.reference: Final[ReferenceState] = reference
+        self.classifier: Final[ClassifierState] = classifier
+        self.reference_time: Final[float] = reference_time  # when the reference was last advanced
 
 
 def _lp(y: float, x: float, alpha: float) -> float:
@@ -205,85 +251,6 @@ def _lp(y: float, x: float, alpha: float) -> float:
     if not _isfinite(y):
         return x
     return y + alpha * (x - y)
-
-
-_FAST_TICK_OUTPUT = (
-    tuple(f.name for f in dataclasses.fields(TickOutput))
-    == (
-        "time",
-        "valid",
-        "cvsi",
-        "vch2",
-        "q",
-        "speed",
-        "steering_wheel_angle",
-        "yaw_rate",
-        "lateral_accel",
-        "estimator",
-        "stale",
-        "implausible",
-        "transient",
-        "low_excitation",
-    )
-    and not hasattr(TickOutput, "__post_init__")
-    and "__slots__" not in vars(TickOutput)
-)
-
-
-def _tick_output(
-    time: float,
-    cvsi: Cvsi | None,
-    vch2: float | None,
-    q: float | None,
-    speed: float,
-    steering_wheel_angle: float,
-    yaw_rate: float,
-    lateral_accel: float,
-    estimator: EstimatorKind,
-    stale: frozenset[str],
-    implausible: frozenset[str],
-    transient: bool,
-    low_excitation: bool,
-) -> TickOutput:
-    """``TickOutput(...)`` without its frozen-dataclass ``__init__``: that sets its 14 fields
-    one ``object.__setattr__`` at a time, 4.4–5.3 µs a tick here against 1.6 µs for filling
-    the instance's ``__dict__`` at once.  Same object (equal, same repr); should TickOutput
-    change shape (fields, slots, ``__post_init__``) the ordinary constructor is used."""
-    if not _FAST_TICK_OUTPUT:
-        return TickOutput(
-            time,
-            cvsi is not None,
-            cvsi,
-            vch2,
-            q,
-            speed,
-            steering_wheel_angle,
-            yaw_rate,
-            lateral_accel,
-            estimator,
-            stale,
-            implausible,
-            transient,
-            low_excitation,
-        )
-    out = _new_object(TickOutput)
-    out.__dict__.update(
-        time=time,
-        valid=cvsi is not None,
-        cvsi=cvsi,
-        vch2=vch2,
-        q=q,
-        speed=speed,
-        steering_wheel_angle=steering_wheel_angle,
-        yaw_rate=yaw_rate,
-        lateral_accel=lateral_accel,
-        estimator=estimator,
-        stale=stale,
-        implausible=implausible,
-        transient=transient,
-        low_excitation=low_excitation,
-    )
-    return out
 
 
 def step(state: StepState, now: float, inp: StepInputs, ctx: StepContext) -> tuple[StepState, TickOutput]:
@@ -378,7 +345,9 @@ def step_values(
         kind = _NONE
 
     new_state = StepState(now, v, delta, yaw_f, ay_f, offset, ref, cstate, ref_time)
-    out = _tick_output(now, cvsi, vch2, q, v, delta, yaw, ay_f, kind, stale, implausible, transient, low_excitation)
+    out = TickOutput(
+        now, cvsi is not None, cvsi, vch2, q, v, delta, yaw, ay_f, kind, stale, implausible, transient, low_excitation
+    )
     return new_state, out
 
 

@@ -17,10 +17,10 @@ NaN (never an exception), so callers can treat "unknown" uniformly.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Final
 
 from .params import EstimatorParams, VehicleParams
+from .record import Record
 
 __all__ = [
     "REFERENCE_SETTLE_TIME",
@@ -172,11 +172,13 @@ def vehicle_speed(
 # --------------------------------------------------------------------------- low-pass
 
 
-@dataclass(frozen=True, slots=True)
-class LowPassState:
+class LowPassState(Record):
     """Output of a first-order low-pass; NaN = not yet initialised."""
 
-    y: float = _NAN
+    _fields = ("y",)
+
+    def __init__(self, y: float = _NAN) -> None:
+        self.y: Final[float] = y
 
 
 def lowpass_alpha(dt: float, cutoff: float) -> float:
@@ -203,15 +205,18 @@ def lowpass_step(state: LowPassState, x: float, dt: float, cutoff: float) -> Low
 # --------------------------------------------------------------------------- yaw-rate offset
 
 
-class YawOffsetState(NamedTuple):
+class YawOffsetState(Record):
     """Learned yaw-rate sensor offset (rad/s) and how long it has been learning (s).
 
-    The per-tick states are NamedTuples, not frozen dataclasses: immutable all the same, and
-    built every tick, where a frozen dataclass's ``__init__`` cost ~1 µs against ~0.3 µs.
+    The per-tick states are :class:`~cvsi_can.record.Record` s: immutable (``Final``), and
+    compiled to native structs (built every tick).
     """
 
-    offset: float = 0.0
-    learned_time: float = 0.0
+    _fields = ("offset", "learned_time")
+
+    def __init__(self, offset: float = 0.0, learned_time: float = 0.0) -> None:
+        self.offset: Final[float] = offset
+        self.learned_time: Final[float] = learned_time
 
 
 # below this speed the car is taken as standing still (ABS sensors read ~0 there anyway)
@@ -259,8 +264,7 @@ def yaw_rate_offset_step(
 # --------------------------------------------------------------------------- dynamic reference
 
 
-@dataclass(frozen=True, slots=True)
-class ReferenceVehicle:
+class ReferenceVehicle(Record):
     """Coefficients of A(v) = [[−c1/v, c2/v − v], [c2 m/(Jz v), −c4/v]], b = [b1, b2] (Eq. 1)
     for the reference model, precomputed so a tick costs only float arithmetic.
 
@@ -269,15 +273,29 @@ class ReferenceVehicle:
     ``usable`` is False for zero cornering stiffness (no meaningful reference).
     """
 
-    c1: float
-    c2: float
-    c3: float
-    c4: float
-    b1: float
-    b2: float
-    inv_vch2: float  # 1/vch² of the reference (0 for neutral steer)
-    kin_gain: float  # 1 / (i_st l)
-    usable: bool
+    _fields = ("c1", "c2", "c3", "c4", "b1", "b2", "inv_vch2", "kin_gain", "usable")
+
+    def __init__(
+        self,
+        c1: float,
+        c2: float,
+        c3: float,
+        c4: float,
+        b1: float,
+        b2: float,
+        inv_vch2: float,
+        kin_gain: float,
+        usable: bool,
+    ) -> None:
+        self.c1: Final[float] = c1
+        self.c2: Final[float] = c2
+        self.c3: Final[float] = c3
+        self.c4: Final[float] = c4
+        self.b1: Final[float] = b1
+        self.b2: Final[float] = b2
+        self.inv_vch2: Final[float] = inv_vch2  # 1/vch² of the reference (0 for neutral steer)
+        self.kin_gain: Final[float] = kin_gain  # 1 / (i_st l)
+        self.usable: Final[bool] = usable
 
     @classmethod
     def from_params(cls, p: VehicleParams) -> ReferenceVehicle:
@@ -303,7 +321,7 @@ class ReferenceVehicle:
         )
 
 
-class ReferenceState(NamedTuple):
+class ReferenceState(Record):
     """State of the reference model and what it says about the current tick (rad/s, m/s²).
 
     ``yaw_rate`` / ``lateral_accel``: the reference vehicle's response to the recent δst.
@@ -312,13 +330,33 @@ class ReferenceState(NamedTuple):
     dynamic counterpart of the kinematic reference (see docs/theory.md).
     """
 
-    lateral_velocity: float = _NAN
-    yaw_rate: float = _NAN
-    steering_wheel_angle: float = _NAN
-    lateral_accel: float = _NAN
-    kinematic_yaw_rate: float = _NAN
-    kinematic_lateral_accel: float = _NAN
-    age: float = 0.0  # s since the reference (re)started from a steady state
+    _fields = (
+        "lateral_velocity",
+        "yaw_rate",
+        "steering_wheel_angle",
+        "lateral_accel",
+        "kinematic_yaw_rate",
+        "kinematic_lateral_accel",
+        "age",
+    )
+
+    def __init__(
+        self,
+        lateral_velocity: float = _NAN,
+        yaw_rate: float = _NAN,
+        steering_wheel_angle: float = _NAN,
+        lateral_accel: float = _NAN,
+        kinematic_yaw_rate: float = _NAN,
+        kinematic_lateral_accel: float = _NAN,
+        age: float = 0.0,
+    ) -> None:
+        self.lateral_velocity: Final[float] = lateral_velocity
+        self.yaw_rate: Final[float] = yaw_rate
+        self.steering_wheel_angle: Final[float] = steering_wheel_angle
+        self.lateral_accel: Final[float] = lateral_accel
+        self.kinematic_yaw_rate: Final[float] = kinematic_yaw_rate
+        self.kinematic_lateral_accel: Final[float] = kinematic_lateral_accel
+        self.age: Final[float] = age  # s since the reference (re)started from a steady state
 
     @property
     def initialised(self) -> bool:

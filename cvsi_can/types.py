@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import NamedTuple
+from typing import Final, NamedTuple
+
+from .record import Record
 
 __all__ = ["INPUT_GROUPS", "Cvsi", "EstimatorKind", "Sample", "TickOutput"]
 
@@ -42,6 +43,9 @@ class EstimatorKind(IntEnum):
 INPUT_GROUPS: tuple[str, ...] = ("steering_wheel_angle", "wheel_speed", "yaw_rate", "lateral_accel")
 
 
+_EMPTY: frozenset[str] = frozenset()
+
+
 class Sample(NamedTuple):
     """One decoded physical value (SI, ISO 8855) with its receive timestamp.
 
@@ -54,24 +58,58 @@ class Sample(NamedTuple):
     timestamp: float
 
 
-@dataclass(frozen=True)
-class TickOutput:
+class TickOutput(Record):
     """What the core concluded at one tick; the encoder turns it into CVSI_Status.
 
-    Values are the conditioned ones the classifier used (SI); NaN when unknown.
+    Values are the conditioned ones the classifier used (SI); NaN when unknown.  Immutable
+    (a :class:`~cvsi_can.record.Record`: built every tick by the compiled core).
     """
 
-    time: float
-    valid: bool
-    cvsi: Cvsi | None
-    vch2: float | None
-    q: float | None
-    speed: float = math.nan
-    steering_wheel_angle: float = math.nan
-    yaw_rate: float = math.nan
-    lateral_accel: float = math.nan
-    estimator: EstimatorKind = EstimatorKind.NONE
-    stale: frozenset[str] = field(default_factory=frozenset)
-    implausible: frozenset[str] = field(default_factory=frozenset)
-    transient: bool = False
-    low_excitation: bool = False
+    _fields = (
+        "time",
+        "valid",
+        "cvsi",
+        "vch2",
+        "q",
+        "speed",
+        "steering_wheel_angle",
+        "yaw_rate",
+        "lateral_accel",
+        "estimator",
+        "stale",
+        "implausible",
+        "transient",
+        "low_excitation",
+    )
+
+    def __init__(
+        self,
+        time: float,
+        valid: bool,
+        cvsi: Cvsi | None,
+        vch2: float | None,
+        q: float | None,
+        speed: float = math.nan,
+        steering_wheel_angle: float = math.nan,
+        yaw_rate: float = math.nan,
+        lateral_accel: float = math.nan,
+        estimator: EstimatorKind = EstimatorKind.NONE,
+        stale: frozenset[str] = _EMPTY,
+        implausible: frozenset[str] = _EMPTY,
+        transient: bool = False,
+        low_excitation: bool = False,
+    ) -> None:
+        self.time: Final[float] = time
+        self.valid: Final[bool] = valid
+        self.cvsi: Final[Cvsi | None] = cvsi
+        self.vch2: Final[float | None] = vch2
+        self.q: Final[float | None] = q
+        self.speed: Final[float] = speed
+        self.steering_wheel_angle: Final[float] = steering_wheel_angle
+        self.yaw_rate: Final[float] = yaw_rate
+        self.lateral_accel: Final[float] = lateral_accel
+        self.estimator: Final[EstimatorKind] = estimator
+        self.stale: Final[frozenset[str]] = stale
+        self.implausible: Final[frozenset[str]] = implausible
+        self.transient: Final[bool] = transient
+        self.low_excitation: Final[bool] = low_excitation

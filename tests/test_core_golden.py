@@ -260,18 +260,6 @@ def test_core_outputs_match_golden() -> None:
     assert len(names) >= 38  # the golden really covers the drives listed above
 
 
-def test_tick_output_fast_path_matches_the_constructor(monkeypatch: pytest.MonkeyPatch) -> None:
-    """core builds TickOutput by filling its __dict__ (a speed-up); the ordinary
-    constructor, its fallback, must give the very same outputs."""
-    from cvsi_can import core
-
-    name = "mu-split/seed1/fc2"
-    want = _load()[name]
-    monkeypatch.setattr(core, "_FAST_TICK_OUTPUT", False)
-    got = run(_sim_frames("mu-split", 1), _config("default", 2.0))
-    assert (got["payloads"], got["outputs"]) == (want["payloads"], want["outputs"])
-
-
 def _regenerate() -> None:
     result = {name: compute() for name, compute in drives()}
     GOLDEN.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")

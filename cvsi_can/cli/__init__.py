@@ -9,6 +9,7 @@ import sys
 from collections.abc import Sequence
 
 from .. import __version__
+from ..compiled import describe
 from ..config import ConfigError
 
 # Subcommand modules, each with ``add_subparser(subparsers)`` registering ``func(args) -> int``.
@@ -20,7 +21,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="cvsi-can",
         description="Characteristic Velocity Stability Indicator on a CAN bus.",
     )
-    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__} ({describe()})")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (repeat for debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in SUBCOMMANDS:
