@@ -451,14 +451,24 @@ class MonitorCore:
         if arbitration_id not in self.decoder.frame_ids:
             self._unknown += 1
             return
-        hold = self.hold
-        for s in self.decoder.decode(timestamp, arbitration_id, data, is_extended_id):
-            hold(s)
+        hold = self.hold_value
+        for q, x, t in self.decoder.decode(timestamp, arbitration_id, data, is_extended_id):
+            hold(q, x, t)
 
     def hold(self, sample: Sample) -> None:
-        """Hold one pre-decoded sample (the batch/vectorized replay path)."""
-        # one flat function, no helper call: it runs for every decoded sample (2.4 -> ~1 µs)
+        """Hold one pre-decoded sample (what :meth:`feed` does with each decoded signal)."""
         q, x, t = sample
+        self.hold_value(q, x, t)
+
+    def hold_values(self, quantity: str, values: list[float], times: list[float], start: int, stop: int) -> None:
+        """Hold ``values[start:stop]`` (taken at ``times``) of one quantity, in order: the same
+        as :meth:`hold` on each (the vectorized replay's path, one call per quantity per tick
+        instead of one per sample)."""
+        for i in range(start, stop):
+            self.hold_value(quantity, values[i], times[i])
+
+    def hold_value(self, q: str, x: float, t: float) -> None:
+        """:meth:`hold` on the fields of a :class:`Sample`."""
         samples = self._samples
         if q not in samples:
             return

@@ -59,7 +59,7 @@ from .io.candump import (
     iter_frames,
     timestamp_to_us,
 )
-from .types import Cvsi, Sample, TickOutput
+from .types import Cvsi, TickOutput
 
 __all__ = [
     "CSV_HEADER",
@@ -523,8 +523,7 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
         # the rest of the block's samples precede every later tick
         for q, h in held:
             first = h.done + 1
-            for v, t in zip(h.v[first:].tolist(), h.t[first:].tolist(), strict=True):
-                core.hold(Sample(q, v, t))
+            core.hold_values(q, h.v.tolist(), h.t.tolist(), first, h.t.size)
             h.done = h.t.size - 1
         if outputs.merge:
             _merge_lines(outputs, ch, int(np.searchsorted(eff, ticks[-1], "right")) if ticks.size else 0, n)
@@ -570,22 +569,19 @@ def _tick_block(
         return
     core = eng.core
     outputs = eng.outputs
-    hold = core.hold
+    hold = core.hold_values
     m = ticks.shape[0]
     # per tick, every sample since the previous tick, in time order per quantity (the core's
     # per-sample checks, e.g. its rate-of-change limit, see each one as feed() would; the
     # order across quantities does not matter, their states are separate)
-    todo: list[list[Sample]] = [[] for _ in range(m)]
+    # per quantity, the index range of its samples held before each tick (those at or before it)
+    todo: list[tuple[str, list[float], list[float], list[int]]] = []
     for q, h in held:
         first = h.done + 1
-        before = np.searchsorted(ticks, h.t_us[first:], "left")  # the tick each sample precedes
-        k = int(np.searchsorted(before, m, "left"))  # samples before the block's last tick
-        if k:
-            for j, v, t in zip(
-                before[:k].tolist(), h.v[first : first + k].tolist(), h.t[first : first + k].tolist(), strict=True
-            ):
-                todo[j].append(Sample(q, v, t))
-            h.done = first + k - 1
+        ends = np.searchsorted(h.t_us[first:], ticks, "right") + first
+        if ends[-1] > first:
+            todo.append((q, h.v.tolist(), h.t.tolist(), [first, *ends.tolist()]))
+            h.done = int(ends[-1]) - 1
     # offset of the stretch each tick belongs to: that of the first frame after it
     nxt = np.searchsorted(eff, ticks, "right")
     log_l = (ticks - off[np.minimum(nxt, eff.shape[0] - 1)]).tolist()
@@ -600,8 +596,9 @@ def _tick_block(
     tick = core.tick
     out_tick = outputs.tick
     for j, t in enumerate(ticks.tolist()):
-        for s in todo[j]:
-            hold(s)
+        for q, values, times, bounds in todo:
+            if bounds[j + 1] > bounds[j]:
+                hold(q, values, times, bounds[j], bounds[j + 1])
         for r in spec[j]:
             fl = int(ch.flags[r])
             core.feed(
