@@ -454,9 +454,9 @@ def _run_per_frame(eng: _Engine, frames: Iterable[tuple[bytes | None, Frame]]) -
 class _Held:
     """Accepted samples of one quantity from one block, in time order."""
 
-    t_us: np.ndarray
-    t: np.ndarray
-    v: np.ndarray
+    t_us: np.ndarray  # to place the samples among the ticks
+    t: list[float]  # as lists, converted once: MonitorCore.hold_values takes them per tick
+    v: list[float]
     done: int = -1  # index of the latest sample already given to the core
 
 
@@ -506,7 +506,7 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
                 )
                 for q, (tq, vq) in res.items():
                     if tq.size:
-                        held.append((q, _Held(np.rint(tq * 1e6).astype(np.int64), tq, vq)))
+                        held.append((q, _Held(np.rint(tq * 1e6).astype(np.int64), tq.tolist(), vq.tolist())))
         spec_rows = np.flatnonzero(special)
 
         # ticks strictly before the block's last frame: all their frames are in this block or earlier
@@ -523,8 +523,8 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
         # the rest of the block's samples precede every later tick
         for q, h in held:
             first = h.done + 1
-            core.hold_values(q, h.v.tolist(), h.t.tolist(), first, h.t.size)
-            h.done = h.t.size - 1
+            core.hold_values(q, h.v, h.t, first, len(h.t))
+            h.done = len(h.t) - 1
         if outputs.merge:
             _merge_lines(outputs, ch, int(np.searchsorted(eff, ticks[-1], "right")) if ticks.size else 0, n)
         _feed_special(core, ch, spec_rows, eff, ticks)
@@ -580,7 +580,7 @@ def _tick_block(
         first = h.done + 1
         ends = np.searchsorted(h.t_us[first:], ticks, "right") + first
         if ends[-1] > first:
-            todo.append((q, h.v.tolist(), h.t.tolist(), [first, *ends.tolist()]))
+            todo.append((q, h.v, h.t, [first, *ends.tolist()]))
             h.done = int(ends[-1]) - 1
     # offset of the stretch each tick belongs to: that of the first frame after it
     nxt = np.searchsorted(eff, ticks, "right")
