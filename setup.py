@@ -13,7 +13,7 @@ the build falls back to pure Python with a warning, unless ``CVSI_CAN_REQUIRE_CO
 
 from __future__ import annotations
 
-import hashlib
+import importlib.util
 import json
 import os
 import sys
@@ -23,9 +23,17 @@ from typing import Any
 from setuptools import setup
 from setuptools.command.build_ext import build_ext
 
-HERE = Path(__file__).resolve().parent
-# the same list as cvsi_can.compiled.MODULES (tests/test_compiled.py checks they agree)
-MODULES = ("record", "types", "estimator", "classifier", "core")
+PACKAGE = Path(__file__).resolve().parent / "cvsi_can"
+
+
+def _compiled_module() -> Any:
+    """cvsi_can/compiled.py by path: its module list and digests, without importing the package
+    (whose dependencies the build environment lacks)."""
+    spec = importlib.util.spec_from_file_location("_cvsi_can_compiled", PACKAGE / "compiled.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def _flag(name: str) -> bool:
@@ -63,9 +71,11 @@ def ext_modules() -> list[Any]:
             raise
         print("warning: cvsi-can: mypyc not available; installing pure Python", file=sys.stderr)
         return []
-    record = {m: hashlib.sha256((HERE / "cvsi_can" / f"{m}.py").read_bytes()).hexdigest() for m in MODULES}
-    (HERE / "cvsi_can" / "_compiled.json").write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
-    return list(mypycify([f"cvsi_can/{m}.py" for m in MODULES], opt_level="3", group_name="cvsi_can_core"))
+    compiled = _compiled_module()
+    record = compiled.source_digests(package=PACKAGE)
+    (PACKAGE / compiled.RECORD).write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
+    return list(mypycify([f"cvsi_can/{m}.py" for m in compiled.MODULES], opt_level="3", group_name="cvsi_can_core"))
 
 
-setup(ext_modules=ext_modules(), cmdclass={"build_ext": OptionalBuildExt})
+if __name__ == "__main__":  # as setuptools runs it; tests/test_compiled.py imports it
+    setup(ext_modules=ext_modules(), cmdclass={"build_ext": OptionalBuildExt})

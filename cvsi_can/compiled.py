@@ -1,9 +1,12 @@
 """Which of the core's modules run compiled (mypyc), and whether they are current.
 
-``setup.py`` compiles :data:`MODULES` and records the SHA-256 of each source it compiled in
-``_compiled.json`` beside them.  A compiled module takes precedence over its ``.py``, so a
-source edited after the build would silently not run: :func:`stale` names such modules, and
-importing the package warns about them (``tests/test_compiled.py`` fails on them).
+``setup.py`` compiles :data:`MODULES` and records :func:`source_digests` (the SHA-256 of each
+source it compiled) in ``_compiled.json`` beside them; it loads this file by path for both, so
+the build and the check share one list and one digest (stdlib only, for that reason).
+
+A compiled module takes precedence over its ``.py``, so a source edited after the build would
+silently not run: :func:`stale` names such modules, and importing the package warns about them
+(``tests/test_compiled.py`` fails on them).
 """
 
 from __future__ import annotations
@@ -13,13 +16,13 @@ import importlib.machinery
 import json
 from pathlib import Path
 
-__all__ = ["MODULES", "compiled", "describe", "stale"]
+__all__ = ["MODULES", "RECORD", "compiled", "describe", "source_digests", "stale"]
 
 # the per-tick path; setup.py compiles exactly these (in dependency order)
 MODULES: tuple[str, ...] = ("record", "types", "estimator", "classifier", "core")
 
 _HERE = Path(__file__).resolve().parent
-_RECORD = _HERE / "_compiled.json"
+RECORD = "_compiled.json"  # the build record, beside the modules
 
 
 def _extension(name: str) -> Path | None:
@@ -28,6 +31,19 @@ def _extension(name: str) -> Path | None:
         if p.is_file():
             return p
     return None
+
+
+def source_digests(names: tuple[str, ...] | list[str] = MODULES, package: Path | None = None) -> dict[str, str]:
+    """SHA-256 of the source of each module in ``names`` that has one (an installed wheel may
+    ship none)."""
+    here = package if package is not None else _HERE
+    out = {}
+    for m in names:
+        try:
+            out[m] = hashlib.sha256((here / f"{m}.py").read_bytes()).hexdigest()
+        except OSError:
+            continue
+    return out
 
 
 def compiled() -> list[str]:
@@ -41,19 +57,11 @@ def stale() -> list[str]:
     if not names:
         return []
     try:
-        recorded = json.loads(_RECORD.read_text(encoding="utf-8"))
+        recorded = json.loads((_HERE / RECORD).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return names
-    out = []
-    for m in names:
-        src = _HERE / f"{m}.py"
-        try:
-            digest = hashlib.sha256(src.read_bytes()).hexdigest()
-        except OSError:
-            continue  # an installed wheel may ship no sources: nothing to compare with
-        if recorded.get(m) != digest:
-            out.append(m)
-    return out
+    # a module without a source has nothing to compare with
+    return [m for m, digest in source_digests(names).items() if recorded.get(m) != digest]
 
 
 def describe() -> str:

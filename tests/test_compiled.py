@@ -8,7 +8,7 @@ modules.  Both must match the same golden file, so compiled and pure Python agre
 
 from __future__ import annotations
 
-import ast
+import importlib.util
 import os
 import shutil
 import subprocess
@@ -23,13 +23,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_setup_compiles_the_modules_the_package_lists() -> None:
-    tree = ast.parse((ROOT / "setup.py").read_text(encoding="utf-8"))
-    listed = next(
-        ast.literal_eval(node.value)
-        for node in ast.walk(tree)
-        if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "MODULES" for t in node.targets)
-    )
-    assert tuple(listed) == compiled.MODULES
+    spec = importlib.util.spec_from_file_location("_cvsi_can_setup", ROOT / "setup.py")
+    assert spec is not None and spec.loader is not None
+    setup = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(setup)  # not as __main__: defines, does not build
+    built = setup._compiled_module()
+    assert built.MODULES == compiled.MODULES
+    assert built.source_digests(package=setup.PACKAGE) == compiled.source_digests()
 
 
 def test_compiled_modules_are_current() -> None:
@@ -43,9 +43,8 @@ def test_a_stale_module_is_named(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     for m in compiled.MODULES:
         (tmp_path / f"{m}.py").write_text("x = 1\n")
     (tmp_path / f"core{compiled.importlib.machinery.EXTENSION_SUFFIXES[0]}").write_bytes(b"")
-    (tmp_path / "_compiled.json").write_text('{"core": "0000"}')
+    (tmp_path / compiled.RECORD).write_text('{"core": "0000"}')
     monkeypatch.setattr(compiled, "_HERE", tmp_path)
-    monkeypatch.setattr(compiled, "_RECORD", tmp_path / "_compiled.json")
     assert compiled.compiled() == ["core"]
     assert compiled.stale() == ["core"]
     assert "partly compiled (core)" in compiled.describe()
