@@ -65,7 +65,7 @@ def stale() -> list[str]:
 
 
 def describe() -> str:
-    """One line for ``--version`` and the daemon's start-up log."""
+    """One line for ``cvsi-can --version``."""
     names = compiled()
     if not names:
         return "core: pure Python"
