@@ -27,7 +27,7 @@ from cvsi_can.io.dbc import Decoder, Encoder
 from cvsi_can.types import Cvsi, EstimatorKind, TickOutput
 
 ROOT = Path(__file__).resolve().parents[1]
-LOG = ROOT / ".." / "shared" / "data" / "rav4-comma2k19-seg40.log"
+LOG = ROOT / "tests" / "files" / "rav4" / "rav4-comma2k19-seg40.log"
 
 
 def read_frames(ids: frozenset[int]) -> list[tuple[float, int, bytes]]:

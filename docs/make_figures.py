@@ -5,7 +5,7 @@
 
 1. paper Fig. 2–5 from the model (the same as ``cvsi-can model --plot docs/figures``);
 2. ``cvsi-can plot`` of the real RAV4 recording (comma2k19 (comma.ai), MIT licence) if
-   ``../shared/data`` is present, and of two simulated drives with their truth overlaid;
+   the shipped recording (tests/files/rav4), and of two simulated drives with their truth overlaid;
 3. a capture of ``cvsi-can monitor --watch`` during the simulated break-away drive, the
    daemon's CVSI_Status frames alongside the inputs on a virtual bus (see :func:`monitor_capture`).
 
@@ -26,7 +26,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ROOT / "docs" / "figures"
-DATA = ROOT / ".." / "shared" / "data"
+DATA = ROOT / "tests" / "files" / "rav4"
 SIM = (("slalom", 1), ("breakaway", 1))
 CAPTURE_AT = 3.7  # s into the break-away drive: the car is sliding
 
@@ -192,7 +192,7 @@ kinematic and steady-state curves lead the measured one. Classes over the drive:
 {img("rav4-commute.png", "Real RAV4 commute")}
 
 A real drive: 60 s of a 2017 Toyota RAV4 commute, comma2k19 (comma.ai), MIT licence
-(`cvsi-can plot ../shared/data/rav4-comma2k19-seg40.log --profile toyota-rav4 -o rav4.png`).
+(`cvsi-can plot tests/files/rav4/rav4-comma2k19-seg40.log --profile toyota-rav4 -o rav4.png`).
 The steering wheel stays within ±5°; classes over the drive: {notes.get("rav4", "-")}.
 
 ### Live monitor (`cvsi-can monitor`)

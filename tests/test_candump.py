@@ -293,7 +293,7 @@ def test_vectorized_reader_equals_exact_reader(tmp_path: Path, log: tuple[bytes,
 
 
 def test_vectorized_reader_on_the_rav4_recording() -> None:
-    p = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "rav4-comma2k19-seg40.log"
+    p = Path(__file__).resolve().parent / "files" / "rav4" / "rav4-comma2k19-seg40.log"
     exact = list(iter_frames(p))
     vec = _vectorized(p, 1 << 16, False, None)
     assert len(exact) == 53800 and vec == exact

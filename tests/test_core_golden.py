@@ -31,7 +31,7 @@ from cvsi_can.types import Sample, TickOutput
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "files" / "core_golden.json"
-RAV4 = ROOT / ".." / "shared" / "data" / "rav4-comma2k19-seg40.log"
+RAV4 = ROOT / "tests" / "files" / "rav4" / "rav4-comma2k19-seg40.log"
 
 SCENARIOS = ("straight", "slalom", "breakaway", "mu-split", "circle", "sine-dwell", "oversteer-vehicle")
 SEEDS = (1, 7)

@@ -88,7 +88,7 @@ def test_every_input_signal_has_an_sna_value_outside_its_range() -> None:
 
 
 def test_toyota_dbc_matches_the_data_readme() -> None:
-    """The table in shared/data/README.md, transcribed independently."""
+    """The table in tests/files/rav4/README.md, transcribed independently."""
     db = _db("toyota_rav4.dbc")
     table = {
         ("KINEMATICS", "YAW_RATE"): (0x24, 1, 10, "big_endian", False, 0.244, -125),

@@ -519,7 +519,7 @@ def test_babbling_node_on_the_rav4_bus() -> None:
     assert_no_unstable(run_core(babbled, drive.duration, config=cfg), "rav4 circle, babbling on 0x24")
 
 
-DATA = ROOT / ".." / "shared" / "data"  # comma2k19 (comma.ai), MIT licence
+DATA = ROOT / "tests" / "files" / "rav4"  # comma2k19 (comma.ai), MIT licence
 
 
 @lru_cache(maxsize=1)
@@ -538,8 +538,6 @@ def test_real_rav4_recording_with_lost_and_corrupted_frames(drop: float, flip: f
     """The real 60 s RAV4 commute (comma2k19 (comma.ai), MIT licence; a normal drive) with 30 % of
     the relevant frames lost, or 1 % of them bit-flipped (this profile has no CRC): no unstable class,
     and the flipped frames change no class where the output is valid."""
-    if not (DATA / "rav4-comma2k19-seg40.log").is_file():
-        pytest.skip("shared/data is not beside the repository")
     cfg, frames = _rav4_recording()
     run = run_core(_faulty(frames, drop, flip, seed=3), frames[-1].timestamp, config=cfg)
     assert_no_unstable(run, f"rav4 recording, {drop:.0%} lost, {flip:.0%} flipped")

@@ -23,7 +23,7 @@ from cvsi_can.config import load_config
 from cvsi_can.crc import e2e_crc
 from cvsi_can.params import VehicleParams
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+DATA = Path(__file__).resolve().parent / "files" / "rav4"
 P = VehicleParams()  # paper Table 1
 IL = P.steering_ratio * P.wheelbase  # i_st * l = 36.855 m
 VCH2 = 624.96  # SPEC §3, m²/s²
@@ -298,7 +298,6 @@ def test_candump_without_profile_frames_is_an_error(tmp_path: Path) -> None:
         plot.load_timeline(tmp_path / "y.log", load_config())
 
 
-@pytest.mark.skipif(not (DATA / "rav4-comma2k19-seg40.log").is_file(), reason="shared/data not present")
 def test_real_rav4_log_renders(tmp_path: Path) -> None:
     """comma2k19 (comma.ai), MIT licence: 60 s commute, speed 8–20 m/s (data/README.md)."""
     cfg = load_config(profile="toyota-rav4")

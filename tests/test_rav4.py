@@ -1,6 +1,6 @@
 """The real RAV4 recording decodes with the toyota-rav4 profile to plausible, ISO 8855 values.
 
-Data: comma2k19 (comma.ai), MIT licence; see ../shared/data/README.md.  The physics checks
+Data: comma2k19 (comma.ai), MIT licence; see tests/files/rav4/README.md.  The physics checks
 use relations independent of the decoder: a = v·ψ̇ in steady cornering, and the wheel-speed
 difference across the axle, (v_right - v_left)/track ≈ ψ̇, which fixes the absolute sign.
 """
@@ -17,10 +17,9 @@ from cvsi_can.config import load_config
 from cvsi_can.io.dbc import Decoder
 
 ROOT = Path(__file__).resolve().parents[1]
-LOG = ROOT / ".." / "shared" / "data" / "rav4-comma2k19-seg40.log"
+LOG = ROOT / "tests" / "files" / "rav4" / "rav4-comma2k19-seg40.log"
 DEG = math.pi / 180.0
 
-pytestmark = pytest.mark.skipif(not LOG.is_file(), reason=f"recording not found at {LOG}")
 
 
 def read_candump(path: Path) -> list[tuple[float, int, bool, bytes]]:

@@ -1,6 +1,6 @@
 """`cvsi-can replay` (cvsi_can/replay.py, cvsi_can/cli/replay.py).
 
-The RAV4 recording is comma2k19 (comma.ai), MIT licence (../shared/data/README.md).
+The RAV4 recording is comma2k19 (comma.ai), MIT licence (tests/files/rav4/README.md).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from cvsi_can.replay import CSV_HEADER, ProgressBar, ReplayOptions, ReplaySummar
 pytestmark = pytest.mark.timeout(240)
 
 ROOT = Path(__file__).resolve().parents[1]
-RAV4 = ROOT / ".." / "shared" / "data" / "rav4-comma2k19-seg40.log"
+RAV4 = ROOT / "tests" / "files" / "rav4" / "rav4-comma2k19-seg40.log"
 DB: Any = cantools.database.load_file(str(ROOT / "cvsi_can" / "dbc" / "cvsi.dbc"))
 STATUS = DB.get_message_by_name("CVSI_Status")
 I_ST, L, VCH2 = 13.5, 2.73, 624.96  # SPEC §3 Table 1 vehicle: vch = 25 m/s

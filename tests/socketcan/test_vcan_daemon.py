@@ -30,7 +30,7 @@ from pathlib import Path
 import cantools
 import pytest
 import vcan_tools
-from vcan_tools import REPO, SHARED_DATA, Candump, DaemonProc, Frame
+from vcan_tools import RAV4_DATA, REPO, Candump, DaemonProc, Frame
 
 from cvsi_can.crc import e2e_crc
 
@@ -38,7 +38,7 @@ pytestmark = pytest.mark.socketcan
 
 CVSI_DBC = REPO / "cvsi_can" / "dbc" / "cvsi.dbc"
 STATUS_ID = 0x3E0  # CVSI_Status in dbc/cvsi.dbc (both shipped profiles broadcast it)
-RAV4_LOG = SHARED_DATA / "rav4-comma2k19-seg40.log"  # comma2k19 (comma.ai), MIT licence
+RAV4_LOG = RAV4_DATA / "rav4-comma2k19-seg40.log"  # comma2k19 (comma.ai), MIT licence
 RAV4_IDS = (0x024, 0x025, 0x0AA)  # KINEMATICS, STEER_ANGLE_SENSOR, WHEEL_SPEEDS
 DEFAULT_IDS = (0x0C2, 0x130, 0x1A0)  # SteeringWheel, ESP_Sensors, WheelSpeeds
 RAV4_SECONDS = 15.0  # of the recording: in the VM everything is ~8x slower, and CI has 10 min
@@ -201,7 +201,7 @@ def receive_lag(fed: list[Frame], drive: Path, ids: tuple[int, ...]) -> float:
 def test_rav4_recording_through_the_daemon(vcan0: str, tmp_path: Path) -> None:
     drive = vcan_tools.slice_log(RAV4_LOG, tmp_path / "rav4.log", RAV4_SECONDS)
     live, offline = check_live_against_replay(drive, "toyota-rav4", RAV4_IDS, tmp_path)
-    # a normal commute (shared/data/README.md): no unstable class, live or offline
+    # a normal commute (tests/files/rav4/README.md): no unstable class, live or offline
     assert not [c for c in UNSTABLE if live[c] or offline[c]], (live, offline)
 
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
-SHARED_DATA = REPO / ".." / "shared" / "data"
+RAV4_DATA = REPO / "tests" / "files" / "rav4"
 CHANNEL = "vcan0"
 # Never used by either shipped profile's bus nor by the RAV4 recording: marks "candump is
 # listening now" so captures need no sleep-and-hope start-up delay.
