@@ -679,6 +679,7 @@ def replay_file(
     log_out: str | os.PathLike[str] | None = None,
     csv_out: str | os.PathLike[str] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    on_tick: Callable[[int, TickOutput, bytes], None] | None = None,
 ) -> ReplaySummary:
     """Replay one log; write ``log_out`` / ``csv_out`` atomically; return the summary.
 
@@ -697,6 +698,14 @@ def replay_file(
         opts.merge,
         *core_probe,
     )
+    if on_tick is not None:  # ``on_tick(log_us, out, payload)`` after each tick's outputs (cvsi_can.fleet)
+        _base_tick = outputs.tick
+
+        def _tick(log_us: int, out: TickOutput, payload: bytes) -> None:
+            _base_tick(log_us, out, payload)
+            on_tick(log_us, out, payload)
+
+        outputs.tick = _tick  # type: ignore[method-assign]
     try:
         eng = _Engine(config, opts, outputs, summary)
         candump = is_candump(name)
