@@ -379,10 +379,11 @@ def iter_reference() -> list[tuple[str, str, str, str]]:
 
 
 def reference_markdown() -> str:
-    """The README's config reference table (kept in sync by tests/test_readme.py)."""
+    """docs/configuration.md's config reference table (kept in sync by tests/test_readme.py)."""
     lines = ["| key | default | unit | meaning |", "|---|---|---|---|"]
     for key, default, unit, doc in iter_reference():
-        lines.append(f"| `{key}` | `{default}` | {unit} | {doc.replace('|', '/')} |")
+        cell = doc.replace("|", "\\|")  # a literal | (as in |δst|) inside a Markdown table cell
+        lines.append(f"| `{key}` | `{default}` | {unit} | {cell} |")
     return "\n".join(lines) + "\n"
 
 
