@@ -622,8 +622,8 @@ def _tick_block(
 def is_candump(path: str | os.PathLike[str]) -> bool:
     """Whether ``path`` is read as candump text (by suffix; ``.gz`` allowed)."""
     p = os.fspath(path).lower()
-    if p.endswith(".gz"):
-        p = p[:-3]
+    if p.endswith((".gz", ".zst")):  # .zst: cvsi_can/io/zstd.py
+        p = p[: p.rfind(".")]
     return p.endswith(CANDUMP_SUFFIXES)
 
 

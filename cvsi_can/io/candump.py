@@ -299,8 +299,12 @@ def parse_raw_line(raw: bytes) -> Frame | None:
 
 
 def open_binary(path: str | os.PathLike[str]) -> BinaryIO:
-    """Open a log for reading; ``.gz`` files are decompressed on the fly."""
+    """Open a log for reading; ``.gz`` and ``.zst`` files are decompressed on the fly."""
     p = os.fspath(path)
+    if p.lower().endswith(".zst"):
+        from .zstd import open_zstd
+
+        return open_zstd(p)
     if p.endswith(".gz"):
         return gzip.open(p, "rb")  # type: ignore[return-value]
     return open(p, "rb")
