@@ -5,7 +5,7 @@ Reads the RAV4 recording (comma2k19 (comma.ai), MIT licence), keeps the frames t
 ``Database.decode_message`` per frame, (3) ``Decoder.decode_arrays`` (vectorized, per ID).
 Also times the default profile on synthetic frames with CRC and counter checks, and the
 CVSI_Status encoder: ``Encoder.encode`` per tick against cantools ``Message.encode`` of the
-same frame (plus the SPEC §7 CRC, as the product needs it).
+same frame (plus the CRC of docs/method.md §7, as the product needs it).
 Prints µs per frame and the ratios, all measured in this one run.
 
     python benchmarks/decode_speed.py

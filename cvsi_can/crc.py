@@ -1,4 +1,4 @@
-"""CRC-8/SAE-J1850 end-to-end protection, as SPEC §7 fixes it for every cvsi-can frame.
+"""CRC-8/SAE-J1850 end-to-end protection, as docs/method.md §7 fixes it for every cvsi-can frame.
 
 poly 0x1D, init 0xFF, xorout 0xFF, no reflection; check value of ``b"123456789"`` is 0x4B.
 The protected data are the 16-bit data ID (low byte, then high byte) followed by

@@ -1,4 +1,4 @@
-"""Linear single-track (bicycle) model — paper Eq. 1–4, 9–11, 14–16 (SPEC §3–§5).
+"""Linear single-track (bicycle) model — paper Eq. 1–4, 9–11, 14–16 (docs/method.md §3–§5).
 
 State ``x = [v_y, ψ̇]`` (lateral velocity, yaw rate), input ``u = δst`` (steering *wheel*
 angle; the road-wheel angle is δst / i_st).  Outputs: yaw rate ψ̇ (G11), lateral
@@ -76,7 +76,7 @@ def state_matrices(p: VehicleParams, v: float) -> tuple[FloatArray, FloatArray]:
 
 
 def characteristic_polynomial(p: VehicleParams, v: float) -> tuple[float, float]:
-    """(a1, a0) of s² + a1 s + a0 — Eq. 14 (SPEC §3)."""
+    """(a1, a0) of s² + a1 s + a0 — Eq. 14 (docs/method.md §3)."""
     m, jz = p.mass, p.yaw_inertia
     cf, cr = p.front_cornering_stiffness, p.rear_cornering_stiffness
     lf, lr, wb = p.cg_to_front_axle, p.cg_to_rear_axle, p.wheelbase

@@ -135,7 +135,7 @@ def profile_config(profile: str) -> Any:
 class DecoderOracle:
     """An independent decoder of the profile's frames built on cantools' own ``decode``.
 
-    Same documented rules as :mod:`cvsi_can.io.dbc` (DLC, SPEC §7 CRC, alive counter advancing by
+    Same documented rules as :mod:`cvsi_can.io.dbc` (DLC, CRC (docs/method.md §7), alive counter advancing by
     1..``signals.max_counter_jump`` with a resynchronisation after ``stale_factor`` cycle times,
     SNA, DBC range), none of its code.
     """

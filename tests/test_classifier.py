@@ -1,4 +1,4 @@
-"""CVSI decision logic (SPEC §6): totality, symmetry, and the guards against false
+"""CVSI decision logic (docs/method.md §6): totality, symmetry, and the guards against false
 unstable classes — checked on a linear-model slalom and straight run with a yaw-rate
 offset and sensor noise, against real divergences that must be flagged within 200 ms."""
 
@@ -218,8 +218,8 @@ def _synthetic(
 
 def test_spin_flagged_within_200ms() -> None:
     """Steady left turn, then the rear lets go: the yaw rate grows exponentially far beyond
-    the kinematic value (constant steering).  Onset = the true signals entering the SPEC
-    band of high oversteer (ψ̇ ≥ 5 ψ̇_kin)."""
+    the kinematic value (constant steering).  Onset = the true signals entering the
+    band of high oversteer (docs/method.md §6) (ψ̇ ≥ 5 ψ̇_kin)."""
     v, d0, t0 = 20.0, 0.3, 4.0
     kin = v * d0 / (P.steering_ratio * P.wheelbase)
     r0 = kin * model.yaw_rate_gain(P, v) * P.steering_ratio * P.wheelbase / v
@@ -238,7 +238,7 @@ def test_spin_flagged_within_200ms() -> None:
 def test_counter_steer_break_away_within_200ms() -> None:
     """Yawing left far beyond the kinematic value (3.5×: oversteer) while the driver
     counter-steers hard right: the yaw now opposes a large steering angle.  Onsets are the
-    noise-free signals entering SPEC's unstable bands (q ≤ −1/(1+η): 4 or 5; q < −(1+η): 5);
+    noise-free signals entering the unstable bands of docs/method.md §6 (q ≤ −1/(1+η): 4 or 5; q < −(1+η): 5);
     each must be reported within 200 ms."""
     v, t0 = 18.0, 3.0
     kin_gain = v / (P.steering_ratio * P.wheelbase)

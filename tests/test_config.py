@@ -1,4 +1,4 @@
-"""Config errors name the file and the key's dotted path (issue 2, SPEC §7)."""
+"""Config errors name the file and the key's dotted path (issue 2, docs/method.md §7)."""
 
 from __future__ import annotations
 

@@ -1,9 +1,9 @@
 """The real-time daemon in-process on python-can's `virtual` bus, plus `cvsi-can run` as a process.
 
 The car is played by a sender thread that encodes the default vehicle's input frames with the
-DBC (cantools) and protects them with CRC/counter (SPEC §7), at their DBC cycle times.  The
+DBC (cantools) and protects them with CRC/counter (docs/method.md §7), at their DBC cycle times.  The
 broadcast CVSI_Status frames are decoded with cantools too, independently of our Encoder.
-Expected classes come from the single-track model's steady state (SPEC §4, Eq. 9), not
+Expected classes come from the single-track model's steady state (docs/method.md §4, Eq. 9), not
 from the code under test.
 """
 
@@ -48,12 +48,12 @@ DB: Any = cantools.database.load_file(str(ROOT / "cvsi_can" / "dbc" / "cvsi.dbc"
 STATUS = DB.get_message_by_name("CVSI_Status")
 ESP = DB.get_message_by_name("ESP_Sensors")
 
-# Paper Table 1 vehicle (SPEC §3): vch = 25 m/s
+# Paper Table 1 vehicle (docs/method.md §3): vch = 25 m/s
 I_ST, L, VCH2, TRACK = 13.5, 2.73, 624.96, 1.50
 
 
 def steady_turn(v: float, steering_wheel_angle_deg: float) -> dict[str, float]:
-    """Bus values of a steady circular drive (SPEC §4, Eq. 9): yaw rate and lateral acceleration."""
+    """Bus values of a steady circular drive (docs/method.md §4, Eq. 9): yaw rate and lateral acceleration."""
     delta = math.radians(steering_wheel_angle_deg)
     yaw_rate = (v / (I_ST * L)) / (1.0 + v * v / VCH2) * delta
     return {"v": v, "swa": steering_wheel_angle_deg, "yaw": math.degrees(yaw_rate), "ay": v * yaw_rate}

@@ -40,7 +40,7 @@ def test_cvsi_dbc_names_ids_and_rates() -> None:
         assert m.cycle_time == cycle
         names = {s.name for s in m.signals}
         assert signals <= names
-        # every frame carries the SPEC §7 end-to-end protection
+        # every frame carries the docs/method.md §7 end-to-end protection
         crc = m.get_signal_by_name("CRC")
         assert (crc.start, crc.length, crc.byte_order) == (0, 8, "little_endian")
         counter = m.get_signal_by_name("Counter")

@@ -1,4 +1,4 @@
-"""CVSI_Status encoder (SPEC §7), CRC vectors, and round trips of every signal through the DBC."""
+"""CVSI_Status encoder (docs/method.md §7), CRC vectors, and round trips of every signal through the DBC."""
 
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DBC = ROOT / "dbc" / "cvsi.dbc"
 DB: Any = cantools.database.load_file(str(DBC))
 STATUS = DB.get_message_by_name("CVSI_Status")
-# CVSI's value table, written out from SPEC §6 / paper Table 3
+# CVSI's value table, written out from docs/method.md §6 / paper Table 3
 LABELS = {
     -1: "StraightUnstable",
     0: "StraightStable",
@@ -257,7 +257,7 @@ GROUP_SIGNALS = {
 
 
 def reference_frame(msg: Any, out: TickOutput, counter: int, data_id: int | None) -> bytes:
-    """CVSI_Status for ``out`` built with cantools ``Message.encode`` from SPEC §7 and the DBC alone.
+    """CVSI_Status for ``out`` built with cantools ``Message.encode`` from docs/method.md §7 and the DBC alone.
 
     Saturation is done on physical values here (cantools then scales and rounds);
     ``data_id`` None = the message has no CRC.

@@ -48,7 +48,7 @@ def rk4_steady_state(p: VehicleParams, v: float, delta: float, h: float = 0.004)
 
 
 def spec_class(q: float, cp: ClassifierParams) -> Cvsi:
-    """SPEC §6 band table, written out independently of classifier.band."""
+    """docs/method.md §6 band table, written out independently of classifier.band."""
     eps, eta = cp.neutral_band, cp.high_oversteer_band
     if q > eps:
         return Cvsi.UNDERSTEER
@@ -129,7 +129,7 @@ def test_classifier_gives_spec_class_in_steady_state(p: VehicleParams, v: float,
 @pytest.mark.parametrize("source", ["yaw_rate", "lateral_accel"])
 def test_core_step_reports_vch2_in_steady_state(p: VehicleParams, v: float, source: str) -> None:
     """The whole functional core (filters, offset learner, dynamic reference) on constant
-    steady-state inputs reports Eq. 11's vch² and SPEC's class."""
+    steady-state inputs reports Eq. 11's vch² and docs/method.md §6's class."""
     cfg = load_config(None, "default")
     cfg = cfg.replace(vehicle=p, estimator=dataclasses.replace(cfg.estimator, source=source))
     delta = delta_for(p, v)

@@ -3,7 +3,7 @@ CVSI free of unstable classes (−1, 4, 5), and each fault has its own expected 
 
 The drives are built here, independently of the simulator: a quasi-steady-state
 single-track car (paper Eq. 9/10 with vch² from Eq. 11 and the Table 1 vehicle), whose
-sensors send ``dbc/cvsi.dbc`` frames (cantools encode, SPEC §7 CRC in byte 0, 4-bit alive
+sensors send ``dbc/cvsi.dbc`` frames (cantools encode, CRC (docs/method.md §7) in byte 0, 4-bit alive
 counter) at the DBC cycle times with realistic noise.  The core is driven directly by the
 timeline rule of docs/ARCHITECTURE.md (ticks at t0 + k/rate, every frame with a timestamp
 ≤ the tick fed before it).  docs/hardening.md maps each fault to its test.
@@ -40,7 +40,7 @@ DBC = ROOT / "dbc" / "cvsi.dbc"
 RATE = 100.0
 UNSTABLE = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))
 
-# paper Table 1 (SPEC §3), restated here so the expectations do not come from the code under test
+# paper Table 1 (docs/method.md §3), restated here so the expectations do not come from the code under test
 M, JZ, CF, CR, LF, LR, IST = 1720.0, 2275.0, 50000.0, 60000.0, 1.30, 1.43, 13.5
 L = LF + LR
 VCH2 = CF * CR * L**2 / (M * (CR * LR - CF * LF))  # Eq. 11: 624.96 m²/s²
@@ -284,7 +284,7 @@ def _faulty(frames: Iterable[Any], drop: float, flip: float, seed: int = 9) -> l
 @pytest.mark.parametrize("drop,flip", [(0.0, 0.0), (0.0, 0.005), (0.2, 0.0), (0.2, 0.005)])
 def test_simulated_slalom_with_lost_and_corrupted_frames(drop: float, flip: float) -> None:
     """A realistic drive from the nonlinear simulator — the 0.5 Hz slalom at 15 m/s, the case where
-    the quasi-steady-state assumption fails (SPEC §6) — with frame loss and bit-flipped frames. The
+    the quasi-steady-state assumption fails (docs/method.md §6) — with frame loss and bit-flipped frames. The
     default car stays stable in it, so any unstable class is a false alarm caused by the fault."""
     drive = _slalom()
     run = run_core(_faulty(drive.frames, drop, flip), drive.duration)
@@ -507,7 +507,7 @@ def _rav4_circle() -> tuple[Any, Any]:
 
 
 def test_babbling_node_on_the_rav4_bus() -> None:
-    """The shipped toyota-rav4 profile has no SPEC CRC or alive counter (Toyota's own byte-7
+    """The shipped toyota-rav4 profile has no cvsi-can CRC (docs/method.md §7) or alive counter (Toyota's own byte-7
     checksum is not checked), so nothing stops a babbling node on KINEMATICS (0x24, yaw rate and
     lateral acceleration): random payloads at 8,000 frames/s during a steady circle (simulated,
     stable) must still not raise an unstable class."""

@@ -1,4 +1,4 @@
-"""Single-track model against the paper's numbers (SPEC §3–§5) and against itself by
+"""Single-track model against the paper's numbers (docs/method.md §3–§5) and against itself by
 independent routes (characteristic polynomial vs eigenvalues of A, transfer functions vs
 time integration)."""
 
@@ -51,7 +51,7 @@ def test_real_pair_below_about_20_kmh_complex_above() -> None:
         a1, a0 = model.characteristic_polynomial(P, v)
         return a1 * a1 - 4 * a0
 
-    # SPEC: discriminant changes sign at 20.4 km/h (5.68 m/s)
+    # docs/method.md §3: discriminant changes sign at 20.4 km/h (5.68 m/s)
     lo, hi = 1.0, 20.0
     for _ in range(80):
         mid = 0.5 * (lo + hi)

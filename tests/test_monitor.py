@@ -1,7 +1,7 @@
 """``cvsi-can monitor`` on python-can's ``virtual`` bus, and the clock-free BusMonitor.
 
 Frames come from a second virtual bus instance on the same channel: inputs encoded with
-cantools from dbc/cvsi.dbc (CRC and counter per SPEC §7) and CVSI_Status frames from the
+cantools from dbc/cvsi.dbc (CRC and counter per docs/method.md §7) and CVSI_Status frames from the
 project's Encoder, standing in for a running daemon.  Expected values are the ones sent
 (physics: Eq. 9 steady state with vch = 25 m/s), never what the monitor printed.
 """

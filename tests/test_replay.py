@@ -36,14 +36,14 @@ ROOT = Path(__file__).resolve().parents[1]
 RAV4 = ROOT / "tests" / "files" / "rav4" / "rav4-comma2k19-seg40.log"
 DB: Any = cantools.database.load_file(str(ROOT / "cvsi_can" / "dbc" / "cvsi.dbc"))
 STATUS = DB.get_message_by_name("CVSI_Status")
-I_ST, L, VCH2 = 13.5, 2.73, 624.96  # SPEC §3 Table 1 vehicle: vch = 25 m/s
+I_ST, L, VCH2 = 13.5, 2.73, 624.96  # docs/method.md §3 Table 1 vehicle: vch = 25 m/s
 
 
 # --------------------------------------------------------------------------- synthetic drives
 
 
 class Encoder:
-    """Input frames of the default profile with SPEC §7 CRC and alive counters."""
+    """Input frames of the default profile with CRC (docs/method.md §7) and alive counters."""
 
     def __init__(self) -> None:
         self.counters: dict[str, int] = {}

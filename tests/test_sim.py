@@ -15,6 +15,7 @@ from cvsi_can.config import load_config
 from cvsi_can.params import VehicleParams
 from cvsi_can.sim import (
     SCENARIOS,
+    CarParams,
     TRUTH_COLUMNS,
     UNSTABLE_SCENARIOS,
     Road,
@@ -93,7 +94,8 @@ def _step_scenario(p: VehicleParams, v: float, swa: float, duration: float = 3.0
 def test_small_slip_response_equals_the_linear_model(v: float, cr: float) -> None:
     p = dataclasses.replace(P, rear_cornering_stiffness=cr)
     swa = math.radians(0.5)  # 0.5 deg at the steering wheel: slip angles ~1e-3 rad
-    traj = simulate(_step_scenario(p, v, swa))
+    # the paper's world (no tyre lag, rigid steering): the real car's extras are checked below
+    traj = simulate(_step_scenario(p, v, swa), car=CarParams.ideal())
     lin = model.step_response(p, v, traj.t, swa)
     r_ss = abs(float(lin["yaw_rate"][-1]))
     assert np.max(np.abs(traj.yaw_rate - lin["yaw_rate"])) < 2e-3 * r_ss
@@ -102,7 +104,7 @@ def test_small_slip_response_equals_the_linear_model(v: float, cr: float) -> Non
 
 
 def test_small_slip_steady_state_is_eq9_with_vch_25() -> None:
-    # independent numbers: SPEC §4, vch = 25.0 m/s for Table 1; Eq. 9 steady yaw gain
+    # independent numbers: docs/method.md §4, vch = 25.0 m/s for Table 1; Eq. 9 steady yaw gain
     v, swa = 20.0, math.radians(1.0)
     traj = simulate(_step_scenario(P, v, swa, duration=6.0))
     vch2 = 624.96
@@ -185,8 +187,12 @@ def test_mu_split_yaws_towards_the_high_friction_side_without_steering() -> None
 
 def test_oversteer_vehicle_passes_its_critical_speed() -> None:
     sc = build_scenario("oversteer-vehicle", P, seed=0)
-    vcrit = model.critical_speed(sc.vehicle)
-    assert vcrit is not None and vcrit == pytest.approx(20.0, abs=0.1)
+    # the speed ramp's load transfer stiffens the rear: the static car (Eq. 11) oversteers a
+    # little more than the accelerating one, whose critical speed is the scenario's 20 m/s
+    static = model.critical_speed(sc.vehicle)
+    assert static is not None and 17.0 < static < 20.0
+    vcrit = sc.notes["critical_speed"]
+    assert vcrit == 20.0
     truth = compute_truth(simulate(sc), CFG.classifier, 100.0)
     onset = int(np.flatnonzero(truth.diverging)[0])
     # saturating tyres only lower the effective critical speed (secant stiffness <= c)
@@ -225,7 +231,7 @@ def test_truth_of_a_steady_circle_is_eq12_on_the_true_signals() -> None:
     assert qs.mean() > 0.8
     # secant stiffnesses give the q that a perfect sensor measures with Eq. 12 in the steady state
     assert np.max(np.abs(truth.q[qs] - truth.q_kinematic[qs])) < 0.03
-    # and q = v² / vch² with vch = 25 m/s at small slip (SPEC §4)
+    # and q = v² / vch² with vch = 25 m/s at small slip (docs/method.md §4)
     first = np.flatnonzero(qs)[0]
     assert truth.q[first] == pytest.approx(truth.speed[first] ** 2 / 624.96, rel=0.03)
 

@@ -9,7 +9,7 @@ from ..config import Config, ConfigError, load_config, profile_names
 
 
 def add_config_options(parser: argparse.ArgumentParser) -> None:
-    """``--profile NAME`` and ``--config F`` (SPEC §7), on every command that needs a vehicle."""
+    """``--profile NAME`` and ``--config F`` (docs/method.md §7), on every command that needs a vehicle."""
     parser.add_argument(
         "--profile",
         metavar="NAME",

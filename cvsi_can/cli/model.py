@@ -74,7 +74,7 @@ def speed_row(p: VehicleParams, v: float) -> dict[str, Any]:
 
 
 def summary(p: VehicleParams, speeds: list[float]) -> dict[str, Any]:
-    """The JSON object: SPEC §7 keys ``vch2``, ``vch``, ``critical_speed`` plus the table."""
+    """The JSON object: docs/method.md §7 keys ``vch2``, ``vch``, ``critical_speed`` plus the table."""
     v2 = model.vch2(p)
     vch = model.vch(p)
     return {

@@ -1,4 +1,4 @@
-"""`cvsi-can simulate`: a simulated drive as a candump log, with its ground truth (SPEC §7)."""
+"""`cvsi-can simulate`: a simulated drive as a candump log, with its ground truth (docs/method.md §7)."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         help="simulate a drive: candump log of the car's input frames (+ truth CSV)",
         description="Simulate a drive of the configured vehicle (nonlinear single-track model, "
         "saturating tyres) and write the input frames its ECUs would send, encoded through the "
-        "profile's DBC, as a candump -L log; optionally the ground truth per tick (SPEC §7).",
+        "profile's DBC, as a candump -L log; optionally the ground truth per tick (docs/method.md §7).",
     )
     p.add_argument(
         "--scenario", required=True, choices=list(SCENARIOS), metavar="NAME", help="one of: " + ", ".join(SCENARIOS)

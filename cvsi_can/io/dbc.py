@@ -1,4 +1,4 @@
-"""Profile-driven CAN decoding and the CVSI_Status encoder (SPEC §7).
+"""Profile-driven CAN decoding and the CVSI_Status encoder (docs/method.md §7).
 
 The vehicle profile (``[signals]``) names, per quantity, a DBC message and signal(s).  At
 start-up each needed signal is compiled from the cantools database into a
@@ -11,11 +11,11 @@ for cantools ``decode_message`` (raw dict, no checks); half of ours is building 
 arrays: :meth:`Decoder.decode_arrays` (the vectorized replay path) takes 0.09 µs per frame,
 about 50x faster than ``decode_message``.
 
-Decoding converts to SI and to ISO 8855 signs here, once (SPEC §2).  A sample that cannot be
+Decoding converts to SI and to ISO 8855 signs here, once (docs/method.md §2).  A sample that cannot be
 trusted is dropped and counted in :attr:`Decoder.rejections` under ``(quantity, reason)``:
 
 ``dlc``      payload length differs from the DBC message length
-``crc``      the message has the profile's ``crc_signal`` and the SPEC §7 CRC does not match
+``crc``      the message has the profile's ``crc_signal`` and the CRC of docs/method.md §7 does not match
 ``counter``  the message has the profile's ``counter_signal`` and it did not advance by
              1..``signals.max_counter_jump`` (a repeat is a duplicated frame, a step back a
              reordered one); the first frame, and the first after a gap longer than
@@ -439,7 +439,7 @@ class Decoder:
             crc = _get_signal(msg, crc_name, key="signals.crc_signal", dbc_path=dbc_path)
             if crc.byte_order != "little_endian" or crc.start != 0 or crc.length != 8 or msg.length < 2:
                 raise ConfigError(
-                    f"{msg.name}.{crc.name} must be byte 0 (0|8@1+) for the SPEC §7 CRC; "
+                    f"{msg.name}.{crc.name} must be byte 0 (0|8@1+) for the CRC of docs/method.md §7; "
                     "set signals.crc_signal to another name (or \"\") to skip the check",
                     key="signals.crc_signal",
                 )
@@ -710,7 +710,7 @@ class _Slot:
 
     ``visible`` is the field's mask in its own word (little- or big-endian, as the codec
     reads it) minus the bits of fields written after it: where two fields overlap the later
-    one wins, as when they were inserted one after another in SPEC order.  With a CRC,
+    one wins, as when they were inserted one after another in the DBC's order.  With a CRC,
     :meth:`place` also puts the field's own CRC term into byte 0 (the CRC is linear, see
     :func:`_crc_plan`), so a frame is the XOR of its placed fields and one constant.
     """
@@ -736,7 +736,7 @@ class _Slot:
 
 
 class Encoder:
-    """Builds one CVSI_Status payload per tick from a :class:`TickOutput` (SPEC §7).
+    """Builds one CVSI_Status payload per tick from a :class:`TickOutput` (docs/method.md §7).
 
     Every field is compiled at start-up: the discrete ones (counter, Valid + CVSI,
     estimator, status bits) to tables of their bits in the frame word, CRC term included;
@@ -776,7 +776,9 @@ class Encoder:
                 raise ConfigError(f"output message {msg.name} has no signal {required}", key="output.message")
         crc = self._codecs.get("CRC")
         if crc is not None and not (crc.byteorder == "little" and crc.shift == 0 and crc.length == 8):
-            raise ConfigError(f"{msg.name}.CRC must be byte 0 (0|8@1+) for the SPEC §7 CRC", key="output.message")
+            raise ConfigError(
+                f"{msg.name}.CRC must be byte 0 (0|8@1+) for the CRC of docs/method.md §7", key="output.message"
+            )
         counter = self._codecs.get("Counter")
         self._counter_mask = counter.mask if counter is not None else 0xF
         self._compile(crc is not None)
@@ -964,14 +966,14 @@ def _group(quantity: str) -> str:
 
 
 def _crc_term(tables: tuple[bytes, bytes, bytes, bytes], word: int) -> int:
-    """The linear part of the SPEC §7 CRC of a frame word (bytes 1..8 read in 16-bit pairs)."""
+    """The linear part of the CRC of docs/method.md §7 of a frame word (bytes 1..8 read in 16-bit pairs)."""
     t0, t1, t2, t3 = tables
     return t0[(word >> 8) & 0xFFFF] ^ t1[(word >> 24) & 0xFFFF] ^ t2[(word >> 40) & 0xFFFF] ^ t3[(word >> 56) & 0xFFFF]
 
 
 @lru_cache(maxsize=16)
 def _crc_plan(data_id: int, count: int) -> tuple[int, tuple[bytes, bytes, bytes, bytes]]:
-    """SPEC §7 CRC of a frame whose bytes 1..``count`` are protected, split by linearity.
+    """CRC (docs/method.md §7) of a frame whose bytes 1..``count`` are protected, split by linearity.
 
     The CRC register update ``T[crc ^ b]`` is linear over GF(2), so the CRC is a constant
     (data ID and init pushed through ``count`` zero bytes, then xorout) XOR one term per

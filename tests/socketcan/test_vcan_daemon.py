@@ -2,7 +2,7 @@
 
 The verdicts come from tools nobody here wrote: can-utils put the frames on the wire and
 read them back, cantools decodes CVSI_Status from the DBC, and the CRC is recomputed from
-the SPEC §7 parameters.
+the docs/method.md §7 parameters.
 
 Live versus replay. The daemon ticks on its own clock, at a phase relative to the frames
 that replay (which starts its ticks at the log's first frame) cannot know, and it stamps
