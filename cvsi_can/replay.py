@@ -48,21 +48,24 @@ from .io.candump import (
     F_ERR,
     F_EXT,
     F_RTR,
-    AtomicFile,
     BadLines,
     CandumpError,
-    CandumpWriter,
     Frame,
     FrameChunk,
+    LogError,
+    display_name,
     format_frame,
     iter_chunks,
     iter_frames,
     timestamp_to_us,
 )
+from .io.logs import foreign_frames
+from .io.outputs import STDIO, OutputFile, OutputSet, printable
 from .types import Cvsi, TickOutput
 
 __all__ = [
     "CSV_HEADER",
+    "MAX_MAX_GAP",
     "ReplayOptions",
     "ReplaySummary",
     "Timeline",
@@ -74,6 +77,24 @@ __all__ = [
 CSV_HEADER = "time,speed,steering_wheel_angle,yaw_rate,lateral_accel,vch2,cvsi,valid"
 CANDUMP_SUFFIXES = (".log", ".candump", ".txt")
 DEFAULT_MAX_GAP = 2.0  # s
+MAX_MAX_GAP = 3600.0  # s: a larger "gap" would tick through hours of a paused logger one by one
+MAX_IDS_SEEN = 4096  # distinct CAN IDs remembered per input (to name the profile a log is for)
+
+
+def check_max_gap(max_gap: float, rate: float) -> None:
+    """``max_gap`` must be finite, at least one tick period (1/rate) and at most an hour.
+
+    Below one tick period every ordinary frame step would count as a gap (``1e-7`` rounded to
+    0 µs squeezed a 12 s drive into one tick); ``inf`` has no microsecond value.
+    """
+    if not (isinstance(max_gap, int | float) and math.isfinite(max_gap)):
+        raise ValueError(f"--max-gap {max_gap!r}: expected a finite number of seconds")
+    lo = 1.0 / rate
+    if not lo <= max_gap <= MAX_MAX_GAP:
+        raise ValueError(
+            f"--max-gap {max_gap:g}: expected seconds in [{lo:g}, {MAX_MAX_GAP:g}]"
+            " (at least one tick period, 1/loop.rate)"
+        )
 
 
 @dataclass(frozen=True)
@@ -199,6 +220,11 @@ class ReplaySummary:
     vectorized: bool = False
     seconds: float = 0.0  # wall time of the run
     outputs: tuple[str, ...] = ()
+    ids: set[int] = field(default_factory=set)  # data-frame keys seen (ID | 1 << 32 if extended), capped
+
+    def see_ids(self, keys: Iterable[int]) -> None:
+        if len(self.ids) < MAX_IDS_SEEN:
+            self.ids.update(keys)
 
     @property
     def unstable_ticks(self) -> int:
@@ -207,12 +233,14 @@ class ReplaySummary:
     def format(self) -> str:
         dur = self.span_us / 1e6
         lines = [
-            f"{self.path}: {self.frames} frames over {dur:.3f} s on {self.channel or '-'}"
+            f"{printable(self.path)}: {self.frames} frames over {dur:.3f} s on {printable(self.channel) or '-'}"
             f" ({self.relevant} relevant, {self.error_frames} error, {self.remote_frames} remote)",
         ]
         if self.bad.total:
             kinds = ", ".join(f"{k} {n}" for k, n in sorted(self.bad.counts.items()))
-            lines.append(f"  skipped {self.bad.total} malformed lines ({kinds}); first: {self.bad.examples[0]}")
+            lines.append(
+                f"  skipped {self.bad.total} malformed lines ({kinds}); first: {printable(self.bad.examples[0])}"
+            )
         if self.blank_lines:
             lines.append(f"  {self.blank_lines} blank lines ignored")
         if self.rejections:
@@ -272,15 +300,12 @@ class _Outputs:
     """The -o candump log (status frames, optionally merged with the input) and the CSV."""
 
     def __init__(self, log_path: str | None, csv_path: str | None, merge: bool, can_id: int, extended: bool) -> None:
-        self.log: CandumpWriter | None = CandumpWriter(log_path) if log_path else None
-        self.csv: AtomicFile | None = None
-        try:
-            if csv_path:
-                self.csv = AtomicFile(csv_path)
-                self.csv.write(CSV_HEADER + "\n")
-        except BaseException:
-            self.abort()
-            raise
+        # one run's outputs commit together or not at all (cvsi_can.io.outputs)
+        self.set = OutputSet()
+        self.log: OutputFile | None = self.set.open(log_path) if log_path else None
+        self.csv: OutputFile | None = self.set.open(csv_path) if csv_path else None
+        if self.csv is not None:
+            self.csv.write(CSV_HEADER + "\n")
         self.merge = merge and self.log is not None
         self.channel = "can0"
         self.ident = f"{can_id:08X}" if extended else f"{can_id:03X}"
@@ -290,11 +315,11 @@ class _Outputs:
         sec, frac = divmod(log_us, 1_000_000)
         ts = f"{sec}.{frac:06d}"
         if self.log is not None:
-            self.log.fh.write(f"({ts}) {self.channel} {self.ident}#{payload.hex().upper()}\n")
+            self.log.write(f"({ts}) {self.channel} {self.ident}#{payload.hex().upper()}\n")
         if self.csv is not None:
             valid = bool(out.valid) and out.cvsi is not None
             cvsi = str(int(out.cvsi)) if valid and out.cvsi is not None else ""
-            self.csv.fh.write(
+            self.csv.write(
                 f"{ts},{_fmt_float(out.speed)},{_fmt_float(out.steering_wheel_angle)},{_fmt_float(out.yaw_rate)},"
                 f"{_fmt_float(out.lateral_accel)},{_fmt_float(out.vch2)},{cvsi},{int(valid)}\n"
             )
@@ -302,20 +327,13 @@ class _Outputs:
     def input_text(self, text: str) -> None:
         """Input lines (merge), each ending in a newline."""
         if self.merge and self.log is not None:
-            self.log.fh.write(text)
+            self.log.write(text)
 
     def commit(self) -> list[str]:
-        done = []
-        for f in (self.log, self.csv):
-            if f is not None:
-                f.commit()
-                done.append(str(f.path))
-        return done
+        return [("<stdout>" if p == STDIO else p) for p in self.set.commit()]
 
     def abort(self) -> None:
-        for f in (self.log, self.csv):
-            if f is not None:
-                f.abort()
+        self.set.abort()
 
 
 # --------------------------------------------------------------------------- engine
@@ -432,10 +450,14 @@ def _run_per_frame(eng: _Engine, frames: Iterable[tuple[bytes | None, Frame]]) -
             s.error_frames += 1
         elif fr.is_remote_frame:
             s.remote_frames += 1
-        elif (fr.arbitration_id | (1 << 32 if fr.is_extended_id else 0)) in relevant_keys:
-            s.relevant += 1
-        elif fr.arbitration_id == eng.out_id and fr.is_extended_id == eng.out_ext:
-            s.output_frames += 1
+        else:
+            key = fr.arbitration_id | (1 << 32 if fr.is_extended_id else 0)
+            if len(s.ids) < MAX_IDS_SEEN:
+                s.ids.add(key)
+            if key in relevant_keys:
+                s.relevant += 1
+            elif fr.arbitration_id == eng.out_id and fr.is_extended_id == eng.out_ext:
+                s.output_frames += 1
         core.feed(
             eff / 1_000_000,
             fr.arbitration_id,
@@ -489,6 +511,8 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
         row_key = ch.can_id.astype(np.int64) | ((flags & F_EXT).astype(np.int64) << 32)
         relevant = np.isin(row_key, keys) & ~special
         s.relevant += int(relevant.sum())
+        if len(s.ids) < MAX_IDS_SEEN:
+            s.see_ids(np.unique(row_key[~special]).tolist())
         s.output_frames += int(((row_key == out_key) & ~special).sum())
         s.error_frames += int(((flags & F_ERR) != 0).sum())
         s.remote_frames += int(((flags & F_RTR) != 0).sum())
@@ -627,36 +651,6 @@ def is_candump(path: str | os.PathLike[str]) -> bool:
     return p.endswith(CANDUMP_SUFFIXES)
 
 
-def _python_can_frames(path: str) -> Iterator[tuple[bytes | None, Frame]]:
-    import can
-
-    with can.LogReader(path) as reader:
-        for msg in reader:
-            ch = msg.channel
-            if ch is None:
-                channel = "can0"
-            elif isinstance(ch, int) or (isinstance(ch, str) and ch.isdigit()):
-                channel = f"can{ch}"
-            else:
-                channel = str(ch)
-            yield (
-                None,
-                Frame(
-                    timestamp_to_us(float(msg.timestamp)),
-                    channel,
-                    int(msg.arbitration_id),
-                    bytes(msg.data) if not msg.is_remote_frame else b"",
-                    bool(msg.is_extended_id),
-                    bool(msg.is_remote_frame),
-                    bool(msg.is_error_frame),
-                    bool(msg.is_fd),
-                    bool(msg.bitrate_switch),
-                    bool(msg.error_state_indicator),
-                    int(msg.dlc) if msg.is_remote_frame else -1,
-                ),
-            )
-
-
 def _candump_frames(
     path: str, options: ReplayOptions, summary: ReplaySummary, progress: Callable[[int], None] | None
 ) -> Iterator[tuple[bytes | None, Frame]]:
@@ -688,8 +682,9 @@ def replay_file(
     called with the bytes of the file read so far (candump text).
     """
     opts = options or ReplayOptions()
+    check_max_gap(opts.max_gap, float(config.loop.rate))
     name = os.fspath(path)
-    summary = ReplaySummary(name)
+    summary = ReplaySummary(display_name(name))
     started = time.perf_counter()
     core_probe = _probe_output(config)
     outputs = _Outputs(
@@ -708,19 +703,9 @@ def replay_file(
         outputs.tick = _tick  # type: ignore[method-assign]
     try:
         eng = _Engine(config, opts, outputs, summary)
-        candump = is_candump(name)
         total = _size(name)
         cb = (lambda done: progress(done, total)) if progress is not None else None
-        if candump and opts.vectorized and not opts.ticks_from_log:
-            summary.vectorized = True
-            chunks = iter_chunks(
-                name, chunk_bytes=opts.chunk_bytes, skip_bad=opts.skip_bad, bad=summary.bad, progress=cb
-            )
-            _run_vectorized(eng, chunks)
-        elif candump:
-            _run_per_frame(eng, _candump_frames(name, opts, summary, cb))
-        else:
-            _run_per_frame(eng, _python_can_frames(name))
+        _dispatch(eng, name, opts, summary, cb)
         eng.finish()
         summary.seconds = time.perf_counter() - started
         summary.outputs = tuple(outputs.commit())
@@ -767,6 +752,32 @@ def replay_frames(
     return summary
 
 
+def _dispatch(
+    eng: _Engine, name: str, opts: ReplayOptions, summary: ReplaySummary, cb: Callable[[int], None] | None
+) -> None:
+    """The one place an input's format picks its reader (candump text, vectorized or per frame,
+    or the other formats of :mod:`cvsi_can.io.logs`).  ``-`` (stdin) and FIFOs are candump text."""
+    candump = name == STDIO or is_candump(name) or _is_stream(name)
+    if candump and opts.vectorized and not opts.ticks_from_log:
+        summary.vectorized = True
+        chunks = iter_chunks(name, chunk_bytes=opts.chunk_bytes, skip_bad=opts.skip_bad, bad=summary.bad, progress=cb)
+        _run_vectorized(eng, chunks)
+    elif candump:
+        _run_per_frame(eng, _candump_frames(name, opts, summary, cb))
+    else:
+        _run_per_frame(eng, foreign_frames(name))
+
+
+def _is_stream(path: str) -> bool:
+    import stat
+
+    try:
+        mode = os.stat(path).st_mode
+    except (OSError, ValueError):
+        return False
+    return stat.S_ISFIFO(mode) or stat.S_ISCHR(mode)
+
+
 def _probe_output(config: Config) -> tuple[int, bool]:
     from .io.dbc import Encoder
 
@@ -775,9 +786,11 @@ def _probe_output(config: Config) -> tuple[int, bool]:
 
 
 def _size(path: str) -> int:
+    if path == STDIO:
+        return 0
     try:
         return os.path.getsize(path)
-    except OSError:
+    except (OSError, ValueError):
         return 0
 
 
@@ -818,4 +831,56 @@ class ProgressBar:
             self.stream.flush()
 
 
-__all__ += ["CandumpError", "ProgressBar"]
+__all__ += ["CandumpError", "LogError", "ProgressBar", "check_max_gap", "no_usable_data", "profiles_matching"]
+
+
+# --------------------------------------------------------------------------- no usable data
+
+
+def profiles_matching(ids: Iterable[int]) -> list[tuple[str, int, int]]:
+    """Shipped profiles whose input messages appear among ``ids`` (data-frame keys, as in
+    :attr:`ReplaySummary.ids`): ``(name, IDs of the profile seen, IDs of the profile)``, best first."""
+    from .config import ConfigError, load_config, profile_names
+    from .io.dbc import Decoder
+
+    seen = set(ids)
+    found = []
+    for name in profile_names():
+        try:
+            dec = Decoder(load_config(None, name))
+        except ConfigError:
+            continue
+        keys = {int(f["can_id"]) | (1 << 32 if f.get("extended") else 0) for f in dec.can_filters()}
+        hit = len(keys & seen)
+        if hit:
+            found.append((name, hit, len(keys)))
+    return sorted(found, key=lambda t: (-t[1] / t[2], t[0]))
+
+
+def no_usable_data(summary: ReplaySummary, options: ReplayOptions, config: Config) -> str | None:
+    """Why a finished replay produced nothing worth having, in one line; ``None`` if it did.
+
+    No frames at all (an empty log, every line skipped by ``--skip-bad``), no frame of the
+    profile (a log from another bus, or the wrong ``--profile``: the shipped profiles whose IDs
+    the log does carry are named), or ``--ticks-from-log`` with no output frame in the log.
+    """
+    if summary.frames == 0 and summary.log_ticks == 0:
+        if summary.bad.total:
+            return f"no usable data: all {summary.bad.total} non-blank lines were malformed (skipped by --skip-bad)"
+        return "no usable data: the log holds no frames"
+    if options.ticks_from_log and summary.log_ticks == 0:
+        return "no usable data: --ticks-from-log but the log holds no output frames (not a daemon --record?)"
+    if summary.relevant == 0:
+        ids = sorted(summary.ids)
+        shown = ", ".join(f"0x{k & 0xFFFFFFFF:X}" for k in ids[:8]) + (" ..." if len(ids) > 8 else "")
+        what = f"none of its {summary.frames} frames carries a message of profile {config.profile!r}"
+        if not ids:
+            return f"no usable data: {what} (only error/remote frames)"
+        matches = [m for m in profiles_matching(ids) if m[0] != config.profile]
+        if matches:
+            name, hit, total = matches[0]
+            hint = f"; the IDs match shipped profile {name!r} ({hit} of its {total} messages): try --profile {name}"
+        else:
+            hint = "; no shipped profile matches them: write one for this vehicle (docs/replay.md)"
+        return f"no usable data: {what} (IDs seen: {shown}){hint}"
+    return None

@@ -47,13 +47,15 @@ from __future__ import annotations
 import collections
 import gzip
 import os
-import tempfile
+import sys
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import IO, Any, BinaryIO
 
 import numpy as np
+
+from .outputs import STDIO, OutputFile, printable
 
 __all__ = [
     "CAN_EFF_MASK",
@@ -67,6 +69,7 @@ __all__ = [
     "Frame",
     "FrameChunk",
     "LineError",
+    "LogError",
     "format_frame",
     "format_line",
     "iter_chunks",
@@ -149,15 +152,29 @@ class LineError(ValueError):
         super().__init__(message)
 
 
-class CandumpError(ValueError):
-    """A malformed line, with its place: ``FILE:LINE: expected ...``."""
+class LogError(ValueError):
+    """An input log that cannot be read, with its place: ``FILE[:LINE]: what is wrong``.
 
-    def __init__(self, path: str, line_no: int, kind: str, message: str) -> None:
+    Raised for a truncated or corrupt ``.gz``, an unreadable file, a file of another format;
+    :class:`CandumpError` (a malformed line) is one kind of it.
+    """
+
+    def __init__(self, path: str, message: str, line_no: int | None = None, kind: str = "read") -> None:
         self.path = path
         self.line_no = line_no
         self.kind = kind
         self.message = message
-        super().__init__(f"{path}:{line_no}: {message}")
+        where = f"{path}:{line_no}" if line_no is not None else path
+        super().__init__(f"{printable(where)}: {printable(message)}")
+
+
+class CandumpError(LogError):
+    """A malformed line, with its place: ``FILE:LINE: expected ...``."""
+
+    line_no: int
+
+    def __init__(self, path: str, line_no: int, kind: str, message: str) -> None:
+        super().__init__(path, message, line_no, kind)
 
 
 # --------------------------------------------------------------------------- exact parser
@@ -208,7 +225,8 @@ def parse_line(text: str) -> Frame | None:
         )
     ts_tok, channel, frame_tok = parts
     ts_us = _parse_timestamp(ts_tok)
-    if "#" in channel or "(" in channel or ")" in channel:
+    if "#" in channel or "(" in channel or ")" in channel or not all(" " < c < "\x7f" for c in channel):
+        # printable ASCII only: an escape sequence in a log must never reach a terminal or an -o
         raise LineError("interface", f"expected an interface name, got {_show(channel)}")
     can_id_s, hash_, rest = frame_tok.partition("#")
     if not hash_:
@@ -293,21 +311,99 @@ def _decode_line(raw: bytes) -> str:
         ) from None
 
 
+_TOO_LONG = f"expected a line of at most {MAX_LINE_BYTES} bytes"
+
+
 def parse_raw_line(raw: bytes) -> Frame | None:
     """:func:`parse_line` on undecoded bytes (non-ASCII → ``LineError('encoding')``)."""
+    if len(raw) > MAX_LINE_BYTES:
+        raise LineError("length", _TOO_LONG)
     return parse_line(_decode_line(raw))
 
 
-def open_binary(path: str | os.PathLike[str]) -> BinaryIO:
-    """Open a log for reading; ``.gz`` and ``.zst`` files are decompressed on the fly."""
-    p = os.fspath(path)
-    if p.lower().endswith(".zst"):
-        from .zstd import open_zstd
+STDIN_NAME = "<stdin>"
+_GZIP_MAGIC = b"\x1f\x8b"
 
-        return open_zstd(p)
-    if p.endswith(".gz"):
-        return gzip.open(p, "rb")  # type: ignore[return-value]
-    return open(p, "rb")
+
+def display_name(path: str | os.PathLike[str]) -> str:
+    """How an input is named in messages (``-`` is standard input)."""
+    p = os.fspath(path)
+    return STDIN_NAME if p == STDIO else p
+
+
+def is_gzip_name(path: str | os.PathLike[str]) -> bool:
+    return os.fspath(path).lower().endswith(".gz")
+
+
+class _Unclosed:
+    """Standard input handed out as a file that ``with`` does not close."""
+
+    def __init__(self, fh: Any) -> None:
+        self._fh = fh
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._fh, name)
+
+    def __iter__(self) -> Iterator[bytes]:
+        return iter(self._fh)
+
+    def __enter__(self) -> Any:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        return None
+
+    def close(self) -> None:
+        return None
+
+
+def open_binary(path: str | os.PathLike[str]) -> BinaryIO:
+    """Open a log for reading: ``-`` is standard input; a name ending in ``.gz`` or ``.zst``
+    (any case), or standard input starting with the gzip magic, is decompressed on the fly.
+
+    A directory or an unreadable path raises :class:`LogError` naming it.  FIFOs and
+    character devices (``/dev/stdin``) are read as streams.
+    """
+    p = os.fspath(path)
+    if p == STDIO:
+        raw = sys.stdin.buffer
+        peek = getattr(raw, "peek", None)
+        if peek is not None and peek(2)[:2] == _GZIP_MAGIC:
+            return gzip.GzipFile(fileobj=_Unclosed(raw), mode="rb")  # type: ignore[return-value]
+        return _Unclosed(raw)  # type: ignore[return-value]
+    try:
+        if os.path.isdir(p):
+            raise LogError(p, "is a directory; expected a log file (give its files, e.g. DIR/*.log)")
+        if p.lower().endswith(".zst"):
+            from .zstd import open_zstd
+
+            return open_zstd(p)
+        if is_gzip_name(p):
+            return gzip.open(p, "rb")  # type: ignore[return-value]
+        return open(p, "rb")
+    except OSError as exc:
+        raise LogError(p, f"cannot read: {exc.strerror or exc}") from None
+
+
+def read_error(path: str, exc: BaseException, line_no: int) -> LogError:
+    """A failure of the file (or its decompression) after ``line_no`` lines, as one line."""
+    if isinstance(exc, EOFError):
+        what = "truncated compressed file (ends before its end-of-stream marker)"
+    elif isinstance(exc, gzip.BadGzipFile):
+        what = f"not a valid gzip file ({exc})"
+    elif isinstance(exc, zlib.error):
+        what = f"corrupt compressed data ({exc})"
+    elif isinstance(exc, OSError):
+        what = f"cannot read: {exc.strerror or exc}"
+    else:
+        what = f"cannot read: {type(exc).__name__}: {exc}"
+    return LogError(path, f"{what}, after line {line_no}" if line_no else what, None, "read")
+
+
+# What reading a (compressed) file can raise: OSError (gzip.BadGzipFile), EOFError (truncated),
+# zlib.error (corrupt), zstandard.ZstdError (an Exception): any failure of the read itself is
+# the input's fault and is reported as one line naming the file.
+_READ_ERRORS: tuple[type[BaseException], ...] = (Exception,)
 
 
 @dataclass
@@ -351,15 +447,31 @@ def iter_frames(
     ``bad``).  ``blank`` (a one-element list) counts blank lines.  ``progress``, if given, is
     called now and then with the bytes of the file read so far.
     """
-    name = os.fspath(path)
+    name = display_name(path)
     consumed = 0
+    line_no = 0
     with open_binary(path) as fh:
-        for line_no, raw in enumerate(fh, 1):
+        while True:
+            try:
+                raw = fh.readline(MAX_LINE_BYTES + 2)
+                overlong = len(raw) == MAX_LINE_BYTES + 2 and not raw.endswith(b"\n")
+                while overlong:  # drop the rest of the line without holding it (bounded memory)
+                    more = fh.readline(1 << 16)
+                    consumed += len(more)
+                    if not more or more.endswith(b"\n"):
+                        break
+            except _READ_ERRORS as exc:
+                raise read_error(name, exc, line_no) from None
+            if not raw:
+                break
+            line_no += 1
             consumed += len(raw)
             if progress is not None and not line_no & 0x3FFF:
                 progress(_file_position(fh, consumed))
             raw = raw.rstrip(b"\r\n")
             try:
+                if overlong:
+                    raise LineError("length", _TOO_LONG)
                 frame = parse_raw_line(raw)
             except LineError as exc:
                 err = CandumpError(name, line_no, exc.kind, exc.message)
@@ -668,15 +780,29 @@ def iter_chunks(
     Same frames, same errors, same line numbers as :func:`iter_frames`.  ``progress``, if
     given, is called with the number of bytes consumed so far.
     """
-    name = os.fspath(path)
+    name = display_name(path)
     channels: list[str] = []
     line_no = 1
     consumed = 0
+    discarding = False  # inside an over-long line being skipped (skip_bad)
     with open_binary(path) as fh:
         carry = b""
         while True:
-            block = fh.read(chunk_bytes)
+            try:
+                block = fh.read(chunk_bytes)
+            except _READ_ERRORS as exc:
+                raise read_error(name, exc, line_no - 1) from None
             eof = not block
+            if discarding:
+                nl = block.find(b"\n")
+                consumed += len(block) if nl < 0 else nl + 1
+                if nl < 0 and not eof:
+                    continue
+                discarding = False
+                line_no += 1
+                block = b"" if nl < 0 else block[nl + 1 :]
+                if not block and not eof:
+                    continue
             data = carry + block
             if eof:
                 if not data:
@@ -688,9 +814,15 @@ def iter_chunks(
                 cut = data.rfind(b"\n") + 1
                 if cut == 0:
                     if len(data) > MAX_LINE_BYTES:
-                        raise CandumpError(
-                            name, line_no, "length", f"expected a line of at most {MAX_LINE_BYTES} bytes"
-                        )
+                        err = CandumpError(name, line_no, "length", _TOO_LONG)
+                        if not skip_bad:
+                            raise err
+                        if bad is not None:
+                            bad.add(err)
+                        consumed += len(data)
+                        carry = b""
+                        discarding = True
+                        continue
                     carry = data
                     continue
             body, carry = data[:cut], data[cut:]
@@ -773,74 +905,14 @@ def write_candump_line(
     fh.write(format_line(timestamp, channel, arbitration_id, data, is_extended_id=is_extended_id, **kwargs))
 
 
-class AtomicFile:
-    """A text file that appears complete or not at all.
-
-    Written to a hidden temp file in the target's directory; :meth:`commit` flushes, fsyncs
-    and renames it over the target (then fsyncs the directory); :meth:`abort` (or leaving
-    the ``with`` block by an exception) deletes it.  A killed process leaves at most a
-    ``.NAME.*.part`` file, never a truncated ``NAME``.
-    """
-
-    def __init__(self, path: str | os.PathLike[str]) -> None:
-        self.path = Path(path)
-        directory = self.path.parent
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=directory)
-        self.tmp = Path(tmp)
-        self.fh: IO[str] = os.fdopen(fd, "w", encoding="ascii", newline="\n", buffering=1 << 20)
-        self._done = False
-
-    def write(self, text: str) -> None:
-        self.fh.write(text)
-
-    def writelines(self, lines: Any) -> None:
-        self.fh.writelines(lines)
-
-    def commit(self) -> None:
-        if self._done:
-            return
-        self._done = True
-        self.fh.flush()
-        os.fsync(self.fh.fileno())
-        self.fh.close()
-        os.chmod(self.tmp, 0o666 & ~_umask())
-        os.replace(self.tmp, self.path)
-        try:
-            dfd = os.open(self.path.parent, os.O_RDONLY)
-        except OSError:
-            return
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-
-    def abort(self) -> None:
-        if self._done:
-            return
-        self._done = True
-        try:
-            self.fh.close()
-        finally:
-            self.tmp.unlink(missing_ok=True)
-
-    def __enter__(self) -> AtomicFile:
-        return self
-
-    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
-        if exc_type is None:
-            self.commit()
-        else:
-            self.abort()
+# The general atomic text file lives in :mod:`cvsi_can.io.outputs` (one output-path policy for
+# every writer); the name stays importable from here.
+AtomicFile = OutputFile
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-class CandumpWriter(AtomicFile):
-    """Atomic ``candump -l`` writer: ``w.write_frame(ts, id, data, ...)``; commit on ``with`` exit."""
+class CandumpWriter(OutputFile):
+    """``candump -l`` writer under the output policy (:mod:`cvsi_can.io.outputs`):
+    ``w.write_frame(ts, id, data, ...)``; commit on ``with`` exit."""
 
     def __init__(self, path: str | os.PathLike[str], channel: str = "can0") -> None:
         super().__init__(path)
@@ -855,10 +927,10 @@ class CandumpWriter(AtomicFile):
         channel: str | None = None,
         **kwargs: Any,
     ) -> None:
-        self.fh.write(format_line(timestamp, channel or self.channel, arbitration_id, data, **kwargs))
+        self.write(format_line(timestamp, channel or self.channel, arbitration_id, data, **kwargs))
 
     def write_parsed(self, frame: Frame) -> None:
-        self.fh.write(format_frame(frame))
+        self.write(format_frame(frame))
 
     def __enter__(self) -> CandumpWriter:
         return self
