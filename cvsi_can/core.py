@@ -664,6 +664,11 @@ class MonitorCore:
     def state(self) -> StepState:
         return self._state
 
+    @state.setter
+    def state(self, state: StepState) -> None:
+        # the daemon's reload hands a new core what the old one learnt (reload.carry_over)
+        self._state = state
+
     @property
     def stats(self) -> dict[str, Any]:
         """Counters since construction (plain data, JSON-serialisable)."""

@@ -30,6 +30,19 @@ bus down; it is reopened in a background thread with exponential back-off (0.1 s
 to 5 s) while the loop keeps ticking: no frames arrive, so the core's staleness makes the
 output ``Valid``=0 with the stale bits set, and the status says ``bus down``.  A full TX
 queue drops the frame and counts it.  Repeated faults are logged at most every 10 s.
+
+**Reload (SIGHUP).**  The config and its DBCs are read and the new core built in a worker
+thread (:mod:`cvsi_can.reload`), bounded in time; the loop keeps broadcasting with the old
+core meanwhile and swaps the new one in between two ticks, primed with the latest frame of
+each input message and carrying over what the old core learnt (:func:`~cvsi_can.reload.carry_over`).
+
+**Recording.**  ``--record`` goes through :class:`~cvsi_can.recorder.Recorder`: it never
+follows a symlink nor truncates an existing file, and a failed write (a full disk) stops the
+recording, never the broadcast; the status says so.
+
+**Telling the operator.**  At start the loop logs what it listens to and what it sends, every
+``status_interval`` seconds one status line, and a summary at the end, on the
+``cvsi_can.daemon.status`` logger at INFO (``cvsi-can run`` shows it without ``-v``).
 """
 
 from __future__ import annotations
@@ -43,7 +56,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import can
 
@@ -51,17 +64,21 @@ from .config import Config
 from .core import MonitorCore
 from .io.candump import format_line
 from .notify import Notifier
+from .recorder import Recorder
+from .reload import MAX_ABANDONED, RELOAD_TIMEOUT, Reload, ReloadResult, carry_over
 from .types import INPUT_GROUPS, TickOutput
 
 __all__ = ["Daemon", "DaemonStatus", "bus_kwargs"]
 
 log = logging.getLogger(__name__)
+status_log = logging.getLogger(f"{__name__}.status")  # start, periodic and stop lines for the operator
 
 SEND_TIMEOUT = 0.001  # s: a full TX queue must cost the loop at most this, never a blocked tick
 BACKOFF_INITIAL = 0.1  # s
 BACKOFF_MAX = 5.0  # s
 BACKOFF_RESET_AFTER = 5.0  # s a reopened bus must stay healthy before the back-off starts over
 STATUS_INTERVAL = 1.0  # s between STATUS= updates to systemd
+STATUS_LOG_INTERVAL = 60.0  # s between status lines in the log (stderr / journal) by default
 LOG_INTERVAL = 10.0  # s: at most one log line per fault kind per interval
 
 # SocketCAN error-frame classes (linux/can/error.h), as python-can delivers them in arbitration_id
@@ -98,6 +115,8 @@ class DaemonStatus:
     reload_failures: int
     rate: float
     core_stats: dict[str, Any] = field(default_factory=dict)
+    record: str = ""  # "" (not recording), "recording PATH", or why recording stopped
+    reloading: bool = False
 
     @property
     def inputs(self) -> dict[str, str]:
@@ -114,6 +133,8 @@ class DaemonStatus:
             f"rejected {self.core_stats.get('rejections', 0)}; "
             f"errors {self.error_frames} frames/{self.bus_errors} bus; "
             f"reconnects {self.reconnects}; tx dropped {self.tx_dropped}"
+            + ("; reload in progress" if self.reloading else "")
+            + (f"; {self.record}" if self.record else "")
         )
 
 
@@ -153,7 +174,23 @@ def bus_kwargs(
         kw["receive_own_messages"] = True
     if can_filters is not None:
         kw["can_filters"] = can_filters
+    _udp_multicast_defaults(kw)
     return kw
+
+
+UDP_MULTICAST_HOP_LIMIT = 0  # python-can's udp_multicast: 0 keeps the datagrams on this host
+
+
+def _udp_multicast_defaults(kw: dict[str, Any]) -> None:
+    """python-can's ``udp_multicast`` sends with hop limit 1, i.e. onto the LAN; here it stays on
+    the host unless python-can's own config (``CAN_CONFIG='{"hop_limit": 1}'``, ``~/.canrc``) says
+    otherwise."""
+    try:
+        resolved = can.util.load_config(config=dict(kw))
+    except Exception:  # an unknown interface: can.Bus reports it, with its name
+        return
+    if resolved.get("interface") == "udp_multicast" and "hop_limit" not in resolved:
+        kw["hop_limit"] = UDP_MULTICAST_HOP_LIMIT
 
 
 class _RateLimitedLog:
@@ -187,7 +224,9 @@ class Daemon:
 
     ``on_tick(out, payload)`` is called after every tick, once the frame was handed to the bus
     (or dropped, or not sent because the bus is down: ``status`` tells which).
-    ``reload`` returns a fresh config on SIGHUP (see :meth:`request_reload`).
+    ``reload`` returns a fresh config on SIGHUP (see :meth:`request_reload`); it runs in a
+    worker thread and is abandoned after ``reload_timeout`` seconds.
+    ``status_interval``: seconds between status lines in the log (0: none).
     """
 
     def __init__(
@@ -203,6 +242,8 @@ class Daemon:
         bus_factory: BusFactory | None = None,
         reload: Callable[[], Config] | None = None,
         notifier: Notifier | None = None,
+        reload_timeout: float = RELOAD_TIMEOUT,
+        status_interval: float = STATUS_LOG_INTERVAL,
     ) -> None:
         self.config = config
         self.core = MonitorCore(config)
@@ -214,6 +255,8 @@ class Daemon:
         self._record_path = Path(record) if record is not None else None
         self._on_tick = on_tick
         self._reload = reload
+        self._reload_timeout = reload_timeout
+        self._status_interval = status_interval
         self.notifier = notifier if notifier is not None else Notifier()
         self._rl = _RateLimitedLog()
 
@@ -229,7 +272,13 @@ class Daemon:
 
         # the interface name written into --record logs (candump's second column)
         self.record_channel = channel or config.bus.channel or _channel_name(bus) or "can"
-        self._record: IO[str] | None = None
+        self.recorder: Recorder | None = None
+        self.record_error = ""  # why recording stopped, once it has
+        # the latest frame of each ID, to prime a reloaded core with the inputs held right now
+        self._latest: dict[tuple[int, bool], tuple[int, can.Message]] = {}
+        self._reloading: Reload | None = None
+        self._abandoned: list[Reload] = []  # reloads given up on whose workers still block
+        self._started = 0.0
 
         self.state = "starting"
         self.bus_state = "down"
@@ -287,7 +336,15 @@ class Daemon:
             reload_failures=self.reload_failures,
             rate=self.rate,
             core_stats=self._core_stats(),
+            record=self._record_state(),
+            reloading=self._reloading is not None,
         )
+
+    def _record_state(self) -> str:
+        if self.record_error:
+            return f"recording stopped: {self.record_error}"
+        rec = self.recorder
+        return f"recording {rec.path}" if rec is not None else ""
 
     def _core_stats(self) -> dict[str, Any]:
         # read from other threads (bench, monitor) while the loop updates the counters
@@ -384,6 +441,7 @@ class Daemon:
             self.error_frames += 1
             self._error_frame(msg.arbitration_id, data)
         self.frames += 1
+        self._latest[msg.arbitration_id, msg.is_extended_id] = (us, msg)
         self.core.feed(
             ts,
             msg.arbitration_id,
@@ -392,8 +450,9 @@ class Daemon:
             is_error_frame=msg.is_error_frame,
             is_remote_frame=msg.is_remote_frame,
         )
-        if self._record is not None:
-            self._record.write(
+        rec = self.recorder
+        if rec is not None:
+            rec.write(
                 format_line(
                     None,
                     self.record_channel,
@@ -437,22 +496,50 @@ class Daemon:
         return self._wall0_us + (mono_ns - self._mono0) // 1000
 
     # ------------------------------------------------------------------ reload
-    def _do_reload(self) -> bool:
-        """Swap in a new config and core; on any error keep the old ones. True when swapped."""
-        self._reload_requested = False
+    def _service_reload(self) -> bool:
+        """Start, poll or finish a reload (loop thread, once per tick). True when a new core is in."""
+        if self._reload_requested and self._reloading is None:
+            self._reload_requested = False  # a SIGHUP during a reload starts another one after it
+            self._start_reload()
+        pending = self._reloading
+        if pending is None:
+            return False
+        result = pending.poll(time.monotonic())
+        if result is None:
+            return False
+        self._reloading = None
+        if pending.blocked:
+            self._abandoned.append(pending)
+        return self._finish_reload(result)
+
+    def _start_reload(self) -> None:
         self.notifier.notify(f"RELOADING=1\nMONOTONIC_USEC={time.monotonic_ns() // 1000}")
-        try:
-            if self._reload is None:
-                raise RuntimeError("no config source to reload from")
-            new = self._reload()
-            core = MonitorCore(new)
-        except Exception as exc:
+        self._abandoned = [r for r in self._abandoned if r.thread.is_alive()]
+        if self._reload is None:
+            self._finish_reload(ReloadResult(error="no config source to reload from"))
+        elif len(self._abandoned) >= MAX_ABANDONED:
+            self._finish_reload(
+                ReloadResult(error=f"refused: {len(self._abandoned)} earlier reloads still block reading the config")
+            )
+        else:
+            self._reloading = Reload(self._reload, self._reload_timeout)
+
+    def _finish_reload(self, result: ReloadResult) -> bool:
+        """Swap in the new config and core at this tick boundary; on any error keep the old ones."""
+        new, core = result.config, result.core
+        if new is None or core is None:
             self.reload_failures += 1
-            log.error("config reload failed, keeping the previous config: %s", exc)
-            self.notifier.ready(f"reload failed, previous config kept: {exc}")
+            log.error("config reload failed, keeping the previous config: %s", result.error)
+            self.notifier.ready(f"reload failed, previous config kept: {result.error}")
             return False
         if new.bus != self.config.bus:
             log.warning("config reload: [bus] changes take effect on restart")
+        # the inputs held right now, as the old core holds them: the new core must not start stale
+        ids = core.decoder.frame_ids
+        for us, msg in sorted(self._latest.values(), key=lambda item: item[0]):
+            if msg.arbitration_id in ids and not msg.is_error_frame:
+                core.feed(us / 1e6, msg.arbitration_id, bytes(msg.data), is_extended_id=msg.is_extended_id)
+        kept = carry_over(self.core, core)
         self.config, self.core = new, core
         if self._bus is not None:
             try:
@@ -461,7 +548,14 @@ class Daemon:
                 self._bus_fault("set_filters", exc)
         self.reloads += 1
         files = ", ".join(new.files) or "defaults"
-        log.warning("config reloaded from %s (profile %s, %g Hz)", files, new.profile, new.loop.rate)
+        log.warning(
+            "config reloaded from %s (profile %s, %g Hz) in %.2f s; kept: %s",
+            files,
+            new.profile,
+            new.loop.rate,
+            result.seconds,
+            kept,
+        )
         self.notifier.ready(self.status.summary())
         return True
 
@@ -480,8 +574,10 @@ class Daemon:
             bus.send(msg, timeout=SEND_TIMEOUT)
         except (can.CanOperationError, can.CanTimeoutError, OSError) as exc:
             code = getattr(exc, "error_code", None) or getattr(exc, "errno", None)
-            if code in (errno.ENOBUFS, errno.EAGAIN) or "buffer full" in str(exc).lower() or isinstance(
-                exc, can.CanTimeoutError | TimeoutError
+            if (
+                code in (errno.ENOBUFS, errno.EAGAIN)
+                or "buffer full" in str(exc).lower()
+                or isinstance(exc, can.CanTimeoutError | TimeoutError)
             ):
                 self.tx_dropped += 1
                 self._rl("tx-full", logging.WARNING, "TX queue full, CVSI_Status dropped (%d so far)", self.tx_dropped)
@@ -514,11 +610,14 @@ class Daemon:
                 self._ingest(msg, self._stamp(mono()))
 
     def run(self, stop_event: threading.Event | None = None) -> int:
-        """Run until :meth:`stop` (or ``stop_event``); returns the exit code (0 clean, 2 unusable set-up)."""
+        """Run until :meth:`stop` (or ``stop_event``); returns the exit code (0 clean, 2 unusable set-up).
+
+        Raises :class:`~cvsi_can.recorder.RecordError` when ``record`` cannot be opened.
+        """
         if stop_event is not None:
             self._stop = stop_event
         if self._record_path is not None:
-            self._record = self._record_path.open("w", encoding="ascii", buffering=1 << 16)
+            self.recorder = Recorder.open(self._record_path)
         try:
             self._bus = self._open_bus()
             if self.record_channel == "can":  # channel chosen by python-can's own config
@@ -528,12 +627,13 @@ class Daemon:
         except (can.CanInterfaceNotImplementedError, ValueError, TypeError, ImportError) as exc:
             log.error("cannot use the CAN interface: %s", exc)
             self.state = "stopped"
-            if self._record is not None:
-                self._record.close()
-                self._record = None
+            self._close_recorder()
             return 2
         except (can.CanError, OSError) as exc:
             self._bus_fault("open", exc)
+        self._started = time.monotonic()
+        for line in self.describe():
+            status_log.info("%s", line)
         # everything built so far lives for the whole run: keep the collector from re-scanning it
         gc.collect()
         gc.freeze()
@@ -549,13 +649,61 @@ class Daemon:
                 res = self._reconnect_result
                 if isinstance(res, can.BusABC) and res is not self._given_bus:
                     res.shutdown()
-            if self._record is not None:
-                self._record.close()
-                self._record = None
+            self._close_recorder()
             self.notifier.close()
             gc.unfreeze()
             self.state = "stopped"
+            status_log.info("stopped after %.1f s: %s", time.monotonic() - self._started, self.status.summary())
         return 0
+
+    def describe(self) -> list[str]:
+        """What the monitor listens to and what it sends, as the start-up log lines say it."""
+        bus = self._bus
+        where = (
+            self._channel
+            or self.config.bus.channel
+            or _channel_name(bus)
+            or (bus.channel_info if bus is not None else "")
+        )
+        iface = self._interface or self.config.bus.interface or (type(bus).__name__ if bus is not None else "")
+        ids = ", ".join(
+            f"0x{f['can_id']:08X}" if f.get("extended") else f"0x{f['can_id']:03X}" for f in self._filters()
+        )
+        messages = sorted({src.message for src in self.config.signals.sources.values()})
+        enc = self.core.encoder
+        out_id = f"0x{enc.can_id:08X}" if enc.is_extended_id else f"0x{enc.can_id:03X}"
+        lines = [
+            f"listening on {iface or 'python-can default'} {where or '(python-can default channel)'}"
+            f" for {ids} ({', '.join(messages)}); profile {self.config.profile}"
+            f" ({', '.join(self.config.files) or 'defaults'})",
+            f"sending CVSI_Status {out_id} every {1000.0 / self.rate:g} ms ({self.rate:g} Hz)"
+            if self.config.output.enabled
+            else f"not sending (output.enabled = false); ticking at {self.rate:g} Hz",
+        ]
+        rec = self.recorder
+        if rec is not None:
+            kept = f" ({rec.kept} exists and is kept)" if rec.kept is not None else ""
+            lines.append(f"recording to {rec.path}{kept}")
+        if self._status_interval > 0:
+            lines.append(f"a status line every {self._status_interval:g} s; SIGHUP reloads the config")
+        return lines
+
+    def _close_recorder(self) -> None:
+        rec, self.recorder = self.recorder, None
+        if rec is not None:
+            rec.close()
+            if rec.error and not self.record_error:
+                self.record_error = rec.error
+                log.error("%s", rec.error)
+
+    def _check_recorder(self) -> None:
+        rec = self.recorder
+        if rec is not None and rec.error:
+            # a full disk must cost the recording, never the broadcast
+            self.recorder = None
+            self.record_error = rec.error
+            log.error("%s; still broadcasting", rec.error)
+            self.notifier.status(self.status.summary())
 
     def _loop(self) -> None:
         self._start_clock()
@@ -568,6 +716,8 @@ class Daemon:
         ping_every = int(watchdog * 1e9 / 4) if watchdog else 0
         next_ping = 0
         next_status = 0
+        log_every = int(self._status_interval * 1e9)
+        next_log = self._mono0 + log_every
         mono = time.monotonic_ns
         while not self._stop.is_set():
             deadline = t0 + k * period
@@ -584,20 +734,22 @@ class Daemon:
                 k += skipped
                 self._rl("late", logging.WARNING, "loop %.1f ms late: %d ticks skipped", late / 1e6, skipped)
             us = self._stamp(now)
-            out, payload = self.core.tick(us / 1e6)
+            core = self.core
+            out, payload = core.tick(us / 1e6)
             self.last_output = out
             self.ticks += 1
             was_up = self._bus is not None
             if self.config.output.enabled:
                 self._send(payload)
-            if self._record is not None:
-                self._record.write(
+            rec = self.recorder
+            if rec is not None:
+                rec.write(
                     format_line(
                         None,
                         self.record_channel,
-                        self.core.encoder.can_id,
+                        core.encoder.can_id,
                         payload,
-                        is_extended_id=self.core.encoder.is_extended_id,
+                        is_extended_id=core.encoder.is_extended_id,
                         timestamp_us=us,
                     )
                 )
@@ -613,15 +765,22 @@ class Daemon:
                 self.notifier.ping()
                 next_ping = now + ping_every
             if now >= next_status:
+                if rec is not None:
+                    rec.flush()
+                    self._check_recorder()
                 if self.notifier.enabled:
                     self.notifier.status(self.status.summary())
-                if self._record is not None:
-                    self._record.flush()
                 next_status = now + int(STATUS_INTERVAL * 1e9)
+            elif rec is not None and rec.error:
+                self._check_recorder()
+            if log_every and now >= next_log:
+                status_log.info("%s", self.status.summary())
+                next_log += log_every * max(1, (now - next_log) // log_every + 1)
             if self._bus is None:
                 self._service_reconnect()
-            if self._reload_requested:
+            if self._reload_requested or self._reloading is not None:
                 old_rate = self.rate
-                if self._do_reload() and self.rate != old_rate:
+                # swapped here, between two ticks: the next tick is the new core's first
+                if self._service_reload() and self.rate != old_rate:
                     period = round(1e9 / self.rate)
                     t0, k = mono() + period, 0

@@ -643,6 +643,13 @@ def test_sigterm_stops_the_process_cleanly(notify_socket: tuple[socket.socket, s
     assert any(m.startswith("STOPPING=1") for m in _drain(sock))
 
 
+def _replace_file(path: Path, text: str) -> None:
+    """Write as an editor does (a new file renamed over the old): a reload never sees half a file."""
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
 def test_sighup_reloads_and_survives_a_bad_config(tmp_path: Path, notify_socket: tuple[socket.socket, str]) -> None:
     sock, path = notify_socket
     cfg = tmp_path / "c.toml"
@@ -655,12 +662,12 @@ def test_sighup_reloads_and_survives_a_bad_config(tmp_path: Path, notify_socket:
     )
     try:
         _wait_for(sock, "READY=1")
-        cfg.write_text("[loop]\nrate = 5000.0\n")  # out of range
+        _replace_file(cfg, "[loop]\nrate = 5000.0\n")  # out of range
         proc.send_signal(signal.SIGHUP)
         seen = _wait_for(sock, "READY=1")
         assert any(m.startswith("RELOADING=1") for m in seen)
         assert "previous config kept" in seen[-1]
-        cfg.write_text("[loop]\nrate = 50.0\n")
+        _replace_file(cfg, "[loop]\nrate = 50.0\n")
         proc.send_signal(signal.SIGHUP)
         seen = _wait_for(sock, "READY=1")
         assert "previous config kept" not in seen[-1]

@@ -27,13 +27,18 @@ def build_parser() -> argparse.ArgumentParser:
     for name in SUBCOMMANDS:
         module = importlib.import_module(f"{__name__}.{name}")
         module.add_subparser(sub)
+    # -v also after the subcommand (``cvsi-can run -v``): counted together with the ones before it
+    for subparser in sub.choices.values():
+        subparser.add_argument(
+            "-v", "--verbose", dest="verbose_after", action="count", default=0, help="more log output (repeat: debug)"
+        )
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    level = logging.WARNING - 10 * min(args.verbose, 2)
+    level = logging.WARNING - 10 * min(args.verbose + args.verbose_after, 2)
     logging.basicConfig(level=level, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)

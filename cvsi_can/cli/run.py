@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import signal
 import sys
@@ -29,7 +30,16 @@ def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument(
         "--record",
         metavar="FILE",
-        help="write a candump -L log of every frame fed to the core and every CVSI_Status produced, in order",
+        help="write a candump -L log of every frame fed to the core and every CVSI_Status produced, in order; "
+        "an existing FILE is kept and the recording goes to FILE's name with the start time inserted; "
+        "a symbolic link is refused",
+    )
+    p.add_argument(
+        "--status-interval",
+        metavar="S",
+        type=float,
+        default=60.0,
+        help="seconds between one-line status reports on stderr / the journal (default 60; 0: none)",
     )
     add_config_options(p)
     p.set_defaults(func=_run)
@@ -57,8 +67,16 @@ def _run(args: argparse.Namespace) -> int:
     if args.bitrate is not None and args.bitrate <= 0:
         print(f"cvsi-can run: --bitrate {args.bitrate}: expected a positive bit rate", file=sys.stderr)
         return 2
+    if not (args.status_interval >= 0 and math.isfinite(args.status_interval)):
+        print(f"cvsi-can run: --status-interval {args.status_interval}: expected seconds >= 0", file=sys.stderr)
+        return 2
     config = config_from_args(args)
-    from ..daemon import Daemon  # python-can is imported only for the commands that need it
+    from ..daemon import Daemon, status_log  # python-can is imported only for the commands that need it
+    from ..recorder import RecordError
+
+    # what it listens to, sends and does: shown without -v (a daemon must say what it is doing)
+    if status_log.getEffectiveLevel() > logging.INFO:
+        status_log.setLevel(logging.INFO)
 
     def reload() -> Config:
         return load_config(args.config, args.profile)
@@ -71,6 +89,7 @@ def _run(args: argparse.Namespace) -> int:
             bitrate=args.bitrate,
             record=args.record,
             reload=reload,
+            status_interval=args.status_interval,
         )
     except Exception as exc:  # a DBC the profile names may be missing or broken
         print(f"cvsi-can run: {exc}", file=sys.stderr)
@@ -85,17 +104,8 @@ def _run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_stop)
     signal.signal(signal.SIGINT, on_stop)
     signal.signal(signal.SIGHUP, on_hup)
-    log.info(
-        "starting: profile %s, %g Hz, interface %s, channel %s",
-        config.profile,
-        config.loop.rate,
-        args.interface or config.bus.interface or "(python-can config)",
-        args.channel or config.bus.channel or "(python-can config)",
-    )
     try:
-        code = daemon.run()
-    except OSError as exc:  # e.g. the --record file cannot be written
+        return daemon.run()
+    except (RecordError, OSError) as exc:  # e.g. the --record file cannot be created
         print(f"cvsi-can run: {exc}", file=sys.stderr)
         return 1
-    log.info("stopped: %s", daemon.status.summary())
-    return code
