@@ -2,7 +2,7 @@
 
     drive = simulate_drive(config, "slalom", seed=1)
     drive.frames   # input frames (timestamp s, CAN ID, payload), as the car's ECUs send them
-    drive.truth    # per monitor tick: the class the car is really in (SPEC §7 truth CSV)
+    drive.truth    # per monitor tick: the class the car is really in (docs/method.md §7 truth CSV)
 
 The pieces are pure (:mod:`.tyres`, :mod:`.vehicle`, :mod:`.scenarios`, :mod:`.sensors`,
 :mod:`.truth`); :func:`write_log` and :func:`write_truth` are the only I/O (atomic files).
@@ -91,7 +91,7 @@ def write_log(
 
 
 def write_truth(path: str | os.PathLike[str], truth: Truth, *, time_offset: float = 0.0) -> None:
-    """SPEC §7 truth CSV (atomic: temp file + rename)."""
+    """docs/method.md §7 truth CSV (atomic: temp file + rename)."""
     from ..io.candump import AtomicFile
 
     with AtomicFile(path) as f:

@@ -12,7 +12,7 @@ what real sensors deliver:
 * quantization by the DBC itself (cantools rounds to the signal's scale), saturation at the
   signal's [min|max];
 * the profile's ``SignalSource`` mapping: unit, ISO sign, summed parts, separate sign bit;
-* ``Counter`` (+1 per frame, wraps 15 → 0) and ``CRC`` (SPEC §7, byte 0, data ID = CAN ID)
+* ``Counter`` (+1 per frame, wraps 15 → 0) and ``CRC`` (docs/method.md §7, byte 0, data ID = CAN ID)
   where a message has the profile's ``counter_signal`` / ``crc_signal``; a Toyota-style
   ``CHECKSUM`` in the last byte (opendbc's scheme) is filled too.
 
@@ -179,7 +179,7 @@ def _jobs(config: Config) -> list[_MessageJob]:
             counter = _find(msg, sig.counter_signal)
             crc = _find(msg, sig.crc_signal)
             if crc is not None and (crc.start != 0 or crc.length != 8 or crc.byte_order != "little_endian"):
-                raise SensorError(f"{dbc_path}: {msg.name}.{crc.name} is not byte 0; SPEC §7 puts the CRC there")
+                raise SensorError(f"{dbc_path}: {msg.name}.{crc.name} is not byte 0 (the CRC's place, docs/method.md §7)")
             chk = _find(msg, "CHECKSUM")
             toyota = (
                 chk is not None

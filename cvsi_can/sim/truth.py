@@ -4,7 +4,7 @@ The class comes from the state and the *effective (secant)* cornering stiffnesse
 ``c_sec = F_y / α`` of each axle at that instant.  In a steady-state drive F = c_sec · α
 holds exactly, so Eq. 9/10 hold with the secant values and the measured vch² (Eq. 12/13)
 converges to Eq. 11 evaluated with them: this is the number a perfect monitor reports on a
-quasi-steady segment.  The bands are SPEC §6's, with the configured thresholds:
+quasi-steady segment.  The bands are docs/method.md §6's, with the configured thresholds:
 
     q_true = v² / vch²_true,   vch²_true = c_sec,F c_sec,R l² / (m (c_sec,R lR − c_sec,F lF))
 
@@ -20,7 +20,7 @@ brake forces), the rear axle past its force peak (sliding), or secant-unstable a
 yaw lags the steering) but has none of these causes: its truth is 0, and a −1 there is a
 false alarm.
 
-Pure: arrays in, arrays out; :func:`truth_csv_lines` formats SPEC §7's CSV.
+Pure: arrays in, arrays out; :func:`truth_csv_lines` formats docs/method.md §7's CSV.
 """
 
 from __future__ import annotations
@@ -90,7 +90,7 @@ class Truth:
 
 
 def classify_q(q: float, cp: ClassifierParams) -> int:
-    """Cornering class of SPEC §6's bands on q (ε = neutral band, η = high-oversteer band)."""
+    """Cornering class of docs/method.md §6's bands on q (ε = neutral band, η = high-oversteer band)."""
     eps, eta = cp.neutral_band, cp.high_oversteer_band
     if q > eps:
         return 1
@@ -150,7 +150,7 @@ def compute_truth(traj: Trajectory, cp: ClassifierParams, rate: float) -> Truth:
             diverging[k] = q < -1.0 or rear_sliding
     swa = traj.steering_wheel_angle[idx]
     r = traj.yaw_rate[idx]
-    yaw_kin = traj.vx[idx] * swa / (p.steering_ratio * p.wheelbase)  # ψ̇_kin (SPEC §4)
+    yaw_kin = traj.vx[idx] * swa / (p.steering_ratio * p.wheelbase)  # ψ̇_kin (docs/method.md §4)
     with np.errstate(divide="ignore", invalid="ignore"):
         q_kin = np.where(r != 0.0, yaw_kin / r - 1.0, np.nan)
         yaw_ss = np.where(1.0 + qs > 0.0, yaw_kin / (1.0 + qs), np.nan)
@@ -189,7 +189,7 @@ def _num(x: float) -> str:
 
 
 def truth_csv_lines(truth: Truth, time_offset: float = 0.0) -> list[str]:
-    """SPEC §7's truth CSV, header first; ``cvsi_true`` empty when not available, ``vch2_true``
+    """docs/method.md §7's truth CSV, header first; ``cvsi_true`` empty when not available, ``vch2_true``
     empty when undefined (neutral secant stiffnesses)."""
     lines = [",".join(TRUTH_COLUMNS)]
     for k in range(len(truth)):
