@@ -179,7 +179,7 @@ def _jobs(config: Config) -> list[_MessageJob]:
             counter = _find(msg, sig.counter_signal)
             crc = _find(msg, sig.crc_signal)
             if crc is not None and (crc.start != 0 or crc.length != 8 or crc.byte_order != "little_endian"):
-                raise SensorError(f"{dbc_path}: {msg.name}.{crc.name} is not byte 0 (the CRC's place, docs/method.md §7)")
+                raise SensorError(f"{dbc_path}: {msg.name}.{crc.name} is not byte 0, where docs/method.md §7 puts it")
             chk = _find(msg, "CHECKSUM")
             toyota = (
                 chk is not None
