@@ -45,6 +45,7 @@ __all__ = [
     "branch_speed",
     "load_timeline",
     "model_figures",
+    "not_evaluated_note",
     "plot_drive",
     "read_replay_csv",
     "read_truth_csv",
@@ -55,13 +56,16 @@ __all__ = [
     "step_response_stiffness_figure",
     "timeline_figure",
     "timeline_from_log",
+    "vch_evaluated",
+    "vch_trace",
 ]
 
 DEFAULT_DPI = 100
+DRIVE_FIGSIZE = (12.5, 12.0)  # inches: six panels plus the legends right of them
 RAD2DEG = 180.0 / math.pi
 MS2KMH = 3.6
 
-# SPEC §7 column sets (fixed contracts).
+# docs/method.md §7 column sets (fixed contracts).
 REPLAY_COLUMNS = ("time", "speed", "steering_wheel_angle", "yaw_rate", "lateral_accel", "vch2", "cvsi", "valid")
 TRUTH_COLUMNS = ("time", "cvsi_true", "vch2_true", "speed", "steering_wheel_angle", "yaw_rate", "lateral_accel", "beta")
 
@@ -360,7 +364,7 @@ def model_figures(params: VehicleParams, outdir: Path, dpi: int = DEFAULT_DPI) -
 
 @dataclass(frozen=True)
 class Timeline:
-    """One row per tick (SPEC §7 replay CSV columns), SI; NaN where undefined."""
+    """One row per tick (docs/method.md §7 replay CSV columns), SI; NaN where undefined."""
 
     time: np.ndarray
     speed: np.ndarray
@@ -375,7 +379,7 @@ class Timeline:
 
 @dataclass(frozen=True)
 class Truth:
-    """The simulator's truth (SPEC §7 truth CSV), SI; NaN where undefined."""
+    """The simulator's truth (docs/method.md §7 truth CSV), SI; NaN where undefined."""
 
     time: np.ndarray
     cvsi_true: np.ndarray
@@ -388,8 +392,10 @@ class Truth:
     source: str = ""
 
 
-def _read_csv(path: Path, required: Sequence[str], empty_ok: Sequence[str]) -> dict[str, np.ndarray]:
-    """Columns of a CSV as float arrays; empty cells allowed only in ``empty_ok`` (NaN)."""
+def _read_csv(
+    path: Path, required: Sequence[str], empty_ok: Sequence[str], inf_ok: Sequence[str] = ()
+) -> dict[str, np.ndarray]:
+    """Columns of a CSV as float arrays; empty cells allowed only in ``empty_ok`` (NaN), ±inf only in ``inf_ok``."""
     try:
         fh = path.open(newline="", encoding="utf-8")
     except OSError as exc:
@@ -427,7 +433,7 @@ def _read_csv(path: Path, required: Sequence[str], empty_ok: Sequence[str]) -> d
                         value = float(cell)
                     except ValueError:
                         raise PlotError(f"{path}:{lineno}: column {c!r}: {cell!r} is not a number") from None
-                    if not math.isfinite(value):
+                    if not math.isfinite(value) and not (c in inf_ok and math.isinf(value)):
                         raise PlotError(f"{path}:{lineno}: column {c!r}: {cell!r} is not a finite number")
                     cols[c].append(value)
         except (csv.Error, UnicodeDecodeError) as exc:
@@ -442,10 +448,11 @@ def _read_csv(path: Path, required: Sequence[str], empty_ok: Sequence[str]) -> d
 
 
 def read_replay_csv(path: str | Path) -> Timeline:
-    """A replay CSV (SPEC §7): ``cvsi`` empty when ``valid`` is 0, ``vch2`` (and unknown inputs) empty."""
+    """A replay CSV (docs/method.md §7): ``cvsi`` empty when ``valid`` is 0, ``vch2`` (and unknown inputs) empty."""
     p = Path(path)
     # an input not yet received (or stale) is written as an empty cell: NaN, a gap in the plot
-    c = _read_csv(p, REPLAY_COLUMNS, empty_ok=(*REPLAY_COLUMNS[1:6], "cvsi"))
+    # vch2 = v²/q is ±inf when q is exactly 0 (neutral steer); the replay writes it as 'inf'
+    c = _read_csv(p, REPLAY_COLUMNS, empty_ok=(*REPLAY_COLUMNS[1:6], "cvsi"), inf_ok=("vch2",))
     valid = c["valid"] != 0
     bad_class = valid & ~np.isin(c["cvsi"], [int(k) for k in Cvsi])
     if np.any(bad_class):
@@ -457,9 +464,9 @@ def read_replay_csv(path: str | Path) -> Timeline:
 
 
 def read_truth_csv(path: str | Path) -> Truth:
-    """A simulation truth CSV (SPEC §7)."""
+    """A simulation truth CSV (docs/method.md §7)."""
     p = Path(path)
-    c = _read_csv(p, TRUTH_COLUMNS, empty_ok=TRUTH_COLUMNS[1:])
+    c = _read_csv(p, TRUTH_COLUMNS, empty_ok=TRUTH_COLUMNS[1:], inf_ok=("vch2_true",))
     return Truth(
         time=c["time"], cvsi_true=c["cvsi_true"], vch2_true=c["vch2_true"], speed=c["speed"],
         steering_wheel_angle=c["steering_wheel_angle"], yaw_rate=c["yaw_rate"], lateral_accel=c["lateral_accel"],
@@ -480,7 +487,7 @@ def timeline_from_log(path: str | Path, config: Config) -> Timeline:
     """Replay a CAN log through the profile (:func:`cvsi_can.replay.replay_file`) into a :class:`Timeline`.
 
     The rows are exactly those ``cvsi-can replay IN --csv`` writes (same timeline rule, gaps
-    and decoding), read back through the SPEC §7 CSV contract.
+    and decoding), read back through the docs/method.md §7 CSV contract.
     """
     import tempfile
 
@@ -530,6 +537,65 @@ def signed_vch(vch2: np.ndarray, clip: float) -> np.ndarray:
     return np.clip(v, -clip, clip)
 
 
+CORNERING_CLASSES = tuple(int(k) for k in Cvsi if int(k) >= int(Cvsi.UNDERSTEER))  # 1..5: decided on q
+
+
+def vch_evaluated(tl: Timeline) -> np.ndarray:
+    """Ticks whose vch² the decision logic used: a valid cornering class (1–5) with a vch².
+
+    A straight run (0, −1) is decided on |ψ̇| alone (docs/method.md §6), so a vch² the core
+    computed there means nothing; nor does one below the minimum excitation (empty in the CSV).
+    """
+    return tl.valid & np.isin(tl.cvsi, CORNERING_CLASSES) & ~np.isnan(tl.vch2)
+
+
+def vch_trace(
+    time: np.ndarray, vch2: np.ndarray, speed: np.ndarray, evaluated: np.ndarray, clip: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) of the vch line: NaN where not ``evaluated``, and broken where vch passes through ±∞.
+
+    Between two ticks whose vch² differ in sign, q = v²/vch² crossed either 0 (neutral steer:
+    vch went out through +∞ and back from −∞) or ±∞ (ψ̇ through zero: vch through 0).  The first
+    has no values in between, so a straight segment across the break-away band would be drawn
+    where the car never was; it is cut.  In log terms q is nearer 0 than ∞ when
+    |q₁|·|q₂| < 1, i.e. |vch₁|·|vch₂| > v₁·v₂.
+    """
+    raw = np.where(evaluated, np.sign(vch2) * np.sqrt(np.abs(vch2)), np.nan)
+    a, b = raw[:-1], raw[1:]
+    with np.errstate(invalid="ignore"):
+        through_infinity = (np.sign(a) * np.sign(b) < 0) & (np.abs(a) * np.abs(b) > speed[:-1] * speed[1:])
+    cut = np.flatnonzero(through_infinity) + 1
+    x = np.insert(time.astype(float), cut, np.nan)
+    y = np.insert(np.clip(raw, -clip, clip), cut, np.nan)
+    return x, y
+
+
+def _share(count: int, n: int) -> str:
+    share = 100.0 * count / n if n else 0.0
+    return f"{share:.1f} %" if share >= 0.1 else f"{count} tick{'s' if count != 1 else ''}"
+
+
+def not_evaluated_note(tl: Timeline, steering_limit: float | None = None) -> tuple[str, bool]:
+    """Why the vch panel has gaps, with each reason's share of the ticks; and whether it is empty.
+
+    ``steering_limit`` is δst,Lim [rad] (``classifier.steering_wheel_angle_limit``), quoted in deg.
+    """
+    n = len(tl.cvsi)
+    straight = int(np.sum(tl.valid & np.isin(tl.cvsi, [int(Cvsi.STRAIGHT_STABLE), int(Cvsi.STRAIGHT_UNSTABLE)])))
+    low = int(np.sum(tl.valid & np.isin(tl.cvsi, CORNERING_CLASSES) & np.isnan(tl.vch2)))
+    unavailable = int(np.sum(~tl.valid))
+    lim = f" = {math.degrees(steering_limit):.1f}°" if steering_limit is not None else ""
+    parts = []
+    if straight:
+        parts.append(f"straight driving, |δst| < δst,Lim{lim}: {_share(straight, n)}")
+    if low:
+        parts.append(f"low excitation: {_share(low, n)}")
+    if unavailable:
+        parts.append(f"not available: {_share(unavailable, n)}")
+    empty = not np.any(vch_evaluated(tl))
+    return ("not evaluated — " + "; ".join(parts)) if parts else "", empty
+
+
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """(start, stop) index pairs of the True runs of ``mask``."""
     if not np.any(mask):
@@ -550,7 +616,7 @@ def _align_truth(truth: Truth, t0: float, t_end: float) -> tuple[np.ndarray, str
 def _reference_curves(
     params: VehicleParams, speed: np.ndarray, steering_wheel_angle: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Kinematic ψ̇ and ÿ (SPEC §4) and the model's steady state (Eq. 9, 10) along a drive."""
+    """Kinematic ψ̇ and ÿ (docs/method.md §4) and the model's steady state (Eq. 9, 10) along a drive."""
     from .estimator import kinematic_lateral_accel, kinematic_yaw_rate
 
     m = _model()
@@ -578,13 +644,17 @@ def timeline_figure(
     truth: Truth | None = None,
     title: str = "",
     vch_clip: float = 100.0,
+    steering_limit: float | None = None,
 ) -> Figure:
     """Stacked time plots of a drive (paper Fig. 9–11), truth overlaid when given.
 
     Panels: steering wheel angle [deg]; yaw rate [deg/s] with the kinematic v δst/(i_st l)
     and the model's steady state (Eq. 9); lateral acceleration [m/s²] with its kinematic and
-    Eq. 10 counterparts; speed [km/h]; vch [m/s] (clipped, with the break-away band −v < vch < 0);
-    CVSI. Spans where the indicator reported an unstable class are shaded red on every trace.
+    Eq. 10 counterparts; speed [km/h]; vch [m/s] (clipped, with the break-away band −v < vch < 0)
+    on the ticks where the decision logic evaluated it, the panel title saying why the rest are
+    gaps (``steering_limit`` = δst,Lim [rad] for that text); CVSI. Spans where the indicator
+    reported an unstable class are shaded red on every trace.  Legends sit right of the panels,
+    off the curves.
     """
     plt = _pyplot()
     m = _model()
@@ -595,7 +665,7 @@ def timeline_figure(
     vch2_model = float(m.vch2(params))
     yaw_kin, yaw_ss, ay_kin, ay_ss = _reference_curves(params, tl.speed, tl.steering_wheel_angle)
 
-    fig, axes = plt.subplots(6, 1, figsize=(10, 12), sharex=True,
+    fig, axes = plt.subplots(6, 1, figsize=DRIVE_FIGSIZE, sharex=True,
                              gridspec_kw={"height_ratios": [1, 1.2, 1, 0.8, 1.2, 1.4]})
     ax_swa, ax_yaw, ax_ay, ax_v, ax_vch, ax_cvsi = axes
     truth_t: np.ndarray | None = None
@@ -627,9 +697,11 @@ def timeline_figure(
     if truth is not None and truth_t is not None:
         ax_v.plot(truth_t, truth.speed * MS2KMH, **tkw)
     ax_v.set_ylabel("speed v\n[km/h]")
-    ax_v.set_ylim(bottom=0.0)
+    v_top = float(np.nanmax(tl.speed)) * MS2KMH if np.any(np.isfinite(tl.speed)) else 0.0
+    ax_v.set_ylim(0.0, max(1.15 * v_top, 10.0))  # a constant speed is drawn inside the panel, not on its edge
 
-    ax_vch.plot(t, signed_vch(tl.vch2, vch_clip), color="k", lw=1.1, label="vch measured")
+    evaluated = vch_evaluated(tl)
+    ax_vch.plot(*vch_trace(t, tl.vch2, tl.speed, evaluated, vch_clip), color="k", lw=1.1, label="vch measured")
     # Break-away (Table 2): vch² < 0 and |vch²| < v², i.e. −v < vch < 0.
     ax_vch.fill_between(t, -np.minimum(tl.speed, vch_clip), 0.0, color=CLASS_COLOURS[Cvsi.BREAK_AWAY], alpha=0.15,
                         lw=0, label="break-away zone −v < vch < 0")
@@ -637,8 +709,17 @@ def timeline_figure(
         ax_vch.axhline(float(signed_vch(np.array([vch2_model]), vch_clip)[0]), color="tab:blue", lw=0.8, ls="-.",
                        label="model vch (Eq. 11)")
     if truth is not None and truth_t is not None:
-        ax_vch.plot(truth_t, signed_vch(truth.vch2_true, vch_clip), **tkw)
+        ax_vch.plot(*vch_trace(truth_t, truth.vch2_true, truth.speed, ~np.isnan(truth.vch2_true), vch_clip), **tkw)
     ax_vch.axhline(0.0, color="0.5", lw=0.5)
+    gaps, empty = not_evaluated_note(tl, steering_limit)
+    if empty:
+        swa = np.abs(tl.steering_wheel_angle[np.isfinite(tl.steering_wheel_angle)])
+        span = f"\n|δst| ≤ {float(np.max(swa)) * deg:.1f}° on this drive" if swa.size else ""
+        ax_vch.text(0.5, 0.5, "vch not evaluated on this drive\n" + gaps.removeprefix("not evaluated — ") + span,
+                    transform=ax_vch.transAxes, ha="center", va="center", fontsize=10,
+                    bbox={"boxstyle": "round", "fc": "white", "ec": "0.6", "alpha": 0.9})
+    elif gaps:
+        ax_vch.set_title("gaps: vch " + gaps, loc="left", fontsize=8)
     ax_vch.set_ylim(-vch_clip * 1.05, vch_clip * 1.05)
     ax_vch.set_ylabel(f"vch = sgn(vch²)√|vch²|\n[m/s], clipped ±{vch_clip:.0f}")
 
@@ -652,8 +733,8 @@ def timeline_figure(
 
     for ax in axes:
         ax.grid(True, alpha=0.3)
-        if ax is not ax_cvsi:
-            ax.legend(loc="upper right", fontsize=7, ncol=4, framealpha=0.85)
+        # outside, right of the panel: a legend inside covers whatever the drive does there
+        ax.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), borderaxespad=0.0, fontsize=7, framealpha=0.85)
     ax_cvsi.set_xlabel(f"time [s] from {t0:.3f} (log clock)")
     ax_cvsi.set_xlim(0.0, max(float(t[-1]), 1e-3))
     heading = title or f"cvsi-can: {Path(tl.source).name or 'drive'}"
@@ -682,7 +763,6 @@ def _cvsi_axes(ax: Axes, t: np.ndarray, tl: Timeline, truth_t: np.ndarray | None
             lab.set_fontweight("bold")
     ax.set_ylim(-1.5, 5.5)
     ax.set_ylabel("CVSI (grey: n/a)")
-    ax.legend(loc="upper right", fontsize=7, ncol=2, framealpha=0.7)
 
 
 def plot_drive(
@@ -699,4 +779,5 @@ def plot_drive(
     if tr is not None and truth is not None and not (tr.time[-1] >= tl.time[0] and tr.time[0] <= tl.time[-1]):
         print(f"cvsi-can plot: warning: {truth}: truth time does not overlap {inp}; aligned at the start",
               file=sys.stderr)
-    return save_figure(timeline_figure(tl, config.vehicle, tr, title), out, dpi)
+    fig = timeline_figure(tl, config.vehicle, tr, title, steering_limit=config.classifier.steering_wheel_angle_limit)
+    return save_figure(fig, out, dpi)

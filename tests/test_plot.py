@@ -1,6 +1,6 @@
 """Figures render headless, at the expected pixel size, with the expected axes and data.
 
-Physics is checked against independent numbers: SPEC §3 (vch = 25 m/s, complex poles above
+Physics is checked against independent numbers: docs/method.md §3 (vch = 25 m/s, complex poles above
 20.4 km/h, double pole at the origin for c = 0) and the analytic steady state (Eq. 9).
 """
 
@@ -26,7 +26,7 @@ from cvsi_can.params import VehicleParams
 DATA = Path(__file__).resolve().parent / "files" / "rav4"
 P = VehicleParams()  # paper Table 1
 IL = P.steering_ratio * P.wheelbase  # i_st * l = 36.855 m
-VCH2 = 624.96  # SPEC §3, m²/s²
+VCH2 = 624.96  # docs/method.md §3, m²/s²
 
 
 def png_size(path: Path) -> tuple[int, int]:
@@ -38,7 +38,7 @@ def png_size(path: Path) -> tuple[int, int]:
 
 
 def eq9(v: float, swa: float) -> float:
-    """Steady-state yaw rate (Eq. 9) with the SPEC's vch², written out independently."""
+    """Steady-state yaw rate (Eq. 9) with docs/method.md §3's vch², written out independently."""
     return v * swa / IL / (1.0 + v * v / VCH2)
 
 
@@ -61,7 +61,7 @@ def test_root_locus_speed_figure_axes_and_physics() -> None:
     assert ax.get_ylabel() == "Im(s) [1/s]"
     assert cbar.get_ylabel() == "vehicle speed v [km/h]"
     assert "Fig. 2" in ax.get_title()
-    assert "complex pair above 20.4 km/h" in ax.get_title()  # SPEC §3: 5.68 m/s
+    assert "complex pair above 20.4 km/h" in ax.get_title()  # docs/method.md §3: 5.68 m/s
     assert "vch = 25.0 m/s" in ax.get_title()
     poles, zeros = ax.collections[:2]
     pts = np.asarray(poles.get_offsets())
@@ -208,7 +208,7 @@ def test_drive_figure_panels_labels_and_data(tmp_path: Path) -> None:
         x0, x1 = extent.x0, extent.x1
         assert (x0, x1) == (pytest.approx(6.0), pytest.approx(6.5))
     out = plot.save_figure(fig, tmp_path / "drive.png")
-    assert png_size(out) == (1000, 1200)
+    assert png_size(out) == (1250, 1200)
     assert out.stat().st_size < 150_000
 
 
@@ -218,7 +218,7 @@ def test_cli_plot_csv_with_truth(tmp_path: Path, capsys: pytest.CaptureFixture[s
     out = tmp_path / "fig.png"
     assert main(["plot", str(tmp_path / "r.csv"), "-o", str(out), "--truth", str(tmp_path / "t.csv"),
                  "--dpi", "50"]) == 0
-    assert png_size(out) == (500, 600)
+    assert png_size(out) == (625, 600)
     assert capsys.readouterr().out.strip() == str(out)
 
 
@@ -244,7 +244,7 @@ def test_bad_csv_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[
 
 
 def write_candump(path: Path, seconds: float = 3.0) -> tuple[float, float, float]:
-    """A steady left turn on the default bus (dbc/cvsi.dbc), CRC and counters as SPEC §7."""
+    """A steady left turn on the default bus (dbc/cvsi.dbc), CRC and counters as docs/method.md §7."""
     cfg = load_config()
     db: Any = cantools.database.load_file(cfg.signals.dbc)
     v, swa = 20.0, math.radians(30.0)
@@ -306,5 +306,110 @@ def test_real_rav4_log_renders(tmp_path: Path) -> None:
     moving = tl.speed[np.isfinite(tl.speed)]
     assert np.percentile(moving, 5) > 7.5
     assert np.percentile(moving, 95) < 20.5
-    out = plot.save_figure(plot.timeline_figure(tl, cfg.vehicle), tmp_path / "rav4.png")
-    assert png_size(out) == (1000, 1200)
+    fig = plot.timeline_figure(tl, cfg.vehicle, steering_limit=cfg.classifier.steering_wheel_angle_limit)
+    # a gentle commute: the wheel never leaves the straight-run band, so the vch panel is empty —
+    # and says so, with the share of the ticks (issue 17: it used to be blank without a word)
+    (box,) = fig.axes[4].texts
+    assert box.get_text().startswith("vch not evaluated on this drive\nstraight driving, |δst| < δst,Lim = 5.0°:")
+    straight = np.mean(tl.cvsi == 0)
+    assert straight > 0.99 and f"{100 * straight:.1f} %" in box.get_text()
+    assert np.all(np.isnan(fig.axes[4].lines[0].get_ydata()))
+    out = plot.save_figure(fig, tmp_path / "rav4.png")
+    assert png_size(out) == (1250, 1200)
+
+
+# ----------------------------------------------------------------------------- vch panel (issue 17 item 7)
+
+
+def timeline(vch2: list[float], cvsi: list[float], speed: float = 15.0) -> plot.Timeline:
+    n = len(vch2)
+    cv = np.asarray(cvsi, dtype=float)
+    return plot.Timeline(
+        time=np.arange(n) * 0.01, speed=np.full(n, speed), steering_wheel_angle=np.full(n, 0.3),
+        yaw_rate=np.full(n, 0.1), lateral_accel=np.full(n, 1.5), vch2=np.asarray(vch2, dtype=float),
+        cvsi=cv, valid=~np.isnan(cv),
+    )
+
+
+def vch_line(tl: plot.Timeline) -> tuple[np.ndarray, np.ndarray]:
+    fig = plot.timeline_figure(tl, P, steering_limit=0.087)
+    line = fig.axes[4].lines[0]
+    assert line.get_label() == "vch measured"
+    x, y = np.asarray(line.get_xdata(), dtype=float), np.asarray(line.get_ydata(), dtype=float)
+    plot._pyplot().close(fig)
+    return x, y
+
+
+def test_vch_is_drawn_only_where_the_decision_logic_evaluated_it() -> None:
+    # as the core writes a slalom's steering zero crossing: a vch² on straight-run ticks (class 0,
+    # decided on |ψ̇| alone), none on a low-excitation tick (class held at 1), n/a at the start
+    nan = math.nan
+    tl = timeline([625.0, 625.0, 1047.0, 1585.0, nan, 700.0, 650.0], [nan, 1, 0, 0, 1, 1, 1])
+    _, y = vch_line(tl)
+    assert np.isnan(y[[0, 2, 3, 4]]).all()
+    assert y[[1, 5, 6]] == pytest.approx(np.sqrt([625.0, 700.0, 650.0]))
+    gaps, empty = plot.not_evaluated_note(tl, 0.087)
+    assert not empty
+    assert gaps == ("not evaluated — straight driving, |δst| < δst,Lim = 5.0°: 28.6 %; "
+                    "low excitation: 14.3 %; not available: 14.3 %")
+
+
+def test_vch_line_is_cut_where_it_passes_through_infinity_not_through_zero() -> None:
+    # neutral steer: q crosses 0, vch goes out through +inf and comes back from -inf (the values the
+    # slalom showed: 19917, then -6183 m²/s² at 15 m/s); a line between them would cross the
+    # break-away band -v < vch < 0 where the car never was
+    tl = timeline([2000.0, 19917.0, -6183.0, -2000.0], [1, 2, 2, 2])
+    x, y = vch_line(tl)
+    assert len(y) == 5 and np.isnan(y[2]) and np.isnan(x[2])  # one break, between the 2nd and 3rd tick
+    assert x[[0, 1, 3, 4]] == pytest.approx([0.0, 0.01, 0.02, 0.03])
+    finite = y[np.isfinite(y)]
+    assert finite == pytest.approx([math.sqrt(2000.0), 100.0, -math.sqrt(6183.0), -math.sqrt(2000.0)])  # ±100 clip
+    # a real pass through vch = 0 (ψ̇ through zero: q from +inf to -inf, |vch| < v) stays one line
+    tl = timeline([50.0, 10.0, -10.0, -50.0], [1, 1, 5, 5])
+    _, y = vch_line(tl)
+    assert len(y) == 4 and not np.isnan(y).any()
+
+
+def test_simulated_slalom_vch_never_jumps_across_the_break_away_band(tmp_path: Path) -> None:
+    """The slalom through the real pipeline (simulator, candump, replay core): the plotted vch
+    has no segment from above 0 to below −v or back — the ±100 m/s spikes of issue 17."""
+    log = tmp_path / "slalom.log"
+    assert main(["simulate", "--scenario", "slalom", "--seed", "1", "--duration", "5", "-o", str(log)]) == 0
+    cfg = load_config()
+    tl = plot.load_timeline(log, cfg)
+    assert np.isin(tl.cvsi, [0.0]).any() and np.isin(tl.cvsi, [2.0]).any()  # it does cross zero and neutral
+    fig = plot.timeline_figure(tl, cfg.vehicle, steering_limit=cfg.classifier.steering_wheel_angle_limit)
+    y = np.asarray(fig.axes[4].lines[0].get_ydata(), dtype=float)
+    v = float(np.nanmedian(tl.speed))
+    a, b = y[:-1], y[1:]
+    jumps = np.isfinite(a) & np.isfinite(b) & (((a > 0) & (b < -v)) | ((a < -v) & (b > 0)))
+    assert not jumps.any(), np.flatnonzero(jumps)
+    assert fig.axes[4].get_title(loc="left").startswith("gaps: vch not evaluated — straight driving")
+    plot._pyplot().close(fig)
+
+
+def test_legends_sit_outside_the_panels(tmp_path: Path) -> None:
+    # a legend inside a panel covers part of the drive (the yaw-rate rise of the break-away)
+    d = write_replay_csv(tmp_path / "r.csv")
+    write_truth_csv(tmp_path / "t.csv", d)
+    fig = plot.timeline_figure(plot.read_replay_csv(tmp_path / "r.csv"), P, plot.read_truth_csv(tmp_path / "t.csv"))
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    for ax in fig.axes:
+        legend = ax.get_legend()
+        assert legend is not None, ax.get_ylabel()
+        box, panel = legend.get_window_extent(renderer), ax.get_window_extent(renderer)
+        assert box.x0 >= panel.x1, ax.get_ylabel()
+        assert box.x1 <= fig.bbox.x1 + 1, f"{ax.get_ylabel()}: legend cut off at the figure's edge"
+    plot._pyplot().close(fig)
+
+
+def test_replay_csv_with_an_infinite_vch2_is_read_as_neutral(tmp_path: Path) -> None:
+    # q exactly 0 gives vch² = inf; the replay writes repr(inf) = 'inf', and plot must read it
+    rows = ["time,speed,steering_wheel_angle,yaw_rate,lateral_accel,vch2,cvsi,valid",
+            "1.00,15,0.3,0.1,1.5,inf,2,1", "1.01,15,0.3,0.1,1.5,600,1,1"]
+    (tmp_path / "r.csv").write_text("\n".join(rows) + "\n")
+    tl = plot.read_replay_csv(tmp_path / "r.csv")
+    assert math.isinf(tl.vch2[0]) and tl.vch2[1] == 600.0
+    _, y = vch_line(tl)
+    assert y[0] == 100.0

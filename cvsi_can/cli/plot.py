@@ -14,7 +14,7 @@ def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         help="plot a drive: steering, yaw rate, lateral accel., speed, vch and CVSI over time (PNG)",
         description=(
             "Plot a candump log (decoded through the profile and run through the monitor core, as "
-            "`cvsi-can replay` does) or a replay CSV (SPEC §7 columns) as stacked time plots in the "
+            "`cvsi-can replay` does) or a replay CSV (docs/method.md §7 columns) as stacked time plots in the "
             "spirit of the paper's Fig. 9-11. Units: deg, deg/s, m/s², km/h for the speed, m/s for vch. "
             "Needs the [plot] extra (matplotlib); renders headless."
         ),
@@ -23,7 +23,7 @@ def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument("-o", "--output", metavar="FIG.png", required=True, help="PNG file to write")
     p.add_argument("--truth", metavar="T.csv", help="simulation truth CSV (cvsi-can simulate --truth) to overlay")
     p.add_argument("--title", default="", help="figure title (default: the input's file name)")
-    p.add_argument("--dpi", type=int, default=100, help="resolution; the figure is 10 x 12 in (default 100 dpi)")
+    p.add_argument("--dpi", type=int, default=100, help="resolution; the figure is 12.5 x 12 in (default 100 dpi)")
     add_config_options(p)
     p.set_defaults(func=_run)
 
