@@ -15,9 +15,9 @@ from cvsi_can.config import load_config
 from cvsi_can.params import VehicleParams
 from cvsi_can.sim import (
     SCENARIOS,
-    CarParams,
     TRUTH_COLUMNS,
     UNSTABLE_SCENARIOS,
+    CarParams,
     Road,
     Scenario,
     TyreParams,
@@ -149,6 +149,12 @@ def test_scenario_names_are_the_issue_list() -> None:
         "mu-split",
         "breakaway",
         "oversteer-vehicle",
+        "s-bend",
+        "lane-change",
+        "step-steer",
+        "brake-in-turn",
+        "lift-off",
+        "iso4138",
     ]
     with pytest.raises(KeyError, match="expected one of"):
         build_scenario("nope", P)
@@ -196,7 +202,8 @@ def test_oversteer_vehicle_passes_its_critical_speed() -> None:
     truth = compute_truth(simulate(sc), CFG.classifier, 100.0)
     onset = int(np.flatnonzero(truth.diverging)[0])
     # saturating tyres only lower the effective critical speed (secant stiffness <= c)
-    assert 14.0 < truth.speed[onset] <= vcrit
+    # (the body pitches onto the ramp's acceleration over τ_p: the onset is within 1 % of v_c)
+    assert 14.0 < truth.speed[onset] <= 1.01 * vcrit
     assert np.max(truth.speed) > vcrit
 
 
@@ -211,7 +218,7 @@ def test_breakaway_is_caught_by_the_driver() -> None:
 # --------------------------------------------------------------------------- truth
 
 
-@pytest.mark.parametrize("name", [n for n in SCENARIOS if n not in UNSTABLE_SCENARIOS])
+@pytest.mark.parametrize("name", [n for n, s in SCENARIOS.items() if s.stable is True])
 def test_stable_drives_have_no_unstable_truth(name: str) -> None:
     truth = compute_truth(simulate(build_scenario(name, P, seed=0)), CFG.classifier, 100.0)
     assert not truth.unstable.any()

@@ -44,7 +44,7 @@ def test_frames_decode_back_to_the_simulated_values_within_quantization(ramp_ide
         sig = msg.decode(f.data, decode_choices=False)
         i = round(f.timestamp / traj.dt)  # ideal sensors: no jitter, the frame time is the sample time
         r, vx, vy = traj.yaw_rate[i], traj.vx[i], traj.vy[i]
-        delta = traj.steering_wheel_angle[i] / p.steering_ratio
+        delta = traj.road_wheel_angle[i]  # after the steering lag and compliance
         if msg.name == "SteeringWheel":
             assert sig["SteeringWheelAngle"] == pytest.approx(
                 math.degrees(traj.steering_wheel_angle[i]), abs=0.05 + 1e-9

@@ -18,7 +18,7 @@ from .scenarios import SCENARIOS, UNSTABLE_SCENARIOS, build_scenario, scenario_n
 from .sensors import Frame, SensorError, SensorParams, sensor_frames
 from .truth import NOT_AVAILABLE, TRUTH_COLUMNS, UNSTABLE_CLASSES, Truth, compute_truth, truth_csv_lines
 from .tyres import TyreParams
-from .vehicle import Road, Scenario, Trajectory, simulate
+from .vehicle import CarParams, Road, Scenario, Trajectory, simulate
 
 __all__ = [
     "NOT_AVAILABLE",
@@ -26,6 +26,7 @@ __all__ = [
     "TRUTH_COLUMNS",
     "UNSTABLE_CLASSES",
     "UNSTABLE_SCENARIOS",
+    "CarParams",
     "Drive",
     "Frame",
     "Road",
@@ -70,10 +71,16 @@ def simulate_drive(
     seed: int = 0,
     sensors: SensorParams | None = None,
     tyre: TyreParams | None = None,
+    car: CarParams | None = None,
 ) -> Drive:
-    """Simulate ``scenario`` for the configured vehicle; frames through the profile's DBC."""
-    sc = build_scenario(scenario, config.vehicle, duration=duration, seed=seed)
-    traj = simulate(sc, tyre=tyre)
+    """Simulate ``scenario`` for the configured vehicle; frames through the profile's DBC.
+
+    ``car`` (default :class:`CarParams`: a real car's tyre lag, steering and load transfer);
+    ``CarParams.ideal()`` is the paper's linear world.
+    """
+    car = CarParams() if car is None else car
+    sc = build_scenario(scenario, config.vehicle, duration=duration, seed=seed, car=car)
+    traj = simulate(sc, tyre=tyre, car=car)
     truth = compute_truth(traj, config.classifier, config.loop.rate)
     frames = sensor_frames(traj, config, sensors, seed=seed)
     return Drive(sc, seed, traj, truth, frames)

@@ -37,92 +37,36 @@ import numpy as np
 
 from .. import model
 from ..params import VehicleParams
-from .vehicle import Road, Scenario, State
+from .driver import (
+    constant_speed,
+    feedforward,
+    path_driver,
+    ramp_speed,
+    smoothstep,
+    speed_driver,
+    steady_start,
+    wobble,
+)
+from .manoeuvres import MANOEUVRES
+from .tyres import axle_loads
+from .vehicle import CarParams, Road, Scenario, State
 
 __all__ = ["SCENARIOS", "UNSTABLE_SCENARIOS", "ScenarioSpec", "build_scenario", "scenario_names"]
 
 _DEG = math.pi / 180.0
 CRITICAL_SPEED = 20.0  # m/s, of the oversteer-vehicle scenario's car
-
-
-def _smoothstep(t: float, t0: float, width: float) -> float:
-    """0 before t0, 1 after t0 + width, C¹ in between (no step in a rate)."""
-    if t <= t0:
-        return 0.0
-    if t >= t0 + width:
-        return 1.0
-    s = (t - t0) / width
-    return s * s * (3.0 - 2.0 * s)
-
-
-def _wobble(rng: np.random.Generator, amplitude: float, freqs: tuple[float, ...]) -> Callable[[float], float]:
-    """A driver's irregular small corrections: a few sines with seeded phases."""
-    phases = rng.uniform(0.0, 2.0 * math.pi, size=len(freqs))
-    weights = rng.uniform(0.6, 1.0, size=len(freqs))
-    weights = weights / weights.sum()
-    terms = [
-        (amplitude * float(w), 2.0 * math.pi * f, float(ph)) for w, f, ph in zip(weights, freqs, phases, strict=True)
-    ]
-
-    def f(t: float) -> float:
-        return sum(a * math.sin(w * t + ph) for a, w, ph in terms)
-
-    return f
-
-
-def _feedforward(p: VehicleParams, v: float, curvature: float) -> float:
-    """Steering wheel angle holding ``curvature`` at speed v in the linear steady state (Eq. 9)."""
-    v2 = model.vch2(p)
-    q = 0.0 if math.isinf(v2) else v * v / v2
-    return p.steering_ratio * p.wheelbase * curvature * (1.0 + q)
-
-
-def _speed_driver(profile: Callable[[float], tuple[float, float]]) -> Callable[[float, State], float]:
-    """Drive/engine-brake command tracking a ground-speed profile ``(v_ref, a_ref)(t)``.
-
-    The driver lifts off once the car slides (|β| > 0.25 rad): a spinning car is not powered
-    on, and it then slows down by itself.
-    """
-
-    def accel(t: float, x: State) -> float:
-        vx, vy, _r, _z = x
-        v_ref, a_ref = profile(t)
-        a = a_ref + 1.5 * (v_ref - math.hypot(vx, vy))
-        if abs(math.atan2(vy, max(vx, 0.5))) > 0.25:
-            return min(a, -0.5)
-        return min(max(a, -4.0), 3.0)
-
-    return accel
-
-
-def _constant_speed(v: float) -> Callable[[float, State], float]:
-    return _speed_driver(lambda t: (v, 0.0))
-
-
-def _ramp_speed(v0: float, v1: float, t0: float, a: float) -> Callable[[float, State], float]:
-    def profile(t: float) -> tuple[float, float]:
-        v = v0 + a * max(t - t0, 0.0)
-        return (v1, 0.0) if v >= v1 else (v, a if t > t0 else 0.0)
-
-    return _speed_driver(profile)
-
-
-def _steady_start(p: VehicleParams, v: float, swa: float) -> State:
-    if swa == 0.0:
-        return (v, 0.0, 0.0, 0.0)
-    vy, r = (float(c) for c in model.steady_state(p, v, swa))
-    return (v, vy, r, 0.0)
+SINE_DWELL_FACTORS = (6.5, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0, 5.5, 6.0)  # × A, seed order
 
 
 # --------------------------------------------------------------------------- builders
 
 
-def _straight(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
+def _straight(p: VehicleParams, duration: float, rng: np.random.Generator, car: CarParams, seed: int) -> Scenario:
     v0 = 22.0
-    wob = _wobble(rng, 1.5 * _DEG, (0.13, 0.31, 0.57))
+    wob = wobble(rng, 1.5 * _DEG, (0.13, 0.31, 0.57))
 
     w = 2.0 * math.pi * 0.05
-    accel = _speed_driver(lambda t: (v0 + 0.3 / w * (1.0 - math.cos(w * t)), 0.3 * math.sin(w * t)))
+    accel = speed_driver(lambda t: (v0 + 0.3 / w * (1.0 - math.cos(w * t)), 0.3 * math.sin(w * t)))
     return Scenario(
         "straight",
         "straight run at 22 m/s with small lane-keeping corrections",
@@ -135,34 +79,14 @@ def _straight(p: VehicleParams, duration: float, rng: np.random.Generator) -> Sc
     )
 
 
-def _path_driver(
-    p: VehicleParams, curvature: Callable[[float], float], kp: float, ki: float
-) -> tuple[Callable[[float, State], float], Callable[[float, State], float]]:
-    """Feed-forward of the linear model plus PI on the yaw-rate error (v κ − ψ̇)."""
-    v2 = model.vch2(p)
-    inv_vch2 = 0.0 if math.isinf(v2) else 1.0 / v2
-    gain = p.steering_ratio * p.wheelbase
-
-    def steering(t: float, x: State) -> float:
-        vx, _vy, r, z = x
-        k = curvature(t)
-        return gain * k * (1.0 + vx * vx * inv_vch2) + kp * (vx * k - r) + ki * z
-
-    def rate(t: float, x: State) -> float:
-        vx, _vy, r, _z = x
-        return vx * curvature(t) - r
-
-    return steering, rate
-
-
-def _circle(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
+def _circle(p: VehicleParams, duration: float, rng: np.random.Generator, car: CarParams, seed: int) -> Scenario:
     # driven onto the circle from a 2 s straight approach (as on a test track), then the
     # speed rises slowly while the driver holds the radius
     radius, v0, v1, t_in, t_up = 40.0, 5.0, 17.0, 2.0, 3.5
     a = (v1 - v0) / max(duration - t_up, 1.0)
-    wob = _wobble(rng, 0.5 * _DEG, (0.21, 0.43))
-    steer, rate = _path_driver(p, lambda t: _smoothstep(t, t_in, 1.0) / radius, kp=1.0, ki=1.0)
-    accel = _ramp_speed(v0, v1, t_up, a)
+    wob = wobble(rng, 0.5 * _DEG, (0.21, 0.43))
+    steer, rate = path_driver(p, lambda t: smoothstep(t, t_in, 1.0) / radius, kp=1.0, ki=1.0)
+    accel = ramp_speed(v0, v1, t_up, a)
     return Scenario(
         "circle",
         f"ISO 4138 constant radius {radius:g} m, {v0:g} -> {v1:g} m/s",
@@ -176,10 +100,10 @@ def _circle(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scen
     )
 
 
-def _ramp_steer(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
+def _ramp_steer(p: VehicleParams, duration: float, rng: np.random.Generator, car: CarParams, seed: int) -> Scenario:
     v0, t0, rate_ = 20.0, 1.0, 10.0 * _DEG
     limit = 150.0 * _DEG
-    wob = _wobble(rng, 0.3 * _DEG, (0.37, 0.71))
+    wob = wobble(rng, 0.3 * _DEG, (0.37, 0.71))
 
     def steering(t: float, x: State) -> float:
         return min(max(t - t0, 0.0) * rate_, limit) + wob(t)
@@ -191,14 +115,14 @@ def _ramp_steer(p: VehicleParams, duration: float, rng: np.random.Generator) -> 
         p,
         (v0, 0.0, 0.0, 0.0),
         steering=steering,
-        accel=_constant_speed(v0),
+        accel=constant_speed(v0),
         notes={"speed": v0, "ramp_start": t0},
     )
 
 
-def _slalom(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
+def _slalom(p: VehicleParams, duration: float, rng: np.random.Generator, car: CarParams, seed: int) -> Scenario:
     v0, t0, amp, freq = 15.0, 1.0, 60.0 * _DEG, 0.5
-    wob = _wobble(rng, 0.5 * _DEG, (0.17, 1.3))
+    wob = wobble(rng, 0.5 * _DEG, (0.17, 1.3))
 
     def steering(t: float, x: State) -> float:
         return (amp * math.sin(2.0 * math.pi * freq * (t - t0)) if t > t0 else 0.0) + wob(t)
@@ -210,15 +134,19 @@ def _slalom(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scen
         p,
         (v0, 0.0, 0.0, 0.0),
         steering=steering,
-        accel=_constant_speed(v0),
+        accel=constant_speed(v0),
         notes={"speed": v0, "amplitude": amp, "frequency": freq},
     )
 
 
-def _sine_dwell(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
+def _sine_dwell(p: VehicleParams, duration: float, rng: np.random.Generator, car: CarParams, seed: int) -> Scenario:
+    # FMVSS 126's sweep: amplitudes 1.5 A .. 6.5 A in steps of 0.5 A (A: the angle giving 0.3 g),
+    # capped at 270°, both initial directions.  Seed 0 is the standard's hardest run (6.5 A, left).
     v0, t0, freq, dwell = 80.0 / 3.6, 1.0, 0.7, 0.5
     swa_03g = 0.3 * 9.80665 / model.lateral_accel_gain(p, v0)
-    amp = min(6.5 * swa_03g, 270.0 * _DEG)
+    factor = SINE_DWELL_FACTORS[seed % len(SINE_DWELL_FACTORS)]
+    direction = -1.0 if (seed // len(SINE_DWELL_FACTORS)) % 2 else 1.0
+    amp = direction * min(factor * swa_03g, 270.0 * _DEG)
     w = 2.0 * math.pi * freq
     t_peak2 = t0 + 0.75 / freq  # second (negative) peak
     t_end = t_peak2 + dwell + 0.25 / freq
@@ -234,7 +162,7 @@ def _sine_dwell(p: VehicleParams, duration: float, rng: np.random.Generator) -> 
             return -amp
         return amp * math.sin(w * (s - t0 - dwell))
 
-    hold = _constant_speed(v0)
+    hold = constant_speed(v0)
 
     def accel(t: float, x: State) -> float:
         # FMVSS 126: the throttle is released as the steering starts (coasting)
@@ -242,22 +170,29 @@ def _sine_dwell(p: VehicleParams, duration: float, rng: np.random.Generator) -> 
 
     return Scenario(
         "sine-dwell",
-        f"FMVSS 126 sine with dwell, 80 km/h, amplitude {amp / _DEG:.0f} deg",
+        f"FMVSS 126 sine with dwell, 80 km/h, amplitude {amp / _DEG:.0f} deg ({factor:g} A)",
         duration,
         p,
         (v0, 0.0, 0.0, 0.0),
         steering=steering,
         accel=accel,
-        notes={"speed": v0, "amplitude": amp, "end": t_end},
+        notes={
+            "speed": v0,
+            "amplitude": amp,
+            "factor": factor,
+            "start": t0 + jitter,
+            "end": t_end + jitter,
+            "fmvss126": 1.0,
+        },
     )
 
 
-def _mu_split(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
+def _mu_split(p: VehicleParams, duration: float, rng: np.random.Generator, car: CarParams, seed: int) -> Scenario:
     v0, t0, usage, mu_hi, mu_lo, v_release = 25.0, 1.0, 0.5, 1.0, 0.2, 3.0
     t_brake = t0 + float(rng.uniform(0.0, 0.05))
 
     def road(t: float, x: State) -> Road:
-        k = usage * _smoothstep(t, t_brake, 0.2) if x[0] > v_release else 0.0
+        k = usage * smoothstep(t, t_brake, 0.2) if x[0] > v_release else 0.0
         return Road(mu_hi, mu_lo, mu_hi, mu_lo, brake=k)
 
     return Scenario(
@@ -272,66 +207,77 @@ def _mu_split(p: VehicleParams, duration: float, rng: np.random.Generator) -> Sc
     )
 
 
-def _breakaway(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
+def _breakaway(p: VehicleParams, duration: float, rng: np.random.Generator, car: CarParams, seed: int) -> Scenario:
     radius, v0, mu, mu_ice = 100.0, 18.0, 0.5, 0.15
     t_ice = 3.0 + float(rng.uniform(0.0, 0.1))
     t_grip = t_ice + 0.6  # a 0.6 s ice patch under the rear wheels
     reaction, yaw_gain, slip_gain = 0.2, 3.0, 8.0
-    steer, rate = _path_driver(p, lambda t: 1.0 / radius, kp=0.5, ki=0.5)
+    steer, rate = path_driver(p, lambda t: 1.0 / radius, kp=0.5, ki=0.5)
     limit = 400.0 * _DEG
 
     def road(t: float, x: State) -> Road:
-        drop = _smoothstep(t, t_ice, 0.2) - _smoothstep(t, t_grip, 0.3)
+        drop = smoothstep(t, t_ice, 0.2) - smoothstep(t, t_grip, 0.3)
         return Road.axles(mu, mu + (mu_ice - mu) * drop)
 
     def steering(t: float, x: State) -> float:
         vx, vy, r, _z = x
         # after a reaction time the driver counter-steers against the yaw-rate excess and the slip
-        w = _smoothstep(t, t_ice + reaction, 0.15)
+        w = smoothstep(t, t_ice + reaction, 0.15)
         counter = w * (yaw_gain * (vx / radius - r) + slip_gain * math.atan2(vy, vx))
         return max(-limit, min(limit, steer(t, x) + counter))
 
-    swa0 = _feedforward(p, v0, 1.0 / radius)
+    swa0 = feedforward(p, v0, 1.0 / radius)
     return Scenario(
         "breakaway",
         "µ 0.5 curve, rear wheels on ice (µ 0.15) for 0.6 s, driver counter-steers",
         duration,
         p,
-        _steady_start(p, v0, swa0),
+        steady_start(p, v0, swa0),
         steering=steering,
-        accel=_constant_speed(v0),
+        accel=constant_speed(v0),
         road=road,
         driver_rate=rate,
         notes={"ice": t_ice, "grip": t_grip, "speed": v0},
     )
 
 
-def _oversteer_vehicle(p: VehicleParams, duration: float, rng: np.random.Generator) -> Scenario:
+def _oversteer_vehicle(
+    p: VehicleParams, duration: float, rng: np.random.Generator, car: CarParams, seed: int
+) -> Scenario:
     # e.g. a heavy load over the rear axle: the rear tyres' effective stiffness falls until
     # Eq. 11 gives vch² = −v_c² (solved for cR); 33 kN/rad for the Table 1 car
+    # The speed ramp's acceleration moves load to the rear (ΔF_z = m a h / l), which stiffens the
+    # rear tyres and softens the front: cR is solved for the car *as it accelerates*, so the
+    # critical speed the car passes is v_c (its static-load Eq. 11 gives a little less).
     v_c = CRITICAL_SPEED
-    cf, lf, lr, m = p.front_cornering_stiffness, p.cg_to_front_axle, p.cg_to_rear_axle, p.mass
-    cr = v_c * v_c * m * cf * lf / (cf * p.wheelbase**2 + v_c * v_c * m * lr)
-    po = dataclasses.replace(p, rear_cornering_stiffness=cr)
     v0, v1, swa = 14.0, 26.0, 6.0 * _DEG
     a = (v1 - v0) / max(duration - 1.0, 1.0)
-    wob = _wobble(rng, 0.2 * _DEG, (0.29, 0.61))
+    lf, lr, m = p.cg_to_front_axle, p.cg_to_rear_axle, p.mass
+    fzf, fzr = axle_loads(m, lf, lr)
+    dfz = m * a * car.cg_height / p.wheelbase
+    kc = car.compliance(p)
+    cf_tyre = car.front_tyre_stiffness(p) * ((fzf - dfz) / fzf) ** car.load_sensitivity
+    cf_acc = 1.0 / (1.0 / cf_tyre + kc)
+    cr_acc = v_c * v_c * m * cf_acc * lf / (cf_acc * p.wheelbase**2 + v_c * v_c * m * lr)
+    cr = cr_acc / ((fzr + dfz) / fzr) ** car.load_sensitivity
+    po = dataclasses.replace(p, rear_cornering_stiffness=cr)
+    wob = wobble(rng, 0.2 * _DEG, (0.29, 0.61))
 
-    accel = _ramp_speed(v0, v1, 1.0, a)
+    accel = ramp_speed(v0, v1, 1.0, a)
     vcrit = model.critical_speed(po)
     return Scenario(
         "oversteer-vehicle",
-        f"oversteering car (critical speed {vcrit or 0:.1f} m/s), 6 deg, {v0:g} -> {v1:g} m/s",
+        f"oversteering car (critical speed {v_c:.1f} m/s accelerating), 6 deg, {v0:g} -> {v1:g} m/s",
         duration,
         po,
-        _steady_start(po, v0, swa),
+        steady_start(po, v0, swa),
         steering=lambda t, x: swa + wob(t),
         accel=accel,
-        notes={"critical_speed": vcrit or math.nan},
+        notes={"critical_speed": v_c, "static_critical_speed": vcrit or math.nan, "accel": a},
     )
 
 
-Builder = Callable[[VehicleParams, float, np.random.Generator], Scenario]
+Builder = Callable[[VehicleParams, float, np.random.Generator, CarParams, int], Scenario]
 
 
 @dataclass(frozen=True)
@@ -339,7 +285,8 @@ class ScenarioSpec:
     name: str
     builder: Builder
     duration: float  # default, s (short: bench --scenario all runs them all in real time)
-    stable: bool  # the default car stays stable: every unstable CVSI is a false alarm
+    stable: bool | None  # True: the car stays stable on every seed (every unstable CVSI is a
+    # false alarm); False: it becomes unstable on every seed; None: the sweep point decides
 
 
 SCENARIOS: dict[str, ScenarioSpec] = {
@@ -349,21 +296,31 @@ SCENARIOS: dict[str, ScenarioSpec] = {
         ScenarioSpec("circle", _circle, 20.0, True),
         ScenarioSpec("ramp-steer", _ramp_steer, 12.0, True),
         ScenarioSpec("slalom", _slalom, 12.0, True),
-        ScenarioSpec("sine-dwell", _sine_dwell, 6.0, False),
+        ScenarioSpec("sine-dwell", _sine_dwell, 6.0, None),
         ScenarioSpec("mu-split", _mu_split, 3.5, False),
         ScenarioSpec("breakaway", _breakaway, 8.0, False),
         ScenarioSpec("oversteer-vehicle", _oversteer_vehicle, 10.0, False),
+        *(ScenarioSpec(n, b, d, st) for n, (b, d, st) in MANOEUVRES.items()),
     )
 }
-UNSTABLE_SCENARIOS = frozenset(n for n, s in SCENARIOS.items() if not s.stable)
+UNSTABLE_SCENARIOS = frozenset(n for n, s in SCENARIOS.items() if s.stable is False)
 
 
 def scenario_names() -> list[str]:
     return list(SCENARIOS)
 
 
-def build_scenario(name: str, vehicle: VehicleParams, *, duration: float | None = None, seed: int = 0) -> Scenario:
-    """The scenario ``name`` for ``vehicle``; ``seed`` fixes the driver's irregularities."""
+def build_scenario(
+    name: str,
+    vehicle: VehicleParams,
+    *,
+    duration: float | None = None,
+    seed: int = 0,
+    car: CarParams | None = None,
+) -> Scenario:
+    """The scenario ``name`` for ``vehicle``; ``seed`` fixes the driver's irregularities and,
+    for the scenarios with a sweep, the point of the sweep.  ``car`` is what the simulator
+    adds to the profile (the oversteering car is tuned with it)."""
     spec = SCENARIOS.get(name)
     if spec is None:
         raise KeyError(f"unknown scenario {name!r}; expected one of {', '.join(SCENARIOS)}")
@@ -371,4 +328,4 @@ def build_scenario(name: str, vehicle: VehicleParams, *, duration: float | None 
     if not (d > 0.0 and math.isfinite(d)):
         raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
     rng = np.random.default_rng([seed, 0x5C1])
-    return spec.builder(vehicle, d, rng)
+    return spec.builder(vehicle, d, rng, CarParams() if car is None else car, seed)

@@ -5,6 +5,8 @@ when the DBC gives none) with a seeded phase and a small timestamp jitter.  Valu
 what real sensors deliver:
 
 * steering wheel angle, yaw rate, lateral acceleration: true value + offset + white noise;
+  yaw rate and lateral acceleration through the sensor cluster's low-pass (group delay), and
+  every value as old as its ECU's processing and the bus make it (``*_latency``);
 * wheel speeds from kinematics — each wheel's velocity along its heading (yaw rate and
   track width make inner and outer wheels differ, the front wheels see the steering and the
   side-slip) times (1 + longitudinal slip: ABS braking slip under the brakes, drive slip on
@@ -33,10 +35,19 @@ from ..config import Config
 from ..crc import e2e_crc
 from ..io.dbc import load_dbc, unit_factor
 from ..params import meta
-from .tyres import GRAVITY, axle_loads
+from .tyres import GRAVITY
 from .vehicle import Trajectory
 
-__all__ = ["DEFAULT_CYCLE_TIME", "Frame", "SensorError", "SensorParams", "sensor_frames", "sensor_values"]
+__all__ = [
+    "DEFAULT_CYCLE_TIME",
+    "Frame",
+    "SensorError",
+    "SensorParams",
+    "delayed",
+    "lowpass2",
+    "sensor_frames",
+    "sensor_values",
+]
 
 FloatArray = npt.NDArray[np.float64]
 _DEG = math.pi / 180.0
@@ -76,17 +87,81 @@ class SensorParams:
         ),
     )
     stall_duration: float = field(default=0.05, metadata=meta("length of one stall", "s"))
+    inertial_filter_cutoff: float = field(
+        default=15.0,
+        metadata=meta(
+            "cut-off of the sensor cluster's 2nd-order Butterworth low-pass on yaw rate and lateral "
+            "acceleration (group delay √2/(2π f_c) ≈ 15 ms at 15 Hz); 0 = none",
+            "Hz",
+        ),
+    )
+    inertial_latency: float = field(
+        default=0.020, metadata=meta("age of the yaw rate and lateral acceleration when their frame is sent", "s")
+    )
+    steering_latency: float = field(
+        default=0.010, metadata=meta("age of the steering wheel angle when its frame is sent", "s")
+    )
+    wheel_speed_latency: float = field(
+        default=0.020, metadata=meta("age of the wheel speeds when their frame is sent (ABS processing)", "s")
+    )
 
     @staticmethod
     def ideal() -> SensorParams:
-        """No noise, offset or jitter: the frames carry the true values (quantized only)."""
-        return SensorParams(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        """No noise, offset, jitter, filter or latency: the frames carry the true values (quantized only)."""
+        return SensorParams(
+            steering_wheel_angle_noise=0.0,
+            steering_wheel_angle_offset=0.0,
+            yaw_rate_noise=0.0,
+            yaw_rate_offset=0.0,
+            lateral_accel_noise=0.0,
+            lateral_accel_offset=0.0,
+            wheel_speed_noise=0.0,
+            timestamp_jitter=0.0,
+            inertial_filter_cutoff=0.0,
+            inertial_latency=0.0,
+            steering_latency=0.0,
+            wheel_speed_latency=0.0,
+        )
+
+
+def lowpass2(x: FloatArray, cutoff: float, dt: float) -> FloatArray:
+    """2nd-order Butterworth low-pass (bilinear transform, pre-warped), started at rest on x[0].
+
+    Its group delay at low frequency is √2 / (2π f_c): what a sensor cluster's anti-alias and
+    smoothing filter costs before the value is even put on the bus.
+    """
+    if cutoff <= 0.0 or x.size == 0:
+        return x.copy()
+    wc = math.tan(math.pi * cutoff * dt)
+    k1 = math.sqrt(2.0) * wc
+    k2 = wc * wc
+    a0 = k2 + k1 + 1.0
+    b0 = k2 / a0
+    b1 = 2.0 * b0
+    a1 = 2.0 * (k2 - 1.0) / a0
+    a2 = (k2 - k1 + 1.0) / a0
+    out = np.empty_like(x)
+    xs = x.tolist()
+    x1 = x2 = y1 = y2 = xs[0]
+    for i, xi in enumerate(xs):
+        y = b0 * xi + b1 * x1 + b0 * x2 - a1 * y1 - a2 * y2
+        out[i] = y
+        x2, x1, y2, y1 = x1, xi, y1, y
+    return out
+
+
+def delayed(x: FloatArray, latency: float, dt: float) -> FloatArray:
+    """``x`` as it was ``latency`` seconds earlier (held at x[0] before the start)."""
+    d = round(latency / dt)
+    if d <= 0:
+        return x
+    return np.concatenate((np.full(min(d, x.size), x[0]), x[: max(x.size - d, 0)]))
 
 
 def _wheel_speeds(traj: Trajectory) -> dict[str, FloatArray]:
     p = traj.vehicle
     half = 0.5 * p.track_width
-    delta = traj.steering_wheel_angle / p.steering_ratio
+    delta = traj.road_wheel_angle
     r, vx, vy = traj.yaw_rate, traj.vx, traj.vy
     lat_front = vy + p.cg_to_front_axle * r
     c, s = np.cos(delta), np.sin(delta)
@@ -98,7 +173,7 @@ def _wheel_speeds(traj: Trajectory) -> dict[str, FloatArray]:
     }
     # braking wheels run slower: slip grows with the share of their friction the brake uses
     brake_slip = -_ABS_SLIP * traj.brake
-    fzf, fzr = axle_loads(p.mass, p.cg_to_front_axle, p.cg_to_rear_axle)
+    fzf, fzr = traj.fz_front, traj.fz_rear
     drive = np.where(traj.brake > 0.0, 0.0, np.maximum(traj.drive_accel, 0.0)) * p.mass
     axle = {"front": ("fl", "fr"), "rear": ("rl", "rr"), "all": ("fl", "fr", "rl", "rr")}[p.driven_axle]
     driven_load = {"front": fzf, "rear": fzr, "all": fzf + fzr}[p.driven_axle]
@@ -116,19 +191,26 @@ def sensor_values(traj: Trajectory, sensors: SensorParams, rng: np.random.Genera
     The noise is drawn per grid sample, so a frame's value is the sample at its nominal time.
     """
     n = traj.t.size
+    dt = traj.dt
 
     def noisy(x: FloatArray, sigma: float, offset: float) -> FloatArray:
+        # the noise is the sensor's output noise (after its filter), as a bus log shows it
         return x + offset + (rng.normal(0.0, sigma, n) if sigma > 0.0 else 0.0)
+
+    def inertial(x: FloatArray) -> FloatArray:
+        return delayed(lowpass2(x, sensors.inertial_filter_cutoff, dt), sensors.inertial_latency, dt)
 
     vals = {
         "steering_wheel_angle": noisy(
-            traj.steering_wheel_angle, sensors.steering_wheel_angle_noise, sensors.steering_wheel_angle_offset
+            delayed(traj.steering_wheel_angle, sensors.steering_latency, dt),
+            sensors.steering_wheel_angle_noise,
+            sensors.steering_wheel_angle_offset,
         ),
-        "yaw_rate": noisy(traj.yaw_rate, sensors.yaw_rate_noise, sensors.yaw_rate_offset),
-        "lateral_accel": noisy(traj.lateral_accel, sensors.lateral_accel_noise, sensors.lateral_accel_offset),
+        "yaw_rate": noisy(inertial(traj.yaw_rate), sensors.yaw_rate_noise, sensors.yaw_rate_offset),
+        "lateral_accel": noisy(inertial(traj.lateral_accel), sensors.lateral_accel_noise, sensors.lateral_accel_offset),
     }
     for q, v in _wheel_speeds(traj).items():
-        vals[q] = np.maximum(noisy(v, sensors.wheel_speed_noise, 0.0), 0.0)
+        vals[q] = np.maximum(noisy(delayed(v, sensors.wheel_speed_latency, dt), sensors.wheel_speed_noise, 0.0), 0.0)
     # not inputs of the monitor, but a realistic bus carries them
     vals["_steering_wheel_rate"] = traj.steering_wheel_rate
     vals["_longitudinal_accel"] = traj.longitudinal_accel

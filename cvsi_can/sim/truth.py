@@ -1,7 +1,9 @@
 """Ground truth of a simulated drive: the class the car is really in, tick by tick.
 
 The class comes from the state and the *effective (secant)* cornering stiffnesses
-``c_sec = F_y / α`` of each axle at that instant.  In a steady-state drive F = c_sec · α
+``c_sec = F_y / α`` of each axle at that instant (α the slip angle the force comes from, after
+the tyre's relaxation; the tyre's stiffness at its current load; in front the steering
+compliance in series, ``1/c'F = 1/c_sec,tyre + k_c``).  In a steady-state drive F = c_sec · α
 holds exactly, so Eq. 9/10 hold with the secant values and the measured vch² (Eq. 12/13)
 converges to Eq. 11 evaluated with them: this is the number a perfect monitor reports on a
 quasi-steady segment.  The bands are docs/method.md §6's, with the configured thresholds:
@@ -115,9 +117,14 @@ def compute_truth(traj: Trajectory, cp: ClassifierParams, rate: float) -> Truth:
     vch2 = np.empty(n_ticks)
     qs = np.empty(n_ticks)
     diverging = np.zeros(n_ticks, dtype=bool)
+    kc = traj.car.compliance(p)
     for k, i in enumerate(idx):
-        cf = secant_stiffness(float(traj.alpha_front[i]), p.front_cornering_stiffness, float(traj.grip_front[i]), tyre)
-        cr = secant_stiffness(float(traj.alpha_rear[i]), p.rear_cornering_stiffness, float(traj.grip_rear[i]), tyre)
+        # the tyre's secant at its current load, then the steering compliance in series (c'F)
+        cf_tyre = secant_stiffness(
+            float(traj.alpha_front[i]), float(traj.stiffness_front[i]), float(traj.grip_front[i]), tyre
+        )
+        cf = 1.0 / (1.0 / cf_tyre + kc) if cf_tyre > 0.0 else 0.0
+        cr = secant_stiffness(float(traj.alpha_rear[i]), float(traj.stiffness_rear[i]), float(traj.grip_rear[i]), tyre)
         den = p.mass * (cr * p.cg_to_rear_axle - cf * p.cg_to_front_axle)
         scale = p.mass * (cr * p.cg_to_rear_axle + cf * p.cg_to_front_axle)
         v = float(traj.vx[i])
@@ -132,7 +139,7 @@ def compute_truth(traj: Trajectory, cp: ClassifierParams, rate: float) -> Truth:
             cvsi[k] = NOT_AVAILABLE
             continue
         rear_sliding = abs(float(traj.alpha_rear[i])) > peak_slip_angle(
-            p.rear_cornering_stiffness, float(traj.grip_rear[i]), tyre
+            float(traj.stiffness_rear[i]), float(traj.grip_rear[i]), tyre
         )
         yawing = abs(float(traj.yaw_rate[i])) >= cp.yaw_rate_threshold
         if abs(float(traj.steering_wheel_angle[i])) < cp.steering_wheel_angle_limit:
