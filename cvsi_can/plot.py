@@ -25,6 +25,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .params import VehicleParams
+from .replay import CSV_HEADER
+from .sim.truth import TRUTH_COLUMNS as _TRUTH_COLUMNS
 from .types import Cvsi
 
 if TYPE_CHECKING:
@@ -65,9 +67,9 @@ DRIVE_FIGSIZE = (12.5, 12.0)  # inches: six panels plus the legends right of the
 RAD2DEG = 180.0 / math.pi
 MS2KMH = 3.6
 
-# docs/method.md §7 column sets (fixed contracts).
-REPLAY_COLUMNS = ("time", "speed", "steering_wheel_angle", "yaw_rate", "lateral_accel", "vch2", "cvsi", "valid")
-TRUTH_COLUMNS = ("time", "cvsi_true", "vch2_true", "speed", "steering_wheel_angle", "yaw_rate", "lateral_accel", "beta")
+# The CSV contracts of docs/method.md §7, from the modules that write them (one definition each).
+REPLAY_COLUMNS: tuple[str, ...] = tuple(CSV_HEADER.split(","))
+TRUTH_COLUMNS: tuple[str, ...] = _TRUTH_COLUMNS
 
 # Stable classes in blues/greens, the unstable ones (Cvsi.unstable) in red hues.
 CLASS_COLOURS: dict[Cvsi, str] = {

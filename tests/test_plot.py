@@ -413,3 +413,11 @@ def test_replay_csv_with_an_infinite_vch2_is_read_as_neutral(tmp_path: Path) -> 
     assert math.isinf(tl.vch2[0]) and tl.vch2[1] == 600.0
     _, y = vch_line(tl)
     assert y[0] == 100.0
+
+
+def test_csv_columns_are_the_documented_contract() -> None:
+    # docs/method.md §7, written out here: plot reads what replay and simulate write, by these names
+    assert plot.REPLAY_COLUMNS == ("time", "speed", "steering_wheel_angle", "yaw_rate", "lateral_accel", "vch2",
+                                   "cvsi", "valid")
+    assert plot.TRUTH_COLUMNS == ("time", "cvsi_true", "vch2_true", "speed", "steering_wheel_angle", "yaw_rate",
+                                  "lateral_accel", "beta")
