@@ -14,6 +14,7 @@ Config is data only: nothing in it is evaluated or imported.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -44,11 +45,113 @@ __all__ = [
     "load_config",
     "profile_names",
     "profile_path",
+    "read_regular_file",
     "resolve_dbc",
     "shipped_dbc_dir",
+    "stat_regular_file",
 ]
 
 MAX_CONFIG_BYTES = 1_000_000
+# A DBC larger than this is refused before it is parsed.  cantools parses about 0.45 MB/s on
+# the project's 2-core shared machine (synthetic DBC, 8 signals per message: 445 kB in 0.93 s;
+# docs/hardening.md F17 has the snippet), so 512 KiB bounds a load, and a daemon's SIGHUP
+# reload, to about a second; the shipped DBCs are 2-6 kB, opendbc's largest car DBCs ~300 kB.
+MAX_DBC_BYTES = 512 * 1024
+
+
+def _pseudo_filesystems() -> frozenset[int]:
+    """Devices of /proc and /sys: their files are "regular" with size 0 yet never end
+    (``/proc/kmsg`` blocks, ``/proc/self/environ`` holds secrets): never read as a config or DBC."""
+    devs = set()
+    for root in ("/proc", "/sys"):
+        with contextlib.suppress(OSError):
+            devs.add(os.stat(root).st_dev)
+    return frozenset(devs)
+
+
+_PSEUDO_DEVS = _pseudo_filesystems()
+
+
+def _file_kind(mode: int) -> str:
+    if stat.S_ISDIR(mode):
+        return "a directory"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO"
+    if stat.S_ISCHR(mode):
+        return "a character device"
+    if stat.S_ISBLK(mode):
+        return "a block device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def _regular_file_problem(st: os.stat_result, path: str, limit: int) -> str | None:
+    if not stat.S_ISREG(st.st_mode):
+        return f"is {_file_kind(st.st_mode)}; expected a regular file"
+    if st.st_dev in _PSEUDO_DEVS or os.path.realpath(path).startswith(("/proc/", "/sys/")):
+        return "is a kernel pseudo-file (/proc, /sys); expected a regular file"
+    if st.st_size > limit:
+        return f"is {st.st_size} bytes; at most {limit} are read"
+    return None
+
+
+def stat_regular_file(path: str, limit: int) -> tuple[os.stat_result | None, str | None]:
+    """(stat, None) for a readable regular file of at most ``limit`` bytes, else (None, why).
+
+    Never opens the file: a FIFO, a device, a directory, a /proc or /sys pseudo-file, a symlink
+    loop or an over-long name is refused with a reason."""
+    if not path:
+        return None, "no file given"
+    if "\x00" in path:
+        return None, "a path cannot contain a NUL byte"
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        return None, f"cannot read: {exc.strerror or exc}"
+    except ValueError as exc:
+        return None, f"cannot read: {exc}"
+    why = _regular_file_problem(st, path, limit)
+    return (None, why) if why else (st, None)
+
+
+def read_regular_file(path: str, limit: int) -> tuple[bytes | None, os.stat_result | None, str | None]:
+    """(contents, stat, None), or (None, None, why): at most ``limit`` bytes of a regular file.
+
+    Checked before it is opened (:func:`stat_regular_file`), opened non-blocking (a FIFO that
+    took the file's place after the check cannot hang the open), checked again on the open
+    descriptor (the same file, still regular), and read with a bound whatever its size says.
+    """
+    st, why = stat_regular_file(path, limit)
+    if st is None:
+        return None, None, why
+    flags = os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError as exc:
+        return None, None, f"cannot read: {exc.strerror or exc}"
+    try:
+        fst = os.fstat(fd)
+        if (fst.st_dev, fst.st_ino) != (st.st_dev, st.st_ino):
+            return None, None, "changed while being opened; try again"
+        why = _regular_file_problem(fst, path, limit)
+        if why:
+            return None, None, why
+        parts: list[bytes] = []
+        got = 0
+        while True:
+            chunk = os.read(fd, min(1 << 16, limit + 1 - got))
+            if not chunk:
+                break
+            parts.append(chunk)
+            got += len(chunk)
+            if got > limit:
+                return None, None, f"holds more than {limit} bytes; at most {limit} are read"
+        return b"".join(parts), fst, None
+    except OSError as exc:
+        return None, None, f"cannot read: {exc.strerror or exc}"
+    finally:
+        os.close(fd)
 
 
 class ConfigError(ValueError):
@@ -118,37 +221,38 @@ def resolve_dbc(value: str, base_dir: Path | None) -> str:
         raise ConfigError(f"got {value!r}: {exc}", key="dbc") from None
     if p.is_absolute():
         return str(p)
-    if base_dir is not None and (base_dir / p).is_file():
-        return str((base_dir / p).resolve())
-    shipped = shipped_dbc_dir() / p
-    if shipped.is_file():
-        return str(shipped)
+    try:
+        if base_dir is not None and (base_dir / p).is_file():
+            return os.path.realpath(base_dir / p)
+        shipped = shipped_dbc_dir() / p
+        if shipped.is_file():
+            return str(shipped)
+    except OSError as exc:  # ENAMETOOLONG and friends: Path.is_file() lets them through
+        raise ConfigError(f"got a path that cannot be used: {exc.strerror or exc}", key="dbc") from None
     # keep it relative to the file so the error later names the place it was expected
-    return str(((base_dir or Path.cwd()) / p).resolve())
+    # (os.path.realpath, not Path.resolve(): a symlink loop is then reported when the DBC is
+    # checked, as "Too many levels of symbolic links", not as a RuntimeError traceback)
+    return os.path.realpath((base_dir or Path.cwd()) / p)
 
 
 def _read_toml(path: Path) -> dict[str, Any]:
+    data, _, why = read_regular_file(str(path), MAX_CONFIG_BYTES)
+    if data is None:
+        shown = path if "\x00" not in str(path) else repr(str(path))
+        raise ConfigError(f"config {why}", file=shown)
     try:
-        size = path.stat().st_size
-    except OSError as exc:
-        raise ConfigError(f"cannot read config: {exc.strerror}", file=path) from exc
-    except ValueError as exc:  # a NUL byte in the path
-        raise ConfigError(f"cannot read config: {exc}", file=repr(str(path))) from None
-    if size > MAX_CONFIG_BYTES:
-        raise ConfigError(f"file is {size} bytes; a config is at most {MAX_CONFIG_BYTES}", file=path)
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"not UTF-8 text: byte 0x{data[exc.start]:02X} at offset {exc.start}", file=path) from None
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"not valid TOML: {exc}", file=path) from exc
+        # tomllib's messages give the place ("at line 3, column 7"), never the file's content
+        raise ConfigError(f"not valid TOML: {exc}", file=path) from None
     except RecursionError:
         raise ConfigError("not a config: arrays or tables nested too deep", file=path) from None
     except ValueError as exc:  # e.g. an integer beyond Python's int/str digit limit
         raise ConfigError(f"not valid TOML: {exc}", file=path) from None
-    except OSError as exc:
-        raise ConfigError(f"cannot read config: {exc.strerror}", file=path) from exc
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"not UTF-8 text: {exc}", file=path) from exc
 
 
 def _absolutise_dbc(table: dict[str, Any], base_dir: Path) -> None:
@@ -264,22 +368,22 @@ def _build(cls: type, table: Any, prefix: str) -> Any:
     return cls(**kwargs)
 
 
-MAX_DBC_BYTES = 64 * 1024 * 1024
-
-
 def check_dbc_path(path: str, key: str) -> None:
-    """A DBC named in config must be a readable regular file of sane size (not a FIFO, a
-    device or a directory: reading those blocks or never ends)."""
+    """A DBC named in config must be a readable regular file of at most :data:`MAX_DBC_BYTES`
+    (not a FIFO, a device, a directory or a /proc file: reading those blocks or never ends)."""
     if not path:
         raise ConfigError("no DBC file given", key=key)
-    try:
-        st = os.stat(path)
-    except OSError as exc:
-        raise ConfigError(f"cannot read DBC {path}: {exc.strerror}", key=key) from None
-    if not stat.S_ISREG(st.st_mode):
-        raise ConfigError(f"DBC {path} is not a regular file", key=key)
-    if st.st_size > MAX_DBC_BYTES:
-        raise ConfigError(f"DBC {path} is {st.st_size} bytes; at most {MAX_DBC_BYTES} are read", key=key)
+    st, why = stat_regular_file(path, MAX_DBC_BYTES)
+    if st is None:
+        raise ConfigError(dbc_problem(path, why or ""), key=key)
+
+
+def dbc_problem(path: str, why: str) -> str:
+    """One line for a DBC that cannot be used (``why`` from :func:`stat_regular_file`)."""
+    shown = path if path.isprintable() else repr(path)
+    if why.startswith("cannot read: "):
+        return f"cannot read DBC {shown}: {why.removeprefix('cannot read: ')}"
+    return f"DBC {shown} {why}"
 
 
 def _validate(cfg: Config) -> None:
@@ -321,7 +425,7 @@ def load_config(path: str | Path | None = None, profile: str | None = None) -> C
         if path is not None:
             user_path = Path(path)
             user = _read_toml(user_path)
-            _absolutise_dbc(user, user_path.resolve().parent)
+            _absolutise_dbc(user, Path(os.path.realpath(user_path)).parent)
         name = profile
         if name is None:
             name = user.get("profile", "default")
@@ -346,6 +450,9 @@ def load_config(path: str | Path | None = None, profile: str | None = None) -> C
     try:
         cfg: Config = _build(Config, merged, "")
         _validate(cfg)
+        from .io.dbc import check_output_id
+
+        check_output_id(cfg)
     except ConfigError as exc:
         raise ConfigError(exc.message, key=exc.key, file=user_path or ppath) from None
     files = tuple(str(p) for p in (ppath, user_path) if p is not None)

@@ -757,7 +757,8 @@ def _dispatch(
 ) -> None:
     """The one place an input's format picks its reader (candump text, vectorized or per frame,
     or the other formats of :mod:`cvsi_can.io.logs`).  ``-`` (stdin) and FIFOs are candump text."""
-    candump = name == STDIO or is_candump(name) or _is_stream(name)
+    # /dev/stdin, /dev/fd/N name a stream (or whatever file the shell redirected): candump text
+    candump = name == STDIO or is_candump(name) or _is_stream(name) or name.startswith(("/dev/", "/proc/self/fd/"))
     if candump and opts.vectorized and not opts.ticks_from_log:
         summary.vectorized = True
         chunks = iter_chunks(name, chunk_bytes=opts.chunk_bytes, skip_bad=opts.skip_bad, bad=summary.bad, progress=cb)

@@ -33,6 +33,7 @@ from __future__ import annotations
 import collections
 import math
 import os
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -43,9 +44,10 @@ from typing import Any, ClassVar, Literal
 import cantools
 import numpy as np
 
-from ..config import Config, ConfigError, check_dbc_path
+from ..config import MAX_DBC_BYTES, Config, ConfigError, check_dbc_path, dbc_problem, read_regular_file
 from ..crc import TABLE as _CRC_TABLE
 from ..types import INPUT_GROUPS, Cvsi, EstimatorKind, Sample, TickOutput
+from .outputs import printable
 
 __all__ = [
     "REASONS",
@@ -53,6 +55,7 @@ __all__ = [
     "Decoder",
     "Encoder",
     "SignalCodec",
+    "check_output_id",
     "load_dbc",
     "payload_words",
     "unit_factor",
@@ -246,20 +249,85 @@ def payload_words(payloads: np.ndarray, byteorder: Literal["little", "big"]) -> 
 # --------------------------------------------------------------------------- DBC loading
 
 
-@lru_cache(maxsize=32)
-def _load_dbc_cached(path: str, _mtime_ns: int, _size: int) -> Any:
-    return cantools.database.load_file(path, database_format="dbc", strict=False)
+_DBC_CACHE: collections.OrderedDict[tuple[str, int, int, int, int], Any] = collections.OrderedDict()
+_DBC_CACHE_SIZE = 32
+_SYNTAX_PLACE = re.compile(r"line (\d+), column (\d+)")
+
+
+def _parse_error(exc: Exception) -> str:
+    """What is wrong with a DBC, without echoing its content.
+
+    cantools' syntax errors quote the text around the fault (pointed at /proc/self/environ
+    that printed the environment): only the line and column are kept.  Errors past the
+    syntax (a message or signal that makes no sense) name DBC objects and are kept, escaped
+    and shortened.
+    """
+    text = str(exc)
+    m = _SYNTAX_PLACE.search(text)
+    if "Invalid syntax" in text or "ParseError" in type(exc).__name__ or m is not None:
+        return f"not a valid DBC: syntax error at line {m.group(1)}, column {m.group(2)}" if m else "not a valid DBC"
+    detail = text.split('DBC: "', 1)[1].split('"', 1)[0] if 'DBC: "' in text else text
+    detail = printable(detail)
+    return f"not a valid DBC: {detail[:157] + '...' if len(detail) > 160 else detail}"
 
 
 def load_dbc(path: str | Path, *, key: str = "signals.dbc") -> Any:
-    """The cantools database of ``path``, cached per file version; ConfigError if unreadable."""
+    """The cantools database of ``path``, cached per file version; ConfigError if unusable.
+
+    The file must be a regular file of at most :data:`~cvsi_can.config.MAX_DBC_BYTES` (which
+    bounds the parse time); it is read once, bounded and non-blocking
+    (:func:`~cvsi_can.config.read_regular_file`), and parsed from memory.
+    """
     p = str(path)
     check_dbc_path(p, key)
     st = os.stat(p)
+    ident = (os.path.realpath(p), st.st_dev, st.st_ino, st.st_mtime_ns, st.st_size)
+    db = _DBC_CACHE.get(ident)
+    if db is not None:
+        _DBC_CACHE.move_to_end(ident)
+        return db
+    data, fst, why = read_regular_file(p, MAX_DBC_BYTES)
+    if data is None or fst is None:
+        raise ConfigError(dbc_problem(p, why or ""), key=key)
+    # cantools' own default for DBC files; undefined cp1252 bytes do not stop a parse
+    text = data.decode("cp1252", errors="replace")
     try:
-        return _load_dbc_cached(p, st.st_mtime_ns, st.st_size)
+        db = cantools.database.load_string(text, database_format="dbc", strict=False)
     except Exception as exc:  # cantools raises several parser error types
-        raise ConfigError(f"cannot parse DBC: {exc}", key=key, file=p) from exc
+        raise ConfigError(_parse_error(exc), key=key, file=printable(p)) from None
+    ident = (ident[0], fst.st_dev, fst.st_ino, fst.st_mtime_ns, fst.st_size)
+    _DBC_CACHE[ident] = db
+    while len(_DBC_CACHE) > _DBC_CACHE_SIZE:
+        _DBC_CACHE.popitem(last=False)
+    return db
+
+
+def check_output_id(config: Config) -> None:
+    """``output.can_id`` (or, when it is -1, the output message's own ID) must not be the ID of
+    any message of an input DBC: the monitor would decode its own output as an input (with
+    ``receive_own_messages`` the daemon ate 1,244 of 1,252 of its own ticks).  ConfigError
+    naming ``output.can_id``."""
+    out = config.output
+    out_db = load_dbc(out.dbc, key="output.dbc")
+    out_msg = _get_message(out_db, out.message, key="output.message", dbc_path=out.dbc)
+    can_id = out.can_id if out.can_id >= 0 else int(out_msg.frame_id)
+    ext = bool(out_msg.is_extended_frame) or can_id > 0x7FF
+    sig = config.signals
+    paths = {src.dbc or sig.dbc for src in sig.sources.values()}
+    out_real = os.path.realpath(out.dbc)
+    for dbc_path in sorted(paths):
+        db = load_dbc(dbc_path, key="signals.dbc")
+        same_file = os.path.realpath(dbc_path) == out_real
+        for msg in db.messages:
+            if same_file and msg.name == out_msg.name:
+                continue  # the output message itself, defined beside the inputs
+            if int(msg.frame_id) == can_id and bool(msg.is_extended_frame) == ext:
+                origin = f"{can_id:#x}" if out.can_id >= 0 else f"{can_id:#x} (the ID of {out_msg.name}; can_id = -1)"
+                raise ConfigError(
+                    f"{origin} is the ID of message {msg.name} in input DBC {printable(dbc_path)}; the monitor "
+                    "would read its own output as an input: choose an ID no input message uses",
+                    key="output.can_id",
+                )
 
 
 def _get_message(db: Any, name: str, *, key: str, dbc_path: str) -> Any:
@@ -440,7 +508,7 @@ class Decoder:
             if crc.byte_order != "little_endian" or crc.start != 0 or crc.length != 8 or msg.length < 2:
                 raise ConfigError(
                     f"{msg.name}.{crc.name} must be byte 0 (0|8@1+) for the CRC of docs/method.md §7; "
-                    "set signals.crc_signal to another name (or \"\") to skip the check",
+                    'set signals.crc_signal to another name (or "") to skip the check',
                     key="signals.crc_signal",
                 )
             crc_data_id = int(msg.frame_id) & 0xFFFF
