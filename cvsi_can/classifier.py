@@ -36,9 +36,17 @@ from typing import Final
 
 from .params import ClassifierParams
 from .record import Record
-from .types import Cvsi
+from .types import Cvsi, Evidence
 
-__all__ = ["ClassifierInput", "ClassifierOutput", "ClassifierState", "band", "classify", "classify_values"]
+__all__ = [
+    "ClassifierInput",
+    "ClassifierOutput",
+    "ClassifierState",
+    "band",
+    "classify",
+    "classify_values",
+    "kinematic_evidence",
+]
 
 _isfinite = math.isfinite
 _UNSTABLE = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))
@@ -189,6 +197,78 @@ def _decide(
     return cls, q, False
 
 
+# a sustained excess confirms only while it is at least this share of its peak: still growing
+# or holding (a divergence), not decaying (a slalom's β̇ at the steering zero crossing)
+SUSTAINED_PEAK_SHARE = 0.8
+
+
+def kinematic_evidence(
+    yaw_rate: float,
+    path_yaw_rate: float,
+    wheel_yaw_rate: float,
+    sideslip_rate: float,
+    sideslip: float,
+    sustained: float,
+    peak: float,
+    current: Cvsi | None,
+    params: ClassifierParams,
+) -> Evidence:
+    """What the kinematic indicator says this tick (docs/theory.md §4).
+
+    ``yaw_rate`` ψ̇ (offset-free), ``path_yaw_rate`` a_y/v, ``wheel_yaw_rate`` the rear
+    wheels' (NaN = none), ``sideslip_rate`` β̇ = a_y/v − ψ̇ and ``sideslip`` its leaky
+    integral (NaN = kinematics unavailable).  ``sustained``: how long (s) the excess below has
+    been at least ``sideslip_rate_confirm``, ``peak`` its largest value since.  ``current``: the
+    class reported last tick.
+
+    * CONTRADICTED — ψ̇ differs from the wheel-speed yaw rate by more than
+      ``yaw_rate_cross_check`` while the wheels and a_y/v agree within half of it: two
+      independent measurements say the body does not turn as the yaw sensor says.  (A car
+      that really slides turns its body, so its wheels agree with ψ̇, not with a_y/v.)
+    * The *excess* e = −sign(ψ̇)·β̇ is how much faster the body turns than its path, in the
+      direction of its yaw; the *drift* d = −sign(ψ̇)·β the same, accumulated.  A car that
+      breaks away has e > 0 growing.  A car whose yaw merely lags the steering (a fast
+      reversal) has e < 0 while the yaw still lags (the body turns *back* more slowly than
+      the path), which is exactly where q reads 4/5 or −1.
+    * STRONG — diverging (e > 0, d ≥ ``envelope_sideslip``) and outside the phase-plane
+      envelope e + k·d ≥ c (``envelope_slope``, ``envelope_limit``).
+    * CONFIRMS — e ≥ ``sideslip_rate_confirm`` and e ≥ ``sideslip_rate_share``·|ψ̇| (the
+      path turns at well under the body's rate: a slide, a µ-split yaw), or e ≥
+      ``sideslip_rate_confirm`` held for ``sideslip_rate_time`` and still near its peak
+      (:data:`SUSTAINED_PEAK_SHARE`: a slow divergence grows; in a slalom the excess lasts a
+      quarter period too, but it is falling where the yaw lag makes q unstable); once an
+      unstable class is reported, also while e > 0 or |β| ≥ ``sideslip_confirm`` (the slide
+      has not been caught yet).
+    * NONE otherwise; UNAVAILABLE when β̇ is unknown.
+    """
+    if not (_isfinite(sideslip_rate) and _isfinite(yaw_rate)):
+        return Evidence.UNAVAILABLE
+    tol = params.yaw_rate_cross_check
+    if (
+        _isfinite(wheel_yaw_rate)
+        and abs(yaw_rate - wheel_yaw_rate) > tol
+        and abs(wheel_yaw_rate - path_yaw_rate) < 0.5 * tol
+    ):
+        return Evidence.CONTRADICTED
+    sign = 1.0 if yaw_rate >= 0.0 else -1.0
+    excess = -sign * sideslip_rate
+    drift = -sign * sideslip if _isfinite(sideslip) else 0.0
+    if (
+        excess > 0.0
+        and drift >= params.envelope_sideslip
+        and excess + params.envelope_slope * drift >= params.envelope_limit
+    ):
+        return Evidence.STRONG
+    if excess >= params.sideslip_rate_confirm and (
+        excess >= params.sideslip_rate_share * abs(yaw_rate)
+        or (sustained >= params.sideslip_rate_time and excess >= SUSTAINED_PEAK_SHARE * peak)
+    ):
+        return Evidence.CONFIRMS
+    if current in _UNSTABLE and (excess > 0.0 or (_isfinite(sideslip) and abs(sideslip) >= params.sideslip_confirm)):
+        return Evidence.CONFIRMS
+    return Evidence.NONE
+
+
 def classify(
     state: ClassifierState, inp: ClassifierInput, params: ClassifierParams
 ) -> tuple[ClassifierState, ClassifierOutput]:
@@ -225,6 +305,7 @@ def classify_values(
     dt: float,
     settled: bool,
     params: ClassifierParams,
+    evidence: Evidence = Evidence.UNAVAILABLE,
 ) -> tuple[ClassifierState, Cvsi | None, float | None, float | None, bool, bool, Cvsi | None]:
     """:func:`classify` on plain arguments, returning (new state, cvsi, q, vch2, transient,
     low_excitation, candidate): the per-tick path of :func:`cvsi_can.core.step`, which so
@@ -266,7 +347,17 @@ def classify_values(
     dt = dt if (_isfinite(dt) and dt > 0.0) else 0.0
     current = state.cvsi
     current_unstable = current in _UNSTABLE  # None is not: Cvsi.unstable without the call
-    if candidate in _UNSTABLE and not current_unstable:
+    strong = evidence is Evidence.STRONG
+    if candidate in _UNSTABLE and not strong and (evidence is Evidence.NONE or evidence is Evidence.CONTRADICTED):
+        # the model says unstable, the kinematics say the car follows its path: the yaw lags
+        # the steering (or a sensor lies) — keep the last stable class, flag the transient
+        candidate = state.held
+        transient = True
+    elif strong and candidate not in _UNSTABLE:
+        # the car turns away from its path beyond the envelope: unstable now, whatever q says
+        candidate = Cvsi.BREAK_AWAY if cornering else Cvsi.STRAIGHT_UNSTABLE
+        transient = False
+    if candidate in _UNSTABLE and not current_unstable and not strong:
         recovering = (
             cornering
             and candidate is not Cvsi.STRAIGHT_UNSTABLE

@@ -25,13 +25,15 @@ import math
 from dataclasses import dataclass
 from typing import Any, Final
 
-from .classifier import ClassifierState, classify_values
+from .classifier import ClassifierState, classify_values, kinematic_evidence
 from .config import Config
 from .estimator import (
     REFERENCE_SETTLE_TIME,
+    KinematicState,
     ReferenceState,
     ReferenceVehicle,
     YawOffsetState,
+    kinematic_step,
     lowpass_alpha,
     reference_step,
     vehicle_speed,
@@ -40,7 +42,7 @@ from .estimator import (
 from .io.dbc import Decoder, Encoder
 from .params import QUANTITIES, ClassifierParams, EstimatorParams
 from .record import Record
-from .types import Cvsi, EstimatorKind, Sample, TickOutput
+from .types import Cvsi, EstimatorKind, Evidence, Sample, TickOutput
 
 __all__ = [
     "BABBLE_FACTOR",
@@ -116,6 +118,12 @@ _MOTION_OF = {"yaw_rate": "yaw", "lateral_accel": "ay"}  # the motion signal a q
 # rate within STUCK_CONSISTENCY: not sliding, so not a µ-split) cannot make a straight run.
 # The general stuck check above needs STUCK_TIME; the dwell raises a class after 50 ms.
 FROZEN_TIME = 0.3  # s
+# a yaw-rate sensor that the wheel-speed yaw rate and a_y/v contradict together (Evidence.
+# CONTRADICTED) this long is implausible: longer than the 50 ms dwell is not needed, since
+# the contradiction already withholds the unstable class, but long enough that a single
+# wheel-speed frame (20 ms cycle) cannot do it
+CONTRADICTION_TIME = 0.1  # s
+_YAW_IMPLAUSIBLE = frozenset(("yaw_rate",))
 
 
 # --------------------------------------------------------------------------- pure core
@@ -137,6 +145,8 @@ class StepContext(Record):
         "use_lateral_accel",
         "estimator",
         "classifier",
+        "inv_track",
+        "kinematic",
     )
 
     def __init__(
@@ -152,6 +162,8 @@ class StepContext(Record):
         use_lateral_accel: bool,
         estimator: EstimatorParams,
         classifier: ClassifierParams,
+        inv_track: float = 0.0,
+        kinematic: bool = False,
     ) -> None:
         self.config: Final[Config] = config
         self.reference_vehicle: Final[ReferenceVehicle] = reference_vehicle
@@ -164,6 +176,8 @@ class StepContext(Record):
         self.use_lateral_accel: Final[bool] = use_lateral_accel  # … or the lateral acceleration (Eq. 13)
         self.estimator: Final[EstimatorParams] = estimator
         self.classifier: Final[ClassifierParams] = classifier
+        self.inv_track: Final[float] = inv_track  # 1 / track width (rear-wheel yaw rate)
+        self.kinematic: Final[bool] = kinematic  # estimator.kinematic: the second indicator is used
 
     @classmethod
     def from_config(cls, config: Config) -> StepContext:
@@ -180,6 +194,8 @@ class StepContext(Record):
             est.source in ("lateral_accel", "auto"),
             est,
             config.classifier,
+            1.0 / p.track_width,
+            est.kinematic,
         )
 
 
@@ -205,6 +221,7 @@ class StepInputs:
 _OFFSET0 = YawOffsetState()
 _REFERENCE0 = ReferenceState()
 _CLASSIFIER0 = ClassifierState()
+_KINEMATIC0 = KinematicState()
 
 
 class StepState(Record):
@@ -220,6 +237,10 @@ class StepState(Record):
         "reference",
         "classifier",
         "reference_time",
+        "kinematic",
+        "contradicted",
+        "excess_time",
+        "excess_peak",
     )
 
     def __init__(
@@ -233,6 +254,10 @@ class StepState(Record):
         reference: ReferenceState = _REFERENCE0,
         classifier: ClassifierState = _CLASSIFIER0,
         reference_time: float = _NAN,
+        kinematic: KinematicState = _KINEMATIC0,
+        contradicted: float = 0.0,
+        excess_time: float = 0.0,
+        excess_peak: float = 0.0,
     ) -> None:
         self.time: Final[float] = time
         self.speed: Final[float] = speed  # low-pass outputs
@@ -243,6 +268,10 @@ class StepState(Record):
         self.reference: Final[ReferenceState] = reference
         self.classifier: Final[ClassifierState] = classifier
         self.reference_time: Final[float] = reference_time  # when the reference was last advanced
+        self.kinematic: Final[KinematicState] = kinematic
+        self.contradicted: Final[float] = contradicted  # s the yaw sensor has been contradicted (CONTRADICTION_TIME)
+        self.excess_time: Final[float] = excess_time  # s the body has turned faster than its path (classifier)
+        self.excess_peak: Final[float] = excess_peak  # the largest excess (rad/s) in that time
 
 
 def _lp(y: float, x: float, alpha: float) -> float:
@@ -322,6 +351,40 @@ def step_values(
         offset = yaw_rate_offset_step(offset, yaw_f, v, delta, dt, ctx.estimator, ref.yaw_rate)
     yaw = yaw_f - offset.offset
 
+    # the second indicator: kinematic sideslip rate, cross-checked by the rear wheels
+    kstate = state.kinematic
+    contradicted = excess_time = excess_peak = 0.0
+    evidence = Evidence.UNAVAILABLE
+    if ctx.kinematic:
+        wheel_yaw = (wheel_speed_rr - wheel_speed_rl) * ctx.inv_track
+        kstate = kinematic_step(
+            kstate, v, yaw, ay_f, wheel_yaw, delta, dt, alpha, ctx.estimator, cstate.cvsi not in _UNSTABLE
+        )
+        rate = kstate.sideslip_rate
+        if _isfinite(rate):
+            # how long the body has turned faster than its path, in the direction of its yaw
+            excess = -rate if yaw >= 0.0 else rate
+            if excess >= ctx.classifier.sideslip_rate_confirm and _isfinite(dt):
+                excess_time = state.excess_time + dt
+                excess_peak = max(state.excess_peak, excess)
+            evidence = kinematic_evidence(
+                yaw,
+                ay_f / v,
+                kstate.wheel_yaw_rate,
+                rate,
+                kstate.sideslip,
+                excess_time,
+                excess_peak,
+                cstate.cvsi,
+                ctx.classifier,
+            )
+            if evidence is Evidence.CONTRADICTED and _isfinite(dt):
+                contradicted = state.contradicted + dt
+    if contradicted >= CONTRADICTION_TIME - 1e-9:
+        # ψ̇ is contradicted by a_y/v and the wheels together: the yaw sensor is wrong (D10)
+        yaw = _NAN
+        implausible = implausible | _YAW_IMPLAUSIBLE
+
     kind = _NONE
     if ctx.use_yaw_rate and _isfinite(yaw):
         kind = _YAW_RATE
@@ -332,21 +395,41 @@ def step_values(
     settled = ref.age >= REFERENCE_SETTLE_TIME
     params = ctx.classifier
     if kind is _YAW_RATE:
-        result = classify_values(cstate, v, delta, yaw, kin, ref.kinematic_yaw_rate, ref.yaw_rate, dt, settled, params)
+        result = classify_values(
+            cstate, v, delta, yaw, kin, ref.kinematic_yaw_rate, ref.yaw_rate, dt, settled, params, evidence
+        )
     elif kind is _LATERAL_ACCEL and v > 0.0:
         # a_y / v: q = ÿ_kin/ÿ − 1 is unchanged and the yaw-rate floors apply (classifier doc)
         inv_v = 1.0 / v
         ref_ay, pred_ay = ref.kinematic_lateral_accel * inv_v, ref.lateral_accel * inv_v
-        result = classify_values(cstate, v, delta, ay_f * inv_v, kin, ref_ay, pred_ay, dt, settled, params)
+        result = classify_values(cstate, v, delta, ay_f * inv_v, kin, ref_ay, pred_ay, dt, settled, params, evidence)
     else:
         result = classify_values(cstate, v, delta, _NAN, kin, _NAN, _NAN, dt, True, params)
     cstate, cvsi, q, vch2, transient, low_excitation, _ = result
     if cvsi is None:
         kind = _NONE
 
-    new_state = StepState(now, v, delta, yaw_f, ay_f, offset, ref, cstate, ref_time)
+    new_state = StepState(
+        now, v, delta, yaw_f, ay_f, offset, ref, cstate, ref_time, kstate, contradicted, excess_time, excess_peak
+    )
     out = TickOutput(
-        now, cvsi is not None, cvsi, vch2, q, v, delta, yaw, ay_f, kind, stale, implausible, transient, low_excitation
+        now,
+        cvsi is not None,
+        cvsi,
+        vch2,
+        q,
+        v,
+        delta,
+        yaw,
+        ay_f,
+        kind,
+        stale,
+        implausible,
+        transient,
+        low_excitation,
+        kstate.sideslip_rate,
+        kstate.sideslip,
+        evidence,
     )
     return new_state, out
 

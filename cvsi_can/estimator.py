@@ -8,7 +8,10 @@ on scalars), plus three small filters written as pure step functions on frozen s
   driving straight;
 * :func:`reference_step` — the vehicle's own linear single-track model (Eq. 1) run as a
   discrete filter on δst: the *dynamic* reference the classifier compares the measured yaw
-  rate with, so that the yaw lag of fast steering is not mistaken for oversteer.
+  rate with, so that the yaw lag of fast steering is not mistaken for oversteer;
+* :func:`kinematic_step` — the parameter-free second indicator: the kinematic sideslip rate
+  β̇ = a_y/v − ψ̇, its leaky integral (a sideslip estimate), the lateral-acceleration offset
+  learnt on straights and the rear-wheel-speed yaw rate.
 
 Conventions: SI, ISO 8855 signs, δst is the steering *wheel* angle.  Non-finite inputs give
 NaN (never an exception), so callers can treat "unknown" uniformly.
@@ -23,12 +26,15 @@ from .params import EstimatorParams, VehicleParams
 from .record import Record
 
 __all__ = [
+    "KINEMATIC_MIN_SPEED",
     "REFERENCE_SETTLE_TIME",
+    "KinematicState",
     "LowPassState",
     "ReferenceState",
     "ReferenceVehicle",
     "YawOffsetState",
     "kinematic_lateral_accel",
+    "kinematic_step",
     "kinematic_yaw_rate",
     "lowpass_alpha",
     "lowpass_step",
@@ -337,6 +343,7 @@ class ReferenceState(Record):
         "lateral_accel",
         "kinematic_yaw_rate",
         "kinematic_lateral_accel",
+        "kinematic_step",
         "age",
     )
 
@@ -430,3 +437,100 @@ def reference_step(
 
 
 _REFERENCE_NAN = ReferenceState()
+
+
+# --------------------------------------------------------------------------- kinematic sideslip
+
+
+class KinematicState(Record):
+    """The kinematic indicator (docs/theory.md §4): β̇ = (a_y − offset)/v − ψ̇ and its integral.
+
+    Kinematics of the centre of gravity, a_y = v (β̇ + ψ̇) + v̇ β, with no vehicle parameter:
+    the path turns at a_y/v, the body at ψ̇, the difference is the rate at which the car
+    turns away from its path.  ``sideslip`` integrates it with leakage (time constant
+    ``sideslip_leak_time``) so that a residual a_y offset or road bank cannot drift it
+    away: it estimates how much β changed over the last second or so, not β itself.
+    ``wheel_yaw_rate`` is (v_RR − v_RL) / track, low-passed like the other inputs: a third,
+    independent measurement of the body's yaw rate.  NaN = unavailable.
+    """
+
+    _fields = ("sideslip_rate", "sideslip", "lateral_accel_offset", "learned_time", "wheel_yaw_rate")
+
+    def __init__(
+        self,
+        sideslip_rate: float = _NAN,
+        sideslip: float = _NAN,
+        lateral_accel_offset: float = 0.0,
+        learned_time: float = 0.0,
+        wheel_yaw_rate: float = _NAN,
+    ) -> None:
+        self.sideslip_rate: Final[float] = sideslip_rate
+        self.sideslip: Final[float] = sideslip
+        self.lateral_accel_offset: Final[float] = lateral_accel_offset  # m/s², sensor offset + road bank
+        self.learned_time: Final[float] = learned_time
+        self.wheel_yaw_rate: Final[float] = wheel_yaw_rate
+
+
+# below this speed a_y/v amplifies the accelerometer's noise and offset (0.05 m/s² at 5 m/s is
+# 0.01 rad/s) and the wheel speeds' quantisation dominates their difference: no kinematics
+KINEMATIC_MIN_SPEED = 5.0
+# the lateral-acceleration offset is learnt while the car plainly drives straight: |ψ̇| and
+# the wheel-speed yaw rate below this (rad/s), the steering within yaw_rate_offset_steering_limit
+KINEMATIC_STRAIGHT_YAW = 0.02
+
+
+def kinematic_step(
+    state: KinematicState,
+    v: float,
+    yaw_rate: float,
+    lateral_accel: float,
+    wheel_yaw_rate: float,
+    steering_wheel_angle: float,
+    dt: float,
+    alpha: float,
+    params: EstimatorParams,
+    learn: bool,
+) -> KinematicState:
+    """Advance the kinematic indicator by one tick (inputs conditioned: filtered, ψ̇ offset-free).
+
+    ``wheel_yaw_rate`` is the raw rear-axle value, low-passed here with ``alpha``.  ``learn``
+    allows the lateral-acceleration offset to be learnt (the caller clears it while an
+    unstable class is reported).  Returns β̇ = NaN (and β reset) when a_y, ψ̇ or v is
+    unknown or v < :data:`KINEMATIC_MIN_SPEED`.
+    """
+    prev = state.wheel_yaw_rate
+    if not _isfinite(wheel_yaw_rate):
+        wy = _NAN
+    elif not _isfinite(prev):
+        wy = wheel_yaw_rate
+    else:
+        wy = prev + alpha * (wheel_yaw_rate - prev)
+    offset, learned = state.lateral_accel_offset, state.learned_time
+    if not (_isfinite(v) and _isfinite(yaw_rate) and _isfinite(lateral_accel) and v >= KINEMATIC_MIN_SPEED):
+        return KinematicState(_NAN, _NAN, offset, learned, wy)
+    dt = dt if (_isfinite(dt) and dt > 0.0) else 0.0
+    if (
+        learn
+        and dt > 0.0
+        and abs(yaw_rate) < KINEMATIC_STRAIGHT_YAW
+        and (not _isfinite(wy) or abs(wy) < KINEMATIC_STRAIGHT_YAW)
+        and _isfinite(steering_wheel_angle)
+        and abs(steering_wheel_angle) < params.yaw_rate_offset_steering_limit
+    ):
+        # straight: the path does not turn, so a_y − v ψ̇ is the accelerometer's offset plus
+        # the bank's share of gravity (a running mean until the time constant is reached)
+        residual = lateral_accel - v * yaw_rate
+        limit = params.lateral_accel_offset_limit
+        if abs(residual) <= limit:
+            learned += dt
+            tau = min(params.lateral_accel_offset_time_constant, learned)
+            offset = max(-limit, min(limit, offset + (dt / tau) * (residual - offset)))
+    rate = (lateral_accel - offset) / v - yaw_rate
+    beta = state.sideslip
+    if not _isfinite(beta):
+        beta = 0.0
+    elif dt > 0.0:
+        # exact for a held rate: β' = β e^(−dt/τ) + τ (1 − e^(−dt/τ)) β̇
+        decay = math.exp(-dt / params.sideslip_leak_time)
+        beta = beta * decay + params.sideslip_leak_time * (1.0 - decay) * rate
+    return KinematicState(rate, beta, offset, learned, wy)

@@ -112,6 +112,34 @@ class EstimatorParams:
             (0.0, 0.5),
         ),
     )
+    kinematic: bool = field(
+        default=True,
+        metadata=meta(
+            "use the kinematic sideslip rate a_y/v - yaw rate (and the wheel-speed yaw rate) to confirm an "
+            "unstable class, raise one early, and veto a yaw-rate sensor the other two contradict"
+        ),
+    )
+    sideslip_leak_time: float = field(
+        default=1.0,
+        metadata=meta(
+            "leakage time constant of the integral of the sideslip rate (the sideslip estimate): "
+            "bounds the drift of a lateral-acceleration offset or a road bank",
+            "s",
+            (0.1, 30.0),
+        ),
+    )
+    lateral_accel_offset_time_constant: float = field(
+        default=10.0,
+        metadata=meta(
+            "time constant of the lateral-acceleration offset (sensor offset, road bank) learnt on straights",
+            "s",
+            (0.5, 3600.0),
+        ),
+    )
+    lateral_accel_offset_limit: float = field(
+        default=1.0,
+        metadata=meta("largest lateral-acceleration offset the learner accepts (a 6 deg bank)", "m/s^2", (0.0, 3.0)),
+    )
 
 
 @dataclass(frozen=True)
@@ -172,6 +200,64 @@ class ClassifierParams:
             "the car is following the steering, only later than the reference (steering reversal at the limit)",
             "rad/s^2",
             (0.0, 100.0),
+        ),
+    )
+    sideslip_rate_confirm: float = field(
+        default=0.04,
+        metadata=meta(
+            "kinematic confirmation: the car turns away from its path when its yaw rate exceeds a_y/v by this "
+            "(in the direction of the yaw) ...",
+            "rad/s",
+            (0.0, 2.0),
+        ),
+    )
+    sideslip_rate_share: float = field(
+        default=0.3,
+        metadata=meta(
+            "... and by at least this share of the yaw rate (a fast steering reversal: ~0.15, a slide: > 0.5)",
+            "",
+            (0.0, 1.0),
+        ),
+    )
+    sideslip_rate_time: float = field(
+        default=0.6,
+        metadata=meta(
+            "... or by sideslip_rate_confirm for this long (a slow divergence; in a 0.5 Hz slalom it lasts 0.5 s)",
+            "s",
+            (0.0, 5.0),
+        ),
+    )
+    sideslip_confirm: float = field(
+        default=0.035,
+        metadata=meta(
+            "an unstable class already reported stays confirmed while the sideslip estimate is at least this",
+            "rad",
+            (0.0, 0.5),
+        ),
+    )
+    envelope_slope: float = field(
+        default=4.0,
+        metadata=meta("k of the beta-beta-rate stability envelope |beta_rate + k*beta| <= c", "1/s", (0.0, 50.0)),
+    )
+    envelope_limit: float = field(
+        default=0.6,
+        metadata=meta(
+            "c of that envelope: beyond it (and diverging) an unstable class is raised without waiting for q",
+            "rad/s",
+            (0.01, 5.0),
+        ),
+    )
+    envelope_sideslip: float = field(
+        default=0.087,
+        metadata=meta("the envelope raises only once the sideslip estimate reached this (5 deg)", "rad", (0.0, 0.5)),
+    )
+    yaw_rate_cross_check: float = field(
+        default=0.05,
+        metadata=meta(
+            "the yaw-rate sensor is contradicted when it differs from the rear-wheel-speed yaw rate by more than "
+            "this while that one agrees with a_y/v within half of it",
+            "rad/s",
+            (0.005, 1.0),
         ),
     )
     unstable_dwell: float = field(

@@ -8,7 +8,7 @@ from typing import Final, NamedTuple
 
 from .record import Record
 
-__all__ = ["INPUT_GROUPS", "Cvsi", "EstimatorKind", "Sample", "TickOutput"]
+__all__ = ["INPUT_GROUPS", "Cvsi", "EstimatorKind", "Evidence", "Sample", "TickOutput"]
 
 
 class Cvsi(IntEnum):
@@ -37,6 +37,25 @@ class EstimatorKind(IntEnum):
     NONE = 0
     YAW_RATE = 1  # Eq. 12
     LATERAL_ACCEL = 2  # Eq. 13
+
+
+class Evidence(IntEnum):
+    """What the kinematic sideslip rate β̇ = a_y/v − ψ̇ says about the car (docs/theory.md §4).
+
+    The second, parameter-free indicator beside the model-based q: a car that breaks away
+    rotates away from its path (β̇ and β grow); a car whose yaw merely lags its steering
+    does not.
+    """
+
+    UNAVAILABLE = 0  # a_y or ψ̇ missing or implausible, or too slow: the model-based logic alone
+    NONE = 1  # no divergence: an unstable class from q is not raised (Transient instead)
+    CONFIRMS = 2  # the car rotates away from its path: an unstable class from q is raised
+    STRONG = 3  # outside the β–β̇ envelope: unstable even where q does not (yet) say so
+    CONTRADICTED = 4  # ψ̇ disagrees with both a_y/v and the wheel-speed yaw rate: the yaw sensor is wrong
+
+    @property
+    def confirms(self) -> bool:
+        return self is Evidence.CONFIRMS or self is Evidence.STRONG
 
 
 # Status-bit groups of CVSI_Status: the four wheel speeds share one bit.
@@ -80,6 +99,9 @@ class TickOutput(Record):
         "implausible",
         "transient",
         "low_excitation",
+        "sideslip_rate",
+        "sideslip",
+        "evidence",
     )
 
     def __init__(
@@ -98,6 +120,9 @@ class TickOutput(Record):
         implausible: frozenset[str] = _EMPTY,
         transient: bool = False,
         low_excitation: bool = False,
+        sideslip_rate: float = math.nan,
+        sideslip: float = math.nan,
+        evidence: Evidence = Evidence.UNAVAILABLE,
     ) -> None:
         self.time: Final[float] = time
         self.valid: Final[bool] = valid
@@ -113,3 +138,6 @@ class TickOutput(Record):
         self.implausible: Final[frozenset[str]] = implausible
         self.transient: Final[bool] = transient
         self.low_excitation: Final[bool] = low_excitation
+        self.sideslip_rate: Final[float] = sideslip_rate  # β̇ = a_y/v − ψ̇ (rad/s), NaN when unavailable
+        self.sideslip: Final[float] = sideslip  # its leaky integral, an estimate of the change of β (rad)
+        self.evidence: Final[Evidence] = evidence

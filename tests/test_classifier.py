@@ -158,7 +158,7 @@ def test_slalom_static_formula_alone_raises_false_alarms(slalom_sim: dict[str, n
     """The reason for the guards: the paper's quasi-steady-state formula, unguarded, calls
     the yaw lag of a 0.5 Hz slalom oversteer / break-away on a sizeable share of ticks."""
     inputs = sensors(slalom_sim, 15.0, seed=1)
-    raw = run_core(inputs, RAW)
+    raw = run_core(inputs, RAW, kinematic=False)
     share = len(unstable(raw)) / len(raw)
     assert share > 0.05, share
     # in the paper's case dwell and floors alone happen to hold it; the faster cases below
@@ -175,8 +175,8 @@ def test_faster_slalom_needs_the_dynamic_reference(v: float, freq: float) -> Non
     # (the recovery guard off: it is itself a transient guard, built for the limit handling
     # where the linear reference is wrong; here the point is the reference)
     static = dataclasses.replace(CP, reference="static", recovery_yaw_acceleration=100.0)
-    assert len(unstable(run_core(inputs, static))) > 0.03 * len(inputs)
-    assert unstable(run_core(inputs, dataclasses.replace(CP, recovery_yaw_acceleration=100.0))) == []
+    assert len(unstable(run_core(inputs, static, kinematic=False))) > 0.03 * len(inputs)
+    assert unstable(run_core(inputs, dataclasses.replace(CP, recovery_yaw_acceleration=100.0), kinematic=False)) == []
     assert unstable(run_core(inputs)) == []
 
 
@@ -203,16 +203,31 @@ def _first_after(times: Sequence[float], t0: float) -> float:
     return later[0] if later else math.inf
 
 
+# the tyres' friction limit of the synthetic divergences: a car whose yaw runs away cannot
+# follow it with its path, its lateral acceleration saturates (at 0.8 g)
+AY_MAX = 0.8 * 9.81
+
+
 def _synthetic(
-    duration: float, v: float, delta: Callable[[float], float], yaw: Callable[[float], float], seed: int = 5
+    duration: float,
+    v: float,
+    delta: Callable[[float], float],
+    yaw: Callable[[float], float],
+    seed: int = 5,
+    lateral_accel: Callable[[float], float] | None = None,
 ) -> list[tuple[float, StepInputs]]:
+    """Yaw offset 0.4 °/s and noise; a_y = v·ψ̇ saturating at AY_MAX unless given; the rear
+    wheels differ by ψ̇·track (they see the body's true yaw rate)."""
     rng = np.random.default_rng(seed)
     out = []
+    half = 0.5 * P.track_width
     for k in range(round(duration / TICK)):
         t = k * TICK
         d = round(delta(t) / (0.1 * DEG)) * 0.1 * DEG
         r = yaw(t) + 0.4 * DEG + rng.normal(0.0, 0.1 * DEG)
-        out.append((t + 0.005, StepInputs(d, v, v, v, v, r, v * yaw(t))))
+        ay = lateral_accel(t) if lateral_accel is not None else max(-AY_MAX, min(AY_MAX, v * yaw(t)))
+        wl, wr = v - half * yaw(t), v + half * yaw(t)
+        out.append((t + 0.005, StepInputs(d, wl, wr, wl, wr, r, ay)))
     return out
 
 
@@ -258,7 +273,10 @@ def test_counter_steer_break_away_within_200ms() -> None:
     eta = CP.high_oversteer_band
     onset = next(t for t, _ in inputs if q_true(t - 0.005) <= -1 / (1 + eta))
     onset5 = next(t for t, _ in inputs if q_true(t - 0.005) < -(1 + eta))
-    assert unstable([o for o in outs if o.time < onset]) == []
+    # nothing while the car still follows its path; once the yaw runs away with a_y at the
+    # friction limit the kinematics may see the slide before q enters the unstable bands
+    slide = next(t for t, _ in inputs if v * yaw(t - 0.005) > AY_MAX)
+    assert unstable([o for o in outs if o.time < min(onset, slide)]) == []
     first = _first_after(unstable(outs), onset)
     first5 = _first_after([o.time for o in outs if o.cvsi == Cvsi.BREAK_AWAY], onset5)
     assert first - onset <= 0.200, (onset, first)
@@ -273,7 +291,9 @@ def test_mu_split_flagged_within_200ms() -> None:
     def yaw(t: float) -> float:
         return 0.0 if t < t0 else min(0.25, 1.0 * (t - t0))
 
-    inputs = _synthetic(5.0, v, lambda t: 0.0, yaw)
+    # braking straight on split friction: the yaw moment turns the body, the path stays
+    # straight at first (no side force yet): a_y ≈ 0
+    inputs = _synthetic(5.0, v, lambda t: 0.0, yaw, lateral_accel=lambda t: 0.0)
     outs = run_core(inputs)
     onset = next(t for t, _ in inputs if yaw(t - 0.005) >= CP.yaw_rate_threshold)
     assert unstable([o for o in outs if o.time < t0]) == []
@@ -348,8 +368,10 @@ def test_hysteresis_on_band_edges() -> None:
     v, delta = 20.0, 0.3
     kin = v * delta / (P.steering_ratio * P.wheelbase)
     start = ClassifierInput(v, delta, kin / 1.5, kin, kin)  # q = 0.5: understeer
-    for edge, milder, severe in ((CP.neutral_band, Cvsi.UNDERSTEER, Cvsi.NEUTRAL),
-                                 (-1 / (1 + CP.high_oversteer_band), Cvsi.OVERSTEER, Cvsi.HIGH_OVERSTEER)):
+    for edge, milder, severe in (
+        (CP.neutral_band, Cvsi.UNDERSTEER, Cvsi.NEUTRAL),
+        (-1 / (1 + CP.high_oversteer_band), Cvsi.OVERSTEER, Cvsi.HIGH_OVERSTEER),
+    ):
         seq = [ClassifierInput(v, delta, kin / (1 + edge + (0.01 if k % 2 else -0.01)), kin, kin) for k in range(40)]
         outs = feed([start, *seq], cp)
         assert _transitions(outs[1:]) <= 1, edge
@@ -499,6 +521,6 @@ def test_settling_guard_is_what_holds_a_restarted_reference(
     inputs = sensors(slalom_sim, 15.0, seed=6)
     nan = StepInputs(math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
     cut = [(t, nan if 5.0 <= t < 6.0 else inp) for t, inp in inputs]
-    assert unstable(run_core(cut)) == []
+    assert unstable(run_core(cut, kinematic=False)) == []
     monkeypatch.setattr(core_module, "REFERENCE_SETTLE_TIME", 0.0)
-    assert unstable(run_core(cut)) != []
+    assert unstable(run_core(cut, kinematic=False)) != []

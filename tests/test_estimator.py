@@ -129,9 +129,11 @@ def test_classifier_gives_spec_class_in_steady_state(p: VehicleParams, v: float,
 @pytest.mark.parametrize("source", ["yaw_rate", "lateral_accel"])
 def test_core_step_reports_vch2_in_steady_state(p: VehicleParams, v: float, source: str) -> None:
     """The whole functional core (filters, offset learner, dynamic reference) on constant
-    steady-state inputs reports Eq. 11's vch² and docs/method.md §6's class."""
+    steady-state inputs reports Eq. 11's vch² and docs/theory.md §4's class.  (The kinematic
+    indicator is off: a constant yaw rate with a_y = v·ψ̇ is a car following its path, which
+    it rightly never confirms as unstable; this test is about Eq. 12/13.)"""
     cfg = load_config(None, "default")
-    cfg = cfg.replace(vehicle=p, estimator=dataclasses.replace(cfg.estimator, source=source))
+    cfg = cfg.replace(vehicle=p, estimator=dataclasses.replace(cfg.estimator, source=source, kinematic=False))
     delta = delta_for(p, v)
     _, r = rk4_steady_state(p, v, delta)
     ctx = StepContext.from_config(cfg)
