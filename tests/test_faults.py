@@ -350,16 +350,9 @@ _STUCK = {  # kind: (message, frozen signals, from t; or a constant yaw rate in 
 }
 
 
-# D10 (docs/hardening.md), open: owner cvsi_can/core.py.  Strict: remove the mark once fixed.
-_D10 = pytest.mark.xfail(
-    strict=True,
-    reason="D10: yaw rate stepping to a constant +8 deg/s on a straight (ay/v and wheel yaw ~ 0) raises -1 (core)",
-)
-
-
-@pytest.mark.parametrize(
-    "kind", [pytest.param(k, marks=_D10) if k == "yaw_constant_plus_8dps" else k for k in sorted(_STUCK)]
-)
+# D10 (docs/hardening.md): fixed in cvsi_can/core.py — a_y/v and the wheel-speed yaw rate
+# together contradict the yaw sensor (Evidence.CONTRADICTED), which then reads implausible.
+@pytest.mark.parametrize("kind", sorted(_STUCK))
 def test_stuck_sensor_with_a_live_counter(kind: str) -> None:
     """The sensor element freezes while its ECU keeps sending (counter and CRC correct): the yaw rate,
     the whole ESP cluster or the steering angle stays at its last reading from some instant of the
