@@ -25,7 +25,7 @@ import pytest
 
 from cvsi_can.cli import main
 from cvsi_can.config import MAX_DBC_BYTES, ConfigError, load_config
-from cvsi_can.io import candump, outputs
+from cvsi_can.io import candump
 from cvsi_can.io.dbc import load_dbc
 from cvsi_can.replay import ReplayOptions, replay_file
 
@@ -215,7 +215,7 @@ def test_f2_disk_full_at_commit_leaves_old_outputs_and_no_part_file(
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         real_fsync(fd)
 
-    monkeypatch.setattr(outputs.os, "fsync", fsync)
+    monkeypatch.setattr(os, "fsync", fsync)
     assert _replay(str(rav4_head), "-o", str(log), "--csv", str(csv)) == 1
     monkeypatch.undo()
     assert log.read_bytes() == b"old log\n" and csv.read_bytes() == b"old csv\n"
@@ -225,6 +225,8 @@ def test_f2_disk_full_at_commit_leaves_old_outputs_and_no_part_file(
 
 def test_f2_output_set_commits_all_or_none(tmp_path: Path) -> None:
     """The two-phase commit itself: a failure while preparing the second file renames neither."""
+    from cvsi_can.io import outputs
+
     a, b = tmp_path / "a.txt", tmp_path / "b.txt"
     a.write_text("A0")
     s = outputs.OutputSet()
@@ -239,6 +241,8 @@ def test_f2_output_set_commits_all_or_none(tmp_path: Path) -> None:
 
 
 def test_f2_directory_as_output_is_refused_by_name(tmp_path: Path) -> None:
+    from cvsi_can.io import outputs
+
     with pytest.raises(outputs.OutputError, match=rf"^{tmp_path}: is a directory"):
         outputs.write_atomic(tmp_path, "x")
 
@@ -291,6 +295,8 @@ def test_f16_escape_sequence_in_the_interface_never_reaches_terminal_or_output(
 
 
 def test_f16_printable_escapes_every_control_character() -> None:
+    from cvsi_can.io import outputs
+
     assert outputs.printable("a\x1b[2Jb\x07\x9b\n") == "a\\x1b[2Jb\\x07\\x9b\\n"
     assert outputs.printable("can0 ÄÖ") == "can0 ÄÖ"
 

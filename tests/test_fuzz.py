@@ -384,39 +384,55 @@ _GOOD_LINE = st.builds(
     st.integers(0, 0x1FFFFFFF),
     st.binary(max_size=8),
 )
+# lines whose verdict is known without parsing: "ok" (a frame), "blank", "bad" (never candump)
+_KNOWN_LINE = st.sampled_from(
+    [
+        ("blank", ""),
+        ("blank", "   "),
+        ("ok", "(1.0) can0 123#R"),
+        ("ok", "(1.0) can0 123##1AABB"),
+        ("ok", "(1.0) can0 20000080#0000000000000000"),
+        ("ok", "(1.000000) can0 123#11.22.33"),
+        ("ok", "(1.0000001) can0 123#00 R"),
+        ("bad", "(1.000000) can0 1234#00"),
+        ("bad", "(1.000000) can0 800#00"),
+        ("bad", "(1.000000) can0 123#0"),
+        ("bad", "(1.000000) can0 123#001122334455667788"),
+        ("bad", "(1.000000) \x1b[2Jcan0 123#00"),
+    ]
+)
 _ODD_LINE = st.one_of(
-    st.text(alphabet="()0123456789.#abcdefABCDEF RrTt_-\t\r", max_size=60),
-    st.sampled_from(
-        [
-            "",
-            "   ",
-            "(1.0) can0 123#R",
-            "(1.0) can0 123##1AABB",
-            "(1.0) can0 20000080#0000000000000000",
-            "(1.000000) can0 123#11.22.33",
-            "(1.0000001) can0 123#00 R",
-            "(1.000000) can0 1234#00",
-            "(1.000000) can0 800#00",
-            "(1.000000) can0 123#0",
-            "(1.000000) can0 123#001122334455667788",
-        ]
-    ),
+    st.tuples(st.just("?"), st.text(alphabet="()0123456789.#abcdefABCDEF RrTt_-\t\r", max_size=60)),
+    _KNOWN_LINE,
 )
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(lines=st.lists(st.one_of(_GOOD_LINE, _GOOD_LINE, _ODD_LINE), max_size=12), crlf=st.booleans())
-def test_candump_fuzz_lines(lines: list[str], crlf: bool) -> None:
-    """Random/mutated candump lines: both readers agree; malformed -> CandumpError at FILE:LINE of the
-    first bad line; well-formed -> exactly the frames written."""
+@given(
+    lines=st.lists(st.one_of(st.tuples(st.just("ok"), _GOOD_LINE), _ODD_LINE), max_size=12),
+    crlf=st.booleans(),
+)
+def test_candump_fuzz_lines(lines: list[tuple[str, str]], crlf: bool) -> None:
+    """Random/mutated candump lines: both readers agree and match the oracle (inside candump_one,
+    which raises Defect otherwise); where every line's verdict is known, the outcome is the one
+    the lines imply: any bad line -> error, else frames if any frame line, else empty."""
     eol = "\r\n" if crlf else "\n"
-    assert ft.candump_one(eol.join(lines).encode("ascii") + eol.encode()) in ("frames", "empty", "error")
+    outcome = ft.candump_one(eol.join(text for _, text in lines).encode("ascii") + eol.encode())
+    kinds = {kind for kind, _ in lines}
+    if "?" not in kinds:
+        assert outcome == ("error" if "bad" in kinds else "frames" if "ok" in kinds else "empty")
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.binary(max_size=300))
 def test_candump_fuzz_bytes(data: bytes) -> None:
-    assert ft.candump_one(data) in ("frames", "empty", "error")
+    """Arbitrary bytes: a non-ASCII byte on any line, or a NUL, can never be candump (error);
+    only whitespace is an empty log; the two readers agree (candump_one)."""
+    outcome = ft.candump_one(data)
+    if any(b >= 0x80 or b == 0 for b in data):
+        assert outcome == "error"
+    elif not data.strip():
+        assert outcome == "empty"
 
 
 _CANDUMP_REGRESSIONS = {
@@ -443,8 +459,19 @@ def test_candump_regressions(name: str) -> None:
 
 def test_candump_timestamp_beyond_int64_microseconds() -> None:
     """Found by fuzzing: 10^20 s overflowed the vectorized reader's int64 arrays (OverflowError)
-    while the exact reader accepted it.  Both must give the same answer without crashing."""
-    assert ft.candump_one(b"(1.000000) can0 123#00\n(99999999999999999999.000000) can0 123#00\n") in ("frames", "error")
+    while the exact reader accepted it.  20 digits of seconds exceed the documented 12: both
+    readers must stop at line 2 with a timestamp error."""
+    from cvsi_can.io import candump
+
+    data = b"(1.000000) can0 123#00\n(99999999999999999999.000000) can0 123#00\n"
+    assert ft.candump_one(data) == "error"
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "big.log"
+        path.write_bytes(data)
+        for read in (lambda: list(candump.iter_frames(path)), lambda: list(candump.iter_chunks(path))):
+            with pytest.raises(candump.CandumpError) as exc:
+                read()
+            assert (exc.value.line_no, exc.value.kind) == (2, "timestamp")
 
 
 # --------------------------------------------------------------------------- monitor (status frames off the bus)
@@ -469,15 +496,33 @@ def test_monitor_survives_arbitrary_frames_and_clock_jumps(
     mode: str, start: float, frames: list[tuple[float, int, bytes, bool]], later: float
 ) -> None:
     """`cvsi-can monitor` decodes CVSI_Status and input frames off a bus it does not control: random
-    payloads (bad CRC, wrong DLC), error frames and receive-clock jumps of ±1 h never crash it, and a
-    jump forward is not ticked through (no hang)."""
-    from cvsi_can.monitor import BusMonitor, render_text
+    payloads (bad CRC, wrong DLC), error frames and receive-clock jumps of ±1 h never crash it; a
+    jump forward is not ticked through (at most MAX_CATCH_UP s of ticks per call, not 10^6 s of
+    them); no input counts more samples than frames of its message were fed; the screen has a
+    row per input."""
+    from cvsi_can.monitor import MAX_CATCH_UP, BusMonitor, render_text
 
-    m = BusMonitor(load_config(None, "default"), mode)
+    cfg = load_config(None, "default")
+    m = BusMonitor(cfg, mode)
     ts = start
+    fed: dict[int, int] = {}
     for dt_, can_id, data, err in frames:
         ts += dt_
-        m.feed(ts, can_id, data, is_error_frame=err and can_id == 0x123)
+        is_err = err and can_id == 0x123
+        m.feed(ts, can_id, data, is_error_frame=is_err)
         m.idle(ts + 0.05)
-    text = render_text(m.snapshot(ts + later))
-    assert isinstance(text, str) and text
+        if not is_err:
+            fed[can_id] = fed.get(can_id, 0) + 1
+    snap = m.snapshot(ts + later)
+    text = render_text(snap)
+    msg_id = {"SteeringWheel": 0x0C2, "ESP_Sensors": 0x130, "WheelSpeeds": 0x1A0}  # dbc/cvsi.dbc
+    for view in snap.inputs:
+        assert view.frames <= fed.get(msg_id[view.message], 0), view
+        assert view.age is None or view.age >= 0.0
+        assert sum(line.startswith(view.quantity + " ") for line in text.splitlines()) == 1
+    seen = sum(snap.classes.values())
+    if mode == "core":
+        calls = 2 * len(frames)
+        assert seen <= calls * (MAX_CATCH_UP * cfg.loop.rate + 2)
+    else:
+        assert seen <= fed.get(0x3E0, 0)  # watch mode counts the daemon's status frames
