@@ -132,7 +132,7 @@ def test_f1_fifo_output_is_streamed_not_replaced(
 
 
 def test_f1_stdin_to_stdout_pipeline_decodes_with_cantools(rav4_head: Path, reference: tuple[bytes, bytes]) -> None:
-    """SPEC: `candump -L can0 | cvsi-can replay - -o - | python -m cantools decode ...`."""
+    """docs/method.md §7: `candump -L can0 | cvsi-can replay - -o - | python -m cantools decode ...`."""
     with rav4_head.open("rb") as stdin:
         r = subprocess.run(
             [sys.executable, "-m", "cvsi_can", "replay", "-", "-o", "-", *PROFILE],

@@ -132,6 +132,7 @@ def test_python_api_example_prints_what_the_readme_says() -> None:
 # Files another session is rewriting now; their "SPEC" citations are listed for it to replace.
 PENDING_SPEC_CITATIONS = {
     "cvsi_can/classifier.py", "cvsi_can/core.py", "cvsi_can/estimator.py", "cvsi_can/params.py", "docs/theory.md",
+    "docs/configuration.md",  # generated from params.py's field docs
 }
 
 
