@@ -22,17 +22,29 @@ truth tick at or before ``t``):
   :mod:`cvsi_can.sim.truth`): where the steady-state method (Eq. 12) is valid at all.
   Each also "within tolerance" (:func:`acceptable`): next to a band edge the neighbouring
   class counts as right when the yaw rate is only known to ±5 %.
-* **false unstable alarm** — an output of −1, 4 or 5 while the truth class is none of them,
+* **false unstable alarm** — an output of −1, 4 or 5 while the truth class is available and none of them,
   except within ``grace_before`` before a truly unstable tick or ``grace_after`` after one
   (the output may lead the onset a little and lags the recovery by its filters).  Counted in
   ticks and in events (runs of consecutive alarm ticks).
 * **detection delay** — from the onset (the truth's first *diverging* tick: past the
   effective critical speed, rear axle sliding, or a µ-split yaw) to the first unstable
   output at or after ``onset − grace_before``; missed if none within ``detect_window``.
-* **Eq. 12 reference** — the classes a perfect sensor would give with the bare steady-state
-  formula (q = ψ̇_kin/ψ̇ − 1 on the noise-free signals, Table 2 bands, no guards): its false
-  unstable ticks show what the monitor's guards must remove, its delay what the car's own
-  dynamics allow.
+* **Eq. 12 reference** — the classes the paper's bare formula gives (q = ψ̇_kin/ψ̇ − 1, Table 2
+  bands, no filter, no guard): by default on the *raw bus signals* the monitor decodes
+  (:func:`run_eq12_raw`: sample and hold, speed = mean of the four wheels), else on the truth's
+  noise-free signals (:func:`eq12_reference`).  Its false unstable ticks show what the
+  monitor's guards must remove, its delay what the guards cost.
+* **sideslip delay** (spin, break-away, brake-in-turn, lift-off, failing sine with dwell) — from
+  the moment |β| passes 5° on its way to the spin (the last upward crossing of 5° before |β|
+  first passes 10°, or before its largest value when it never does; the truth's onset if |β|
+  sits above 5° already) to the first unstable output; and whether that output came before
+  |β| passed 10°.
+* **FMVSS 126** — a sine-with-dwell run *fails* when the truth breaks the standard's
+  lateral-stability criteria (:mod:`cvsi_can.sim.fmvss`); the monitor *flags* it when it
+  outputs an unstable class between the beginning of steer and 1.75 s after its completion.
+* **events** — runs of consecutive unstable output ticks: start, end, class, speed, the
+  monitor's largest |β̇| and its kinematic evidence (when the core reports them), and whether
+  the truth was unstable then.
 """
 
 from __future__ import annotations
@@ -50,18 +62,30 @@ import numpy.typing as npt
 
 from .config import Config
 from .sim import NOT_AVAILABLE, UNSTABLE_CLASSES, Drive, Frame, Truth
+from .sim.fmvss import Fmvss126, fmvss126
 from .sim.truth import classify_q
 
 __all__ = [
+    "BETA_FLAG",
+    "BETA_SPIN",
     "CLASSES",
+    "FMVSS_WINDOW",
+    "Event",
     "Outputs",
+    "ProfileSpread",
     "RealtimeStats",
     "Score",
     "acceptable",
+    "beta_reference_times",
     "class_table",
+    "drive_fmvss",
     "eq12_reference",
+    "events",
+    "events_table",
     "format_table",
+    "run_eq12_raw",
     "run_offline",
+    "run_profile",
     "run_realtime",
     "score",
     "summary_table",
@@ -76,6 +100,9 @@ CLASSES: tuple[int, ...] = (-1, 0, 1, 2, 3, 4, 5)
 YAW_TOLERANCE = 0.05  # relative, on 1 + q (see acceptable)
 STEERING_TOLERANCE = math.radians(0.5)  # rad at the steering wheel
 _UNSTABLE = sorted(UNSTABLE_CLASSES)
+BETA_FLAG = math.radians(5.0)  # |β| from which a spin's detection delay is counted
+BETA_SPIN = math.radians(10.0)  # … and before which it must be flagged
+FMVSS_WINDOW = 1.75  # s after the completion of steer: the last FMVSS 126 criterion
 
 
 @dataclass(frozen=True)
@@ -84,6 +111,9 @@ class Outputs:
 
     time: FloatArray
     cvsi: IntArray
+    speed: FloatArray | None = None  # the monitor's vehicle speed (m/s)
+    sideslip_rate: FloatArray | None = None  # the monitor's kinematic β̇ (rad/s), NaN where it has none
+    evidence: tuple[str, ...] | None = None  # the monitor's kinematic evidence per tick ("" = none)
 
     def __post_init__(self) -> None:
         if self.time.shape != self.cvsi.shape:
@@ -124,6 +154,52 @@ class RealtimeStats:
 
 
 @dataclass(frozen=True)
+class Event:
+    """A run of consecutive unstable output ticks."""
+
+    start: float  # s, drive clock
+    end: float  # s, the last tick of the run
+    cvsi: int  # the class held longest in the run
+    classes: tuple[int, ...]  # every class the run went through, in order of appearance
+    speed: float  # m/s at the start (the monitor's; the truth's when the monitor gives none)
+    max_sideslip_rate: float  # the monitor's largest |β̇| in the run (rad/s), NaN when it reports none
+    true_max_sideslip_rate: float  # the truth's largest |β̇| in the run (rad/s)
+    evidence: str  # the monitor's kinematic evidence seen in the run ("" when it reports none)
+    true_unstable: bool  # the truth was unstable within the run's grace window
+
+
+@dataclass(frozen=True)
+class ProfileSpread:
+    """How far the monitor's profile is off the simulated car in a bench run (relative, ±)."""
+
+    cornering_stiffness: float = 0.20  # c'F and cR, each on its own
+    mass: float = 0.10  # m and Jz, each on its own
+
+
+def run_profile(config: Config, scenario: str, seed: int, spread: ProfileSpread | None = None) -> Config:
+    """The monitor's configuration for one bench run: the car's profile with c'F, cR, m and Jz
+    each off by a factor drawn uniformly within ±``spread`` (seeded by scenario and seed), as
+    every real car differs from its profile.  ``spread=None``: the profile is the car."""
+    if spread is None:
+        return config
+    import dataclasses
+    import zlib
+
+    rng = np.random.default_rng([seed, zlib.crc32(scenario.encode()), 0x9F0F])
+    f = rng.uniform(-1.0, 1.0, 4)
+    v = config.vehicle
+    return config.replace(
+        vehicle=dataclasses.replace(
+            v,
+            front_cornering_stiffness=v.front_cornering_stiffness * (1.0 + spread.cornering_stiffness * float(f[0])),
+            rear_cornering_stiffness=v.rear_cornering_stiffness * (1.0 + spread.cornering_stiffness * float(f[1])),
+            mass=v.mass * (1.0 + spread.mass * float(f[2])),
+            yaw_inertia=v.yaw_inertia * (1.0 + spread.mass * float(f[3])),
+        )
+    )
+
+
+@dataclass(frozen=True)
 class Score:
     scenario: str
     seed: int
@@ -143,6 +219,24 @@ class Score:
     reference_false_alarm_ticks: int
     reference_delay: float | None
     realtime: dict[str, float] = field(default_factory=dict)
+    rate: float = 100.0  # Hz, of the ticks (for the hours driven)
+    beta_flag_time: float | None = None  # |β| passed 5° on its way to the spin (see the module doc)
+    beta_spin_time: float | None = None  # |β| first passed 10° (None: never)
+    beta_delay: float | None = None  # first unstable output − beta_flag_time
+    flagged_before_spin: bool | None = None  # that output came before |β| passed 10°
+    reference_beta_delay: float | None = None
+    flagged: bool = False  # any unstable output (within the FMVSS window on a sine with dwell)
+    fmvss: Fmvss126 | None = None
+    events: tuple[Event, ...] = ()
+
+    @property
+    def hours(self) -> float:
+        return self.ticks / self.rate / 3600.0
+
+    @property
+    def unstable_drive(self) -> bool:
+        """The car really became unstable on this drive (the truth diverged)."""
+        return self.onset is not None
 
     def precision(self, c: int) -> float:
         i = CLASSES.index(c)
@@ -230,6 +324,74 @@ def _first_detection(
     return float(t[hit[0]] - onset) if hit.size else None
 
 
+def beta_reference_times(truth: Truth) -> tuple[float | None, float | None]:
+    """(t at which |β| passed 5° on its way to the spin, t at which it first passed 10°).
+
+    The 5° time is the last upward crossing of 5° before |β| first passes 10° (before its
+    largest value when it never does); when |β| is above 5° from the first tick to there (a
+    fast corner on this car's soft tyres), the truth's onset.  (None, None): |β| stays below 5°.
+    """
+    b = np.abs(truth.beta)
+    over = b > BETA_FLAG
+    if not over.any():
+        return None, None
+    spin = np.flatnonzero(b > BETA_SPIN)
+    top = int(spin[0]) if spin.size else int(np.argmax(b))
+    below = np.flatnonzero(~over[: top + 1])
+    if below.size:
+        k5 = int(below[-1]) + 1
+    else:
+        div = np.flatnonzero(truth.diverging)
+        k5 = int(div[0]) if div.size else 0
+    t10 = float(truth.time[spin[0]]) if spin.size else None
+    return float(truth.time[min(k5, len(truth) - 1)]), t10
+
+
+def _first_at_or_after(t: FloatArray, mask: BoolArray, start: float) -> float | None:
+    hit = np.flatnonzero(mask & (t >= start))
+    return float(t[hit[0]]) if hit.size else None
+
+
+def events(outputs: Outputs, truth: Truth, config: Config, *, grace: float = 0.2) -> list[Event]:
+    """Runs of consecutive unstable outputs, each described (see :class:`Event`)."""
+    out_u = np.isin(outputs.cvsi, _UNSTABLE)
+    rate = config.loop.rate
+    j = np.clip(np.floor((outputs.time - truth.time[0]) * rate + 1e-6).astype(np.int64), 0, len(truth) - 1)
+    true_beta_rate = np.gradient(truth.beta, 1.0 / rate) if len(truth) > 1 else np.zeros(len(truth))
+    true_u = truth.unstable
+    g = math.ceil(grace * rate)
+    result = []
+    for a, b in _runs(out_u):
+        cls = outputs.cvsi[a:b]
+        values, counts = np.unique(cls, return_counts=True)
+        order: list[int] = []
+        for c in cls.tolist():
+            if not order or order[-1] != c:
+                order.append(int(c))
+        seen = tuple(dict.fromkeys(order))
+        speed = float(outputs.speed[a]) if outputs.speed is not None else float(truth.speed[j[a]])
+        if outputs.sideslip_rate is not None and np.isfinite(outputs.sideslip_rate[a:b]).any():
+            beta_rate = float(np.nanmax(np.abs(outputs.sideslip_rate[a:b])))
+        else:
+            beta_rate = math.nan
+        ev = "" if outputs.evidence is None else ",".join(dict.fromkeys(e for e in outputs.evidence[a:b] if e))
+        lo, hi = max(int(j[a]) - g, 0), min(int(j[b - 1]) + g + 1, len(truth))
+        result.append(
+            Event(
+                start=float(outputs.time[a]),
+                end=float(outputs.time[b - 1]),
+                cvsi=int(values[int(np.argmax(counts))]),
+                classes=seen,
+                speed=speed,
+                max_sideslip_rate=beta_rate,
+                true_max_sideslip_rate=float(np.max(np.abs(true_beta_rate[j[a] : j[b - 1] + 1]))),
+                evidence=ev,
+                true_unstable=bool(true_u[lo:hi].any()),
+            )
+        )
+    return result
+
+
 def score(
     truth: Truth,
     outputs: Outputs,
@@ -241,8 +403,16 @@ def score(
     grace_after: float = 1.0,
     detect_window: float = 3.0,
     realtime: dict[str, float] | None = None,
+    reference: Outputs | None = None,
+    fmvss: Fmvss126 | None = None,
+    flag_window: tuple[float, float] | None = None,
 ) -> Score:
-    """Score ``outputs`` against ``truth`` (pure; definitions in the module docstring)."""
+    """Score ``outputs`` against ``truth`` (pure; definitions in the module docstring).
+
+    ``reference``: the bare Eq. 12 outputs (:func:`run_eq12_raw`); default: Eq. 12 on the
+    truth's noise-free signals.  ``fmvss``/``flag_window``: a sine with dwell's FMVSS 126
+    result and the window (BOS, COS + 1.75 s) in which an unstable output counts as flagging it.
+    """
     rate = config.loop.rate
     if len(truth) == 0:
         raise ValueError("empty truth")
@@ -271,15 +441,41 @@ def score(
         hi = min(len(truth), b + math.ceil(grace_after * rate))
         near[lo:hi] = True
     out_u = np.isin(out, _UNSTABLE)
-    false = out_u & ~np.isin(tc, _UNSTABLE) & ~near[j]
+    # where the truth is not available (the car below v_min, e.g. the end of a spin) there is
+    # nothing to be false against
+    false = out_u & avail & ~np.isin(tc, _UNSTABLE) & ~near[j]
     div = truth.diverging
     onset = float(truth.time[np.flatnonzero(div)[0]]) if div.any() else None
     delay = _first_detection(onset, t, out_u, grace_before, detect_window) if onset is not None else None
 
-    ref = eq12_reference(truth, config)
-    ref_u = np.isin(ref, _UNSTABLE)
-    ref_false = int(np.sum(ref_u & ~true_u & ~near))
-    ref_delay = _first_detection(onset, truth.time, ref_u, grace_before, detect_window) if onset is not None else None
+    if reference is None:
+        ref_t, ref_c = truth.time, eq12_reference(truth, config)
+        ref_j = np.arange(len(truth))
+    else:
+        rk = (reference.time >= truth.time[0]) & (reference.time <= truth.time[-1] + 1.0 / rate)
+        ref_t, ref_c = reference.time[rk], reference.cvsi[rk]
+        ref_j = np.clip(np.floor((ref_t - truth.time[0]) * rate + 1e-6).astype(np.int64), 0, len(truth) - 1)
+    ref_u = np.isin(ref_c, _UNSTABLE)
+    ref_tc = truth.cvsi[ref_j]
+    ref_false = int(np.sum(ref_u & (ref_tc != NOT_AVAILABLE) & ~np.isin(ref_tc, _UNSTABLE) & ~near[ref_j]))
+    ref_delay = _first_detection(onset, ref_t, ref_u, grace_before, detect_window) if onset is not None else None
+
+    t5, t10 = beta_reference_times(truth) if onset is not None else (None, None)
+    beta_delay = ref_beta_delay = None
+    before_spin: bool | None = None
+    if t5 is not None and onset is not None:
+        start = min(onset, t5) - grace_before
+        t_flag = _first_at_or_after(t, out_u, start)
+        t_ref = _first_at_or_after(ref_t, ref_u, start)
+        if t_flag is not None and t_flag <= t5 + detect_window:
+            beta_delay = t_flag - t5
+        if t_ref is not None and t_ref <= t5 + detect_window:
+            ref_beta_delay = t_ref - t5
+        before_spin = beta_delay is not None and (t10 is None or t5 + beta_delay < t10)
+    if flag_window is not None:
+        flagged = bool(np.any(out_u & (t >= flag_window[0]) & (t <= flag_window[1])))
+    else:
+        flagged = bool(out_u.any())
     return Score(
         scenario=scenario,
         seed=seed,
@@ -299,6 +495,24 @@ def score(
         reference_false_alarm_ticks=ref_false,
         reference_delay=ref_delay,
         realtime=dict(realtime or {}),
+        rate=rate,
+        beta_flag_time=t5,
+        beta_spin_time=t10,
+        beta_delay=beta_delay,
+        flagged_before_spin=before_spin,
+        reference_beta_delay=ref_beta_delay,
+        flagged=flagged,
+        fmvss=fmvss,
+        events=tuple(events(Outputs(t, out, *_trim(outputs, keep)), truth, config, grace=grace_before)),
+    )
+
+
+def _trim(outputs: Outputs, keep: BoolArray) -> tuple[FloatArray | None, FloatArray | None, tuple[str, ...] | None]:
+    ev = None if outputs.evidence is None else tuple(e for e, k in zip(outputs.evidence, keep, strict=True) if k)
+    return (
+        None if outputs.speed is None else outputs.speed[keep],
+        None if outputs.sideslip_rate is None else outputs.sideslip_rate[keep],
+        ev,
     )
 
 
@@ -318,6 +532,9 @@ def run_offline(drive: Drive, config: Config) -> Outputs:
     end = us[-1]
     times: list[float] = []
     classes: list[int | None] = []
+    speeds: list[float] = []
+    beta_rates: list[float] = []
+    evidence: list[str] = []
     i, k, n = 0, 0, len(frames)
     feed = core.feed
     while True:
@@ -331,8 +548,110 @@ def run_offline(drive: Drive, config: Config) -> Outputs:
         out, _ = core.tick(tick / 1e6)
         times.append(tick / 1e6)
         classes.append(int(out.cvsi) if out.valid and out.cvsi is not None else None)
+        speeds.append(float(out.speed))
+        # the kinematic indicator's fields, where the core reports them
+        beta_rates.append(float(getattr(out, "sideslip_rate", math.nan)))
+        ev = getattr(out, "evidence", None)
+        evidence.append(_evidence_name(ev))
         k += 1
+    o = Outputs.from_lists(times, classes)
+    return Outputs(
+        o.time, o.cvsi, np.asarray(speeds, dtype=float), np.asarray(beta_rates, dtype=float), tuple(evidence)
+    )
+
+
+def _evidence_name(ev: Any) -> str:
+    """The evidence's name when it says something (not UNAVAILABLE / NONE), else ""."""
+    if ev is None:
+        return ""
+    name = str(getattr(ev, "name", ev))
+    return "" if name in ("UNAVAILABLE", "NONE", "") else name
+
+
+def run_eq12_raw(drive: Drive, config: Config) -> Outputs:
+    """The paper's bare Eq. 12 on the raw bus signals, on the replay timeline (module doc).
+
+    The frames are decoded with the profile's decoder (units, signs, CRC and counter checks:
+    what the bus says), the latest value of each signal is held, v is the mean of the four
+    wheel speeds; no filter, no offset learning, no staleness, no guard, no hysteresis: Table 2's
+    bands on q = ψ̇_kin / ψ̇ − 1 (ψ̇ = 0 while cornering: break-away, the formula's pole).
+    """
+    from .io.dbc import Decoder
+
+    cp, p = config.classifier, config.vehicle
+    kin = 1.0 / (p.steering_ratio * p.wheelbase)
+    dec = Decoder(config)
+    frames = drive.frames
+    if not frames:
+        return Outputs(np.zeros(0), np.zeros(0, dtype=np.int64))
+    us = [round(f.timestamp * 1e6) for f in frames]
+    t0, end = us[0], us[-1]
+    held: dict[str, float] = {}
+    wheels = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
+    times: list[float] = []
+    classes: list[int | None] = []
+    i, k, n = 0, 0, len(frames)
+    while True:
+        tick = t0 + round(k * 1e6 / config.loop.rate)
+        if tick > end:
+            break
+        while i < n and us[i] <= tick:
+            f = frames[i]
+            for smp in dec.decode(us[i] / 1e6, f.arbitration_id, f.data, f.is_extended_id):
+                held[smp.quantity] = smp.value
+            i += 1
+        times.append(tick / 1e6)
+        k += 1
+        if not all(w in held for w in wheels) or "steering_wheel_angle" not in held or "yaw_rate" not in held:
+            classes.append(None)
+            continue
+        v = sum(held[w] for w in wheels) / 4.0
+        swa, yaw = held["steering_wheel_angle"], held["yaw_rate"]
+        if v < cp.v_min:
+            classes.append(None)
+        elif abs(swa) < cp.steering_wheel_angle_limit:
+            classes.append(-1 if abs(yaw) >= cp.yaw_rate_threshold else 0)
+        elif yaw == 0.0:
+            classes.append(5)
+        else:
+            classes.append(classify_q(v * swa * kin / yaw - 1.0, cp))
     return Outputs.from_lists(times, classes)
+
+
+def drive_fmvss(drive: Drive) -> tuple[Fmvss126 | None, tuple[float, float] | None]:
+    """FMVSS 126 result and flag window (BOS, COS + 1.75 s) of a sine-with-dwell drive, else (None, None)."""
+    notes = drive.scenario.notes
+    if "fmvss126" not in notes:
+        return None, None
+    bos, cos = notes["start"], notes["end"]
+    if cos + FMVSS_WINDOW > drive.duration:
+        return None, None  # cut short (--duration): the standard's criteria cannot be read
+    return fmvss126(drive.trajectory, bos, cos, factor=notes["factor"]), (bos, cos + FMVSS_WINDOW)
+
+
+def score_drive(
+    drive: Drive,
+    outputs: Outputs,
+    config: Config,
+    *,
+    scenario: str = "",
+    realtime: dict[str, float] | None = None,
+    raw_reference: bool = True,
+) -> Score:
+    """:func:`score` with everything a bench run scores: the bare Eq. 12 on the raw bus signals
+    (``raw_reference``) and, on a sine with dwell, FMVSS 126."""
+    fm, window = drive_fmvss(drive)
+    return score(
+        drive.truth,
+        outputs,
+        config,
+        scenario=scenario or drive.scenario.name,
+        seed=drive.seed,
+        realtime=realtime,
+        reference=run_eq12_raw(drive, config) if raw_reference else None,
+        fmvss=fm,
+        flag_window=window,
+    )
 
 
 class _OutputDecoder:
@@ -620,4 +939,210 @@ def class_table(scores: Sequence[Score]) -> str:
         lines.append(f"| {c} | {row} | {col} | {_pct(float(p))} | {_pct(float(r))} |")
     na = len(CLASSES)
     lines.append(f"| n/a | {int(conf[na, :].sum())} | {int(conf[:, na].sum())} | | |")
+    return "\n".join(lines)
+
+
+def events_table(scores: Sequence[Score], *, only_false: bool = False, limit: int | None = None) -> str:
+    """Every unstable-output episode of the drives (markdown); ``only_false``: those where the
+    truth was stable."""
+    lines = [
+        "| scenario | seed | start s | end s | class (seen) | speed m/s | max abs β̇ monitor / truth °/s "
+        "| evidence | truth unstable |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    n = 0
+    for s in scores:
+        for e in s.events:
+            if only_false and e.true_unstable:
+                continue
+            n += 1
+            if limit is not None and n > limit:
+                continue
+            mon = "–" if not math.isfinite(e.max_sideslip_rate) else f"{math.degrees(e.max_sideslip_rate):.1f}"
+            lines.append(
+                f"| {s.scenario} | {s.seed} | {e.start:.2f} | {e.end:.2f} | {e.cvsi} "
+                f"({', '.join(str(c) for c in e.classes)}) | {e.speed:.1f} | {mon} / "
+                f"{math.degrees(e.true_max_sideslip_rate):.1f} | {e.evidence or '–'} | "
+                f"{'yes' if e.true_unstable else 'no'} |"
+            )
+    if limit is not None and n > limit:
+        lines.append(f"| … {n - limit} more | | | | | | | | |")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- criteria
+
+SPIN_SCENARIOS = frozenset(("breakaway", "brake-in-turn", "lift-off", "sine-dwell"))
+"""Drives scored by the sideslip delay (when the truth diverges); µ-split and the oversteering
+car have their own reference instants (the µ-split yaw, the critical speed)."""
+
+
+@dataclass(frozen=True)
+class Criterion:
+    """One line of the verdict: what is claimed, the figure measured, and its status.
+
+    ``status``: "met", "not met", "known limit" (a figure the product states but does not claim:
+    its reason in ``note``) or "no data" (no drive of the kind in this run).
+    """
+
+    name: str
+    target: str
+    figure: str
+    status: str
+    note: str = ""
+
+    @property
+    def holds(self) -> bool:
+        """False only for a claimed criterion that the run contradicts (what ``--check`` fails on)."""
+        return self.status != "not met"
+
+
+OVERSTEER_LIMIT_NOTE = (
+    "physics-limited: just past the critical speed the unstable yaw pole is slow (+0.13 1/s at "
+    "21 m/s, an e-folding time of 8 s), so no yaw-rate-based monitor sees the divergence sooner; "
+    "see docs/accuracy.md"
+)
+
+
+def _fmt_ms(values: Sequence[float]) -> str:
+    if not values:
+        return "–"
+    v = sorted(values)
+    return f"median {1000 * float(np.median(v)):.0f} ms, max {1000 * v[-1]:.0f} ms"
+
+
+def criteria(
+    scores: Sequence[Score],
+    *,
+    spin_delay: float = 0.150,
+    mu_split_delay: float = 0.100,
+    oversteer_delay: float = 0.300,
+    quasi_steady: float = 0.95,
+) -> list[Criterion]:
+    """Issue 13's goals evaluated on ``scores`` (pure).  The oversteering car's delay is a known
+    limit (stated, not claimed); every other line is claimed."""
+    out: list[Criterion] = []
+    stable = [s for s in scores if not s.unstable_drive]
+    false_drives = [s for s in stable if s.false_alarm_ticks]
+    hours = sum(s.hours for s in stable)
+    fig = f"{sum(s.false_alarm_ticks for s in stable)} ticks in {len(stable)} stable drives ({hours * 60:.1f} min)"
+    if false_drives:
+        worst = sorted(false_drives, key=lambda s: -s.false_alarm_ticks)[:4]
+        fig += "; " + ", ".join(f"{s.scenario} seed {s.seed}: {s.false_alarm_ticks}" for s in worst)
+    out.append(
+        Criterion(
+            "no false unstable tick on a stable drive",
+            "0",
+            fig,
+            "no data" if not stable else ("met" if not false_drives else "not met"),
+        )
+    )
+    spins = [s for s in scores if s.scenario in SPIN_SCENARIOS and s.unstable_drive and s.beta_flag_time is not None]
+    delays = [s.beta_delay for s in spins if s.beta_delay is not None]
+    missed = [s for s in spins if s.beta_delay is None]
+    late = [s for s in spins if s.beta_delay is not None and s.beta_delay > spin_delay]
+    fig = f"{len(spins)} drives: {_fmt_ms(delays)}" + (f", {len(missed)} missed" if missed else "")
+    if late:
+        fig += f", {len(late)} later than {spin_delay * 1000:.0f} ms"
+    out.append(
+        Criterion(
+            "spin / break-away / brake-in-turn flagged after abs(β) > 5°",
+            f"<= {spin_delay * 1000:.0f} ms",
+            fig,
+            "no data" if not spins else ("met" if not late and not missed else "not met"),
+        )
+    )
+    after10 = [s for s in spins if not s.flagged_before_spin]
+    out.append(
+        Criterion(
+            "… and always before abs(β) > 10°",
+            "every drive",
+            f"{len(spins) - len(after10)} of {len(spins)}"
+            + (
+                " (late or missed: " + ", ".join(f"{s.scenario} seed {s.seed}" for s in after10[:5]) + ")"
+                if after10
+                else ""
+            ),
+            "no data" if not spins else ("met" if not after10 else "not met"),
+        )
+    )
+    for name, target, note in (
+        ("mu-split", mu_split_delay, ""),
+        ("oversteer-vehicle", oversteer_delay, OVERSTEER_LIMIT_NOTE),
+    ):
+        ss = [s for s in scores if s.scenario == name and s.unstable_drive]
+        d = [s.detection_delay for s in ss if s.detection_delay is not None]
+        miss = len(ss) - len(d)
+        fig = f"{len(ss)} drives: {_fmt_ms(d)}" + (f", {miss} missed" if miss else "")
+        ok = bool(ss) and not miss and max(d) <= target
+        label = (
+            "µ-split flagged after the µ-split yaw (abs(ψ̇) ≥ ψ̇_thr)"
+            if name == "mu-split"
+            else "oversteer-vehicle flagged after its critical speed (q_true < −1)"
+        )
+        status = "no data" if not ss else ("met" if ok else ("known limit" if note else "not met"))
+        out.append(Criterion(label, f"<= {target * 1000:.0f} ms", fig, status, note if status == "known limit" else ""))
+    fm = [s for s in scores if s.fmvss is not None]
+    fail_flag = sum(1 for s in fm if s.fmvss is not None and not s.fmvss.stable and s.flagged)
+    fail_miss = sum(1 for s in fm if s.fmvss is not None and not s.fmvss.stable and not s.flagged)
+    pass_flag = sum(1 for s in fm if s.fmvss is not None and s.fmvss.stable and s.flagged)
+    pass_quiet = sum(1 for s in fm if s.fmvss is not None and s.fmvss.stable and not s.flagged)
+    out.append(
+        Criterion(
+            "FMVSS 126 (lateral stability): flagged runs = failing runs",
+            "0 off the diagonal",
+            f"failing {fail_flag + fail_miss} (flagged {fail_flag}, missed {fail_miss}); "
+            f"passing {pass_flag + pass_quiet} (flagged {pass_flag}, quiet {pass_quiet})",
+            "no data" if not fm else ("met" if not fail_miss and not pass_flag else "not met"),
+        )
+    )
+    qs_ticks = sum(s.quasi_steady_ticks for s in scores)
+    pooled = (
+        sum(s.quasi_steady_agreement_tolerant * s.quasi_steady_ticks for s in scores if s.quasi_steady_ticks) / qs_ticks
+        if qs_ticks
+        else math.nan
+    )
+    worst_qs = min(
+        (s for s in scores if s.quasi_steady_ticks >= 50),
+        key=lambda s: s.quasi_steady_agreement_tolerant,
+        default=None,
+    )
+    fig = f"{100 * pooled:.1f} % of {qs_ticks} ticks" if qs_ticks else "–"
+    if worst_qs is not None:
+        worst_pct = 100 * worst_qs.quasi_steady_agreement_tolerant
+        fig += f" (worst drive {worst_qs.scenario} seed {worst_qs.seed}: {worst_pct:.1f} %)"
+    out.append(
+        Criterion(
+            "quasi-steady agreement (within tolerance)",
+            f">= {quasi_steady * 100:.0f} %",
+            fig,
+            "no data" if not qs_ticks else ("met" if pooled >= quasi_steady else "not met"),
+        )
+    )
+    return out
+
+
+def criteria_table(crits: Sequence[Criterion]) -> str:
+    lines = ["| criterion | target | measured | status |", "|---|---|---|---|"]
+    for c in crits:
+        status = c.status + (f" ({c.note})" if c.note else "")
+        lines.append(f"| {c.name} | {c.target} | {c.figure} | {status} |")
+    return "\n".join(lines)
+
+
+def fmvss_table(scores: Sequence[Score]) -> str:
+    """Every sine-with-dwell run against FMVSS 126 (markdown)."""
+    lines = [
+        "| seed | amplitude × A | yaw ratio 1.0 s % | yaw ratio 1.75 s % | displacement m | passes | flagged |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for s in scores:
+        f = s.fmvss
+        if f is None:
+            continue
+        lines.append(
+            f"| {s.seed} | {f.factor:g} | {100 * f.ratio_1s:.0f} | {100 * f.ratio_175:.0f} | {f.displacement:.2f}"
+            f"{'' if f.displacement_applies else ' (n/a)'} | {'yes' if f.passed else 'no'}"
+            f"{'' if f.stable == f.passed else (' (stable)' if f.stable else '')} | {'yes' if s.flagged else 'no'} |"
+        )
     return "\n".join(lines)

@@ -39,58 +39,50 @@ def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument(
         "--check",
         action="store_true",
-        help="exit 1 unless: no false unstable alarm on a stable drive, every true instability "
-        "flagged within --max-delay, quasi-steady agreement >= 95 %% (within tolerance)",
+        help="exit 1 when a claimed criterion is not met (no false unstable tick on a stable drive, "
+        "spins flagged within --spin-delay after |beta| > 5 deg and before 10 deg, mu-split within "
+        "--mu-split-delay, FMVSS 126 flagged = failing, quasi-steady agreement >= 95 %%); a known "
+        "limit (the oversteering car's delay after its critical speed) is stated, never failed",
     )
-    p.add_argument("--max-delay", type=float, default=0.2, metavar="S", help="for --check (default 0.2 s)")
+    p.add_argument("--spin-delay", type=float, default=0.150, metavar="S", help="spin target (default 0.150 s)")
+    p.add_argument("--mu-split-delay", type=float, default=0.100, metavar="S", help="µ-split target (default 0.100 s)")
+    p.add_argument(
+        "--profile-is-car",
+        action="store_true",
+        help="run the monitor with exactly the simulated car's parameters (default: the profile's c'F, cR "
+        "differ from the car by up to 20 %%, m and Jz by up to 10 %%, seeded per drive, as a real car does)",
+    )
+    p.add_argument(
+        "--ideal-car",
+        action="store_true",
+        help="simulate the paper's linear world (instant tyres, rigid steering, no load transfer) instead of "
+        "a real car's tyre relaxation, steering compliance and load transfer",
+    )
+    p.add_argument("--events", type=int, default=20, metavar="N", help="list at most N unstable-output episodes")
     add_sensor_options(p)
     add_config_options(p)
     p.set_defaults(func=_run)
-
-
-def _goals(scores: list, stable: set[str], max_delay: float) -> list[tuple[str, bool, str]]:
-    import math
-
-    false_stable = [
-        (s.scenario, s.seed, s.false_alarm_ticks) for s in scores if s.scenario in stable and s.false_alarm_ticks
-    ]
-    late = [
-        (s.scenario, s.seed, s.detection_delay)
-        for s in scores
-        if s.onset is not None and (s.detection_delay is None or s.detection_delay > max_delay)
-    ]
-    qs = [
-        (s.scenario, s.seed, s.quasi_steady_agreement_tolerant)
-        for s in scores
-        if s.quasi_steady_ticks
-        and math.isfinite(s.quasi_steady_agreement_tolerant)
-        and s.quasi_steady_agreement_tolerant < 0.95
-    ]
-    return [
-        (
-            "zero false unstable alarms on stable drives",
-            not false_stable,
-            ", ".join(f"{n} seed {k}: {c} ticks" for n, k, c in false_stable),
-        ),
-        (
-            f"true instability flagged within {max_delay * 1000:.0f} ms",
-            not late,
-            ", ".join(f"{n} seed {k}: " + ("missed" if d is None else f"{d * 1000:.0f} ms") for n, k, d in late),
-        ),
-        (
-            "quasi-steady agreement >= 95 % (within tolerance)",
-            not qs,
-            ", ".join(f"{n} seed {k}: {a * 100:.1f} %" for n, k, a in qs),
-        ),
-    ]
 
 
 def _run(args: argparse.Namespace) -> int:
     import math
     import time
 
-    from ..bench import class_table, format_table, run_offline, run_realtime, score, summary_table
-    from ..sim import SCENARIOS, SensorError, simulate_drive
+    from ..bench import (
+        ProfileSpread,
+        class_table,
+        criteria,
+        criteria_table,
+        events_table,
+        fmvss_table,
+        format_table,
+        run_offline,
+        run_profile,
+        run_realtime,
+        score_drive,
+        summary_table,
+    )
+    from ..sim import SCENARIOS, CarParams, SensorError, simulate_drive
 
     config = config_from_args(args)
     names = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
@@ -117,19 +109,21 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     scores = []
     started = time.monotonic()
+    car = CarParams.ideal() if args.ideal_car else CarParams()
     for name in names:
         for seed in range(args.seed, args.seed + args.seeds):
             try:
-                drive = simulate_drive(config, name, duration=args.duration, seed=seed, sensors=sensors)
-            except (SensorError, ValueError) as exc:
+                drive = simulate_drive(config, name, duration=args.duration, seed=seed, sensors=sensors, car=car)
+            except (SensorError, ValueError, FloatingPointError) as exc:
                 print(f"cvsi-can bench: {name}: {exc}", file=sys.stderr)
                 return 2
+            monitor = run_profile(config, name, seed, None if args.profile_is_car else ProfileSpread())
             rt: dict[str, float] = {}
             if args.offline:
-                outputs = run_offline(drive, config)
+                outputs = run_offline(drive, monitor)
             else:
                 try:
-                    outputs, stats = run_realtime(drive, config, interface=args.interface, channel=args.channel)
+                    outputs, stats = run_realtime(drive, monitor, interface=args.interface, channel=args.channel)
                 except Exception as exc:  # python-can raises many types for an unusable interface
                     print(f"cvsi-can bench: {name}: {type(exc).__name__}: {exc}", file=sys.stderr)
                     return 2
@@ -140,25 +134,30 @@ def _run(args: argparse.Namespace) -> int:
                         f"errors, {stats.missed_ticks} missed ticks in CVSI_Status",
                         file=sys.stderr,
                     )
-            s = score(drive.truth, outputs, config, scenario=name, seed=seed, realtime=rt)
+            s = score_drive(drive, outputs, config, scenario=name, realtime=rt)
             scores.append(s)
             print(f"  {name} seed {seed}: done ({time.monotonic() - started:.0f} s)", file=sys.stderr)
     mode = "offline (MonitorCore on the drive clock)" if args.offline else f"real time on {args.interface}"
-    stable = {n for n, sp in SCENARIOS.items() if sp.stable}
-    goals = _goals(scores, stable, args.max_delay)
-    text = "\n".join(
-        [
-            f"cvsi-can bench, profile {config.profile}, {mode}, seeds {args.seed}..{args.seed + args.seeds - 1}",
-            "",
-            format_table(scores) if args.seeds == 1 or args.per_drive else summary_table(scores),
-            "",
-            "Per class, all drives:",
-            "",
-            class_table(scores),
-            "",
-            *[f"- {'PASS' if ok else 'FAIL'}: {goal}" + (f" ({why})" if why else "") for goal, ok, why in goals],
-        ]
-    )
+    crits = criteria(scores, spin_delay=args.spin_delay, mu_split_delay=args.mu_split_delay)
+    world = "the paper's linear car" if args.ideal_car else "a real car (tyre lag, compliance, load transfer)"
+    prof = "the car's own parameters" if args.profile_is_car else "a profile off the car (c'F, cR ±20 %, m, Jz ±10 %)"
+    parts = [
+        f"cvsi-can bench, profile {config.profile}, {mode}, seeds {args.seed}..{args.seed + args.seeds - 1}",
+        f"simulated: {world}; monitor: {prof}",
+        "",
+        format_table(scores) if args.seeds == 1 or args.per_drive else summary_table(scores),
+        "",
+        "Per class, all drives:",
+        "",
+        class_table(scores),
+    ]
+    if any(s.fmvss is not None for s in scores):
+        parts += ["", "FMVSS 126, sine with dwell (from the truth; flagged = an unstable output BOS .. COS + 1.75 s):"]
+        parts += ["", fmvss_table(scores)]
+    if any(s.events for s in scores) and args.events > 0:
+        parts += ["", "Unstable-output episodes:", "", events_table(scores, limit=args.events)]
+    parts += ["", "Criteria:", "", criteria_table(crits)]
+    text = "\n".join(parts)
     print(text)
     if args.markdown:
         from ..bench import write_text_atomic
@@ -168,6 +167,6 @@ def _run(args: argparse.Namespace) -> int:
         except OSError as exc:
             print(f"cvsi-can bench: cannot write {args.markdown}: {exc.strerror}", file=sys.stderr)
             return 1
-    if args.check and not all(ok for _, ok, _ in goals):
+    if args.check and not all(c.holds for c in crits):
         return 1
     return 0

@@ -18,7 +18,7 @@ steering wheel), ISO 8855 signs.
 ``lift-off``       throttle lift in a fast corner (20–30 m/s, 5–8 m/s²): engine braking
                    0.8–2 m/s² on the driven axle, the driver holds the line (near the limit the rear lets go).
 ``iso4138``        steady-state circular drive, R = 40–100 m, a_y raised in steps of 0.5 m/s²
-                   from 1 to 7 m/s², 2 s hold each; even seeds left, odd seeds right.
+                   from 1 to 7 m/s², 1.5 s hold each; even seeds left, odd seeds right.
 """
 
 from __future__ import annotations
@@ -223,7 +223,7 @@ def _iso4138(p: VehicleParams, duration: float, rng: np.random.Generator, car: C
     radius = _u(rng, 40.0, 100.0)
     side = -1.0 if seed % 2 else 1.0
     steps = [1.0 + 0.5 * k for k in range(13)]  # a_y 1.0 .. 7.0 m/s² in steps of 0.5
-    hold_s, ramp = 2.0, 0.8
+    hold_s, ramp = 1.5, 0.6
     t_in = 1.0
     v_steps = [math.sqrt(a * radius) for a in steps]
 
@@ -261,5 +261,5 @@ MANOEUVRES = {
     "step-steer": (_step_steer, 5.0, True),
     "brake-in-turn": (_brake_in_turn, 6.0, None),
     "lift-off": (_lift_off, 6.0, None),
-    "iso4138": (_iso4138, 1.0 + 13 * 2.8, True),
+    "iso4138": (_iso4138, 1.0 + 13 * 2.1, True),
 }
