@@ -151,7 +151,8 @@ def root_locus_stiffness_figure(
         f"{_stiffness_ratio_text(params)}, v = {speed:.0f} m/s ({speed * MS2KMH:.0f} km/h)",
         fontsize=10,
     )
-    ax.legend(loc="lower left", fontsize=8)
+    # left, between the upper branch and the real axis: lower left covers the stiff-tyre end of the lower branch
+    ax.legend(loc="upper left", bbox_to_anchor=(0.0, 0.72), fontsize=8)
     fig.tight_layout()
     return fig
 
