@@ -122,7 +122,8 @@ def _python_can(path: str, fmt: str, gz: bool) -> Iterator[tuple[None, Frame]]:
     try:
         if text:
             lines = _CountedLines(_open_text(path, gz))
-            reader: Any = {"ASC": can.ASCReader, "TRC": can.TRCReader}[fmt](lines)
+            # ASC: absolute times (the header's start + each frame's offset), as every other format gives
+            reader: Any = can.ASCReader(lines, relative_timestamp=False) if fmt == "ASC" else can.TRCReader(lines)
         else:
             reader = can.LogReader(path)
     except OSError as exc:
