@@ -232,7 +232,7 @@ def main() -> int:
     parser.add_argument("--no-monitor", action="store_true", help="skip the monitor capture (takes ~5 s)")
     args = parser.parse_args()
     from cvsi_can.config import load_config
-    from cvsi_can.plot import load_timeline, model_figures, read_truth_csv, save_figure, timeline_figure
+    from cvsi_can.plot import drive_figure, load_ticks, model_figures, read_truth_csv, save_figure
 
     FIGURES.mkdir(parents=True, exist_ok=True)
     pngs = model_figures(load_config().vehicle, FIGURES)
@@ -243,10 +243,10 @@ def main() -> int:
             cfg = load_config()
             log, truth_csv = simulate(scenario, seed, Path(tmp))
             logs[scenario] = log
-            tl, truth = load_timeline(log, cfg), read_truth_csv(truth_csv)
+            tl, truth = load_ticks(log, cfg), read_truth_csv(truth_csv)
             title = f"cvsi-can simulate --scenario {scenario} --seed {seed} (default vehicle)"
             lim = cfg.classifier.steering_wheel_angle_limit
-            fig = timeline_figure(tl, cfg.vehicle, truth, title, steering_limit=lim)
+            fig = drive_figure(tl, cfg.vehicle, truth, title, steering_limit=lim)
             pngs.append(save_figure(fig, FIGURES / f"sim-{scenario}.png"))
             notes[scenario] = class_histogram(tl)
             if scenario == "breakaway":
@@ -257,10 +257,10 @@ def main() -> int:
         rav4 = DATA / "rav4-comma2k19-seg40.log"
         if rav4.is_file():
             cfg = load_config(profile="toyota-rav4")
-            tl = load_timeline(rav4, cfg)
+            tl = load_ticks(rav4, cfg)
             title = "2017 Toyota RAV4 commute — comma2k19 (comma.ai), MIT licence"
             lim = cfg.classifier.steering_wheel_angle_limit
-            fig = timeline_figure(tl, cfg.vehicle, None, title, steering_limit=lim)
+            fig = drive_figure(tl, cfg.vehicle, None, title, steering_limit=lim)
             pngs.append(save_figure(fig, FIGURES / "rav4-commute.png"))
             notes["rav4"] = class_histogram(tl)
         else:

@@ -165,7 +165,7 @@ def test_drive_figure_panels_labels_and_data(tmp_path: Path) -> None:
     write_truth_csv(tmp_path / "t.csv", d)
     tl = plot.read_replay_csv(tmp_path / "r.csv")
     tr = plot.read_truth_csv(tmp_path / "t.csv")
-    fig = plot.timeline_figure(tl, P, tr)
+    fig = plot.drive_figure(tl, P, tr)
     axes = fig.axes
     assert len(axes) == 6
     labels = [ax.get_ylabel() for ax in axes]
@@ -275,7 +275,7 @@ def write_candump(path: Path, seconds: float = 3.0) -> tuple[float, float, float
 
 def test_candump_log_is_decoded_through_the_profile(tmp_path: Path) -> None:
     v, swa, yaw = write_candump(tmp_path / "drive.log")
-    tl = plot.load_timeline(tmp_path / "drive.log", load_config())
+    tl = plot.load_ticks(tmp_path / "drive.log", load_config())
     # ticks at t0 + k/100 up to the last frame (2.992 s): 300 ticks
     assert len(tl.time) == 300
     assert tl.time[0] == pytest.approx(1700000000.0)
@@ -284,7 +284,7 @@ def test_candump_log_is_decoded_through_the_profile(tmp_path: Path) -> None:
     assert np.allclose(tl.speed[late], v, rtol=2e-3)
     assert np.allclose(tl.steering_wheel_angle[late], swa, rtol=2e-3)
     assert np.allclose(tl.yaw_rate[late], yaw, rtol=5e-3, atol=2e-3)
-    fig = plot.timeline_figure(tl, P)
+    fig = plot.drive_figure(tl, P)
     assert len(fig.axes) == 6
     plot._pyplot().close(fig)
 
@@ -292,21 +292,21 @@ def test_candump_log_is_decoded_through_the_profile(tmp_path: Path) -> None:
 def test_candump_without_profile_frames_is_an_error(tmp_path: Path) -> None:
     (tmp_path / "x.log").write_text("(1.000000) can0 7FF#00\n")
     with pytest.raises(plot.PlotError, match="no input message of profile 'default' is in the log"):
-        plot.load_timeline(tmp_path / "x.log", load_config())
+        plot.load_ticks(tmp_path / "x.log", load_config())
     (tmp_path / "y.log").write_text("(1.000000) can0 7FF#00\nnot a candump line\n")
     with pytest.raises(plot.PlotError, match=r"y\.log:2"):
-        plot.load_timeline(tmp_path / "y.log", load_config())
+        plot.load_ticks(tmp_path / "y.log", load_config())
 
 
 def test_real_rav4_log_renders(tmp_path: Path) -> None:
     """comma2k19 (comma.ai), MIT licence: 60 s commute, speed 8–20 m/s (data/README.md)."""
     cfg = load_config(profile="toyota-rav4")
-    tl = plot.load_timeline(DATA / "rav4-comma2k19-seg40.log", cfg)
+    tl = plot.load_ticks(DATA / "rav4-comma2k19-seg40.log", cfg)
     assert 59.0 < tl.time[-1] - tl.time[0] < 61.0
     moving = tl.speed[np.isfinite(tl.speed)]
     assert np.percentile(moving, 5) > 7.5
     assert np.percentile(moving, 95) < 20.5
-    fig = plot.timeline_figure(tl, cfg.vehicle, steering_limit=cfg.classifier.steering_wheel_angle_limit)
+    fig = plot.drive_figure(tl, cfg.vehicle, steering_limit=cfg.classifier.steering_wheel_angle_limit)
     # a gentle commute: the wheel never leaves the straight-run band, so the vch panel is empty —
     # and says so, with the share of the ticks (issue 17: it used to be blank without a word)
     (box,) = fig.axes[4].texts
@@ -321,18 +321,18 @@ def test_real_rav4_log_renders(tmp_path: Path) -> None:
 # ----------------------------------------------------------------------------- vch panel (issue 17 item 7)
 
 
-def timeline(vch2: list[float], cvsi: list[float], speed: float = 15.0) -> plot.Timeline:
+def timeline(vch2: list[float], cvsi: list[float], speed: float = 15.0) -> plot.TickTable:
     n = len(vch2)
     cv = np.asarray(cvsi, dtype=float)
-    return plot.Timeline(
+    return plot.TickTable(
         time=np.arange(n) * 0.01, speed=np.full(n, speed), steering_wheel_angle=np.full(n, 0.3),
         yaw_rate=np.full(n, 0.1), lateral_accel=np.full(n, 1.5), vch2=np.asarray(vch2, dtype=float),
         cvsi=cv, valid=~np.isnan(cv),
     )
 
 
-def vch_line(tl: plot.Timeline) -> tuple[np.ndarray, np.ndarray]:
-    fig = plot.timeline_figure(tl, P, steering_limit=0.087)
+def vch_line(tl: plot.TickTable) -> tuple[np.ndarray, np.ndarray]:
+    fig = plot.drive_figure(tl, P, steering_limit=0.087)
     line = fig.axes[4].lines[0]
     assert line.get_label() == "vch measured"
     x, y = np.asarray(line.get_xdata(), dtype=float), np.asarray(line.get_ydata(), dtype=float)
@@ -376,9 +376,9 @@ def test_simulated_slalom_vch_never_jumps_across_the_break_away_band(tmp_path: P
     log = tmp_path / "slalom.log"
     assert main(["simulate", "--scenario", "slalom", "--seed", "1", "--duration", "5", "-o", str(log)]) == 0
     cfg = load_config()
-    tl = plot.load_timeline(log, cfg)
+    tl = plot.load_ticks(log, cfg)
     assert np.isin(tl.cvsi, [0.0]).any() and np.isin(tl.cvsi, [2.0]).any()  # it does cross zero and neutral
-    fig = plot.timeline_figure(tl, cfg.vehicle, steering_limit=cfg.classifier.steering_wheel_angle_limit)
+    fig = plot.drive_figure(tl, cfg.vehicle, steering_limit=cfg.classifier.steering_wheel_angle_limit)
     y = np.asarray(fig.axes[4].lines[0].get_ydata(), dtype=float)
     v = float(np.nanmedian(tl.speed))
     a, b = y[:-1], y[1:]
@@ -392,7 +392,7 @@ def test_legends_sit_outside_the_panels(tmp_path: Path) -> None:
     # a legend inside a panel covers part of the drive (the yaw-rate rise of the break-away)
     d = write_replay_csv(tmp_path / "r.csv")
     write_truth_csv(tmp_path / "t.csv", d)
-    fig = plot.timeline_figure(plot.read_replay_csv(tmp_path / "r.csv"), P, plot.read_truth_csv(tmp_path / "t.csv"))
+    fig = plot.drive_figure(plot.read_replay_csv(tmp_path / "r.csv"), P, plot.read_truth_csv(tmp_path / "t.csv"))
     fig.canvas.draw()
     renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
     for ax in fig.axes:

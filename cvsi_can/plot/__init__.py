@@ -9,7 +9,7 @@ function returning the :class:`matplotlib.figure.Figure` (tests read the axes ba
 Units on the axes are engineer-friendly and say so: deg at the steering wheel, deg/s,
 km/h for the vehicle speed, m/s for the characteristic velocity (as the paper quotes it).
 
-``backend`` (matplotlib, errors, colours), ``single_track`` (Fig. 2–5), ``timeline`` (a drive
+``backend`` (matplotlib, errors, colours), ``single_track`` (Fig. 2–5), ``ticks`` (a drive
 read back from CSV or replayed from a log), ``drive`` (the drive figure).
 """
 
@@ -19,10 +19,10 @@ from .backend import CLASS_COLOURS, DEFAULT_DPI, MissingDependencyError, PlotErr
 from .drive import (
     CORNERING_CLASSES,
     DRIVE_FIGSIZE,
+    drive_figure,
     not_evaluated_note,
     plot_drive,
     signed_vch,
-    timeline_figure,
     vch_evaluated,
     vch_trace,
 )
@@ -35,15 +35,15 @@ from .single_track import (
     step_response_speed_figure,
     step_response_stiffness_figure,
 )
-from .timeline import (
+from .ticks import (
     REPLAY_COLUMNS,
     TRUTH_COLUMNS,
-    Timeline,
-    Truth,
-    load_timeline,
+    TickTable,
+    TruthTable,
+    load_ticks,
     read_replay_csv,
     read_truth_csv,
-    timeline_from_log,
+    ticks_from_log,
 )
 
 __all__ = [
@@ -56,11 +56,12 @@ __all__ = [
     "TRUTH_COLUMNS",
     "MissingDependencyError",
     "PlotError",
-    "Timeline",
-    "Truth",
+    "TickTable",
+    "TruthTable",
     "_pyplot",
     "branch_speed",
-    "load_timeline",
+    "drive_figure",
+    "load_ticks",
     "model_figures",
     "not_evaluated_note",
     "plot_drive",
@@ -72,8 +73,7 @@ __all__ = [
     "signed_vch",
     "step_response_speed_figure",
     "step_response_stiffness_figure",
-    "timeline_figure",
-    "timeline_from_log",
+    "ticks_from_log",
     "vch_evaluated",
     "vch_trace",
 ]

@@ -12,7 +12,7 @@ import numpy as np
 from ..params import VehicleParams
 from ..types import Cvsi
 from .backend import CLASS_COLOURS, DEFAULT_DPI, MS2KMH, RAD2DEG, _pyplot, save_figure
-from .timeline import Timeline, Truth, load_timeline, read_truth_csv
+from .ticks import TickTable, TruthTable, load_ticks, read_truth_csv
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -38,7 +38,7 @@ def signed_vch(vch2: np.ndarray, clip: float) -> np.ndarray:
 CORNERING_CLASSES = tuple(int(k) for k in Cvsi if int(k) >= int(Cvsi.UNDERSTEER))  # 1..5: decided on q
 
 
-def vch_evaluated(tl: Timeline) -> np.ndarray:
+def vch_evaluated(tl: TickTable) -> np.ndarray:
     """Ticks whose vch² the decision logic used: a valid cornering class (1–5) with a vch².
 
     A straight run (0, −1) is decided on |ψ̇| alone (docs/method.md §6), so a vch² the core
@@ -73,7 +73,7 @@ def _share(count: int, n: int) -> str:
     return f"{share:.1f} %" if share >= 0.1 else f"{count} tick{'s' if count != 1 else ''}"
 
 
-def not_evaluated_note(tl: Timeline, steering_limit: float | None = None) -> tuple[str, bool]:
+def not_evaluated_note(tl: TickTable, steering_limit: float | None = None) -> tuple[str, bool]:
     """Why the vch panel has gaps, with each reason's share of the ticks; and whether it is empty.
 
     ``steering_limit`` is δst,Lim [rad] (``classifier.steering_wheel_angle_limit``), quoted in deg.
@@ -103,8 +103,8 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
-def _align_truth(truth: Truth, t0: float, t_end: float) -> tuple[np.ndarray, str]:
-    """Truth time on the drive's axis; when the clocks do not overlap, both start at 0 (noted)."""
+def _align_truth(truth: TruthTable, t0: float, t_end: float) -> tuple[np.ndarray, str]:
+    """TruthTable time on the drive's axis; when the clocks do not overlap, both start at 0 (noted)."""
     overlaps = truth.time[-1] >= t0 and truth.time[0] <= t_end
     if overlaps:
         return truth.time - t0, ""
@@ -136,10 +136,10 @@ def _reference_curves(
     return yaw_kin, yaw_ss, ay_kin, yaw_ss * speed
 
 
-def timeline_figure(
-    tl: Timeline,
+def drive_figure(
+    tl: TickTable,
     params: VehicleParams,
-    truth: Truth | None = None,
+    truth: TruthTable | None = None,
     title: str = "",
     vch_clip: float = 100.0,
     steering_limit: float | None = None,
@@ -243,7 +243,7 @@ def timeline_figure(
     return fig
 
 
-def _cvsi_axes(ax: Axes, t: np.ndarray, tl: Timeline, truth_t: np.ndarray | None, truth: Truth | None) -> None:
+def _cvsi_axes(ax: Axes, t: np.ndarray, tl: TickTable, truth_t: np.ndarray | None, truth: TruthTable | None) -> None:
     for k in Cvsi:
         ax.axhspan(int(k) - 0.5, int(k) + 0.5, color=CLASS_COLOURS[k], alpha=0.35 if k.unstable else 0.25, lw=0)
     for a, b in _runs(~tl.valid):
@@ -272,10 +272,10 @@ def plot_drive(
     title: str = "",
 ) -> Path:
     """Render the drive figure of a candump log or replay CSV into ``out`` (PNG)."""
-    tl = load_timeline(inp, config)
+    tl = load_ticks(inp, config)
     tr = read_truth_csv(truth) if truth is not None else None
     if tr is not None and truth is not None and not (tr.time[-1] >= tl.time[0] and tr.time[0] <= tl.time[-1]):
         print(f"cvsi-can plot: warning: {truth}: truth time does not overlap {inp}; aligned at the start",
               file=sys.stderr)
-    fig = timeline_figure(tl, config.vehicle, tr, title, steering_limit=config.classifier.steering_wheel_angle_limit)
+    fig = drive_figure(tl, config.vehicle, tr, title, steering_limit=config.classifier.steering_wheel_angle_limit)
     return save_figure(fig, out, dpi)

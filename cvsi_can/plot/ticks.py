@@ -29,7 +29,7 @@ TRUTH_COLUMNS: tuple[str, ...] = _TRUTH_COLUMNS
 
 
 @dataclass(frozen=True)
-class Timeline:
+class TickTable:
     """One row per tick (docs/method.md §7 replay CSV columns), SI; NaN where undefined."""
 
     time: np.ndarray
@@ -44,7 +44,7 @@ class Timeline:
 
 
 @dataclass(frozen=True)
-class Truth:
+class TruthTable:
     """The simulator's truth (docs/method.md §7 truth CSV), SI; NaN where undefined."""
 
     time: np.ndarray
@@ -113,7 +113,7 @@ def _read_csv(
     return arrays
 
 
-def read_replay_csv(path: str | Path) -> Timeline:
+def read_replay_csv(path: str | Path) -> TickTable:
     """A replay CSV (docs/method.md §7): ``cvsi`` empty when ``valid`` is 0, ``vch2`` (and unknown inputs) empty."""
     p = Path(path)
     # an input not yet received (or stale) is written as an empty cell: NaN, a gap in the plot
@@ -125,15 +125,15 @@ def read_replay_csv(path: str | Path) -> Timeline:
         row = int(np.argmax(bad_class))
         raise PlotError(f"{p}:{row + 2}: column 'cvsi': {c['cvsi'][row]!r} with valid=1; expected a class -1..5")
     cvsi = np.where(valid, c["cvsi"], np.nan)
-    return Timeline(c["time"], c["speed"], c["steering_wheel_angle"], c["yaw_rate"], c["lateral_accel"],
+    return TickTable(c["time"], c["speed"], c["steering_wheel_angle"], c["yaw_rate"], c["lateral_accel"],
                     c["vch2"], cvsi, valid, str(p))
 
 
-def read_truth_csv(path: str | Path) -> Truth:
+def read_truth_csv(path: str | Path) -> TruthTable:
     """A simulation truth CSV (docs/method.md §7)."""
     p = Path(path)
     c = _read_csv(p, TRUTH_COLUMNS, empty_ok=TRUTH_COLUMNS[1:], inf_ok=("vch2_true",))
-    return Truth(
+    return TruthTable(
         time=c["time"], cvsi_true=c["cvsi_true"], vch2_true=c["vch2_true"], speed=c["speed"],
         steering_wheel_angle=c["steering_wheel_angle"], yaw_rate=c["yaw_rate"], lateral_accel=c["lateral_accel"],
         beta=c["beta"], source=str(p),
@@ -149,8 +149,8 @@ def _looks_like_csv(path: Path) -> bool:
     return head.lstrip().startswith(b"time,") or path.suffix.lower() == ".csv"
 
 
-def timeline_from_log(path: str | Path, config: Config) -> Timeline:
-    """Replay a CAN log through the profile (:func:`cvsi_can.replay.replay_file`) into a :class:`Timeline`.
+def ticks_from_log(path: str | Path, config: Config) -> TickTable:
+    """Replay a CAN log through the profile (:func:`cvsi_can.replay.replay_file`) into a :class:`TickTable`.
 
     The rows are exactly those ``cvsi-can replay IN --csv`` writes (same timeline rule, gaps
     and decoding), read back through the docs/method.md §7 CSV contract.
@@ -184,9 +184,9 @@ def timeline_from_log(path: str | Path, config: Config) -> Timeline:
     return dataclasses.replace(tl, source=str(p))
 
 
-def load_timeline(path: str | Path, config: Config) -> Timeline:
+def load_ticks(path: str | Path, config: Config) -> TickTable:
     """A replay CSV (header ``time,...``) or a candump log decoded through ``config``'s profile."""
     p = Path(path)
     if _looks_like_csv(p):
         return read_replay_csv(p)
-    return timeline_from_log(p, config)
+    return ticks_from_log(p, config)
