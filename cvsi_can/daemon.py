@@ -767,7 +767,8 @@ class Daemon:
             if now >= next_status:
                 if rec is not None:
                     rec.flush()
-                    self._check_recorder()
+                    if rec.error:
+                        self._check_recorder()
                 if self.notifier.enabled:
                     self.notifier.status(self.status.summary())
                 next_status = now + int(STATUS_INTERVAL * 1e9)

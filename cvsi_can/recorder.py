@@ -15,7 +15,8 @@ Opening, for a service that systemd restarts (``Restart=always``) with the same 
 Writing: lines are buffered and written with :func:`os.write` at least once a second
 (:meth:`Recorder.flush`) or when 64 KiB are pending. A write that fails (``ENOSPC`` on a
 full disk, ``EIO``, ``EFBIG``…) stops the recording for good — the file is closed and keeps
-every line written before — and :attr:`Recorder.error` says why; the caller keeps
+every whole line written before (a partly written chunk is cut off again) — and
+:attr:`Recorder.error` says why; the caller keeps
 broadcasting and reports it. A recording is never resumed after a failure: a log with a
 hole would not replay to the live frames.
 """
@@ -110,12 +111,20 @@ class Recorder:
         self._pending.clear()
         self._pending_bytes = 0
         view = memoryview(data)
+        start = self.written
         try:
             while view:
                 n = os.write(fd, view)
                 view = view[n:]
                 self.written += n
         except OSError as exc:
+            if self.written > start:
+                # part of the chunk went out: cut it off again, so the file ends with a whole line
+                try:
+                    os.ftruncate(fd, start)
+                    self.written = start
+                except OSError:
+                    pass
             self._fail(exc)
 
     def _fail(self, exc: OSError) -> None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import errno
 import itertools
+import json
 import logging
 import math
 import os
@@ -436,8 +437,12 @@ def test_a_failing_bus_is_reconnected_with_backoff(config: Config, channel: str)
     status = r.daemon.status
     assert status.bus_errors >= 1 and status.reconnects >= 1
     assert status.state == "stopped"
-    # back-off, not a busy loop: 1 s down costs a handful of attempts
-    assert 2 <= len(opens) <= 12, len(opens)
+    # back-off, not a busy loop: each reopen waits at least the back-off, which doubles from
+    # 0.1 s to 5 s (lower bounds: a loaded machine only makes the gaps longer)
+    assert len(opens) >= 3, opens  # the first open, at least one failed reopen, the good one
+    gaps = [b - a for a, b in itertools.pairwise(opens)]
+    for i, gap in enumerate(gaps):
+        assert gap >= min(0.1 * 2**i, 5.0) - 0.002, (i, gaps)
     # while down: ticks went on, output invalid with the inputs stale
     down = r.of("down")
     assert len(down) >= 100
@@ -564,21 +569,33 @@ def _drain(sock: socket.socket) -> list[str]:
     return out
 
 
+class CountingNotifier(Notifier):
+    """Counts the watchdog pings asked for, whichever thread asks."""
+
+    pings = 0
+
+    def ping(self) -> bool:
+        self.pings += 1
+        return super().ping()
+
+
 def test_ready_watchdog_status_stopping(config: Config, channel: str, tmp_path: Path) -> None:
     listener = Listener(tmp_path / "n.sock")
-    during_stall: list[str] = []
+    pings_during_stall: list[int] = []
+    pings_at: list[tuple[float, int]] = []  # (tick time, pings before this tick's own) per tick
     stall = threading.Event()
+    STALL = 0.3  # s: 12 watchdog periods of 25 ms
 
     def on_tick(out: TickOutput, payload: bytes) -> None:
+        pings_at.append((out.time, notifier.pings))
         if stall.is_set():  # the loop itself hangs here, as a stuck loop would
             stall.clear()
-            time.sleep(0.05)  # let the listener take what was sent before the stall
-            n0 = len(listener.messages)
-            time.sleep(0.3)  # ~12 watchdog periods of 25 ms
-            during_stall.extend(listener.messages[n0:])
+            n0 = notifier.pings
+            time.sleep(STALL)
+            pings_during_stall.append(notifier.pings - n0)
 
     # 100 ms watchdog: pings every 25 ms of ticking
-    notifier = Notifier({"NOTIFY_SOCKET": listener.path, "WATCHDOG_USEC": "100000"})
+    notifier = CountingNotifier({"NOTIFY_SOCKET": listener.path, "WATCHDOG_USEC": "100000"})
     try:
         with (
             Car(channel, state=steady_turn(20.0, 30.0)),
@@ -593,11 +610,20 @@ def test_ready_watchdog_status_stopping(config: Config, channel: str, tmp_path: 
     finally:
         listener.close()
     msgs = listener.messages
-    assert during_stall == []  # nothing pings the watchdog while the loop is stuck
-    assert r.daemon.missed_ticks >= 20  # and the stall was counted, not made up
+    assert pings_during_stall == [0]  # nothing pings the watchdog while the loop is stuck
+    # and the stall was counted, not made up: it lasted at least STALL, i.e. 29 whole periods
+    assert r.daemon.missed_ticks >= 29
+    # while the loop ticks it pings at least once per 25 ms of its own tick clock: from any
+    # tick, the tick after the first one more than 25 ms later has seen a ping more
+    times = [t for t, _ in pings_at]
+    for i, (t, n) in enumerate(pings_at):
+        j = next((k for k in range(i, len(times)) if times[k] > t + 0.025 + 1e-6), None)
+        if j is None or j + 1 >= len(pings_at):
+            break
+        assert pings_at[j + 1][1] > n, (i, j, pings_at[i : j + 2])
     ready = [m for m in msgs if m.startswith("READY=1")]
     assert len(ready) == 1
-    assert msgs.count("WATCHDOG=1") >= 20  # 1.5 s of ticking / 25 ms, less scheduling slack
+    assert "WATCHDOG=1" in msgs
     assert any(m.startswith("STATUS=") for m in msgs)
     assert msgs[-1].startswith("STOPPING=1\nSTATUS=stopping; CVSI understeer; inputs ok;"), msgs[-1]
 
@@ -629,17 +655,14 @@ def test_sigterm_stops_the_process_cleanly(notify_socket: tuple[socket.socket, s
     )
     try:
         _wait_for(sock, "READY=1")
-        t = time.monotonic()
         proc.send_signal(signal.SIGTERM)
-        code = proc.wait(timeout=10)
-        elapsed = time.monotonic() - t
+        code = proc.wait(timeout=60)  # detects a hang; how fast: benchmarks/daemon_jitter.py
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
     err = proc.stderr.read() if proc.stderr else ""
     assert code == 0, err
-    assert elapsed < 3.0, elapsed  # requirement 1 s; generous for a loaded machine
     assert any(m.startswith("STOPPING=1") for m in _drain(sock))
 
 
@@ -711,3 +734,121 @@ def test_repeated_faults_are_rate_limited(caplog: pytest.LogCaptureFixture) -> N
         "TX queue full",
         "bus receive failed: 5 (4 similar suppressed)",
     ]
+
+
+# --------------------------------------------------------------- what the daemon tells the operator
+def test_run_says_what_it_listens_to_and_sends_without_v(notify_socket: tuple[socket.socket, str]) -> None:
+    """Start, a status line every --status-interval of the loop's clock, and a summary at the end."""
+    sock, path = notify_socket
+    chan = f"say-{uuid.uuid4().hex[:8]}"
+    proc = subprocess.Popen(
+        [*_cvsi_can(), "run", "-i", "virtual", "-c", chan, "--status-interval", "0.3"],
+        env=_env(path),
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        _wait_for(sock, "READY=1")
+        for _ in range(2):  # STATUS= once a second of the loop: >= 1 s, i.e. >= 3 status lines due
+            _wait_for(sock, "STATUS=")
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err = proc.stderr.read() if proc.stderr else ""
+    assert code == 0, err
+    lines = err.splitlines()
+    profile = ROOT / "cvsi_can" / "profiles" / "default.toml"
+    assert lines[0] == (
+        f"INFO cvsi_can.daemon.status: listening on virtual {chan} for 0x0C2, 0x130, 0x1A0 "
+        f"(ESP_Sensors, SteeringWheel, WheelSpeeds); profile default ({profile})"
+    ), lines[0]
+    assert lines[1] == "INFO cvsi_can.daemon.status: sending CVSI_Status 0x3E0 every 10 ms (100 Hz)"
+    periodic = [ln for ln in lines if ln.startswith("INFO cvsi_can.daemon.status: running; CVSI n/a; inputs ")]
+    assert len(periodic) >= 2, err
+    ticks = [int(ln.split("ticks ")[1].split()[0]) for ln in periodic]
+    assert ticks == sorted(ticks) and ticks[0] > 0
+    assert lines[-1].startswith("INFO cvsi_can.daemon.status: stopped after ") and " s: stopped; CVSI n/a;" in lines[-1]
+
+
+def test_v_is_taken_before_and_after_the_subcommand() -> None:
+    from cvsi_can.cli import build_parser
+
+    parser = build_parser()
+    for argv, count in ((["-v", "run"], 1), (["run", "-v"], 1), (["-v", "run", "-v"], 2), (["replay", "-vv", "x"], 2)):
+        args = parser.parse_args(argv)
+        assert args.verbose + args.verbose_after == count, argv
+    res = subprocess.run([*_cvsi_can(), "model", "-v"], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+
+
+# ------------------------------------------------------------- the live path across processes, no vcan
+UDP_GROUP = "239.74.163.2"  # python-can's IPv4 default group for udp_multicast
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_run_and_monitor_see_each_other_over_udp_multicast(tmp_path: Path) -> None:
+    """A simulated drive played by python-can's own player process, `cvsi-can run` and
+    `cvsi-can monitor` in two more: CVSI_Status goes from one process to the others."""
+    port = _free_udp_port()  # its own port: the group alone does not separate parallel runs on Linux
+    env = _env("/nonexistent") | {"CAN_CONFIG": json.dumps({"port": port, "hop_limit": 0})}
+    drive = tmp_path / "slalom.log"
+    assert cli_main(["simulate", "--scenario", "slalom", "--duration", "30", "-o", str(drive)]) == 0
+    listener = can.Bus(interface="udp_multicast", channel=UDP_GROUP, port=port, hop_limit=0)
+    procs: list[subprocess.Popen[str]] = []
+    try:
+        procs.append(
+            subprocess.Popen(
+                [*_cvsi_can(), "run", "-i", "udp_multicast", "-c", UDP_GROUP],
+                env=env,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+        )
+        procs.append(
+            subprocess.Popen(
+                [sys.executable, "-m", "can.player", "-i", "udp_multicast", "-c", UDP_GROUP, str(drive)],
+                env=env,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+        )
+        valid: list[dict[str, Any]] = []
+        end = time.monotonic() + 90  # detects a silent bus only
+        while len(valid) < 200 and time.monotonic() < end:
+            msg = listener.recv(0.5)
+            if msg is None or msg.arbitration_id != STATUS.frame_id:
+                continue
+            assert msg.data[0] == e2e_crc(STATUS.frame_id, msg.data), msg
+            sig = STATUS.decode(msg.data, decode_choices=False)
+            if sig["Valid"] == 1:
+                valid.append(sig)
+        assert len(valid) >= 200, f"{len(valid)} valid CVSI_Status frames: {procs[0].poll()}"
+        mon = subprocess.run(
+            [*_cvsi_can(), "monitor", "-i", "udp_multicast", "-c", UDP_GROUP, "--once", "--duration", "1.5"],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        codes = [p.wait(timeout=60) for p in procs]
+        listener.shutdown()
+    assert mon.returncode == 0, mon.stderr
+    assert "CVSI (daemon): " in mon.stdout and "CVSI_Status rate" in mon.stdout, mon.stdout
+    assert "CVSI (daemon): n/a" not in mon.stdout, mon.stdout
+    assert codes[0] == 0
+    # the drive's speed, as the daemon measured it live
+    speeds = [s["VehicleSpeed"] for s in valid]
+    assert all(13.0 < v < 17.0 for v in speeds), (min(speeds), max(speeds))  # a 15 m/s slalom

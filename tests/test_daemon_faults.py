@@ -1,0 +1,414 @@
+"""The daemon never hangs and never stops broadcasting (issue 18: F18, F19, F21, learnt state on SIGHUP).
+
+Each test reproduces a defect found by an adversarial run against the daemon before its fix:
+
+- F19: the config path turned into a FIFO, then SIGHUP: the tick loop blocked in ``open`` for
+  ever (no frames, no watchdog, SIGTERM ignored);
+- F18: a reload parsed the config and DBC in the tick thread: no frames while it ran;
+- F21: ``--record`` followed a symlink and truncated its target, truncated the previous
+  recording, and a full disk ended the daemon;
+- a reload reset what the core had learnt (the yaw-rate offset; the class in a steady turn
+  moved) and restarted the CVSI_Status alive counter.
+
+The verdicts count ticks and frames, never wall-clock time: a slow machine makes a test
+slower, not red.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import itertools
+import os
+import re
+import resource
+import signal
+import socket
+import stat
+import subprocess
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import can
+import pytest
+from test_daemon import (
+    STATUS,
+    Car,
+    Running,
+    Tick,
+    _cvsi_can,
+    _env,
+    _wait_for,
+    check_frame,
+    steady_turn,
+)
+
+from cvsi_can.config import Config, load_config
+from cvsi_can.daemon import Daemon
+from cvsi_can.io.candump import parse_line
+from cvsi_can.recorder import Recorder, RecordError, rotated_name
+from cvsi_can.types import TickOutput
+
+pytestmark = pytest.mark.timeout(180)
+
+
+@pytest.fixture
+def channel() -> str:
+    return f"cvsi-faults-{uuid.uuid4().hex[:8]}"
+
+
+@pytest.fixture
+def config_file(tmp_path: Path) -> Path:
+    # inputs go stale after 10 cycle times: the sender thread shares a loaded machine (test_daemon.py)
+    path = tmp_path / "daemon-test.toml"
+    path.write_text('profile = "default"\n[loop]\nstale_factor = 10.0\n')
+    return path
+
+
+@pytest.fixture
+def config(config_file: Path) -> Config:
+    return load_config(config_file)
+
+
+@pytest.fixture
+def notify_socket(tmp_path: Path) -> Iterator[tuple[socket.socket, str]]:
+    path = str(tmp_path / "n.sock")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(path)
+    sock.settimeout(30.0)
+    yield sock, path
+    sock.close()
+
+
+def wait_until(cond: Callable[[], bool], what: str, timeout: float = 60.0) -> None:
+    """Poll ``cond``; the timeout only detects a hang, it is not the thing tested."""
+    end = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > end:
+            raise AssertionError(f"never happened: {what}")
+        time.sleep(0.005)
+
+
+def counters(ticks: list[Tick]) -> list[int]:
+    return [t.payload[1] & 0x0F for t in ticks]
+
+
+def assert_counter_continuous(ticks: list[Tick]) -> None:
+    """The CVSI_Status alive counter steps by 1 (mod 16) from each frame to the next."""
+    jumps = [(i, a, b) for i, (a, b) in enumerate(itertools.pairwise(counters(ticks))) if (b - a) & 0xF != 1]
+    assert not jumps, f"alive counter jumps at frames {jumps[:5]}"
+
+
+# ------------------------------------------------------------------------------------------- F18
+def test_f18_a_slow_reload_keeps_the_broadcast_going(config: Config, channel: str) -> None:
+    """While a reload is still reading/parsing, every tick goes out with the old config."""
+    release = threading.Event()
+    loading = threading.Event()
+    fast = config.replace(loop=dataclasses.replace(config.loop, rate=200.0))
+
+    def slow_reload() -> Config:
+        loading.set()
+        release.wait(120)  # as long as the test likes: a parse that takes its time
+        return fast
+
+    listener = can.Bus(interface="virtual", channel=channel)
+    received: list[can.Message] = []
+    stop = threading.Event()
+
+    def listen() -> None:
+        while not stop.is_set():
+            msg = listener.recv(0.05)
+            if msg is not None and msg.arbitration_id == STATUS.frame_id:
+                received.append(msg)
+
+    th = threading.Thread(target=listen, daemon=True)
+    th.start()
+    try:
+        with (
+            Car(channel, state=steady_turn(20.0, 30.0)),
+            Running(
+                lambda cb: Daemon(config, interface="virtual", channel=channel, on_tick=cb, reload=slow_reload)
+            ) as r,
+        ):
+            r.wait_ticks(100)
+            r.daemon.request_reload()
+            wait_until(loading.is_set, "the reload started")
+            on_bus0, missed0 = len(received), r.daemon.missed_ticks
+            r.phase = "reloading"
+            r.wait_ticks(100)  # the reload is still blocked: these ticks must happen anyway
+            during = r.daemon.status
+            on_bus = len(received) - on_bus0
+            missed = r.daemon.missed_ticks - missed0
+            release.set()
+            wait_until(lambda: r.daemon.reloads == 1, "the reload finished")
+            r.phase = "after"
+            r.wait_ticks(100)
+    finally:
+        stop.set()
+        th.join(5)
+        listener.shutdown()
+    assert during.reloading and "reload in progress" in during.summary()
+    assert during.rate == 100.0  # still the old config
+    # frames kept coming on the bus during the reload, and ticks were not skipped for it:
+    # at most one tick in ten may have been lost to the machine's load
+    assert on_bus >= 100, on_bus
+    assert missed <= on_bus // 10, (missed, on_bus)
+    assert r.daemon.rate == 200.0 and r.daemon.config is fast
+    # every frame on the bus decodes, and the alive counter never restarted
+    assert_counter_continuous(r.ticks)
+    assert all(check_frame(t)["Valid"] == 1 and check_frame(t)["CVSI"] == 1 for t in r.of("after")[-50:])
+
+
+# ------------------------------------------------------------------------------------------- F19
+def test_f19_a_reload_blocked_on_a_fifo_is_abandoned_and_the_loop_ticks_on(
+    config: Config, channel: str, tmp_path: Path
+) -> None:
+    fifo = tmp_path / "config.toml"
+    os.mkfifo(fifo)
+    supply: list[Callable[[], Config]] = [lambda: load_config(fifo), lambda: config]
+
+    def reload() -> Config:
+        return supply.pop(0)()
+
+    try:
+        with Running(
+            lambda cb: Daemon(
+                config, interface="virtual", channel=channel, on_tick=cb, reload=reload, reload_timeout=0.5
+            )
+        ) as r:
+            r.wait_ticks(20)
+            core0 = r.daemon.core
+            r.daemon.request_reload()
+            n0 = len(r.ticks)
+            wait_until(lambda: r.daemon.reload_failures == 1, "the blocked reload was abandoned")
+            assert len(r.ticks) > n0  # the loop went on meanwhile
+            assert r.daemon.core is core0 and r.daemon.config is config
+            # a second SIGHUP works although the first worker may still block in open()
+            r.daemon.request_reload()
+            wait_until(lambda: r.daemon.reloads == 1, "the next reload went through")
+            r.wait_ticks(10)
+    finally:
+        # release a worker still blocked opening the FIFO for reading
+        with contextlib.suppress(OSError):
+            os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+    assert r.code == 0
+
+
+def test_f19_sigterm_ends_the_process_during_a_reload_blocked_on_a_fifo(
+    tmp_path: Path, notify_socket: tuple[socket.socket, str]
+) -> None:
+    """The adversarial run's reproduction: config replaced by a FIFO, SIGHUP, then SIGTERM."""
+    sock, path = notify_socket
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[loop]\nrate = 100.0\n")
+    env = _env(path) | {"WATCHDOG_USEC": "400000"}  # a ping every 100 ms while the loop ticks
+    proc = subprocess.Popen(
+        [*_cvsi_can(), "run", "-i", "virtual", "-c", f"f19-{uuid.uuid4().hex[:8]}", "--config", str(cfg)],
+        env=env,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        _wait_for(sock, "READY=1")
+        cfg.unlink()
+        os.mkfifo(cfg)
+        proc.send_signal(signal.SIGHUP)
+        _wait_for(sock, "RELOADING=1")
+        # the loop keeps ticking (and so feeding the watchdog) while the reload blocks
+        for _ in range(5):
+            _wait_for(sock, "WATCHDOG=1")
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=60)  # a hang detector, not a timing requirement
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        with contextlib.suppress(OSError):
+            os.close(os.open(cfg, os.O_WRONLY | os.O_NONBLOCK))
+    err = proc.stderr.read() if proc.stderr else ""
+    assert code == 0, err
+
+
+# --------------------------------------------------------------------- learnt state across SIGHUP
+def test_a_reload_in_a_steady_turn_changes_nothing_on_the_bus(config: Config, config_file: Path, channel: str) -> None:
+    """Same config reloaded mid-turn: every frame around the swap Valid=1, class 1, counter continuous."""
+    with (
+        Car(channel, state=steady_turn(20.0, 30.0)),
+        Running(
+            lambda cb: Daemon(
+                config, interface="virtual", channel=channel, on_tick=cb, reload=lambda: load_config(config_file)
+            )
+        ) as r,
+    ):
+        r.wait_ticks(300)
+        r.phase = "around"
+        r.daemon.request_reload()
+        wait_until(lambda: r.daemon.reloads == 1, "the reload finished")
+        r.wait_ticks(150)
+    around = [*r.of("start")[-50:], *r.of("around")]
+    sigs = [check_frame(t) for t in around]
+    assert [i for i, s in enumerate(sigs) if s["Valid"] != 1 or s["CVSI"] != 1] == []
+    assert_counter_continuous(r.ticks)
+
+
+def test_sighup_keeps_the_learnt_yaw_offset_unless_the_vehicle_changes(
+    config: Config, config_file: Path, channel: str
+) -> None:
+    """A yaw-rate sensor reading +0.5 °/s on a straight drive: the learnt offset survives a
+    reload of the same vehicle; a changed vehicle starts learning again."""
+    changed = config.replace(vehicle=dataclasses.replace(config.vehicle, mass=config.vehicle.mass * 1.01))
+    supply: list[Callable[[], Config]] = [lambda: load_config(config_file), lambda: changed]
+    seen: list[tuple[int, float, float]] = []  # (reloads so far, offset, learned time) per tick
+    daemons: list[Daemon] = []
+
+    def hook(out: TickOutput, payload: bytes) -> None:
+        d = daemons[0]
+        off = d.core.state.offset
+        seen.append((d.reloads, off.offset, off.learned_time))
+
+    def make(cb: Callable[[TickOutput, bytes], None]) -> Daemon:
+        d = Daemon(config, interface="virtual", channel=channel, on_tick=cb, reload=lambda: supply.pop(0)())
+        daemons.append(d)
+        return d
+
+    straight = {"v": 20.0, "swa": 0.0, "yaw": 0.5, "ay": 0.0}
+    with Car(channel, state=straight), Running(make, hook) as r:
+        r.wait_ticks(200)
+        for n in (1, 2):
+            r.daemon.request_reload()
+            wait_until(lambda: r.daemon.reloads == n, f"reload {n}")  # noqa: B023 - called at once
+            r.wait_ticks(20)
+    before = [s for s in seen if s[0] == 0]
+    same = [s for s in seen if s[0] == 1]
+    other = [s for s in seen if s[0] == 2]
+    offset0, learned0 = before[-1][1], before[-1][2]
+    assert offset0 > 0.3 * 0.5 * 3.14159 / 180  # it has learnt a good part of the 0.5 °/s
+    # same vehicle: the first tick of the new core goes on from where the old one was
+    assert same[0][2] > learned0 and abs(same[0][1] - offset0) < 0.05 * offset0, (before[-1], same[0])
+    # the vehicle changed: learning starts again from zero
+    assert other[0][2] < 0.1 and abs(other[0][1]) < 0.2 * offset0, (same[-1], other[0])
+
+
+# ------------------------------------------------------------------------------------------- F21
+def test_f21_record_refuses_a_symlink_and_leaves_its_target_alone(tmp_path: Path) -> None:
+    target = tmp_path / "precious.txt"
+    target.write_text("keep me\n")
+    link = tmp_path / "rec.log"
+    link.symlink_to(target)
+    dangling = tmp_path / "dangling.log"
+    dangling.symlink_to(tmp_path / "nowhere" / "x.log")
+    for path in (link, dangling):
+        res = subprocess.run(
+            [*_cvsi_can(), "run", "-i", "virtual", "-c", "x", "--record", str(path)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            env=_env("/nonexistent"),
+        )
+        assert res.returncode == 1, res.stderr
+        assert f"--record {path}: is a symbolic link" in res.stderr
+        assert "Traceback" not in res.stderr
+    assert target.read_text() == "keep me\n"
+    assert not (tmp_path / "nowhere").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dangling.log", "precious.txt", "rec.log"]
+
+
+def test_f21_an_existing_recording_is_kept_and_the_new_one_gets_its_own_name(tmp_path: Path) -> None:
+    old = tmp_path / "can0.log"
+    old.write_text("(1.000000) can0 0C2#00\n")
+    started = 1797312355.0  # 2026-12-15 05:25:55 UTC
+    rec = Recorder.open(old, started=started)
+    rec.write("(2.000000) can0 0C2#01\n")
+    rec.close()
+    assert old.read_text() == "(1.000000) can0 0C2#00\n"  # untouched
+    assert rec.kept == old and rec.path == tmp_path / "can0.20261215T052555Z.log"
+    assert rec.path.read_text() == "(2.000000) can0 0C2#01\n"
+    assert stat.S_IMODE(rec.path.stat().st_mode) & ~0o644 == 0  # 0644 less the umask
+    # a restart within the same second: a third name, still nothing overwritten
+    again = Recorder.open(old, started=started)
+    again.close()
+    assert again.path == tmp_path / "can0.20261215T052555Z-1.log"
+    assert rec.path.read_text() == "(2.000000) can0 0C2#01\n"
+    assert rotated_name(Path("/x/y.log"), started) == Path("/x/y.20261215T052555Z.log")
+    with pytest.raises(RecordError, match="not a regular file"):
+        Recorder.open(tmp_path)
+
+
+def test_f21_a_full_disk_stops_the_recording_not_the_broadcast(
+    config: Config, channel: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Writes to /dev/full fail with ENOSPC, as on a full file system."""
+    path = tmp_path / "rec.log"
+
+    def open_on_full_disk(requested: str | Path, started: float | None = None) -> Recorder:
+        return Recorder(os.open("/dev/full", os.O_WRONLY | os.O_CLOEXEC), Path(requested))
+
+    monkeypatch.setattr(Recorder, "open", staticmethod(open_on_full_disk))
+    with (
+        Car(channel, state=steady_turn(20.0, 30.0)),
+        Running(lambda cb: Daemon(config, interface="virtual", channel=channel, record=path, on_tick=cb)) as r,
+    ):
+        wait_until(lambda: bool(r.daemon.record_error), "the write failed")
+        failed_at = len(r.ticks)
+        r.wait_ticks(100)
+        status = r.daemon.status
+    assert "No space left on device" in r.daemon.record_error
+    assert status.record.startswith("recording stopped: No space left on device")
+    assert status.record in status.summary()
+    assert r.daemon.recorder is None
+    # broadcasting went on, with valid frames, every one sent
+    after = r.ticks[failed_at:]
+    assert len(after) >= 100 and all(check_frame(t)["Valid"] == 1 for t in after[-20:])
+    assert status.tx_sent == status.ticks
+    assert r.code == 0
+
+
+def _limit_file_size() -> None:
+    # EFBIG beyond 8 KiB, like a quota or a full disk; Python itself ignores SIGXFSZ
+    resource.setrlimit(resource.RLIMIT_FSIZE, (8192, 8192))
+
+
+def test_f21_the_process_keeps_broadcasting_when_its_recording_cannot_grow(
+    tmp_path: Path, notify_socket: tuple[socket.socket, str]
+) -> None:
+    sock, path = notify_socket
+    record = tmp_path / "rec.log"
+    proc = subprocess.Popen(
+        [*_cvsi_can(), "run", "-i", "virtual", "-c", f"f21-{uuid.uuid4().hex[:8]}", "--record", str(record)],
+        env=_env(path),
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_limit_file_size,
+    )
+    try:
+        _wait_for(sock, "READY=1")
+        while True:
+            m = _wait_for(sock, "STATUS=")[-1]
+            if "recording stopped" in m:
+                break
+        ticks_then = int(re.search(r"ticks (\d+)", m).group(1))  # type: ignore[union-attr]
+        ticks_later = ticks_then
+        for _ in range(5):  # the next status lines (one a second) count on
+            later = _wait_for(sock, "STATUS=")[-1]
+            ticks_later = int(re.search(r"ticks (\d+)", later).group(1))  # type: ignore[union-attr]
+            if ticks_later > ticks_then:
+                break
+        assert proc.poll() is None
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err = proc.stderr.read() if proc.stderr else ""
+    assert code == 0, err
+    assert ticks_later > ticks_then  # still ticking (and sending) after the recording stopped
+    assert "File too large" in m and "File too large" in err and "still broadcasting" in err
+    # what was recorded is whole lines, each a CVSI_Status frame the daemon produced
+    text = record.read_text()
+    assert text.endswith("\n") and 0 < len(text) <= 8192
+    frames = [parse_line(line) for line in text.splitlines()]
+    assert all(f is not None and f.arbitration_id == STATUS.frame_id for f in frames)
