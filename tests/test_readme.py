@@ -138,9 +138,16 @@ PENDING_SPEC_CITATIONS = {
 
 def test_nothing_cites_a_spec_outside_the_repository() -> None:
     """Code, tests and docs cite docs/method.md; a "SPEC §N" points at a file a clone does not have."""
-    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
-    if not files:
-        pytest.skip("not a git checkout")
+    listed = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True)
+    if listed.returncode == 0 and listed.stdout:
+        files = listed.stdout.split()
+    else:  # an unpacked sdist or archive: every file but build output and environments
+        skip = {".git", "build", "dist", ".venv", "__pycache__", ".mypy_cache", ".ruff_cache", ".pytest_cache"}
+        files = [
+            p.relative_to(ROOT).as_posix()
+            for p in ROOT.rglob("*")
+            if p.is_file() and not skip.intersection(p.relative_to(ROOT).parts) and ".egg-info" not in str(p)
+        ]
     this = Path(__file__).resolve().relative_to(ROOT).as_posix()
     cited = []
     for name in files:
