@@ -332,7 +332,8 @@ def test_f3_corrupt_gz_is_one_line_naming_the_file(
     gz.write_bytes(bytes(data))
     assert _replay(str(gz)) == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith(f"cvsi-can replay: {gz}: ") and "Traceback" not in err[0]
+    # the lines before the damage are read; the first garbage line (or the gzip check) stops it
+    assert len(err) == 1 and err[0].startswith(f"cvsi-can replay: {gz}:") and "Traceback" not in err[0]
     not_gz = tmp_path / "plain.log.gz"
     not_gz.write_bytes(rav4_head.read_bytes())
     assert _replay(str(not_gz)) == 1
@@ -410,7 +411,7 @@ def test_f5_csv_is_read_like_python_can_writes_it(tmp_path: Path) -> None:
     ]
 
 
-_ASC_HEAD = "date Mon Jan 1 00:00:00.000 am 2024\nbase hex  timestamps absolute\nno internal events logged\n"
+_ASC_HEAD = "date Mon Jan 1 12:00:00.000 am 2024\nbase hex  timestamps absolute\nno internal events logged\n"
 
 
 @pytest.mark.parametrize(

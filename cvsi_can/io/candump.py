@@ -460,6 +460,10 @@ def iter_frames(
                     consumed += len(more)
                     if not more or more.endswith(b"\n"):
                         break
+                if raw and not overlong and not raw.endswith(b"\n"):
+                    # the file's last line, or a stream that failed mid-line (a truncated .gz):
+                    # tell them apart before parsing it, as the vectorized reader does
+                    fh.read(1)
             except _READ_ERRORS as exc:
                 raise read_error(name, exc, line_no) from None
             if not raw:
@@ -788,20 +792,19 @@ def iter_chunks(
     with open_binary(path) as fh:
         carry = b""
         while True:
-            try:
-                block = fh.read(chunk_bytes)
-            except _READ_ERRORS as exc:
-                raise read_error(name, exc, line_no - 1) from None
-            eof = not block
+            block, failure = _read_block(fh, chunk_bytes)
+            eof = not block and failure is None
             if discarding:
                 nl = block.find(b"\n")
                 consumed += len(block) if nl < 0 else nl + 1
+                if nl < 0 and failure is not None:
+                    raise read_error(name, failure, line_no - 1)
                 if nl < 0 and not eof:
                     continue
                 discarding = False
                 line_no += 1
                 block = b"" if nl < 0 else block[nl + 1 :]
-                if not block and not eof:
+                if not block and not eof and failure is None:
                     continue
             data = carry + block
             if eof:
@@ -813,6 +816,8 @@ def iter_chunks(
             else:
                 cut = data.rfind(b"\n") + 1
                 if cut == 0:
+                    if failure is not None:  # the stream broke inside this line
+                        raise read_error(name, failure, line_no - 1)
                     if len(data) > MAX_LINE_BYTES:
                         err = CandumpError(name, line_no, "length", _TOO_LONG)
                         if not skip_bad:
@@ -832,8 +837,33 @@ def iter_chunks(
             if progress is not None:
                 progress(_file_position(fh, consumed))
             yield chunk
+            if failure is not None:  # every complete line before the failure was read, as per frame
+                raise read_error(name, failure, line_no - 1)
             if eof:
                 break
+
+
+def _read_block(fh: Any, n: int) -> tuple[bytes, BaseException | None]:
+    """Up to ``n`` bytes, and the exception that stopped the read early (the bytes read before a
+    truncated or corrupt .gz fails are kept: their lines are parsed before the failure is told)."""
+    read1 = getattr(fh, "read1", None)
+    if read1 is None:
+        try:
+            return fh.read(n), None
+        except _READ_ERRORS as exc:
+            return b"", exc
+    parts: list[bytes] = []
+    got = 0
+    try:
+        while got < n:
+            b = read1(n - got)
+            if not b:
+                break
+            parts.append(b)
+            got += len(b)
+    except _READ_ERRORS as exc:
+        return b"".join(parts), exc
+    return b"".join(parts), None
 
 
 # --------------------------------------------------------------------------- writer

@@ -312,20 +312,26 @@ def check_output_id(config: Config) -> None:
     out_msg = _get_message(out_db, out.message, key="output.message", dbc_path=out.dbc)
     can_id = out.can_id if out.can_id >= 0 else int(out_msg.frame_id)
     ext = bool(out_msg.is_extended_frame) or can_id > 0x7FF
+    origin = f"{can_id:#x}" if out.can_id >= 0 else f"{can_id:#x} (the ID of {out_msg.name}; can_id = -1)"
     sig = config.signals
-    paths = {src.dbc or sig.dbc for src in sig.sources.values()}
-    out_real = os.path.realpath(out.dbc)
-    for dbc_path in sorted(paths):
-        db = load_dbc(dbc_path, key="signals.dbc")
-        same_file = os.path.realpath(dbc_path) == out_real
-        for msg in db.messages:
-            if same_file and msg.name == out_msg.name:
-                continue  # the output message itself, defined beside the inputs
-            if int(msg.frame_id) == can_id and bool(msg.is_extended_frame) == ext:
-                origin = f"{can_id:#x}" if out.can_id >= 0 else f"{can_id:#x} (the ID of {out_msg.name}; can_id = -1)"
+    for q, src in sig.sources.items():  # the profile's own input messages: always a conflict
+        path = src.dbc or sig.dbc
+        msg = _get_message(load_dbc(path, key="signals.dbc"), src.message, key=f"signals.{q}.message", dbc_path=path)
+        if int(msg.frame_id) == can_id and bool(msg.is_extended_frame) == ext:
+            raise ConfigError(
+                f"{origin} is the ID of message {msg.name}, the input signals.{q} is read from; the monitor "
+                "would read its own output as an input: choose an ID no input message uses",
+                key="output.can_id",
+            )
+    for path in sorted({src.dbc or sig.dbc for src in sig.sources.values()}):
+        for msg in load_dbc(path, key="signals.dbc").messages:
+            # any other message of an input DBC on that ID is another ECU's frame on the same bus;
+            # the output message itself, defined beside the inputs (dbc/cvsi.dbc), is not
+            if msg.name != out_msg.name and int(msg.frame_id) == can_id and bool(msg.is_extended_frame) == ext:
                 raise ConfigError(
-                    f"{origin} is the ID of message {msg.name} in input DBC {printable(dbc_path)}; the monitor "
-                    "would read its own output as an input: choose an ID no input message uses",
+                    f"{origin} is the ID of message {msg.name} in input DBC {printable(path)}; the monitor "
+                    "and that ECU would send on one ID (a daemon --record replayed with --ticks-from-log "
+                    "could not tell them apart): choose an ID no message of the input DBC uses",
                     key="output.can_id",
                 )
 
