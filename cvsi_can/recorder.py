@@ -12,6 +12,11 @@ Opening, for a service that systemd restarts (``Restart=always``) with the same 
 - anything else (a directory, a FIFO, a device): refused — a FIFO or a terminal would let a
   slow reader block the tick loop.
 
+This departs on purpose from the product's output policy (:mod:`cvsi_can.io.outputs`), which
+replaces a file atomically when the output is complete and writes through symlinks: a
+recording must reach the disk while it is made (a crash keeps what was recorded), and the
+previous run's recording is data to keep, not an old version to replace.
+
 Writing: lines are buffered and written with :func:`os.write` at least once a second
 (:meth:`Recorder.flush`) or when 64 KiB are pending. A write that fails (``ENOSPC`` on a
 full disk, ``EIO``, ``EFBIG``…) stops the recording for good — the file is closed and keeps
@@ -27,6 +32,8 @@ import os
 import stat
 import time
 from pathlib import Path
+
+from .io.outputs import printable
 
 __all__ = ["RecordError", "Recorder", "rotated_name"]
 
@@ -69,15 +76,17 @@ class Recorder:
         except FileExistsError:
             pass
         except OSError as exc:
-            raise RecordError(f"--record {path}: {exc.strerror}") from None
+            raise RecordError(f"--record {printable(str(path))}: {exc.strerror}") from None
         try:
             st = os.lstat(path)
         except OSError as exc:
-            raise RecordError(f"--record {path}: {exc.strerror}") from None
+            raise RecordError(f"--record {printable(str(path))}: {exc.strerror}") from None
         if stat.S_ISLNK(st.st_mode):
-            raise RecordError(f"--record {path}: is a symbolic link; it is not followed (name the file itself)")
+            raise RecordError(
+                f"--record {printable(str(path))}: is a symbolic link; it is not followed (name the file itself)"
+            )
         if not stat.S_ISREG(st.st_mode):
-            raise RecordError(f"--record {path}: exists and is not a regular file")
+            raise RecordError(f"--record {printable(str(path))}: exists and is not a regular file")
         base = rotated_name(path, when)
         for n in range(1000):
             candidate = base if n == 0 else base.with_name(f"{base.stem}-{n}{base.suffix}")
@@ -86,8 +95,8 @@ class Recorder:
             except FileExistsError:
                 continue
             except OSError as exc:
-                raise RecordError(f"--record {candidate}: {exc.strerror}") from None
-        raise RecordError(f"--record {path}: no free name next to it ({base} and 999 more exist)")
+                raise RecordError(f"--record {printable(str(candidate))}: {exc.strerror}") from None
+        raise RecordError(f"--record {printable(str(path))}: no free name next to it ({base} and 999 more exist)")
 
     @property
     def active(self) -> bool:

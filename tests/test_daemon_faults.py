@@ -168,7 +168,14 @@ def test_f19_a_reload_blocked_on_a_fifo_is_abandoned_and_the_loop_ticks_on(
 ) -> None:
     fifo = tmp_path / "config.toml"
     os.mkfifo(fifo)
-    supply: list[Callable[[], Config]] = [lambda: load_config(fifo), lambda: config]
+
+    def read_blocking() -> Config:
+        # any loader that blocks: here a plain open() of a FIFO nobody writes to (config.py
+        # itself now refuses FIFOs up front; the daemon must not depend on every loader doing so)
+        fifo.read_text()
+        return config
+
+    supply: list[Callable[[], Config]] = [read_blocking, lambda: config]
 
     def reload() -> Config:
         return supply.pop(0)()
@@ -185,6 +192,7 @@ def test_f19_a_reload_blocked_on_a_fifo_is_abandoned_and_the_loop_ticks_on(
             n0 = len(r.ticks)
             wait_until(lambda: r.daemon.reload_failures == 1, "the blocked reload was abandoned")
             assert len(r.ticks) > n0  # the loop went on meanwhile
+            assert r.daemon._abandoned and r.daemon._abandoned[0].thread.is_alive()  # still blocked
             assert r.daemon.core is core0 and r.daemon.config is config
             # a second SIGHUP works although the first worker may still block in open()
             r.daemon.request_reload()
