@@ -176,7 +176,7 @@ class ProfileSpread:
     mass: float = 0.10  # m and Jz, each on its own
 
 
-def run_profile(config: Config, scenario: str, seed: int, spread: ProfileSpread | None = None) -> Config:
+def run_profile(config: Config, scenario: str, seed: int, spread: ProfileSpread | None = ProfileSpread()) -> Config:
     """The monitor's configuration for one bench run: the car's profile with c'F, cR, m and Jz
     each off by a factor drawn uniformly within ±``spread`` (seeded by scenario and seed), as
     every real car differs from its profile.  ``spread=None``: the profile is the car."""

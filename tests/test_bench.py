@@ -165,12 +165,31 @@ def test_realtime_bench_on_the_virtual_bus() -> None:
     drive = simulate_drive(CFG, "straight", seed=2, duration=1.5)
     outputs, stats = run_realtime(drive, CFG)
     assert stats.frames_sent == len(drive.frames)
-    assert stats.outputs_received > 0.5 * drive.duration * RATE  # no timing assertion: just that it ticked
+    # every CVSI_Status the daemon put on the bus decodes: CRC right, counter +1 per frame
     assert stats.crc_errors == 0 and stats.counter_errors == 0
-    assert stats.latency.size > 0 and np.all(stats.latency >= 0)
+    valid = outputs.cvsi != NA
+    # the frames reached the daemon (Valid needs fresh inputs from the bus) and its classes are the
+    # straight drive's; before the car's first frame nothing can be valid
+    assert valid.any()
+    assert set(outputs.cvsi[valid].tolist()) == {0}
+    assert np.all(outputs.time[valid] >= drive.frames[0].timestamp)
     s = score(drive.truth, outputs, CFG, scenario="straight", realtime=stats.summary())
     assert s.false_alarm_ticks == 0
-    assert "latency" in format_table([s])
+
+
+def test_table_shows_the_realtime_figures_it_is_given() -> None:
+    truth = _truth([1] * 20)
+    rt = {
+        "latency_median": 0.004,
+        "latency_p99": 0.009,
+        "jitter_std": 0.0002,
+        "jitter_max": 0.0031,
+        "lateness_p99": 0.00015,
+    }
+    s = score(truth, _outputs([1] * 20), CFG, scenario="demo", realtime=rt)
+    row = format_table([s]).splitlines()[2]
+    assert row.endswith("| 4/9 | 0.20/3.10 | 0.15 |")
+    assert "latency" not in format_table([score(truth, _outputs([1] * 20), CFG)])
 
 
 def test_bench_cli_offline_writes_markdown(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]

@@ -9,7 +9,7 @@ steering wheel), ISO 8855 signs.
 ``s-bend``         a fast steering reversal between two curves: 4–8 m/s² (seed mod 5 picks
                    4, 5, 6, 7, 8), reversal in 0.3–0.6 s, 15–45 m/s, either direction first.
 ``lane-change``    ISO 3888-2 double lane change (obstacle avoidance): lateral offset 3.0–3.5 m and
-                   back, peak 4–8 m/s² (seed mod 5), 15–25 m/s, throttle released at the entry.
+                   back, peak a_y about 4.3–8 m/s² (seed mod 5), 15–25 m/s, throttle released.
 ``step-steer``     ISO 7401 step: steering wheel to the angle for 2–7 m/s² at 200–500 °/s,
                    60–120 km/h, held.
 ``brake-in-turn``  a steady turn (18–28 m/s, 4–6.5 m/s²), brakes applied with the steering held;
@@ -34,6 +34,8 @@ from .vehicle import CarParams, Road, Scenario, State
 __all__ = ["MANOEUVRES"]
 
 _DEG = math.pi / 180.0
+LANE_CHANGE_GAIN = 1.5
+LANE_CHANGE_LEAD = 0.15  # s
 
 
 def _level(seed: int, levels: tuple[float, ...]) -> float:
@@ -81,7 +83,9 @@ def _s_bend(p: VehicleParams, duration: float, rng: np.random.Generator, car: Ca
 
 
 def _lane_change(p: VehicleParams, duration: float, rng: np.random.Generator, car: CarParams, seed: int) -> Scenario:
-    ay = _level(seed, (4.0, 5.0, 6.0, 7.0, 8.0))
+    # the planned a_y sine's amplitude; the car's peak comes out at about 4.3 .. 8 m/s² (the tyres
+    # saturate towards the top)
+    ay = _level(seed, (3.5, 4.5, 5.5, 7.0, 9.0))
     v = _u(rng, 15.0, 25.0)
     offset = _u(rng, 3.0, 3.5)
     side = 1.0 if rng.uniform() < 0.5 else -1.0
@@ -102,7 +106,9 @@ def _lane_change(p: VehicleParams, duration: float, rng: np.random.Generator, ca
         return 0.0
 
     def steering(t: float, x: State) -> float:
-        a = a_ref(t)
+        # the driver looks ahead (LEAD) and steers harder than the steady turn (GAIN): the
+        # car's yaw and tyre lag smooth a quick sine, so this is what makes its a_y peak at `ay`
+        a = LANE_CHANGE_GAIN * a_ref(t + LANE_CHANGE_LEAD)
         if a == 0.0:
             return wob(t)
         swa, _ = steady_turn(p, car, v, abs(a))

@@ -67,7 +67,9 @@ class CarParams:
         default=0.15,
         metadata=meta("share k_c c'F of the front tyre's stiffness lost in the steering system's compliance", ""),
     )
-    steering_lag: float = field(default=0.02, metadata=meta("time constant τ_s of the steering rack", "s"))
+    steering_lag: float = field(
+        default=0.04, metadata=meta("time constant τ_s of the steering column, power assist and rack", "s")
+    )
     cg_height: float = field(default=0.55, metadata=meta("height h of the centre of gravity", "m"))
     pitch_time_constant: float = field(default=0.12, metadata=meta("time constant τ_p of the load transfer", "s"))
     load_sensitivity: float = field(default=0.8, metadata=meta("exponent n of c ∝ F_z^n", ""))
