@@ -89,6 +89,9 @@ __all__ = [
     "run_realtime",
     "score",
     "summary_table",
+    "tradeoff_row",
+    "tradeoff_table",
+    "trust_table",
     "write_text_atomic",
 ]
 
@@ -166,6 +169,7 @@ class Event:
     true_max_sideslip_rate: float  # the truth's largest |β̇| in the run (rad/s)
     evidence: str  # the monitor's kinematic evidence seen in the run ("" when it reports none)
     true_unstable: bool  # the truth was unstable within the run's grace window
+    truth_available: bool = True  # False: the truth has no class there (the car below v_min)
 
 
 @dataclass(frozen=True)
@@ -387,6 +391,7 @@ def events(outputs: Outputs, truth: Truth, config: Config, *, grace: float = 0.2
                 true_max_sideslip_rate=float(np.max(np.abs(true_beta_rate[j[a] : j[b - 1] + 1]))),
                 evidence=ev,
                 true_unstable=bool(true_u[lo:hi].any()),
+                truth_available=bool(np.any(truth.cvsi[j[a] : j[b - 1] + 1] != NOT_AVAILABLE)),
             )
         )
     return result
@@ -953,7 +958,7 @@ def events_table(scores: Sequence[Score], *, only_false: bool = False, limit: in
     n = 0
     for s in scores:
         for e in s.events:
-            if only_false and e.true_unstable:
+            if only_false and (e.true_unstable or not e.truth_available):
                 continue
             n += 1
             if limit is not None and n > limit:
@@ -963,7 +968,7 @@ def events_table(scores: Sequence[Score], *, only_false: bool = False, limit: in
                 f"| {s.scenario} | {s.seed} | {e.start:.2f} | {e.end:.2f} | {e.cvsi} "
                 f"({', '.join(str(c) for c in e.classes)}) | {e.speed:.1f} | {mon} / "
                 f"{math.degrees(e.true_max_sideslip_rate):.1f} | {e.evidence or '–'} | "
-                f"{'yes' if e.true_unstable else 'no'} |"
+                f"{'yes' if e.true_unstable else ('no' if e.truth_available else 'n/a (below v_min)')} |"
             )
     if limit is not None and n > limit:
         lines.append(f"| … {n - limit} more | | | | | | | | |")
@@ -1145,4 +1150,97 @@ def fmvss_table(scores: Sequence[Score]) -> str:
             f"{'' if f.displacement_applies else ' (n/a)'} | {'yes' if f.passed else 'no'}"
             f"{'' if f.stable == f.passed else (' (stable)' if f.stable else '')} | {'yes' if s.flagged else 'no'} |"
         )
+    return "\n".join(lines)
+
+
+def _median_max(values: Sequence[float]) -> str:
+    if not values:
+        return "–"
+    v = sorted(values)
+    return f"{1000 * float(np.median(v)):.0f} / {1000 * v[-1]:.0f}"
+
+
+def trust_table(scores: Sequence[Score]) -> str:
+    """One row per scenario (markdown): hours, the drives where the car really went unstable,
+    false unstable ticks on the stable ones, the delays, and the bare Eq. 12 on the raw signals."""
+    groups: dict[str, list[Score]] = {}
+    for s in scores:
+        groups.setdefault(s.scenario, []).append(s)
+    head = [
+        "scenario",
+        "drives (unstable)",
+        "min",
+        "false unstable ticks (events), stable drives",
+        "false ticks, unstable drives",
+        "delay after onset ms median / max",
+        "delay after abs(β) > 5° ms median / max",
+        "flagged before 10°",
+        "quasi-steady agree % (±5 %)",
+        "Eq. 12 raw: false ticks",
+        "Eq. 12 raw: delay after 5° ms median / max",
+    ]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    for name, ss in groups.items():
+        stable = [s for s in ss if not s.unstable_drive]
+        unstable = [s for s in ss if s.unstable_drive]
+        onset_d = [s.detection_delay for s in unstable if s.detection_delay is not None]
+        missed = len(unstable) - len(onset_d)
+        beta = [s for s in unstable if s.beta_flag_time is not None and s.scenario in SPIN_SCENARIOS]
+        beta_d = [s.beta_delay for s in beta if s.beta_delay is not None]
+        ref_d = [s.reference_beta_delay for s in beta if s.reference_beta_delay is not None]
+        qt = sum(s.quasi_steady_ticks for s in ss)
+        qa = sum(s.quasi_steady_agreement_tolerant * s.quasi_steady_ticks for s in ss if s.quasi_steady_ticks)
+        row = [
+            name,
+            f"{len(ss)} ({len(unstable)})",
+            f"{sum(s.hours for s in ss) * 60:.1f}",
+            f"{sum(s.false_alarm_ticks for s in stable)} ({sum(s.false_alarm_events for s in stable)})"
+            if stable
+            else "–",
+            str(sum(s.false_alarm_ticks for s in unstable)) if unstable else "–",
+            (_median_max(onset_d) + (f", {missed} missed" if missed else "")) if unstable else "–",
+            (_median_max(beta_d) + (f", {len(beta) - len(beta_d)} missed" if len(beta_d) < len(beta) else ""))
+            if beta
+            else "–",
+            f"{sum(1 for s in beta if s.flagged_before_spin)} of {len(beta)}" if beta else "–",
+            f"{100 * qa / qt:.1f} [{qt}]" if qt else "–",
+            str(sum(s.reference_false_alarm_ticks for s in ss)),
+            _median_max(ref_d) if beta else "–",
+        ]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def tradeoff_row(label: str, scores: Sequence[Score]) -> list[str]:
+    """False alarms per hour of stable driving against the delays, for one threshold setting."""
+    stable = [s for s in scores if not s.unstable_drive]
+    hours = sum(s.hours for s in stable)
+    spins = [s for s in scores if s.scenario in SPIN_SCENARIOS and s.unstable_drive and s.beta_flag_time is not None]
+    spin_d = [s.beta_delay for s in spins if s.beta_delay is not None]
+    mu = [s.detection_delay for s in scores if s.scenario == "mu-split" and s.detection_delay is not None]
+    ov = [s.detection_delay for s in scores if s.scenario == "oversteer-vehicle" and s.detection_delay is not None]
+    events_ = sum(s.false_alarm_events for s in stable)
+    return [
+        label,
+        f"{events_ / hours:.1f}" if hours else "–",
+        f"{sum(s.false_alarm_ticks for s in stable)} ({events_})",
+        _median_max(spin_d) + (f", {len(spins) - len(spin_d)} missed" if len(spin_d) < len(spins) else ""),
+        f"{sum(1 for s in spins if s.flagged_before_spin)} of {len(spins)}",
+        _median_max(mu),
+        _median_max(ov),
+    ]
+
+
+def tradeoff_table(rows: Sequence[list[str]]) -> str:
+    head = [
+        "setting",
+        "false alarms per hour (stable drives)",
+        "false unstable ticks (events)",
+        "spin delay after abs(β) > 5° ms median / max",
+        "flagged before 10°",
+        "µ-split delay ms median / max",
+        "oversteer-vehicle delay ms median / max",
+    ]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
     return "\n".join(lines)
