@@ -6,7 +6,11 @@
     1 Mbit/s), with missed ticks; goal at 100 Hz: no missed tick, p99 < 1 ms;
   * CPU time of the loop thread per received frame (flood minus normal traffic);
   * the alternative design, a reader thread + queue feeding the tick thread, under the flood;
-  * time from stop() to the loop's end (the SIGTERM path), goal < 1 s.
+  * time from stop() to the loop's end (the SIGTERM path), goal < 1 s;
+  * ``--reload``: a SIGHUP while the config names a DBC just under the size limit
+    (``config.MAX_DBC_BYTES``: cantools parses it for about a second): missed ticks and
+    jitter while it is read aside (this design), against reading it in the tick thread (as
+    the daemon did before, issue 18 F18), and SIGTERM to exit of a real ``cvsi-can run``.
 
 Two frame sources:
   ``process`` — a separate sender process writes the frames into a UNIX stream socket that the
@@ -18,7 +22,7 @@ Two frame sources:
 "waiting for a CPU" is the loop thread's run-queue time (/proc schedstat): when the machine
 is busy with other work, that, not the loop, is what the jitter figures show.
 
-    python benchmarks/daemon_jitter.py [--duration 5]
+    python benchmarks/daemon_jitter.py [--duration 5] [--reload]
 """
 
 from __future__ import annotations
@@ -46,9 +50,10 @@ from typing import Any
 import can
 import cantools
 
-from cvsi_can.config import Config, load_config
+from cvsi_can.config import MAX_DBC_BYTES, Config, load_config
 from cvsi_can.crc import e2e_crc
 from cvsi_can.daemon import Daemon
+from cvsi_can.reload import ReloadResult
 
 ROOT = Path(__file__).resolve().parents[1]
 DB: Any = cantools.database.load_file(str(ROOT / "cvsi_can" / "dbc" / "cvsi.dbc"))
@@ -266,6 +271,102 @@ def measure(
     }
 
 
+# ----------------------------------------------------------------------------- reload (SIGHUP)
+class InlineReloadDaemon(Daemon):
+    """The daemon as it was before issue 18 F18: the reload read and parsed in the tick thread."""
+
+    def _start_reload(self) -> None:
+        assert self._reload is not None
+        t = time.monotonic()
+        new = self._reload()
+        core = type(self.core)(new)
+        self._finish_reload(ReloadResult(new, core, seconds=time.monotonic() - t))
+
+
+def big_dbc(path: Path, limit: int = MAX_DBC_BYTES) -> int:
+    """cvsi.dbc with dummy extended-ID messages added until just under ``limit`` bytes."""
+    text = (ROOT / "cvsi_can" / "dbc" / "cvsi.dbc").read_text()
+    head, sep, tail = text.partition("\nBO_ 194 ")
+    blocks: list[str] = []
+    size = len(text)
+    i = 0
+    while True:
+        sigs = "".join(f' SG_ Dummy{i}_{k} : {8 * k}|8@1+ (0.5,0) [0|127] "unit" CVSI\n' for k in range(8))
+        block = f"\nBO_ {0x80000000 + 0x10000 + i} Dummy{i}: 8 CVSI\n{sigs}"
+        if size + len(block) > limit - 1024:
+            break
+        blocks.append(block)
+        size += len(block)
+        i += 1
+    path.write_text(head + "".join(blocks) + sep + tail)
+    return path.stat().st_size
+
+
+def measure_reload(cls: type[Daemon], fps: float = NORMAL) -> dict[str, float]:
+    with tempfile.TemporaryDirectory() as tmp:
+        dbc = Path(tmp) / "big.dbc"
+        size = big_dbc(dbc)
+        cfg_path = Path(tmp) / "c.toml"
+        cfg_path.write_text(f'[signals]\ndbc = "{dbc}"\n')
+        cfg: Config = load_config(None, "default")
+        with process_source(cfg, fps, cls) as daemon:
+            daemon._reload = lambda: load_config(cfg_path)
+            th = threading.Thread(target=daemon.run, daemon=True)
+            th.start()
+            time.sleep(1.0)
+            n0, ticks0, missed0 = len(daemon.lateness_ns), daemon.ticks, daemon.missed_ticks
+            cpu0, t0 = thread_cpu(th), time.monotonic()
+            daemon.request_reload()
+            while daemon.reloads + daemon.reload_failures == 0 and time.monotonic() - t0 < 60:
+                time.sleep(0.005)
+            t1, cpu1 = time.monotonic(), thread_cpu(th)
+            lat = list(daemon.lateness_ns)[n0:]
+            ticks, missed = daemon.ticks - ticks0, daemon.missed_ticks - missed0
+            ok = daemon.reloads == 1
+            daemon.stop()
+            th.join(5)
+    lat_us = sorted(x / 1000 for x in lat) or [0.0]
+    return {
+        "rate": daemon.rate,
+        "fps": fps,
+        "ticks": ticks,
+        "missed": missed,
+        "p50": statistics.median(lat_us),
+        "p99": lat_us[min(len(lat_us) - 1, int(0.99 * len(lat_us)))],
+        "max": lat_us[-1],
+        "cpu_per_s": (cpu1 - cpu0) / (t1 - t0),
+        "runq_per_s": float("nan"),
+        "stop_s": float("nan"),
+        "valid": float(ok),
+        "reload_s": t1 - t0,
+        "dbc_bytes": float(size),
+    }
+
+
+def sigterm_to_exit(runs: int = 5) -> list[float]:
+    """Seconds from SIGTERM to the exit of a real ``cvsi-can run`` (after READY=1)."""
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        path = str(Path(tmp) / "n.sock")
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        sock.bind(path)
+        sock.settimeout(60)
+        env = {k: v for k, v in os.environ.items() if not k.startswith(("CAN_", "NOTIFY_", "WATCHDOG_"))}
+        env["NOTIFY_SOCKET"] = path
+        for _ in range(runs):
+            cmd = [sys.executable, "-m", "cvsi_can", "run", "-i", "virtual", "-c", f"b-{uuid.uuid4().hex[:6]}"]
+            proc = subprocess.Popen(cmd, env=env, stderr=subprocess.DEVNULL)
+            while not sock.recv(4096).startswith(b"READY=1"):
+                pass
+            time.sleep(0.5)
+            t = time.monotonic()
+            proc.send_signal(15)
+            proc.wait(30)
+            out.append(time.monotonic() - t)
+        sock.close()
+    return out
+
+
 def show(label: str, r: dict[str, float]) -> None:
     print(
         f"{label:<38} {r['rate']:>5.0f} Hz {r['fps']:>6.0f} fr/s  "
@@ -279,6 +380,7 @@ def show(label: str, r: dict[str, float]) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--duration", type=float, default=5.0, help="seconds measured per case (after 1 s warm-up)")
+    ap.add_argument("--reload", action="store_true", help="only the SIGHUP-reload and SIGTERM figures")
     ap.add_argument("--sender", nargs=2, metavar=("SOCKET", "FPS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.sender:
@@ -288,6 +390,18 @@ def main() -> None:
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
     print(f"daemon loop, {args.duration:g} s per case; jitter = lateness of each tick behind its deadline")
     print(f"machine: {os.cpu_count()} CPUs, load average {load} (other work on the machine shows up as jitter)")
+    if args.reload:
+        for label, cls in (
+            ("reload aside (worker thread)", Daemon),
+            ("reload in the tick thread (before)", InlineReloadDaemon),
+        ):
+            r = measure_reload(cls)
+            show(label, r)
+            print(f"    reload of a {r['dbc_bytes'] / 1e3:.0f} kB DBC took {r['reload_s']:.2f} s")
+        stops = sorted(sigterm_to_exit())
+        median = stops[len(stops) // 2]
+        print(f"SIGTERM to exit of cvsi-can run: median {median * 1e3:.0f} ms, max {stops[-1] * 1e3:.0f} ms")
+        return
     d = args.duration
     n100 = measure(100.0, NORMAL, d)
     show("normal traffic, sender process", n100)
