@@ -428,6 +428,20 @@ def test_f5_asc_with_a_bad_data_byte_names_file_and_line(
     assert f"{path}:5: {why}" in err
 
 
+def test_f5_a_trc_line_python_can_drops_is_an_error_and_never_printed_raw(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """python-can's TRCReader only logs "Failed to parse message '<the raw line>'" and goes on."""
+    path = tmp_path / "x.trc"
+    path.write_text(
+        ";$FILEVERSION=1.1\n;$STARTTIME=43000.0\n"
+        "     1)         1.0  Rx         0025  8  00 11 22 33 44 55 66 77\n     2)   1.5\x1b[2J\n"
+    )
+    assert _replay(str(path)) == 1
+    err = capsys.readouterr().err
+    assert f"{path}:4: not a valid TRC log (failed to parse message)" in err and "\x1b" not in err
+
+
 def test_f5_unknown_suffix_is_named(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "drive.weird"
     path.write_text("hello\n")

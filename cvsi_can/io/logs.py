@@ -18,6 +18,7 @@ from __future__ import annotations
 import base64
 import binascii
 import gzip
+import logging
 import math
 import os
 from collections.abc import Iterator
@@ -114,7 +115,37 @@ def _check(msg: Any, fmt: str) -> str | None:
     return None
 
 
+class _UnparsedLineError(ValueError):
+    """python-can skipped a line it could not read (it only logs a warning)."""
+
+
+class _WarningsAreErrors(logging.Filter):
+    """On python-can's ASC/TRC loggers while we read: the warning for a line python-can drops
+    ("Failed to parse message", "DLC vs Data Length mismatch") becomes an error at that line,
+    and the raw line is never printed to the terminal."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno >= logging.WARNING:
+            raise _UnparsedLineError(record.getMessage().split(" '", 1)[0].removeprefix("TRCReader: ").lower())
+        return True
+
+
+_PYTHON_CAN_LOGGERS = ("can.io.asc", "can.io.trc")
+
+
 def _python_can(path: str, fmt: str, gz: bool) -> Iterator[tuple[None, Frame]]:
+    guard = _WarningsAreErrors()
+    loggers = [logging.getLogger(name) for name in _PYTHON_CAN_LOGGERS]
+    for lg in loggers:
+        lg.addFilter(guard)
+    try:
+        yield from _python_can_frames(path, fmt, gz)
+    finally:
+        for lg in loggers:
+            lg.removeFilter(guard)
+
+
+def _python_can_frames(path: str, fmt: str, gz: bool) -> Iterator[tuple[None, Frame]]:
     import can
 
     text = fmt in ("ASC", "TRC")
