@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from ..config import Config, ConfigError, load_config, profile_names
+from ..io.outputs import printable
 
 
 def add_config_options(parser: argparse.ArgumentParser) -> None:
@@ -34,5 +35,5 @@ def config_from_args(args: argparse.Namespace) -> Config:
     try:
         return load_config(args.config, args.profile)
     except ConfigError as exc:
-        print(f"cvsi-can: config error: {exc}", file=sys.stderr)
+        print(f"cvsi-can: config error: {printable(str(exc))}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -54,7 +54,8 @@ class OutputError(OSError):
     def __init__(self, path: str, message: str, err: int | None = None) -> None:
         self.path = path
         self.message = message
-        super().__init__(err or 0, f"{printable(path)}: {message}")
+        # OSError's own fields, for callers that print "cannot write {filename}: {strerror}"
+        super().__init__(err or 0, message, printable(path))
 
     def __str__(self) -> str:
         return f"{printable(self.path)}: {self.message}"
