@@ -49,7 +49,7 @@ TARGETS: dict[str, Any] = {
     "cli": fio.cli_one,
 }
 # share of a --total budget: roughly inverse to the cost of one input
-WEIGHTS = {"config": 0.17, "decoder": 0.2, "candump": 0.35, "dbcpath": 0.1, "logs": 0.13, "cli": 0.05}
+WEIGHTS = {"config": 0.12, "decoder": 0.3, "candump": 0.5, "dbcpath": 0.03, "logs": 0.035, "cli": 0.015}
 
 
 def corpus(name: str) -> list[bytes]:
