@@ -13,7 +13,9 @@ from ..compiled import describe
 from ..config import ConfigError
 
 # Subcommand modules, each with ``add_subparser(subparsers)`` registering ``func(args) -> int``.
-SUBCOMMANDS = ("model", "run", "replay", "simulate", "bench", "plot", "monitor", "dbc", "fleet", "fleet_report")
+SUBCOMMANDS = (
+    "model", "run", "replay", "simulate", "bench", "plot", "monitor", "dbc", "fleet", "fleet_report", "calibrate",
+)  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:

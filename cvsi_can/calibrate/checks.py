@@ -1,0 +1,176 @@
+"""Sign and unit checks: does each sensor, as the profile decodes it, agree with the others?
+
+Four sensors all tell how fast the car turns, each with its own sign convention and unit:
+
+``W``  the wheel-speed yaw rate (v_RR − v_RL)/track — its sign is fixed by where the wheels are;
+``Y``  the yaw-rate sensor ψ̇;
+``S``  the steering: the kinematic yaw rate v δst / (i_st l) (Eq. 9 without understeer);
+``A``  the lateral acceleration over the speed, a_y / v (= ψ̇ in a steady state on a level road;
+       a banked road adds g·sin(bank)/v, so this one is the weakest reference).
+
+**Signs.**  The correlation of every pair over the moving windows gives a z-score (Fisher's
+z, half the windows counted as independent).  The sign assignment (each sensor ±1) that best
+explains all pairs — fewest flips among equally good ones, the wheels kept as they are on a
+tie — names the flipped sensors: one sensor against the other three is that sensor's sign;
+the wheels against the three others is a wrong wheel order (left and right swapped).
+
+**Units.**  The slopes k_WY of ψ̇_w on ψ̇ and k_AY of a_y on v ψ̇ are 1 when every unit is
+right.  A wheel-speed scale f gives (k_WY, k_AY) = (f, 1/f), a yaw-rate scale f gives
+(1/f, 1/f), an a_y scale f gives (1, f): the pattern names the sensor and f names the unit
+(3.6 is km/h against m/s, 57.3 deg against rad, 9.81 g against m/s²).  The steering's scale
+comes from the yaw-gain fit (:func:`cvsi_can.calibrate.fit.fit_gain`): k ≈ 1/57 or 57 is a
+deg/rad mix-up, k ≈ 2 or ½ a steering ratio off by that factor.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from ..io.dbc import UNIT_FACTORS
+from .stats import Estimate, linear_fit
+
+__all__ = [
+    "SENSORS",
+    "Pair",
+    "SignResult",
+    "UnitResult",
+    "pairwise",
+    "sign_assignment",
+    "unit_factor_candidates",
+    "unit_pattern",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+SENSORS = ("W", "Y", "S", "A")
+SENSOR_NAMES = {
+    "W": "wheel-speed yaw rate",
+    "Y": "yaw rate",
+    "S": "steering wheel angle",
+    "A": "lateral acceleration",
+}
+Z_SIGNIFICANT = 4.0  # |z| of a pair's correlation that counts as evidence (p ≈ 6e-5 two-sided)
+
+
+@dataclass(frozen=True)
+class Pair:
+    a: str
+    b: str
+    corr: float
+    z: float  # Fisher z · sqrt(n_eff − 3), signed
+    n: int
+
+
+@dataclass(frozen=True)
+class SignResult:
+    flipped: tuple[str, ...]  # sensors whose sign is wrong (W = the wheel order)
+    undetermined: tuple[str, ...]  # sensors without enough evidence either way
+    pairs: tuple[Pair, ...]
+    tie: bool = False  # two equally good explanations (e.g. two sensors against two)
+
+
+@dataclass(frozen=True)
+class UnitResult:
+    sensor: str | None  # "W", "Y", "A" or None (consistent / cannot tell)
+    factor: float  # how much too large the decoded values are
+    k_wy: Estimate | None
+    k_ay: Estimate | None
+    notes: list[str] = field(default_factory=list)
+
+
+def pairwise(series: dict[str, FloatArray]) -> list[Pair]:
+    """Correlation z-scores of every pair of the given sensors (finite windows only)."""
+    out = []
+    for a, b in itertools.combinations([s for s in SENSORS if s in series], 2):
+        x, y = series[a], series[b]
+        ok = np.isfinite(x) & np.isfinite(y)
+        n = int(ok.sum())
+        if n < 8:
+            out.append(Pair(a, b, math.nan, 0.0, n))
+            continue
+        xs, ys = x[ok] - x[ok].mean(), y[ok] - y[ok].mean()
+        den = math.sqrt(float(xs @ xs) * float(ys @ ys))
+        rho = float(xs @ ys) / den if den > 0 else 0.0
+        rho = max(min(rho, 0.999999), -0.999999)
+        n_eff = max(n / 2.0, 4.0)  # neighbouring windows are not independent
+        out.append(Pair(a, b, rho, math.atanh(rho) * math.sqrt(n_eff - 3.0), n))
+    return out
+
+
+def sign_assignment(pairs: list[Pair], present: list[str]) -> SignResult:
+    """The sign flips that best explain the pairwise correlations (see module doc)."""
+    best: list[tuple[float, int, int, tuple[int, ...]]] = []
+    for signs in itertools.product((1, -1), repeat=len(present)):
+        s = dict(zip(present, signs, strict=True))
+        # disagreement: a significant correlation whose sign the assignment does not explain
+        cost = sum(
+            max(0.0, -s[p.a] * s[p.b] * p.z) for p in pairs if abs(p.z) >= Z_SIGNIFICANT and p.a in s and p.b in s
+        )
+        flips = sum(1 for x in signs if x < 0)
+        keeps_w = 0 if s.get("W", 1) > 0 else 1
+        best.append((cost, flips, keeps_w, signs))
+    best.sort()
+    cost, flips, keeps_w, signs = best[0]
+    tie = len(best) > 1 and best[1][0] <= cost + 1e-9 and best[1][1] == flips and best[1][3] != signs
+    flipped = tuple(x for x, sg in zip(present, signs, strict=True) if sg < 0)
+    undetermined = tuple(x for x in present if not any(abs(p.z) >= Z_SIGNIFICANT and x in (p.a, p.b) for p in pairs))
+    return SignResult(tuple(f for f in flipped if f not in undetermined), undetermined, tuple(pairs), tie)
+
+
+def slope(x: FloatArray, y: FloatArray, clusters: npt.NDArray[np.int64]) -> Estimate | None:
+    """Slope of y on x (with an intercept), cluster-robust; None without data or excitation."""
+    ok = np.isfinite(x) & np.isfinite(y)
+    if ok.sum() < 8 or float(np.std(x[ok])) == 0.0:
+        return None
+    lf = linear_fit(np.column_stack((x[ok], np.ones(int(ok.sum())))), y[ok], clusters[ok])
+    return lf.estimate(0)
+
+
+def unit_factor_candidates(family: str, unit: str, tyre_radius: float) -> dict[str, float]:
+    """For each unit the bus might really send: how much too large the profile's ``unit`` makes the values."""
+    table = UNIT_FACTORS[family]
+
+    def si(u: str) -> float:
+        f = table[u]
+        if f is not None:
+            return f
+        return tyre_radius if u == "rad/s" else tyre_radius * 2.0 * math.pi / 60.0
+
+    mine = si(unit)
+    return {u: mine / si(u) for u in table if u != unit}
+
+
+def unit_pattern(k_wy: Estimate | None, k_ay: Estimate | None, tolerance: float = 1.25) -> UnitResult:
+    """Which single sensor's scale explains the slopes (module doc); ``tolerance`` on each ratio."""
+    lt = math.log(tolerance)
+    if k_wy is None or not (abs(k_wy.value) > 0):
+        return UnitResult(None, 1.0, k_wy, k_ay, ["no turns with both the yaw rate and the wheel speeds known"])
+    lw = math.log(abs(k_wy.value))
+    if k_ay is None or not (abs(k_ay.value) > 0):
+        if abs(lw) <= lt:
+            return UnitResult(None, 1.0, k_wy, k_ay, [])
+        return UnitResult(
+            "W?",
+            abs(k_wy.value),
+            k_wy,
+            k_ay,
+            ["without a lateral acceleration it cannot be told whether the wheel speeds or the yaw rate are off"],
+        )
+    la = math.log(abs(k_ay.value))
+    if abs(lw) <= lt and abs(la) <= lt:
+        return UnitResult(None, 1.0, k_wy, k_ay, [])
+    hyps = [
+        ("W", abs(lw + la), math.exp(0.5 * (lw - la))),
+        ("Y", abs(lw - la), math.exp(-0.5 * (lw + la))),
+        ("A", abs(lw), math.exp(la)),
+    ]
+    hyps.sort(key=lambda h: h[1])
+    name, resid, f = hyps[0]
+    if resid > 2 * lt:
+        return UnitResult("?", 1.0, k_wy, k_ay, ["no single sensor's scale explains the slopes: several are off"])
+    return UnitResult(name, f, k_wy, k_ay, [])
