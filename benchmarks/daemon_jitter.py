@@ -42,7 +42,7 @@ import tempfile
 import threading
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -51,9 +51,10 @@ import can
 import cantools
 
 from cvsi_can.config import MAX_DBC_BYTES, Config, load_config
+from cvsi_can.core import MonitorCore
 from cvsi_can.crc import e2e_crc
 from cvsi_can.daemon import Daemon
-from cvsi_can.reload import ReloadResult
+from cvsi_can.reload import Reloader, ReloadResult
 
 ROOT = Path(__file__).resolve().parents[1]
 DB: Any = cantools.database.load_file(str(ROOT / "cvsi_can" / "dbc" / "cvsi.dbc"))
@@ -209,7 +210,7 @@ class ThreadedDaemon(Daemon):
 
     def _read(self) -> None:
         while not self._stop.is_set():
-            bus = self._bus
+            bus = self.link.bus
             if bus is None:
                 time.sleep(0.01)
                 continue
@@ -272,15 +273,23 @@ def measure(
 
 
 # ----------------------------------------------------------------------------- reload (SIGHUP)
-class InlineReloadDaemon(Daemon):
-    """The daemon as it was before issue 18 F18: the reload read and parsed in the tick thread."""
+class InlineReloader(Reloader):
+    """The reload as the daemon did it before issue 18 F18: read and parsed in the tick thread."""
 
-    def _start_reload(self) -> None:
-        assert self._reload is not None
+    def poll(self, now: float, on_start: Callable[[], None]) -> ReloadResult | None:
+        if not self.requested or self.load is None:
+            return None
+        self.requested = False
+        on_start()
         t = time.monotonic()
-        new = self._reload()
-        core = type(self.core)(new)
-        self._finish_reload(ReloadResult(new, core, seconds=time.monotonic() - t))
+        new = self.load()
+        return ReloadResult(new, MonitorCore(new), seconds=time.monotonic() - t)
+
+
+class InlineReloadDaemon(Daemon):
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.reloader = InlineReloader(None)
 
 
 def big_dbc(path: Path, limit: int = MAX_DBC_BYTES) -> int:
@@ -310,7 +319,7 @@ def measure_reload(cls: type[Daemon], fps: float = NORMAL) -> dict[str, float]:
         cfg_path.write_text(f'[signals]\ndbc = "{dbc}"\n')
         cfg: Config = load_config(None, "default")
         with process_source(cfg, fps, cls) as daemon:
-            daemon._reload = lambda: load_config(cfg_path)
+            daemon.reloader.load = lambda: load_config(cfg_path)
             th = threading.Thread(target=daemon.run, daemon=True)
             th.start()
             time.sleep(1.0)

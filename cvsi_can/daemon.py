@@ -25,11 +25,10 @@ The stamp is at most one ``recv`` call late, tens of µs, against timeouts of te
 machine), the missed deadlines are counted in ``missed_ticks`` and skipped: one tick runs
 for the most recent deadline, never a burst of catch-up frames.
 
-**Faults.**  ``recv``/``send`` raising :class:`can.CanError` or :class:`OSError` marks the
-bus down; it is reopened in a background thread with exponential back-off (0.1 s doubling
-to 5 s) while the loop keeps ticking: no frames arrive, so the core's staleness makes the
-output ``Valid``=0 with the stale bits set, and the status says ``bus down``.  A full TX
-queue drops the frame and counts it.  Repeated faults are logged at most every 10 s.
+**Faults.**  ``recv``/``send`` raising marks the bus down; :class:`~cvsi_can.supervisor.BusSupervisor`
+reopens it in the background with back-off while the loop keeps ticking: no frames arrive,
+so the core's staleness makes the output ``Valid``=0 with the stale bits set, and the
+status says ``bus down``.  A full TX queue drops the frame and counts it.
 
 **Reload (SIGHUP).**  The config and its DBCs are read and the new core built in a worker
 thread (:mod:`cvsi_can.reload`), bounded in time; the loop keeps broadcasting with the old
@@ -65,32 +64,21 @@ from .core import MonitorCore
 from .io.candump import format_line
 from .notify import Notifier
 from .recorder import Recorder
-from .reload import MAX_ABANDONED, RELOAD_TIMEOUT, Reload, ReloadResult, carry_over
+from .reload import RELOAD_TIMEOUT, Reloader, ReloadResult, carry_over
+from .supervisor import BusFactory, BusSupervisor, RateLimitedLog, bus_kwargs, channel_name
 from .types import INPUT_GROUPS, TickOutput
 
 __all__ = ["Daemon", "DaemonStatus", "bus_kwargs"]
+
+_RateLimitedLog = RateLimitedLog  # the name tests and older callers import
 
 log = logging.getLogger(__name__)
 status_log = logging.getLogger(f"{__name__}.status")  # start, periodic and stop lines for the operator
 
 SEND_TIMEOUT = 0.001  # s: a full TX queue must cost the loop at most this, never a blocked tick
-BACKOFF_INITIAL = 0.1  # s
-BACKOFF_MAX = 5.0  # s
-BACKOFF_RESET_AFTER = 5.0  # s a reopened bus must stay healthy before the back-off starts over
 STATUS_INTERVAL = 1.0  # s between STATUS= updates to systemd
 STATUS_LOG_INTERVAL = 60.0  # s between status lines in the log (stderr / journal) by default
-LOG_INTERVAL = 10.0  # s: at most one log line per fault kind per interval
-
-# SocketCAN error-frame classes (linux/can/error.h), as python-can delivers them in arbitration_id
-_CAN_ERR_CRTL = 0x004
-_CAN_ERR_BUSOFF = 0x040
-_CAN_ERR_RESTARTED = 0x100
-_CAN_ERR_CRTL_WARNING = 0x04 | 0x08
-_CAN_ERR_CRTL_PASSIVE = 0x10 | 0x20
-_CAN_ERR_CRTL_ACTIVE = 0x40
-
 TickCallback = Callable[[TickOutput, bytes], None]
-BusFactory = Callable[[], can.BusABC]
 
 
 @dataclass(frozen=True)
@@ -138,80 +126,8 @@ class DaemonStatus:
         )
 
 
-def _channel_name(bus: can.BusABC | None) -> str:
-    ch = getattr(bus, "channel", None)  # socketcan: "can0"; the virtual bus keeps a list there
-    return ch if isinstance(ch, str) and ch and " " not in ch else ""
-
-
 def _group(quantity: str) -> str:
     return "wheel_speed" if quantity.startswith("wheel_speed") else quantity
-
-
-def bus_kwargs(
-    config: Config,
-    *,
-    interface: str | None = None,
-    channel: str | None = None,
-    bitrate: int | None = None,
-    can_filters: list[dict[str, Any]] | None = None,
-) -> dict[str, Any]:
-    """Arguments for :func:`can.Bus`: explicit flags, then the config's ``[bus]``, and nothing else.
-
-    What neither gives is left out, so python-can's own configuration (``~/.canrc``,
-    ``/etc/can.conf``, ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``) still applies.
-    """
-    kw: dict[str, Any] = {}
-    iface = interface or config.bus.interface
-    chan = channel or config.bus.channel
-    rate = bitrate or config.bus.bitrate
-    if iface:
-        kw["interface"] = iface
-    if chan:
-        kw["channel"] = chan
-    if rate:
-        kw["bitrate"] = rate
-    if config.bus.receive_own_messages:
-        kw["receive_own_messages"] = True
-    if can_filters is not None:
-        kw["can_filters"] = can_filters
-    _udp_multicast_defaults(kw)
-    return kw
-
-
-UDP_MULTICAST_HOP_LIMIT = 0  # python-can's udp_multicast: 0 keeps the datagrams on this host
-
-
-def _udp_multicast_defaults(kw: dict[str, Any]) -> None:
-    """python-can's ``udp_multicast`` sends with hop limit 1, i.e. onto the LAN; here it stays on
-    the host unless python-can's own config (``CAN_CONFIG='{"hop_limit": 1}'``, ``~/.canrc``) says
-    otherwise."""
-    try:
-        resolved = can.util.load_config(config=dict(kw))
-    except Exception:  # an unknown interface: can.Bus reports it, with its name
-        return
-    if resolved.get("interface") == "udp_multicast" and "hop_limit" not in resolved:
-        kw["hop_limit"] = UDP_MULTICAST_HOP_LIMIT
-
-
-class _RateLimitedLog:
-    """One line per fault kind per interval, with the count of the lines it held back."""
-
-    def __init__(self, interval: float = LOG_INTERVAL) -> None:
-        self.interval = interval
-        self._last: dict[str, float] = {}
-        self._held: dict[str, int] = {}
-
-    def __call__(self, kind: str, level: int, msg: str, *args: object) -> None:
-        now = time.monotonic()
-        last = self._last.get(kind)
-        if last is not None and now - last < self.interval:
-            self._held[kind] = self._held.get(kind, 0) + 1
-            return
-        held = self._held.pop(kind, 0)
-        self._last[kind] = now
-        if held:
-            msg += f" ({held} similar suppressed)"
-        log.log(level, msg, *args)
 
 
 class Daemon:
@@ -219,8 +135,8 @@ class Daemon:
 
     ``bus`` given: use it (the caller owns it; it is never shut down here, and after a fault the
     same object is retried).  Otherwise the bus is opened from ``interface``/``channel``/``bitrate``
-    and the config's ``[bus]`` section (see :func:`bus_kwargs`), or by ``bus_factory``.
-    The core's ``can_filters()`` are applied in both cases.
+    and the config's ``[bus]`` section (see :func:`~cvsi_can.supervisor.bus_kwargs`), or by
+    ``bus_factory``.  The core's ``can_filters()`` are applied in both cases.
 
     ``on_tick(out, payload)`` is called after every tick, once the frame was handed to the bus
     (or dropped, or not sent because the bus is down: ``status`` tells which).
@@ -247,49 +163,39 @@ class Daemon:
     ) -> None:
         self.config = config
         self.core = MonitorCore(config)
-        self._given_bus = bus
-        self._interface = interface
-        self._channel = channel
-        self._bitrate = bitrate
-        self._factory = bus_factory
         self._record_path = Path(record) if record is not None else None
         self._on_tick = on_tick
-        self._reload = reload
-        self._reload_timeout = reload_timeout
+        self.reloader = Reloader(reload, reload_timeout)
         self._status_interval = status_interval
         self.notifier = notifier if notifier is not None else Notifier()
-        self._rl = _RateLimitedLog()
+        self._rl = RateLimitedLog()
+        self.link = BusSupervisor(
+            config,
+            bus,
+            self._filters,
+            interface=interface,
+            channel=channel,
+            bitrate=bitrate,
+            factory=bus_factory,
+            rate_limited=self._rl,
+        )
 
         self._stop = threading.Event()
-        # a plain flag: set from a signal handler, which must never take a lock the loop may hold
-        self._reload_requested = False
-        self._bus: can.BusABC | None = None
-        self._reconnect_thread: threading.Thread | None = None
-        self._reconnect_result: can.BusABC | BaseException | None = None
-        self._next_attempt = 0.0
-        self._backoff = BACKOFF_INITIAL
-        self._up_since = 0.0
 
         # the interface name written into --record logs (candump's second column)
-        self.record_channel = channel or config.bus.channel or _channel_name(bus) or "can"
+        self.record_channel = channel or config.bus.channel or channel_name(bus) or "can"
         self.recorder: Recorder | None = None
         self.record_error = ""  # why recording stopped, once it has
         # the latest frame of each ID, to prime a reloaded core with the inputs held right now
         self._latest: dict[tuple[int, bool], tuple[int, can.Message]] = {}
-        self._reloading: Reload | None = None
-        self._abandoned: list[Reload] = []  # reloads given up on whose workers still block
         self._started = 0.0
 
-        self.state = "starting"
-        self.bus_state = "down"
+        self._phase = "starting"  # starting | running | stopping | stopped
         self.ticks = 0
         self.missed_ticks = 0
         self.frames = 0
-        self.error_frames = 0
-        self.bus_errors = 0
         self.tx_sent = 0
         self.tx_dropped = 0
-        self.reconnects = 0
         self.reloads = 0
         self.reload_failures = 0
         self.last_output: TickOutput | None = None
@@ -308,11 +214,24 @@ class Daemon:
 
     def request_reload(self) -> None:
         """Reload the config at the next tick (SIGHUP). Signal-handler-safe."""
-        self._reload_requested = True
+        self.reloader.requested = True
 
     @property
     def rate(self) -> float:
         return self.config.loop.rate
+
+    @property
+    def state(self) -> str:
+        """starting | running | bus down | stopping | stopped"""
+        return "bus down" if self._phase == "running" and self.link.bus is None else self._phase
+
+    @property
+    def bus_state(self) -> str:
+        return self.link.state
+
+    @property
+    def reconnects(self) -> int:
+        return self.link.reconnects
 
     @property
     def status(self) -> DaemonStatus:
@@ -327,8 +246,8 @@ class Daemon:
             ticks=self.ticks,
             missed_ticks=self.missed_ticks,
             frames=self.frames,
-            error_frames=self.error_frames,
-            bus_errors=self.bus_errors,
+            error_frames=self.link.error_frames,
+            bus_errors=self.link.errors,
             tx_sent=self.tx_sent,
             tx_dropped=self.tx_dropped,
             reconnects=self.reconnects,
@@ -337,7 +256,7 @@ class Daemon:
             rate=self.rate,
             core_stats=self._core_stats(),
             record=self._record_state(),
-            reloading=self._reloading is not None,
+            reloading=self.reloader.pending is not None,
         )
 
     def _record_state(self) -> str:
@@ -359,87 +278,12 @@ class Daemon:
     def _filters(self) -> Any:  # python-can's CanFilter typed dicts
         return list(self.core.decoder.can_filters())
 
-    def _open_bus(self) -> can.BusABC:
-        if self._given_bus is not None:
-            self._given_bus.set_filters(self._filters())
-            return self._given_bus
-        if self._factory is not None:
-            bus = self._factory()
-            bus.set_filters(self._filters())
-            return bus
-        kw = bus_kwargs(
-            self.config,
-            interface=self._interface,
-            channel=self._channel,
-            bitrate=self._bitrate,
-            can_filters=self._filters(),
-        )
-        return can.Bus(**kw)
-
-    def _close_bus(self) -> None:
-        bus, self._bus = self._bus, None
-        if bus is not None and bus is not self._given_bus:
-            try:
-                bus.shutdown()
-            except Exception as exc:  # a dying interface may fail to close; it is gone either way
-                log.debug("bus shutdown failed: %s", exc)
-
-    def _bus_fault(self, where: str, exc: BaseException) -> None:
-        self.bus_errors += 1
-        self._close_bus()
-        self.bus_state = "down"
-        self.state = "bus down"
-        now = time.monotonic()
-        if now - self._up_since >= BACKOFF_RESET_AFTER:
-            self._backoff = BACKOFF_INITIAL
-        self._next_attempt = now + self._backoff
-        self._rl("bus", logging.WARNING, "bus %s failed: %s; reconnecting in %.1f s", where, exc, self._backoff)
-        self._backoff = min(self._backoff * 2.0, BACKOFF_MAX)
-
-    def _reconnect_worker(self) -> None:
-        try:
-            self._reconnect_result = self._open_bus()
-        except BaseException as exc:  # reported by the loop thread
-            self._reconnect_result = exc
-
-    def _service_reconnect(self) -> None:
-        """Start or harvest a background reopen; never blocks the loop."""
-        th = self._reconnect_thread
-        if th is not None:
-            if th.is_alive():
-                return
-            self._reconnect_thread = None
-            result, self._reconnect_result = self._reconnect_result, None
-            if isinstance(result, can.BusABC):
-                try:  # a reload may have changed the filters while the reopen was under way
-                    result.set_filters(self._filters())
-                except (can.CanError, OSError) as exc:
-                    log.debug("set_filters after reopen failed: %s", exc)
-                self._bus = result
-                self.bus_state = "up"
-                self.state = "running"
-                self.reconnects += 1
-                self._up_since = time.monotonic()
-                log.warning("bus reconnected (%d reconnects so far)", self.reconnects)
-            else:
-                now = time.monotonic()
-                self._next_attempt = now + self._backoff
-                self._rl("reopen", logging.WARNING, "bus reopen failed: %s; next try in %.1f s", result, self._backoff)
-                self._backoff = min(self._backoff * 2.0, BACKOFF_MAX)
-            return
-        if time.monotonic() >= self._next_attempt:
-            self._reconnect_thread = threading.Thread(
-                target=self._reconnect_worker, name="cvsi-can-reopen", daemon=True
-            )
-            self._reconnect_thread.start()
-
     # ------------------------------------------------------------------ frames
     def _ingest(self, msg: can.Message, us: int) -> None:
         ts = us / 1e6
         data = bytes(msg.data)
         if msg.is_error_frame:
-            self.error_frames += 1
-            self._error_frame(msg.arbitration_id, data)
+            self.link.error_frame(msg.arbitration_id, data)
         self.frames += 1
         self._latest[msg.arbitration_id, msg.is_extended_id] = (us, msg)
         self.core.feed(
@@ -466,23 +310,6 @@ class Daemon:
                 )
             )
 
-    def _error_frame(self, err_class: int, data: bytes) -> None:
-        if err_class & _CAN_ERR_BUSOFF:
-            self.bus_state = "bus-off"
-        elif err_class & _CAN_ERR_RESTARTED:
-            self.bus_state = "up"
-        elif err_class & _CAN_ERR_CRTL and len(data) > 1:
-            ctrl = data[1]
-            if ctrl & _CAN_ERR_CRTL_PASSIVE:
-                self.bus_state = "error-passive"
-            elif ctrl & _CAN_ERR_CRTL_WARNING:
-                self.bus_state = "error-warning"
-            elif ctrl & _CAN_ERR_CRTL_ACTIVE:
-                self.bus_state = "up"
-        self._rl(
-            "error-frame", logging.WARNING, "CAN error frame 0x%03X %s (bus %s)", err_class, data.hex(), self.bus_state
-        )
-
     # ------------------------------------------------------------------ clock
     def _start_clock(self) -> None:
         self._mono0 = time.monotonic_ns()
@@ -496,33 +323,8 @@ class Daemon:
         return self._wall0_us + (mono_ns - self._mono0) // 1000
 
     # ------------------------------------------------------------------ reload
-    def _service_reload(self) -> bool:
-        """Start, poll or finish a reload (loop thread, once per tick). True when a new core is in."""
-        if self._reload_requested and self._reloading is None:
-            self._reload_requested = False  # a SIGHUP during a reload starts another one after it
-            self._start_reload()
-        pending = self._reloading
-        if pending is None:
-            return False
-        result = pending.poll(time.monotonic())
-        if result is None:
-            return False
-        self._reloading = None
-        if pending.blocked:
-            self._abandoned.append(pending)
-        return self._finish_reload(result)
-
-    def _start_reload(self) -> None:
+    def _reloading(self) -> None:
         self.notifier.notify(f"RELOADING=1\nMONOTONIC_USEC={time.monotonic_ns() // 1000}")
-        self._abandoned = [r for r in self._abandoned if r.thread.is_alive()]
-        if self._reload is None:
-            self._finish_reload(ReloadResult(error="no config source to reload from"))
-        elif len(self._abandoned) >= MAX_ABANDONED:
-            self._finish_reload(
-                ReloadResult(error=f"refused: {len(self._abandoned)} earlier reloads still block reading the config")
-            )
-        else:
-            self._reloading = Reload(self._reload, self._reload_timeout)
 
     def _finish_reload(self, result: ReloadResult) -> bool:
         """Swap in the new config and core at this tick boundary; on any error keep the old ones."""
@@ -541,11 +343,7 @@ class Daemon:
                 core.feed(us / 1e6, msg.arbitration_id, bytes(msg.data), is_extended_id=msg.is_extended_id)
         kept = carry_over(self.core, core)
         self.config, self.core = new, core
-        if self._bus is not None:
-            try:
-                self._bus.set_filters(self._filters())
-            except (can.CanError, OSError) as exc:
-                self._bus_fault("set_filters", exc)
+        self.link.refilter()
         self.reloads += 1
         files = ", ".join(new.files) or "defaults"
         log.warning(
@@ -561,7 +359,7 @@ class Daemon:
 
     # ------------------------------------------------------------------ the loop
     def _send(self, payload: bytes) -> None:
-        bus = self._bus
+        bus = self.link.bus
         if bus is None:
             self.tx_dropped += 1
             return
@@ -583,11 +381,11 @@ class Daemon:
                 self._rl("tx-full", logging.WARNING, "TX queue full, CVSI_Status dropped (%d so far)", self.tx_dropped)
                 return
             self.tx_dropped += 1
-            self._bus_fault("send", exc)
+            self.link.fault("send", exc)
             return
         except can.CanError as exc:
             self.tx_dropped += 1
-            self._bus_fault("send", exc)
+            self.link.fault("send", exc)
             return
         self.tx_sent += 1
 
@@ -597,14 +395,14 @@ class Daemon:
             remaining = (deadline_ns - mono()) / 1e9
             if remaining <= 0:
                 return
-            bus = self._bus
+            bus = self.link.bus
             if bus is None:
                 time.sleep(remaining)  # at most one period; see stop()
                 return
             try:
                 msg = bus.recv(timeout=remaining)
             except (can.CanError, OSError) as exc:
-                self._bus_fault("receive", exc)
+                self.link.fault("receive", exc)
                 continue
             if msg is not None:
                 self._ingest(msg, self._stamp(mono()))
@@ -619,18 +417,14 @@ class Daemon:
         if self._record_path is not None:
             self.recorder = Recorder.open(self._record_path)
         try:
-            self._bus = self._open_bus()
-            if self.record_channel == "can":  # channel chosen by python-can's own config
-                self.record_channel = _channel_name(self._bus) or "can"
-            self.bus_state = "up"
-            self._up_since = time.monotonic()
+            self.link.start()
         except (can.CanInterfaceNotImplementedError, ValueError, TypeError, ImportError) as exc:
             log.error("cannot use the CAN interface: %s", exc)
-            self.state = "stopped"
+            self._phase = "stopped"
             self._close_recorder()
             return 2
-        except (can.CanError, OSError) as exc:
-            self._bus_fault("open", exc)
+        if self.record_channel == "can":  # channel chosen by python-can's own config
+            self.record_channel = channel_name(self.link.bus) or "can"
         self._started = time.monotonic()
         for line in self.describe():
             status_log.info("%s", line)
@@ -640,32 +434,26 @@ class Daemon:
         try:
             self._loop()
         finally:
-            self.state = "stopping"
+            self._phase = "stopping"
             self.notifier.stopping(self.status.summary())
-            self._close_bus()
-            th = self._reconnect_thread
-            if th is not None:
-                th.join(timeout=0.5)
-                res = self._reconnect_result
-                if isinstance(res, can.BusABC) and res is not self._given_bus:
-                    res.shutdown()
+            self.link.shutdown()
             self._close_recorder()
             self.notifier.close()
             gc.unfreeze()
-            self.state = "stopped"
+            self._phase = "stopped"
             status_log.info("stopped after %.1f s: %s", time.monotonic() - self._started, self.status.summary())
         return 0
 
     def describe(self) -> list[str]:
         """What the monitor listens to and what it sends, as the start-up log lines say it."""
-        bus = self._bus
+        bus = self.link.bus
         where = (
-            self._channel
+            self.link.channel
             or self.config.bus.channel
-            or _channel_name(bus)
+            or channel_name(bus)
             or (bus.channel_info if bus is not None else "")
         )
-        iface = self._interface or self.config.bus.interface or (type(bus).__name__ if bus is not None else "")
+        iface = self.link.interface or self.config.bus.interface or (type(bus).__name__ if bus is not None else "")
         ids = ", ".join(
             f"0x{f['can_id']:08X}" if f.get("extended") else f"0x{f['can_id']:03X}" for f in self._filters()
         )
@@ -710,8 +498,7 @@ class Daemon:
         period = round(1e9 / self.rate)
         t0 = self._mono0 + period
         k = 0
-        if self._bus is not None:
-            self.state = "running"
+        self._phase = "running"
         watchdog = self.notifier.watchdog
         ping_every = int(watchdog * 1e9 / 4) if watchdog else 0
         next_ping = 0
@@ -738,7 +525,8 @@ class Daemon:
             out, payload = core.tick(us / 1e6)
             self.last_output = out
             self.ticks += 1
-            was_up = self._bus is not None
+            link = self.link
+            was_up = link.bus is not None
             if self.config.output.enabled:
                 self._send(payload)
             rec = self.recorder
@@ -758,7 +546,7 @@ class Daemon:
             k += 1
             # systemd: READY after the first tick that went out on an open bus; the watchdog is
             # fed from here so that a loop that stops ticking is killed and restarted
-            if not self._ready_sent and was_up and self._bus is not None:
+            if not self._ready_sent and was_up and link.bus is not None:
                 self._ready_sent = True
                 self.notifier.ready(self.status.summary())
             if ping_every and now >= next_ping:
@@ -777,11 +565,12 @@ class Daemon:
             if log_every and now >= next_log:
                 status_log.info("%s", self.status.summary())
                 next_log += log_every * max(1, (now - next_log) // log_every + 1)
-            if self._bus is None:
-                self._service_reconnect()
-            if self._reload_requested or self._reloading is not None:
+            if link.bus is None:
+                link.service()
+            if self.reloader.busy:
                 old_rate = self.rate
+                result = self.reloader.poll(time.monotonic(), self._reloading)
                 # swapped here, between two ticks: the next tick is the new core's first
-                if self._service_reload() and self.rate != old_rate:
+                if result is not None and self._finish_reload(result) and self.rate != old_rate:
                     period = round(1e9 / self.rate)
                     t0, k = mono() + period, 0

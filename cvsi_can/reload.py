@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from .config import Config
 from .core import MonitorCore, StepState
 
-__all__ = ["RELOAD_TIMEOUT", "Reload", "ReloadResult", "carry_over"]
+__all__ = ["RELOAD_TIMEOUT", "Reload", "ReloadResult", "Reloader", "carry_over"]
 
 RELOAD_TIMEOUT = 10.0  # s a reload may take before it is abandoned (the loop keeps ticking meanwhile)
 MAX_ABANDONED = 3  # workers still blocked after being abandoned; beyond this a SIGHUP is refused
@@ -116,6 +116,48 @@ class Reload:
     def blocked(self) -> bool:
         """Abandoned, and its worker still has not returned (e.g. blocked opening a FIFO)."""
         return self._harvested and self._result is None and self.thread.is_alive()
+
+
+class Reloader:
+    """The daemon's SIGHUP handling: one :class:`Reload` at a time; requests during one coalesce
+    into the next; at most :data:`MAX_ABANDONED` abandoned workers may still block."""
+
+    def __init__(self, load: Callable[[], Config] | None, timeout: float = RELOAD_TIMEOUT) -> None:
+        self.load = load
+        self.timeout = timeout
+        # a plain flag: set from a signal handler, which must never take a lock the loop may hold
+        self.requested = False
+        self.pending: Reload | None = None
+        self.abandoned: list[Reload] = []
+
+    @property
+    def busy(self) -> bool:
+        return self.requested or self.pending is not None
+
+    def poll(self, now: float, on_start: Callable[[], None]) -> ReloadResult | None:
+        """Start a requested reload (``on_start()`` first) or harvest the running one; the loop
+        thread calls this once per tick while :attr:`busy`. Never blocks."""
+        if self.requested and self.pending is None:
+            self.requested = False  # a SIGHUP from here on starts another reload after this one
+            on_start()
+            self.abandoned = [r for r in self.abandoned if r.thread.is_alive()]
+            if self.load is None:
+                return ReloadResult(error="no config source to reload from")
+            if len(self.abandoned) >= MAX_ABANDONED:
+                return ReloadResult(
+                    error=f"refused: {len(self.abandoned)} earlier reloads still block reading the config"
+                )
+            self.pending = Reload(self.load, self.timeout)
+        pending = self.pending
+        if pending is None:
+            return None
+        result = pending.poll(now)
+        if result is None:
+            return None
+        self.pending = None
+        if pending.blocked:
+            self.abandoned.append(pending)
+        return result
 
 
 def carry_over(old: MonitorCore, new: MonitorCore) -> str:

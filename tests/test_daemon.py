@@ -365,8 +365,8 @@ def test_python_can_environment_config_still_applies(config: Config, monkeypatch
     monkeypatch.setenv("CAN_CHANNEL", chan)
     with Running(lambda cb: Daemon(config, on_tick=cb)) as r:
         r.wait_ticks(3)
-        assert r.daemon._bus is not None
-        assert r.daemon._bus.channel_info == f"Virtual bus channel {chan}"
+        assert r.daemon.link.bus is not None
+        assert r.daemon.link.bus.channel_info == f"Virtual bus channel {chan}"
 
 
 def test_frames_outside_the_profile_are_not_fed(config: Config, channel: str) -> None:

@@ -192,7 +192,8 @@ def test_f19_a_reload_blocked_on_a_fifo_is_abandoned_and_the_loop_ticks_on(
             n0 = len(r.ticks)
             wait_until(lambda: r.daemon.reload_failures == 1, "the blocked reload was abandoned")
             assert len(r.ticks) > n0  # the loop went on meanwhile
-            assert r.daemon._abandoned and r.daemon._abandoned[0].thread.is_alive()  # still blocked
+            abandoned = r.daemon.reloader.abandoned
+            assert abandoned and abandoned[0].thread.is_alive()  # its worker still blocks in open()
             assert r.daemon.core is core0 and r.daemon.config is config
             # a second SIGHUP works although the first worker may still block in open()
             r.daemon.request_reload()
