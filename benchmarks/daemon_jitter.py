@@ -352,8 +352,8 @@ def measure_reload(cls: type[Daemon], fps: float = NORMAL) -> dict[str, float]:
     }
 
 
-def sigterm_to_exit(runs: int = 5) -> list[float]:
-    """Seconds from SIGTERM to the exit of a real ``cvsi-can run`` (after READY=1)."""
+def sigterm_to_exit(runs: int = 5) -> list[tuple[float, float]]:
+    """(SIGTERM to STOPPING=1, SIGTERM to process exit) in s for a real ``cvsi-can run`` after READY=1."""
     out = []
     with tempfile.TemporaryDirectory() as tmp:
         path = str(Path(tmp) / "n.sock")
@@ -370,8 +370,11 @@ def sigterm_to_exit(runs: int = 5) -> list[float]:
             time.sleep(0.5)
             t = time.monotonic()
             proc.send_signal(15)
+            while not sock.recv(4096).startswith(b"STOPPING=1"):
+                pass
+            stopping = time.monotonic() - t
             proc.wait(30)
-            out.append(time.monotonic() - t)
+            out.append((stopping, time.monotonic() - t))
         sock.close()
     return out
 
@@ -407,9 +410,10 @@ def main() -> None:
             r = measure_reload(cls)
             show(label, r)
             print(f"    reload of a {r['dbc_bytes'] / 1e3:.0f} kB DBC took {r['reload_s']:.2f} s")
-        stops = sorted(sigterm_to_exit())
-        median = stops[len(stops) // 2]
-        print(f"SIGTERM to exit of cvsi-can run: median {median * 1e3:.0f} ms, max {stops[-1] * 1e3:.0f} ms")
+        runs = sigterm_to_exit()
+        for i, what in ((0, "STOPPING=1"), (1, "process exit")):
+            t = sorted(r[i] for r in runs)
+            print(f"SIGTERM to {what} of cvsi-can run: median {t[len(t) // 2] * 1e3:.0f} ms, max {t[-1] * 1e3:.0f} ms")
         return
     d = args.duration
     n100 = measure(100.0, NORMAL, d)
