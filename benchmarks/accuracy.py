@@ -1,6 +1,6 @@
 """Regenerate the accuracy tables of docs/accuracy.md and the README's headline table.
 
-Runs, with the default profile:
+Runs, with the default profile (a real car; the monitor's profile off it, as ``cvsi-can bench``):
 
 1. every scenario, seeds 0..4, monitor core on the drive clock (``cvsi-can bench --offline``):
    deterministic — the same code gives the same table on any machine;
@@ -22,7 +22,16 @@ import sys
 import time
 from pathlib import Path
 
-from cvsi_can.bench import Score, class_table, format_table, run_offline, run_realtime, score, summary_table
+from cvsi_can.bench import (
+    Score,
+    class_table,
+    format_table,
+    run_offline,
+    run_profile,
+    run_realtime,
+    score_drive,
+    summary_table,
+)
 from cvsi_can.config import load_config
 from cvsi_can.sim import SCENARIOS, SensorParams, simulate_drive
 
@@ -35,12 +44,13 @@ def _drives(names: list[str], seeds: range, sensors: SensorParams, realtime: boo
     for name in names:
         for seed in seeds:
             drive = simulate_drive(cfg, name, seed=seed, sensors=sensors)
+            monitor = run_profile(cfg, name, seed)  # the monitor's profile is off the car, as in `bench`
             if realtime:
-                outputs, stats = run_realtime(drive, cfg)
+                outputs, stats = run_realtime(drive, monitor)
                 rt = stats.summary()
             else:
-                outputs, rt = run_offline(drive, cfg), {}
-            scores.append(score(drive.truth, outputs, cfg, scenario=name, seed=seed, realtime=rt))
+                outputs, rt = run_offline(drive, monitor), {}
+            scores.append(score_drive(drive, outputs, cfg, realtime=rt))
             print(f"  {name} seed {seed}", file=sys.stderr)
     return scores
 
@@ -76,10 +86,13 @@ def main() -> int:
         print(f"\n{name}:\n{table}")
         text = _replace(text, name, table)
     out.write_text(text, encoding="utf-8")
-    # the headline table lives in the README too, between the same markers
+    # the headline table lives in the README too when the README carries its markers
     readme = ROOT / "README.md"
-    readme.write_text(_replace(readme.read_text(encoding="utf-8"), "offline", tables["offline"]), encoding="utf-8")
-    print(f"\nwrote {out} and {readme.name} in {time.monotonic() - t0:.0f} s", file=sys.stderr)
+    written = [str(out)]
+    if readme.exists() and "<!-- accuracy:offline -->" in (text := readme.read_text(encoding="utf-8")):
+        readme.write_text(_replace(text, "offline", tables["offline"]), encoding="utf-8")
+        written.append(readme.name)
+    print(f"\nwrote {' and '.join(written)} in {time.monotonic() - t0:.0f} s", file=sys.stderr)
     return 0
 
 

@@ -81,6 +81,7 @@ def _run(args: argparse.Namespace) -> int:
         run_realtime,
         score_drive,
         summary_table,
+        trust_table,
     )
     from ..sim import SCENARIOS, CarParams, SensorError, simulate_drive
 
@@ -146,6 +147,11 @@ def _run(args: argparse.Namespace) -> int:
         f"simulated: {world}; monitor: {prof}",
         "",
         format_table(scores) if args.seeds == 1 or args.per_drive else summary_table(scores),
+        "",
+        "Trust (false ticks on the stable drives, delays after the onset and after abs(beta) > 5 deg, "
+        "the bare Eq. 12 on the raw bus signals):",
+        "",
+        trust_table(scores),
         "",
         "Per class, all drives:",
         "",

@@ -105,13 +105,18 @@ def _lane_change(p: VehicleParams, duration: float, rng: np.random.Generator, ca
             return -ay * math.sin(2.0 * math.pi * s / period)
         return 0.0
 
+    # the steady-turn steering angle over a_y, tabulated once (the driver's feel for the car)
+    grid = np.linspace(0.0, LANE_CHANGE_GAIN * ay, 41)
+    table = np.array([steady_turn(p, car, v, float(a))[0] if a > 0.0 else 0.0 for a in grid])
+    grid_l, table_l = grid.tolist(), table.tolist()
+
     def steering(t: float, x: State) -> float:
         # the driver looks ahead (LEAD) and steers harder than the steady turn (GAIN): the
         # car's yaw and tyre lag smooth a quick sine, so this is what makes its a_y peak at `ay`
         a = LANE_CHANGE_GAIN * a_ref(t + LANE_CHANGE_LEAD)
         if a == 0.0:
             return wob(t)
-        swa, _ = steady_turn(p, car, v, abs(a))
+        swa = float(np.interp(abs(a), grid_l, table_l))
         return side * math.copysign(swa, a) + wob(t)
 
     hold = constant_speed(v)
