@@ -324,7 +324,7 @@ class Daemon:
 
     # ------------------------------------------------------------------ reload
     def _reloading(self) -> None:
-        self.notifier.notify(f"RELOADING=1\nMONOTONIC_USEC={time.monotonic_ns() // 1000}")
+        self.notifier.reloading()
 
     def _finish_reload(self, result: ReloadResult) -> bool:
         """Swap in the new config and core at this tick boundary; on any error keep the old ones."""

@@ -1,4 +1,4 @@
-"""sd_notify(3) over the stdlib: READY=1, WATCHDOG=1, STATUS=, STOPPING=1.
+"""sd_notify(3) over the stdlib: READY=1, WATCHDOG=1, STATUS=, RELOADING=1, STOPPING=1.
 
 systemd passes ``NOTIFY_SOCKET`` (a filesystem path, or ``@name`` for an abstract socket)
 to a ``Type=notify`` service; each notification is one AF_UNIX datagram of
@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import os
 import socket
+import time
 from collections.abc import Mapping
 
 __all__ = ["Notifier", "watchdog_interval"]
@@ -107,7 +108,9 @@ class Notifier:
         return self.notify("STOPPING=1" + (f"\nSTATUS={_one_line(status)}" if status else ""))
 
     def reloading(self) -> bool:
-        return self.notify("RELOADING=1")
+        """RELOADING=1 with the CLOCK_MONOTONIC instant it began, as systemd's ``Type=notify-reload``
+        requires (sd_notify(3)); READY=1 ends the reload."""
+        return self.notify(f"RELOADING=1\nMONOTONIC_USEC={time.monotonic_ns() // 1000}")
 
     def close(self) -> None:
         if self._sock is not None:

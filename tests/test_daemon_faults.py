@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import itertools
+import logging
 import os
 import re
 import resource
@@ -164,7 +165,7 @@ def test_f18_a_slow_reload_keeps_the_broadcast_going(config: Config, channel: st
 
 # ------------------------------------------------------------------------------------------- F19
 def test_f19_a_reload_blocked_on_a_fifo_is_abandoned_and_the_loop_ticks_on(
-    config: Config, channel: str, tmp_path: Path
+    config: Config, channel: str, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     fifo = tmp_path / "config.toml"
     os.mkfifo(fifo)
@@ -195,6 +196,10 @@ def test_f19_a_reload_blocked_on_a_fifo_is_abandoned_and_the_loop_ticks_on(
             abandoned = r.daemon.reloader.abandoned
             assert abandoned and abandoned[0].thread.is_alive()  # its worker still blocks in open()
             assert r.daemon.core is core0 and r.daemon.config is config
+            assert any(
+                rec.levelno == logging.ERROR and "previous config: abandoned after 0.5 s" in rec.getMessage()
+                for rec in caplog.records
+            ), [rec.getMessage() for rec in caplog.records]
             # a second SIGHUP works although the first worker may still block in open()
             r.daemon.request_reload()
             wait_until(lambda: r.daemon.reloads == 1, "the next reload went through")

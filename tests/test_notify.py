@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import socket
+import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -89,3 +90,16 @@ def test_relative_notify_socket_is_ignored() -> None:
 )
 def test_watchdog_interval(env: dict[str, str], expected: float | None) -> None:
     assert watchdog_interval(env) == expected
+
+
+def test_reloading_carries_the_monotonic_instant(listener: tuple[socket.socket, str]) -> None:
+    """Type=notify-reload: RELOADING=1 must come with MONOTONIC_USEC on CLOCK_MONOTONIC."""
+    sock, path = listener
+    n = Notifier({"NOTIFY_SOCKET": path})
+    before = time.monotonic_ns() // 1000
+    assert n.reloading()
+    after = time.monotonic_ns() // 1000
+    first, second = _recv(sock).split("\n")
+    assert first == "RELOADING=1"
+    key, value = second.split("=")
+    assert key == "MONOTONIC_USEC" and before <= int(value) <= after
