@@ -222,24 +222,26 @@ def kinematic_evidence(
     class reported last tick.
 
     * CONTRADICTED — ψ̇ differs from the wheel-speed yaw rate by more than
-      ``yaw_rate_cross_check`` while the wheels and a_y/v agree within half of it: two
-      independent measurements say the body does not turn as the yaw sensor says.  (A car
-      that really slides turns its body, so its wheels agree with ψ̇, not with a_y/v.)
+      ``yaw_rate_cross_check`` and the wheels are closer to a_y/v than ψ̇ is (by half of it):
+      two independent measurements say the body does not turn as the yaw sensor says.  (A
+      car that really slides turns its body, so its wheels agree with ψ̇, not with a_y/v.)
     * The *excess* e = −sign(ψ̇)·β̇ is how much faster the body turns than its path, in the
       direction of its yaw; the *drift* d = −sign(ψ̇)·β the same, accumulated.  A car that
       breaks away has e > 0 growing.  A car whose yaw merely lags the steering (a fast
       reversal) has e < 0 while the yaw still lags (the body turns *back* more slowly than
       the path), which is exactly where q reads 4/5 or −1.
-    * STRONG — diverging (e > 0, d ≥ ``envelope_sideslip``) and outside the phase-plane
-      envelope e + k·d ≥ c (``envelope_slope``, ``envelope_limit``).
+    * STRONG — diverging (e > 0 and not below :data:`SUSTAINED_PEAK_SHARE` of its peak,
+      d ≥ ``envelope_sideslip``) and outside the phase-plane envelope e + k·d ≥ c
+      (``envelope_slope``, ``envelope_limit``).
     * CONFIRMS — e ≥ ``sideslip_rate_confirm`` and e ≥ ``sideslip_rate_share``·|ψ̇| (the
-      path turns at well under the body's rate: a slide, a µ-split yaw), or e ≥
+      path turns at well under the body's rate: a slide, a µ-split yaw; only at |ψ̇| ≥
+      ``yaw_rate_threshold``, where the share means something), or e ≥
       ``sideslip_rate_confirm`` held for ``sideslip_rate_time`` and still near its peak
       (:data:`SUSTAINED_PEAK_SHARE`: a slow divergence grows; in a slalom the excess lasts a
       quarter period too, but it is falling where the yaw lag makes q unstable); once an
-      unstable class is reported, also while e > 0 or |β| ≥ ``sideslip_confirm`` (the slide
-      has not been caught yet).
-    * NONE otherwise; UNAVAILABLE when β̇ is unknown.
+      unstable class is reported, also while e > 0 (the slide has not been caught yet).
+    * NONE otherwise (also below ``excitation_floor`` of |ψ̇|, where the sign of e is
+      noise); UNAVAILABLE when β̇ is unknown.
     """
     if not (_isfinite(sideslip_rate) and _isfinite(yaw_rate)):
         return Evidence.UNAVAILABLE
@@ -247,9 +249,12 @@ def kinematic_evidence(
     if (
         _isfinite(wheel_yaw_rate)
         and abs(yaw_rate - wheel_yaw_rate) > tol
-        and abs(wheel_yaw_rate - path_yaw_rate) < 0.5 * tol
+        and abs(wheel_yaw_rate - path_yaw_rate) < abs(yaw_rate - path_yaw_rate) - 0.5 * tol
     ):
         return Evidence.CONTRADICTED
+    if abs(yaw_rate) < params.excitation_floor:
+        # the body hardly turns: the sign of the excess below would be noise
+        return Evidence.NONE
     sign = 1.0 if yaw_rate >= 0.0 else -1.0
     excess = -sign * sideslip_rate
     drift = -sign * sideslip if _isfinite(sideslip) else 0.0
@@ -257,14 +262,15 @@ def kinematic_evidence(
         excess > 0.0
         and drift >= params.envelope_sideslip
         and excess + params.envelope_slope * drift >= params.envelope_limit
+        and excess >= SUSTAINED_PEAK_SHARE * peak
     ):
         return Evidence.STRONG
     if excess >= params.sideslip_rate_confirm and (
-        excess >= params.sideslip_rate_share * abs(yaw_rate)
+        (excess >= params.sideslip_rate_share * abs(yaw_rate) and abs(yaw_rate) >= params.yaw_rate_threshold)
         or (sustained >= params.sideslip_rate_time and excess >= SUSTAINED_PEAK_SHARE * peak)
     ):
         return Evidence.CONFIRMS
-    if current in _UNSTABLE and (excess > 0.0 or (_isfinite(sideslip) and abs(sideslip) >= params.sideslip_confirm)):
+    if current in _UNSTABLE and excess > 0.0:
         return Evidence.CONFIRMS
     return Evidence.NONE
 

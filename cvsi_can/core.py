@@ -106,24 +106,30 @@ BABBLE_MARGIN = 3
 STUCK_TIME: dict[str, float] = {"yaw_rate": 1.0, "lateral_accel": 1.0, "steering_wheel_angle": 1.5}
 STUCK_MOTION = 0.1
 STUCK_FILTER = 1.0  # Hz
-STUCK_CONSISTENCY = 0.03  # rad/s: ψ̇, ÿ/v and the wheel yaw rate agree (the car is not sliding)
+WHEEL_STUCK_TIME = 1.0  # s
 STUCK_SNAPSHOT = 0.2  # s after a quantity last changed: the window its reference motion is taken in
 _MOTION_OF = {"yaw_rate": "yaw", "lateral_accel": "ay"}  # the motion signal a quantity itself gives
 # An unstable class (−1, 4, 5) is a car whose yaw is changing: a real yaw-rate or lateral-
 # acceleration sensor then moves by at least an LSB every few frames, even at the RAV4's
-# 0.244 °/s.  So when an unstable class is about to be raised on a measurement whose held
-# value has not changed for FROZEN_TIME — a sensor frozen while its ECU keeps sending — that
+# 0.244 °/s.  So on every tick an unstable class rests on a measurement whose held value has
+# not changed for FROZEN_TIME — a sensor frozen while its ECU keeps sending — that
 # measurement is implausible instead (and stays so until its value moves).  Likewise a
-# steering wheel frozen that long while the car plainly turns (ψ̇ ≈ ÿ/v ≈ wheel-speed yaw
-# rate within STUCK_CONSISTENCY: not sliding, so not a µ-split) cannot make a straight run.
-# The general stuck check above needs STUCK_TIME; the dwell raises a class after 50 ms.
-FROZEN_TIME = 0.3  # s
+# steering wheel frozen that long, unless the kinematic indicator sees a slide beyond its
+# envelope (Evidence.STRONG: hands frozen on the wheel in a spin).  The general stuck check
+# above needs STUCK_TIME; the dwell raises a class after 50 ms.
+FROZEN_TIME = 0.3  # s (steering wheel)
+FROZEN_TIME_MOTION = 0.15  # s (yaw rate, lateral acceleration: they move fastest in an unstable car)
 # a yaw-rate sensor that the wheel-speed yaw rate and a_y/v contradict together (Evidence.
 # CONTRADICTED) this long is implausible: longer than the 50 ms dwell is not needed, since
 # the contradiction already withholds the unstable class, but long enough that a single
 # wheel-speed frame (20 ms cycle) cannot do it
 CONTRADICTION_TIME = 0.1  # s
 _YAW_IMPLAUSIBLE = frozenset(("yaw_rate",))
+# a frozen steering wheel does not veto an unstable class while the body turns this much
+# faster than its path (share of ψ̇): a µ-split yaw (~1), a spin; a slalom's β̇ stays below
+SLIDE_SHARE = 0.5
+# ... held this long: a lane change's first yaw also runs ahead of its path for ~0.1 s
+SLIDE_TIME = 0.3  # s
 
 
 # --------------------------------------------------------------------------- pure core
@@ -357,8 +363,9 @@ def step_values(
     evidence = Evidence.UNAVAILABLE
     if ctx.kinematic:
         wheel_yaw = (wheel_speed_rr - wheel_speed_rl) * ctx.inv_track
+        beta_ref = ref.lateral_velocity / v if v > 0.0 else _NAN
         kstate = kinematic_step(
-            kstate, v, yaw, ay_f, wheel_yaw, delta, dt, alpha, ctx.estimator, cstate.cvsi not in _UNSTABLE
+            kstate, v, yaw, ay_f, wheel_yaw, delta, dt, alpha, ctx.estimator, cstate.cvsi not in _UNSTABLE, beta_ref
         )
         rate = kstate.sideslip_rate
         if _isfinite(rate):
@@ -492,6 +499,10 @@ class MonitorCore:
         self._stuck_since: dict[str, float] = {}  # q -> its value's change time when found stuck
         self._frozen: dict[str, float] = {}  # q -> its value's change time when an alarm was vetoed
         self._stuck_ticks: collections.Counter[str] = collections.Counter()
+        self._sliding = False  # the kinematics saw a plain slide at the last tick (_slides)
+        self._slide_since = math.inf  # when that slide began (_track_slide)
+        self._wheels = tuple(q for q in _WHEELS if q in self._value)
+        self._noise_peers = tuple(q for q in self._quantities if q != "steering_wheel_angle")
         self._track = config.vehicle.track_width
         self._two_track = 2.0 * self._track
         # per quantity, what tick() checks it against, in one tuple (fewer dict look-ups)
@@ -606,13 +617,19 @@ class MonitorCore:
             for q, since in list(frozen.items()):
                 if self._changed[q] != since:
                     del frozen[q]  # it moved again: alive
+                elif q == "steering_wheel_angle" and self._sliding:
+                    # the kinematics have seen a plain slide for SLIDE_TIME: a hands-off
+                    # µ-split or spin, the wheel rightly still — flagged after all
+                    del frozen[q]
                 elif q in fresh:
                     del fresh[q]
                     implausible.append(q)
         previous = self._state
         self._state, out = self._step(previous, now, fresh, stale, implausible)
-        if out.cvsi in _UNSTABLE and previous.classifier.cvsi not in _UNSTABLE:
-            vetoed = self._frozen_inputs(now, fresh)
+        self._track_slide(out)
+        if out.cvsi in _UNSTABLE:
+            # every unstable tick, not only its first: an input may freeze once the class is up
+            vetoed = self._frozen_inputs(now, fresh, out)
             if vetoed:
                 for q in vetoed:
                     frozen[q] = self._changed[q]
@@ -620,6 +637,7 @@ class MonitorCore:
                     implausible.append(q)
                     self._stuck_ticks[q] += 1
                 self._state, out = self._step(previous, now, fresh, stale, implausible)
+        self._sliding = self._slides(out)
         self._ticks += 1
         if stale:
             self._stale_ticks += 1
@@ -649,21 +667,52 @@ class MonitorCore:
             # robust speed could live with three wheels: the contract is "stale => Valid 0"
             needed = self._needed(fresh)
             if any(q not in fresh for q in needed):
-                swa = fl = fr = rl = rr = yaw = ay = _NAN
+                # no class from the rest (the classifier needs a finite δst); the kinematic
+                # indicator, which needs no steering, keeps running on what is there
+                swa = _NAN
+                if any(w not in fresh for w in _WHEELS):
+                    fl = fr = rl = rr = _NAN
         return step_values(state, now, swa, fl, fr, rl, rr, yaw, ay, stale_set, implausible_set, self._ctx)
 
-    def _frozen_inputs(self, now: float, fresh: dict[str, float]) -> list[str]:
-        """The inputs an unstable class about to be raised rests on that are frozen (FROZEN_TIME)."""
+    def _frozen_inputs(self, now: float, fresh: dict[str, float], out: TickOutput) -> list[str]:
+        """The inputs an unstable class rests on that are frozen (FROZEN_TIME)."""
         changed = self._changed
         frozen: list[str] = [
-            q for q in ("yaw_rate", "lateral_accel") if q in fresh and now - changed.get(q, now) >= FROZEN_TIME
+            q for q in ("yaw_rate", "lateral_accel") if q in fresh and now - changed.get(q, now) >= FROZEN_TIME_MOTION
         ]
         q: str = "steering_wheel_angle"
-        if q in fresh and now - changed.get(q, now) >= FROZEN_TIME:
-            y, a, w = self._motion["yaw"], self._motion["ay"], self._motion["wheels"]
-            if abs(y - a) < STUCK_CONSISTENCY and abs(y - w) < STUCK_CONSISTENCY:
-                frozen.append(q)
+        if q in fresh and now - changed.get(q, now) >= FROZEN_TIME and not self._slides(out):
+            # a wheel held to the bit while the class is unstable: only a plain slide (the
+            # driver's hands still in a spin or a hands-off µ-split) keeps the alarm
+            frozen.append(q)
         return frozen
+
+    def _slides(self, out: TickOutput) -> bool:
+        """The kinematics see a plain slide: beyond their envelope, or the body turning at
+        least SLIDE_SHARE faster than its path, at a yaw rate of at least ψ̇_thr, for
+        SLIDE_TIME, with a sideslip of at least ``envelope_sideslip`` against the yaw."""
+        if out.evidence is Evidence.STRONG:
+            return True
+        if out.time - self._slide_since < SLIDE_TIME - 1e-9:
+            return False
+        # ... and the sideslip it built up is beyond a hard manoeuvre's (the body turning
+        # ahead of its path is also how a fast S-bend's reversal begins, briefly)
+        drift = -out.sideslip if out.yaw_rate >= 0.0 else out.sideslip
+        return drift >= self._ctx.classifier.envelope_sideslip
+
+    def _track_slide(self, out: TickOutput) -> None:
+        """When the body began to turn SLIDE_SHARE faster than its path at |ψ̇| ≥ ψ̇_thr."""
+        yaw = out.yaw_rate
+        excess = -out.sideslip_rate if yaw >= 0.0 else out.sideslip_rate
+        if (
+            out.evidence.confirms
+            and abs(yaw) >= self._ctx.classifier.yaw_rate_threshold
+            and excess >= SLIDE_SHARE * abs(yaw)
+        ):
+            if self._slide_since == math.inf:
+                self._slide_since = out.time
+        else:
+            self._slide_since = math.inf
 
     def _check_stuck(self, now: float, elapsed: float, fresh: dict[str, float], implausible: list[str]) -> None:
         """Flag (and drop from ``fresh``) a quantity whose value is frozen while the car's yaw
@@ -705,17 +754,45 @@ class MonitorCore:
                     if _isfinite(xm) and abs(xm - x0) >= STUCK_MOTION:
                         stuck = True
                         break
-            if stuck and q == "steering_wheel_angle":
+            if stuck and q == "steering_wheel_angle" and self._sliding:
                 # a steering wheel held still while the yaw changes is also what a spin or a
-                # µ-split looks like: only call it stuck while the car is plainly turning,
-                # not sliding (ψ̇ ≈ ÿ/v ≈ the wheel-speed yaw rate)
-                y, a, w = motion["yaw"], motion["ay"], motion["wheels"]
-                stuck = abs(y - a) < STUCK_CONSISTENCY and abs(y - w) < STUCK_CONSISTENCY
+                # µ-split looks like: not while the kinematics see a plain slide
+                stuck = False
+                stuck_since.pop(q, None)
             if stuck and not alarm and q in fresh and since >= stuck_time:
                 stuck_since[q] = changed[q]
                 del fresh[q]
                 implausible.append(q)
                 self._stuck_ticks[q] += 1
+        if v >= 2.0:
+            # no natural variation: a value that has not changed by a bit for its stuck time
+            # while the car moves and the other sensors' values keep moving (their noise alone
+            # moves a live sensor by an LSB); a wheel against the other wheels
+            # (not the steering wheel: a hand can hold it to the bit on a straight; it is stuck
+            # only when the yaw motion changes meanwhile, above)
+            for q, _own, _snap, stuck_time in self._stuck_plan:
+                if q == "steering_wheel_angle" or q not in fresh or q in implausible or now - changed[q] < stuck_time:
+                    continue
+                if stuck_since.get(q) == changed[q]:
+                    continue  # already flagged above
+                others = [w for w in self._noise_peers if w != q and now - changed[w] < WHEEL_STUCK_TIME / 4]
+                if len(others) >= 3:
+                    stuck_since[q] = changed[q]
+                    del fresh[q]
+                    implausible.append(q)
+                    self._stuck_ticks[q] += 1
+            for q in self._wheels:
+                if q not in fresh:
+                    continue
+                since = now - changed[q]
+                if since < WHEEL_STUCK_TIME and stuck_since.get(q) != changed[q]:
+                    continue
+                moving = sum(1 for w in self._wheels if w != q and now - changed[w] < WHEEL_STUCK_TIME / 4)
+                if stuck_since.get(q) == changed[q] or moving >= 2:
+                    stuck_since[q] = changed[q]
+                    del fresh[q]
+                    implausible.append(q)
+                    self._stuck_ticks[q] += 1
 
     def _needed(self, fresh: dict[str, float]) -> tuple[str, ...]:
         source = self.config.estimator.source
@@ -738,6 +815,8 @@ class MonitorCore:
             self._motion_range[q].clear()
         self._stuck_since.clear()
         self._frozen.clear()
+        self._sliding = False
+        self._slide_since = math.inf
         self._motion = {"yaw": _NAN, "ay": _NAN, "wheels": _NAN}
         self._jumped.clear()
         self._last_tick = math.nan

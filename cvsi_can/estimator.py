@@ -448,8 +448,9 @@ class KinematicState(Record):
     Kinematics of the centre of gravity, a_y = v (β̇ + ψ̇) + v̇ β, with no vehicle parameter:
     the path turns at a_y/v, the body at ψ̇, the difference is the rate at which the car
     turns away from its path.  ``sideslip`` integrates it with leakage (time constant
-    ``sideslip_leak_time``) so that a residual a_y offset or road bank cannot drift it
-    away: it estimates how much β changed over the last second or so, not β itself.
+    ``sideslip_leak_time``) towards the reference model's sideslip, so that a residual a_y
+    offset or road bank cannot drift it away: fast changes of β (a slide) come from the
+    kinematics alone, the steady sideslip of a cornering car from the model.
     ``wheel_yaw_rate`` is (v_RR − v_RL) / track, low-passed like the other inputs: a third,
     independent measurement of the body's yaw rate.  NaN = unavailable.
     """
@@ -490,6 +491,7 @@ def kinematic_step(
     alpha: float,
     params: EstimatorParams,
     learn: bool,
+    reference_sideslip: float = 0.0,
 ) -> KinematicState:
     """Advance the kinematic indicator by one tick (inputs conditioned: filtered, ψ̇ offset-free).
 
@@ -526,11 +528,14 @@ def kinematic_step(
             tau = min(params.lateral_accel_offset_time_constant, learned)
             offset = max(-limit, min(limit, offset + (dt / tau) * (residual - offset)))
     rate = (lateral_accel - offset) / v - yaw_rate
+    beta_ref = reference_sideslip if _isfinite(reference_sideslip) else 0.0
     beta = state.sideslip
     if not _isfinite(beta):
-        beta = 0.0
+        beta = beta_ref
     elif dt > 0.0:
-        # exact for a held rate: β' = β e^(−dt/τ) + τ (1 − e^(−dt/τ)) β̇
+        # a complementary filter: the fast part of β from the kinematics (parameter-free), the
+        # slow part from the reference model's steady sideslip, towards which it leaks.  Exact
+        # for a held rate: β' = β_r + (β − β_r) e^(−dt/τ) + τ (1 − e^(−dt/τ)) β̇
         decay = math.exp(-dt / params.sideslip_leak_time)
-        beta = beta * decay + params.sideslip_leak_time * (1.0 - decay) * rate
+        beta = beta_ref + (beta - beta_ref) * decay + params.sideslip_leak_time * (1.0 - decay) * rate
     return KinematicState(rate, beta, offset, learned, wy)

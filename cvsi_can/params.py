@@ -212,9 +212,9 @@ class ClassifierParams:
         ),
     )
     sideslip_rate_share: float = field(
-        default=0.3,
+        default=0.6,
         metadata=meta(
-            "... and by at least this share of the yaw rate (a fast steering reversal: ~0.15, a slide: > 0.5)",
+            "... and by at least this share of the yaw rate (a hard lane change: up to ~0.5, a µ-split yaw: ~0.8)",
             "",
             (0.0, 1.0),
         ),
@@ -225,14 +225,6 @@ class ClassifierParams:
             "... or by sideslip_rate_confirm for this long (a slow divergence; in a 0.5 Hz slalom it lasts 0.5 s)",
             "s",
             (0.0, 5.0),
-        ),
-    )
-    sideslip_confirm: float = field(
-        default=0.035,
-        metadata=meta(
-            "an unstable class already reported stays confirmed while the sideslip estimate is at least this",
-            "rad",
-            (0.0, 0.5),
         ),
     )
     envelope_slope: float = field(
@@ -255,7 +247,7 @@ class ClassifierParams:
         default=0.05,
         metadata=meta(
             "the yaw-rate sensor is contradicted when it differs from the rear-wheel-speed yaw rate by more than "
-            "this while that one agrees with a_y/v within half of it",
+            "this and the wheels are closer to a_y/v than it is (by half of this)",
             "rad/s",
             (0.005, 1.0),
         ),

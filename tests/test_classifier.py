@@ -86,14 +86,17 @@ def sensors(
     ay_noise: float = 0.05,
 ) -> list[tuple[float, StepInputs]]:
     """Realistic sensor view: yaw offset + white noise, steering quantised to the DBC's 0.1°,
-    wheel speeds quantised to 0.05 km/h with noise and sent every 20 ms (held between)."""
+    wheel speeds (left/right apart by the yaw rate) quantised to 0.05 km/h with noise and
+    sent every 20 ms (held between)."""
     rng = np.random.default_rng(seed)
     n = sim["time"].size
     yaw = sim["yaw_rate"] + yaw_offset + rng.normal(0.0, yaw_noise, n)
     delta = np.round(sim["delta"] / steering_quantum) * steering_quantum
     ay = sim["lateral_accel"] + rng.normal(0.0, ay_noise, n)
     q_wheel = 0.05 / 3.6
-    wheels = np.round((v + rng.normal(0.0, 0.02, (n, 4))) / q_wheel) * q_wheel
+    # left and right wheels differ by ψ̇ × track (the rear-wheel yaw rate of the kinematic check)
+    side = 0.5 * P.track_width * sim["yaw_rate"][:, None] * np.array([-1.0, 1.0, -1.0, 1.0])
+    wheels = np.round((v + side + rng.normal(0.0, 0.02, (n, 4))) / q_wheel) * q_wheel
     out = []
     for k in range(n):
         w = wheels[k - k % 2]  # 20 ms cycle: held for two ticks

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from cvsi_can import model
 from cvsi_can.config import Config, load_config
-from cvsi_can.core import DEFAULT_TIMEOUT, MonitorCore, StepContext, StepInputs, StepState, step
+from cvsi_can.core import DEFAULT_TIMEOUT, SLIDE_TIME, MonitorCore, StepContext, StepInputs, StepState, step
 from cvsi_can.crc import e2e_crc
 from cvsi_can.params import VehicleParams
 from cvsi_can.types import Cvsi, EstimatorKind, Sample
@@ -210,8 +210,10 @@ def test_hold_accepts_pre_decoded_samples_and_matches_feed(cfg: Config) -> None:
     outs_a, outs_b = [], []
     for k in range(150):
         t = k * 0.01
-        frames = [bus.frame("SteeringWheel", SteeringWheelAngle=30.0 * math.sin(t)),
-                  bus.frame("ESP_Sensors", YawRate=10.0 * math.sin(t - 0.1), LateralAccel=1.0)]
+        frames = [
+            bus.frame("SteeringWheel", SteeringWheelAngle=30.0 * math.sin(t)),
+            bus.frame("ESP_Sensors", YawRate=10.0 * math.sin(t - 0.1), LateralAccel=1.0),
+        ]
         if k % 2 == 0:
             frames.append(bus.frame("WheelSpeeds", WheelSpeedFL=60, WheelSpeedFR=60, WheelSpeedRL=60, WheelSpeedRR=60))
         for fid, data in frames:
@@ -290,8 +292,11 @@ def test_babbling_sender_makes_the_quantity_implausible(cfg: Config) -> None:
 def test_stuck_sensor_is_implausible_but_a_hands_off_mu_split_is_still_flagged(cfg: Config) -> None:
     """The steering sensor value bit-identical for seconds is normal on a straight road with
     the hands off; it becomes 'stuck' only when the car's yaw motion changes meanwhile.  A
-    µ-split yaw with the wheel held exactly still must still be flagged within 200 ms (the
-    alarm comes first), and a yaw-rate sensor frozen through a turn is flagged implausible."""
+    µ-split yaw with the wheel held exactly still must still be flagged: an unstable class on
+    a frozen wheel needs the kinematics to see a plain slide first (SLIDE_TIME, 5° of
+    sideslip: a frozen sensor in a turn must not fake one), so within 0.6 s instead of 0.2 s,
+    not available (never a stable class) meanwhile; and a yaw-rate sensor frozen through a turn is flagged
+    implausible."""
     rng = np.random.default_rng(8)
     v, kmh = 25.0, 25.0 * 3.6
 
@@ -313,8 +318,12 @@ def test_stuck_sensor_is_implausible_but_a_hands_off_mu_split_is_still_flagged(c
             ay = (0.0 if sliding else v * r) + rng.normal(0.0, 0.05)
             core.feed(t, *bus.frame("ESP_Sensors", YawRate=yaw_dps, LateralAccel=ay))
             if k % 2 == 0:
-                wheels = {"WheelSpeedFL": kmh - half, "WheelSpeedFR": kmh + half,
-                          "WheelSpeedRL": kmh - half, "WheelSpeedRR": kmh + half}
+                wheels = {
+                    "WheelSpeedFL": kmh - half,
+                    "WheelSpeedFR": kmh + half,
+                    "WheelSpeedRL": kmh - half,
+                    "WheelSpeedRR": kmh + half,
+                }
                 core.feed(t, *bus.frame("WheelSpeeds", **wheels))
             outs.append(core.tick(t + 0.005)[0])
         return outs
@@ -322,8 +331,12 @@ def test_stuck_sensor_is_implausible_but_a_hands_off_mu_split_is_still_flagged(c
     outs = run(lambda t: 0.0 if t < 5.0 else min(0.25, 1.0 * (t - 5.0)), lambda t: 0.0, sliding=True)
     onset = 5.0 + 0.1  # true yaw reaches ψ̇_thr
     first = next(o.time for o in outs if o.cvsi == Cvsi.STRAIGHT_UNSTABLE)
-    assert onset <= first <= onset + 0.2
+    # (the slide must have lasted SLIDE_TIME and built up envelope_sideslip: 5° at 0.25 rad/s)
+    assert onset <= first <= onset + 0.2 + SLIDE_TIME + 0.1
     assert all(o.valid for o in outs if o.time < 5.0)
+    dwell = cfg.classifier.unstable_dwell  # (the last stable class is reported while it runs)
+    assert all(o.cvsi is None or o.cvsi.unstable for o in outs if onset + 0.1 <= o.time < first - dwell - 0.011)
+    assert {o.cvsi for o in outs if o.time > first + 0.1} == {Cvsi.STRAIGHT_UNSTABLE}
 
     def turn(t: float) -> float:  # steering 0 → 45° over 3..4 s; yaw follows (Eq. 9)
         return min(45.0, max(0.0, 45.0 * (t - 3.0)))
