@@ -244,7 +244,12 @@ def _spin(t: float) -> State:
     delta = _ramp(t, 13.0, 14.0, 30.0, -30.0) * DEG
     base = city_drive(13.0)
     yaw = base.yaw_rate if t < 14.0 else 0.5
-    return replace(base, delta=delta, yaw_rate=yaw, lateral_accel=base.v * yaw)
+    # a slide: the tyres at their limit, the path turns at 0.6 of the body's rate (β̇ ≠ 0);
+    # the wheels see the body's yaw
+    ay = base.v * yaw if t < 14.0 else 0.6 * base.v * yaw
+    half = 0.5 * TRACK * yaw
+    wheels = (base.v - half, base.v + half, base.v - half, base.v + half)
+    return replace(base, delta=delta, yaw_rate=yaw, lateral_accel=ay, wheels=wheels)
 
 
 @pytest.mark.parametrize("drop", [0.0, 0.2])
