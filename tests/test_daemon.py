@@ -497,6 +497,14 @@ def test_error_frames_are_counted_and_bus_state_tracked(config: Config, channel:
         bus.shutdown()
 
 
+def _until(cond: Callable[[], bool], timeout: float = 60.0) -> None:
+    """Poll ``cond`` (the timeout only detects a hang)."""
+    end = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < end, "never happened"
+        time.sleep(0.005)
+
+
 def test_reload_keeps_the_old_config_when_the_new_one_is_bad(config: Config, channel: str) -> None:
     fast = config.replace(loop=dataclasses.replace(config.loop, rate=200.0))
     supply: list[Config | Exception] = [ValueError("signals.yaw_rate.unit: got 'furlongs'"), fast]
@@ -511,12 +519,11 @@ def test_reload_keeps_the_old_config_when_the_new_one_is_bad(config: Config, cha
         r.wait_ticks(5)
         core0 = r.daemon.core
         r.daemon.request_reload()
-        r.wait_ticks(5)
+        _until(lambda: r.daemon.reload_failures == 1)  # the reload runs beside the loop
         assert r.daemon.core is core0 and r.daemon.config is config
-        assert r.daemon.reload_failures == 1
         r.daemon.request_reload()
-        r.wait_ticks(5)
-        assert r.daemon.config is fast and r.daemon.rate == 200.0 and r.daemon.reloads == 1
+        _until(lambda: r.daemon.reloads == 1)
+        assert r.daemon.config is fast and r.daemon.rate == 200.0 and r.daemon.reload_failures == 1
 
 
 # --------------------------------------------------------------------------------------- sd_notify
