@@ -28,6 +28,7 @@ from .checks import (
     pairwise,
     sign_assignment,
     slope,
+    slope_bracket,
     unit_factor_candidates,
     unit_pattern,
 )
@@ -41,10 +42,11 @@ __all__ = ["Calibration", "Finding", "Quantity", "calibrate"]
 _DEG = math.pi / 180.0
 DEFAULT_TRACK_WIDTH = 1.55  # m: a typical passenger car, used when the profile gives none
 # what a determined value needs (the excitation report quotes these)
-MIN_CORNERING = 20.0  # s of quasi-steady cornering (|δst − δ0| > 10°, v > 10 m/s) for vch²
+MIN_CORNERING = 10.0  # s of quasi-steady cornering (|δst − δ0| > 10°, v > 10 m/s) for vch²
 MIN_CORNERING_EACH_SPEED = 10.0  # s below and above the cornering speeds' median, for i_st
 MIN_SPEED_SPREAD = 1.5  # ratio of the upper to the lower half's mean v² the i_st fit needs
 MIN_STEADY = 20.0  # s of quasi-steady windows for the offsets
+MIN_STANDSTILL = 3.0  # s standing still that pin the yaw-rate offset
 MIN_TURNING = 10.0  # s above 5 m/s with |ψ̇_w| > 2 °/s for the signs
 MAX_REL_WIDTH = 0.10  # a ratio or vch² is "determined" when its 95 % interval is within ±10 %
 TOL_GAIN = 1.25  # yaw gain against the profile's prediction: beyond ×/÷ this it is inconsistent
@@ -221,8 +223,10 @@ def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None 
     )
 
     # ---- 2. units: wheel speeds, yaw rate, a_y ---------------------------------------------
-    k_wy = slope(w.yaw_rate[moving], w.wheel_yaw_rate[moving], clusters[moving])
-    k_ay = slope((w.speed * w.yaw_rate)[moving], w.lateral_accel[moving], clusters[moving]) if has_ay else None
+    # both sides are noisy: bracket the slope by the two regressions (a calm drive gives a wide
+    # interval, not an attenuated slope that looks like a unit error)
+    k_wy = slope_bracket(w.yaw_rate[moving], w.wheel_yaw_rate[moving], clusters[moving])
+    k_ay = slope_bracket((w.speed * w.yaw_rate)[moving], w.lateral_accel[moving], clusters[moving]) if has_ay else None
     units = unit_pattern(k_wy, k_ay)
     unit_evidence = f"slope of ψ̇_w on ψ̇: {_fmt(k_wy)}; slope of a_y on v·ψ̇: {_fmt(k_ay)}"
     fam = {"W": "wheel_speed", "Y": "yaw_rate", "A": "lateral_accel"}
@@ -313,11 +317,19 @@ def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None 
     steady_s = float(calm.sum()) * WINDOW
     yaw_offset: Estimate | None = None
     if wheel_rows.sum() >= 10:
+        wr, ar = wheel_rows, accel_rows
         yaw_offset, _, _ = fit_yaw_offset(
-            (w.speed[wheel_rows], w.yaw_rate[wheel_rows], wyaw[wheel_rows], clusters[wheel_rows]),
-            (w.speed[accel_rows], w.yaw_rate[accel_rows], w.lateral_accel[accel_rows], clusters[accel_rows])
-            if accel_rows.sum() >= 5
+            (w.speed[wr], w.yaw_rate[wr], wyaw[wr], w.yaw_accel[wr], clusters[wr]),
+            (w.speed[ar], w.yaw_rate[ar], w.lateral_accel[ar], w.yaw_accel[ar], clusters[ar])
+            if ar.sum() >= 5
             else None,
+        )
+    still_s = float(still.sum()) * WINDOW
+    if yaw_offset is not None and still_s < MIN_STANDSTILL:
+        notes.append(
+            f"the drives stand still for {still_s:g} s: without ≥ {MIN_STANDSTILL:g} s standing the yaw-rate "
+            "offset is told from the wheels' tyre-radius bias and the a_y offset only by how they change with "
+            "speed: a wide interval"
         )
     q["yaw_rate_offset"] = Quantity(
         "yaw_rate_offset",

@@ -41,6 +41,7 @@ __all__ = [
     "UnitResult",
     "pairwise",
     "sign_assignment",
+    "slope_bracket",
     "unit_factor_candidates",
     "unit_pattern",
 ]
@@ -131,6 +132,24 @@ def slope(x: FloatArray, y: FloatArray, clusters: npt.NDArray[np.int64]) -> Esti
     return lf.estimate(0)
 
 
+def slope_bracket(x: FloatArray, y: FloatArray, clusters: npt.NDArray[np.int64]) -> Estimate | None:
+    """The slope of y against x when both are noisy: bracketed by the two regressions.
+
+    Noise in x flattens the slope of y on x, noise in y steepens the inverse of the slope of x
+    on y; the true slope lies between them (errors in variables).  Returns their geometric
+    mean with ``lo``/``hi`` the outer 95 % bounds of the two, so a drive with little
+    excitation (where the two differ) gives a wide interval instead of a false unit verdict.
+    """
+    fwd = slope(x, y, clusters)
+    inv = slope(y, x, clusters)
+    if fwd is None or inv is None or fwd.value == 0.0 or inv.value == 0.0 or fwd.value * inv.value < 0:
+        return fwd
+    b2 = 1.0 / inv.value
+    b2_lo, b2_hi = sorted((1.0 / inv.hi, 1.0 / inv.lo)) if inv.lo * inv.hi > 0 else (-math.inf, math.inf)
+    value = math.copysign(math.sqrt(fwd.value * b2), fwd.value)
+    return Estimate(value, min(fwd.lo, b2_lo), max(fwd.hi, b2_hi))
+
+
 def unit_factor_candidates(family: str, unit: str, tyre_radius: float) -> dict[str, float]:
     """For each unit the bus might really send: how much too large the profile's ``unit`` makes the values."""
     table = UNIT_FACTORS[family]
@@ -152,7 +171,7 @@ def unit_pattern(k_wy: Estimate | None, k_ay: Estimate | None, tolerance: float 
         return UnitResult(None, 1.0, k_wy, k_ay, ["no turns with both the yaw rate and the wheel speeds known"])
     lw = math.log(abs(k_wy.value))
     if k_ay is None or not (abs(k_ay.value) > 0):
-        if abs(lw) <= lt:
+        if abs(lw) <= lt or _reaches(k_wy, tolerance):
             return UnitResult(None, 1.0, k_wy, k_ay, [])
         return UnitResult(
             "W?",
@@ -162,7 +181,7 @@ def unit_pattern(k_wy: Estimate | None, k_ay: Estimate | None, tolerance: float 
             ["without a lateral acceleration it cannot be told whether the wheel speeds or the yaw rate are off"],
         )
     la = math.log(abs(k_ay.value))
-    if abs(lw) <= lt and abs(la) <= lt:
+    if (abs(lw) <= lt or _reaches(k_wy, tolerance)) and (abs(la) <= lt or _reaches(k_ay, tolerance)):
         return UnitResult(None, 1.0, k_wy, k_ay, [])
     hyps = [
         ("W", abs(lw + la), math.exp(0.5 * (lw - la))),
@@ -174,3 +193,9 @@ def unit_pattern(k_wy: Estimate | None, k_ay: Estimate | None, tolerance: float 
     if resid > 2 * lt:
         return UnitResult("?", 1.0, k_wy, k_ay, ["no single sensor's scale explains the slopes: several are off"])
     return UnitResult(name, f, k_wy, k_ay, [])
+
+
+def _reaches(e: Estimate, tolerance: float) -> bool:
+    """Whether the interval of |slope| reaches into [1/tolerance, tolerance] (a scale of 1 is not excluded)."""
+    lo, hi = sorted((abs(e.lo), abs(e.hi))) if e.lo * e.hi > 0 else (0.0, max(abs(e.lo), abs(e.hi)))
+    return lo <= tolerance and hi >= 1.0 / tolerance

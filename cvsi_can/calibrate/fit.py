@@ -157,32 +157,36 @@ def _offset_var(e: Estimate, dof: float) -> float:
 
 
 def fit_yaw_offset(
-    wheel: tuple[FloatArray, FloatArray, FloatArray, IntArray],
-    accel: tuple[FloatArray, FloatArray, FloatArray, IntArray] | None = None,
+    wheel: tuple[FloatArray, FloatArray, FloatArray, FloatArray, IntArray],
+    accel: tuple[FloatArray, FloatArray, FloatArray, FloatArray, IntArray] | None = None,
 ) -> tuple[Estimate, Estimate, float]:
     """Yaw-rate sensor bias ψ̇0 against two references of the true yaw rate, fitted together.
 
-    ``wheel`` = (v, ψ̇, ψ̇_w, clusters) of moving windows (standstill windows too: v = ψ̇_w = 0):
-    ψ̇ = ψ̇0 + c v + s ψ̇_w.  The wheel-speed yaw rate's own errors are a bias growing with
+    ``wheel`` = (v, ψ̇, ψ̇_w, ψ̈, clusters) of moving windows (standstill windows too: v = ψ̇_w = 0):
+    ψ̇ = ψ̇0 + c v + s ψ̇_w + τ ψ̈.  The wheel-speed yaw rate's own errors are a bias growing with
     speed (rear tyres of slightly different rolling radii: ε v / track, 1 °/s at 20 m/s for
-    ε = 0.15 %) and a scale (track width), which c v and s absorb.
+    ε = 0.15 %) and a scale (track width), which c v and s absorb; τ ψ̈ absorbs the sensors'
+    different delays.
 
-    ``accel`` = (v, ψ̇, a_y, clusters) of steady windows: ψ̇ = ψ̇0 + s_a a_y / v + e / v
-    (a_y = v ψ̇ in a steady state; e/v absorbs an a_y offset or a constant road bank).
+    ``accel`` = (v, ψ̇, a_y, ψ̈, clusters) of steady windows: ψ̇ = ψ̇0 + s_a a_y / v + e / v + τ_a ψ̈
+    (a_y = v ψ̇ in a steady state; e/v absorbs an a_y offset or a constant road bank, τ_a ψ̈
+    the sideslip rate of a not quite steady window).
 
     The two references err differently with speed (∝ v, ∝ 1/v) and ψ̇0 is the constant both
-    share.  Each equation set is weighted by its own residual scale (two passes).  Returns
-    (ψ̇0, s, rms of the wheel residuals).
+    share — a weak distinction over the usual 10–30 m/s, so without standstill windows (which
+    pin ψ̇0 directly) the interval is wide.  Each equation set is weighted by its own residual
+    scale (two passes).  Returns (ψ̇0, s, rms of the wheel residuals).
     """
-    v, r, rw, cl = wheel
-    xw = np.column_stack((np.ones_like(v), v, rw))
+    v, r, rw, yw, cl = wheel
+    xw = np.column_stack((np.ones_like(v), v, rw, yw))
     if accel is None or accel[0].size < 5:
         lf = linear_fit(xw, r, cl)
         rms = float(np.sqrt(np.mean(lf.resid**2))) if lf.resid.size else math.nan
         return lf.estimate(0), lf.estimate(2), rms
-    va, ra, ay, cla = accel
-    xa = np.column_stack((np.ones_like(va), np.zeros_like(va), np.zeros_like(va), ay / va, 1.0 / va))
-    x = np.vstack((np.hstack((xw, np.zeros((v.size, 2)))), xa))
+    va, ra, ay, ya, cla = accel
+    z = np.zeros_like(va)
+    xa = np.column_stack((np.ones_like(va), z, z, z, ay / va, 1.0 / va, ya))
+    x = np.vstack((np.hstack((xw, np.zeros((v.size, 3)))), xa))
     y = np.concatenate((r, ra))
     clusters = np.concatenate((cl, cla))
     w = np.ones(y.size)

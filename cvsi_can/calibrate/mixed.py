@@ -1,17 +1,19 @@
 """A mixed calibration drive on the simulator: straights and curves both ways at changing speeds.
 
 What the calibration's accuracy tests and ``benchmarks/calibrate_accuracy.py`` drive: the
-kind of country-road drive a user would record for ``cvsi-can calibrate``.  The seed draws
-the segments — straights of 7–14 s, curves of 5–12 s at 1–3.5 m/s² to either side — and a
-new target speed (12–30 m/s, within 8 m/s of the last) on every straight, reached at a mean
-1.5 m/s²; curves are driven at a constant speed.  The steering
-is the simulator's path follower (the linear model's feed-forward plus a PI on the yaw-rate
-error) with a driver's small irregular corrections on top; the car is the simulator's real
-car (:class:`cvsi_can.sim.vehicle.CarParams`: tyre lag, steering compliance, load transfer).
+kind of country-road drive a user would record for ``cvsi-can calibrate``.  4 s standing
+still (the yaw-rate sensor's offset shows undisguised), then the seed draws the segments —
+straights of 7–14 s, curves of 5–12 s at 1–3.5 m/s² to either side — and a new target speed
+(12–30 m/s, within 8 m/s of the last) on every straight, reached at a mean 1.5 m/s²; curves
+are driven at a constant speed.  The steering is the simulator's path follower (the linear
+model's feed-forward plus a PI on the yaw-rate error) with a driver's small irregular
+corrections on top; the car is the simulator's real car (:class:`cvsi_can.sim.vehicle.CarParams`:
+tyre lag, steering compliance, load transfer).
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -28,6 +30,7 @@ __all__ = ["MixedDrive", "mixed_drive", "mixed_scenario"]
 
 _DEG = math.pi / 180.0
 _BLEND = 2.0  # s: curvature changes are eased over this
+_STANDSTILL = 4.0  # s standing before driving off
 _ACCEL = 1.5  # m/s²: the mean acceleration of a speed change (its peak is 1.5 times that)
 
 
@@ -43,11 +46,12 @@ class MixedDrive:
 def mixed_scenario(config: Config, duration: float, seed: int) -> Scenario:
     p = config.vehicle
     rng = np.random.default_rng([seed, 0xCA1])
-    # segments: (start, curvature sign & lateral accel, target speed)
-    t = 0.0
-    starts: list[float] = []
-    ay: list[float] = []
-    speeds: list[float] = []
+    # segments: start, lateral acceleration (signed; 0 = straight), target speed.  The drive
+    # starts standing (the yaw-rate sensor's offset shows undisguised) and drives off.
+    starts: list[float] = [0.0]
+    ay: list[float] = [0.0]
+    speeds: list[float] = [0.0]
+    t = _STANDSTILL
     straight = True
     v = float(rng.uniform(12.0, 30.0))
     while t < duration:
@@ -56,18 +60,20 @@ def mixed_scenario(config: Config, duration: float, seed: int) -> Scenario:
             # a new speed on every straight (within 8 m/s of the last); curves keep it, as a
             # driver brakes before the bend, not in it
             v = float(np.clip(v + rng.uniform(-8.0, 8.0), 12.0, 30.0))
+            ramp = abs(v - speeds[-1]) / _ACCEL
             speeds.append(v)
             ay.append(0.0)
-            t += float(rng.uniform(7.0, 14.0))
+            t += max(float(rng.uniform(7.0, 14.0)), ramp + 3.0)
         else:
             speeds.append(v)
             ay.append(float(rng.choice((-1.0, 1.0)) * rng.uniform(1.0, 3.5)))
             t += float(rng.uniform(5.0, 12.0))
         straight = not straight
     v0 = speeds[0]
+    kappa = [a / (sp * sp) if a else 0.0 for a, sp in zip(ay, speeds, strict=True)]
 
     def segment(tt: float) -> int:
-        return max(int(np.searchsorted(starts, tt, side="right")) - 1, 0)
+        return max(bisect.bisect_right(starts, tt) - 1, 0)
 
     def speed_profile(tt: float) -> tuple[float, float]:
         i = segment(tt)
@@ -77,9 +83,8 @@ def mixed_scenario(config: Config, duration: float, seed: int) -> Scenario:
 
     def curvature(tt: float) -> float:
         i = segment(tt)
-        prev = ay[i - 1] / speeds[i - 1] ** 2 if i > 0 else 0.0
-        cur = ay[i] / speeds[i] ** 2
-        return prev + (cur - prev) * smoothstep(tt, starts[i], _BLEND)
+        prev = kappa[i - 1] if i > 0 else 0.0
+        return prev + (kappa[i] - prev) * smoothstep(tt, starts[i], _BLEND)
 
     follow, rate = path_driver(p, curvature, kp=0.5, ki=0.5)
     wob = wobble(rng, 0.3 * _DEG, (0.13, 0.31, 0.57))
@@ -115,9 +120,43 @@ def mixed_drive(
     sens = sensors or dataclasses.replace(SensorParams(), steering_wheel_angle_offset=1.0 * _DEG)
     car = CarParams() if car is None else car
     sc = mixed_scenario(config, duration, seed)
-    traj = simulate(sc, car=car)
+    # 2 ms RK4 steps: the fastest dynamics here (tyre lag σ/v ≥ 17 ms, steering 20 ms) are
+    # integrated as well as at 1 ms, at half the cost
+    traj = simulate(sc, car=car, step=0.002)
     truth = compute_truth(traj, config.classifier, config.loop.rate)
     frames = [
         (f.timestamp, f.arbitration_id, f.data, f.is_extended_id) for f in sensor_frames(traj, config, sens, seed=seed)
     ]
     return MixedDrive(sc, traj, truth, frames, sens)
+
+
+def true_values(
+    md: MixedDrive, config: Config, used_windows: list[tuple[int, float]], window: float = 1.0
+) -> dict[str, float]:
+    """What a perfect calibration of ``md`` reports: the sensors' offsets and i_st·vch² of the car.
+
+    The simulated car's vch² is the secant one of :mod:`cvsi_can.sim.truth` and moves with the
+    lateral and longitudinal load; the reference is its average over the windows the fit used,
+    weighted as the fit weighs them (the squared sensitivity of ψ̇ to b = i_st l / vch²), on 1/vch².
+    """
+    p = config.vehicle
+    tr = md.truth
+    il = p.steering_ratio * p.wheelbase
+    num = den = 0.0
+    for _, t0 in used_windows:
+        m = (tr.time >= t0) & (tr.time < t0 + window)
+        if not m.any():
+            continue
+        v = float(tr.speed[m].mean())
+        d = float(tr.steering_wheel_angle[m].mean())
+        b = float(np.mean(il / tr.vch2[m]))
+        sens = (v**3 * d / (il + b * v * v) ** 2) ** 2
+        num += sens * b
+        den += sens
+    b_ref = num / den if den > 0 else math.nan
+    return {
+        "steering_ratio_x_vch2": p.steering_ratio * il / b_ref if b_ref > 0 else math.nan,
+        "vch2": il / b_ref if b_ref > 0 else math.nan,
+        "yaw_rate_offset": md.sensors.yaw_rate_offset,
+        "steering_offset": md.sensors.steering_wheel_angle_offset,
+    }
