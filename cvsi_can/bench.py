@@ -333,7 +333,8 @@ def beta_reference_times(truth: Truth) -> tuple[float | None, float | None]:
 
     The 5° time is the last upward crossing of 5° before |β| first passes 10° (before its
     largest value when it never does); when |β| is above 5° from the first tick to there (a
-    fast corner on this car's soft tyres), the truth's onset.  (None, None): |β| stays below 5°.
+    fast corner on this car's soft tyres), the truth's onset or the 10° crossing, whichever
+    comes first.  (None, None): |β| stays below 5°.
     """
     b = np.abs(truth.beta)
     over = b > BETA_FLAG
@@ -345,8 +346,10 @@ def beta_reference_times(truth: Truth) -> tuple[float | None, float | None]:
     if below.size:
         k5 = int(below[-1]) + 1
     else:
+        # above 5° from the start (a fast corner on soft tyres): the onset, but never later
+        # than the 10° crossing itself
         div = np.flatnonzero(truth.diverging)
-        k5 = int(div[0]) if div.size else 0
+        k5 = min(int(div[0]) if div.size else 0, top)
     t10 = float(truth.time[spin[0]]) if spin.size else None
     return float(truth.time[min(k5, len(truth) - 1)]), t10
 

@@ -66,6 +66,9 @@ def test_sideslip_reference_is_the_last_crossing_of_5_deg_before_10() -> None:
     # |β| above 5° from the first tick (a fast corner on soft tyres): the truth's onset instead
     always = _truth([1] * 50 + [5] * 50, [6.0] * 50 + [6.0 + 0.2 * k for k in range(50)])
     assert beta_reference_times(always) == (pytest.approx(0.5), pytest.approx(0.71))
+    # … but never later than the 10° crossing (the car slid past 10° before the truth diverged)
+    early = _truth([1] * 80 + [5] * 20, [6.0] * 40 + [11.0] * 60)
+    assert beta_reference_times(early) == (pytest.approx(0.4), pytest.approx(0.4))
     assert beta_reference_times(_truth([1] * 10, [2.0] * 10)) == (None, None)
 
 
