@@ -581,10 +581,13 @@ def test_f13_dbc_parse_error_gives_the_place_never_the_content(tmp_path: Path) -
 
 
 def test_f17_dbc_over_the_parse_bound_is_refused_unparsed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # 1 MiB: about 2 s of cantools on the development machine (docs/hardening.md F17), so over
+    # the bound whatever its exact value; the 64 MB limit before the fix let it through
     big = tmp_path / "big.dbc"
-    big.write_bytes(CVSI_DBC.read_bytes() + b'\nCM_ "' + b"x" * MAX_DBC_BYTES + b'";\n')
+    big.write_bytes(CVSI_DBC.read_bytes() + b'\nCM_ "' + b"x" * (1 << 20) + b'";\n')
     calls: list[int] = []
     monkeypatch.setattr(cantools.database, "load_string", lambda *a, **k: calls.append(1))
+    assert big.stat().st_size > MAX_DBC_BYTES
     with pytest.raises(ConfigError, match=rf"DBC {big} is \d+ bytes; at most {MAX_DBC_BYTES} are read"):
         load_dbc(big)
     assert calls == []
