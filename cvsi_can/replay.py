@@ -804,7 +804,7 @@ class ProgressBar:
     def __init__(self, label: str, stream: IO[str] | None = None, interval: float = 0.2) -> None:
         self.stream = stream if stream is not None else sys.stderr
         self.enabled = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.label = label
+        self.label = printable(label)  # a file name with an escape sequence must not reach the terminal
         self.interval = interval
         self._last = 0.0
         self._start = time.monotonic()
