@@ -23,6 +23,7 @@ import argparse
 import dataclasses
 import os
 import re
+import resource
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -131,9 +132,16 @@ def main() -> int:
         return 2
     t0 = time.monotonic()
     jobs = [(n, k, args.ideal_car, args.profile_is_car, not args.no_tradeoff) for n in names for k in range(args.seeds)]
+    # the longest drives first, so that the workers finish together
+    order = sorted(range(len(jobs)), key=lambda i: -SCENARIOS[jobs[i][0]].duration)
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        results = list(pool.map(_job, jobs, chunksize=2))
+        done = list(pool.map(_job, [jobs[i] for i in order]))
+    results: list[list[Score]] = [[] for _ in jobs]
+    for i, r in zip(order, done, strict=True):
+        results[i] = r
     wall = time.monotonic() - t0
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = usage.ru_utime + usage.ru_stime  # the workers' CPU: the wall time on an idle machine × jobs
     configured = [r[0] for r in results]
     hours = sum(s.hours for s in configured)
     cfg = load_config(None, "default")
@@ -141,7 +149,8 @@ def main() -> int:
     prof = "the car's own parameters" if args.profile_is_car else "a profile off the car (c'F, cR ±20 %, m, Jz ±10 %)"
     header = (
         f"{len(configured)} drives ({args.seeds} seeds × {len(names)} scenarios), {hours * 60:.1f} min of simulated "
-        f"driving; simulated: {car}; monitor: {prof}; wall time {wall:.0f} s with {args.jobs} jobs"
+        f"driving; simulated: {car}; monitor: {prof}; wall time {wall:.0f} s with {args.jobs} jobs "
+        f"({cpu:.0f} s of worker CPU)"
     )
     tables = {
         "scenarios": trust_table(configured),
