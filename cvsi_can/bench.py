@@ -49,7 +49,6 @@ truth tick at or before ``t``):
 
 from __future__ import annotations
 
-import contextlib
 import math
 import threading
 import time
@@ -801,22 +800,11 @@ def run_realtime(
 
 
 def write_text_atomic(path: str, text: str) -> None:
-    """UTF-8 text that appears complete or not at all (temp file in the same directory + rename)."""
-    import os
-    import tempfile
+    """UTF-8 text under the product's one output policy (cvsi_can/io/outputs.py: atomic for a
+    file, keeping its mode; a device or FIFO written to; '-' is stdout)."""
+    from .io.outputs import write_atomic
 
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".part", dir=directory)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    write_atomic(path, text)
 
 
 def _pct(x: float) -> str:
