@@ -71,6 +71,8 @@ def _mutations(cfg: Config) -> dict[str, str]:
         "ay_sign": f"[signals.lateral_accel]\nsign = {-src['lateral_accel'].sign}\n",
         "steering_rad": '[signals.steering_wheel_angle]\nunit = "rad"\n',
         "wheel_m_s": "".join(f'[signals.wheel_speed_{c}]\nunit = "m/s"\n' for c in ("fl", "fr", "rl", "rr")),
+        # km/h on the bus read as a wheel's angular speed: with r = 0.31 m only 12 % off
+        "wheel_rad_s": "".join(f'[signals.wheel_speed_{c}]\nunit = "rad/s"\n' for c in ("fl", "fr", "rl", "rr")),
         "ratio_x2": f"[vehicle]\nsteering_ratio = {2 * i_st}\n",
         "ratio_half": f"[vehicle]\nsteering_ratio = {0.5 * i_st}\n",
         "wheel_order": "".join(swapped),
@@ -84,6 +86,7 @@ EXPECTED = {
     "ay_sign": ("lateral_accel.sign", "signals.lateral_accel.sign"),
     "steering_rad": ("steering_wheel_angle.unit", "signals.steering_wheel_angle.unit"),
     "wheel_m_s": ("wheel_speed.unit", "signals.wheel_speed_fl.unit"),
+    "wheel_rad_s": ("wheel_speed.unit", "signals.wheel_speed_fl.unit"),
     "ratio_x2": ("vehicle.steering_ratio", "vehicle.steering_ratio"),
     "ratio_half": ("vehicle.steering_ratio", "vehicle.steering_ratio"),
     "wheel_order": ("wheel_order", "signals.wheel_speed_fl"),

@@ -232,35 +232,58 @@ def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None 
     fam = {"W": "wheel_speed", "Y": "yaw_rate", "A": "lateral_accel"}
     vmax = float(np.nanmax(w.speed)) if np.isfinite(w.speed).any() else math.nan
     plaus = f"; max speed {vmax:.1f} m/s" if math.isfinite(vmax) else ""
-    if units.sensor in fam:
-        sensor = units.sensor
+    # the best hypothesis whose factor is a unit mix-up of that sensor (χ² within 3σ), else the
+    # best one as it is (the track width, or a scale no unit explains)
+    chosen: tuple[str, float, str | None] | None = None
+    for name, f, chi2 in units.ranked:
+        if chi2 > 9.0 or name not in fam:
+            continue
+        qn = "wheel_speed_fl" if name == "W" else fam[name]
+        src = config.signals.sources.get(qn)
+        cands = unit_factor_candidates(fam[name], src.unit, p.tyre_radius) if src else {}
+        hit = [u for u, fu in cands.items() if abs(math.log(fu / f)) < math.log(1.15)]
+        if hit:
+            chosen = (name, f, hit[0])
+            break
+    if chosen is None and units.sensor is not None and units.ranked:
+        name, f, chi2 = units.ranked[0]
+        if chi2 > 9.0:
+            units = dataclasses.replace(units, sensor="?")
+        elif name == "T":
+            units = dataclasses.replace(units, sensor="T")
+        else:
+            chosen = (name, f, None)
+    if chosen is not None:
+        units = dataclasses.replace(units, sensor=chosen[0], factor=chosen[1])
+    if chosen is not None and units.sensor in fam:
+        sensor, f, match_unit = chosen
         qname = "wheel_speed_fl" if sensor == "W" else fam[sensor]
         src = config.signals.sources.get(qname)
         unit = src.unit if src else ""
-        cands = unit_factor_candidates(fam[sensor], unit, p.tyre_radius) if unit else {}
-        match = min(cands.items(), key=lambda kv: abs(math.log(kv[1] / units.factor)), default=None)
         label = {"W": "the wheel speeds", "Y": "the yaw rate", "A": "the lateral acceleration"}[sensor]
-        if match is not None and abs(math.log(match[1] / units.factor)) < math.log(1.15):
-            msg = (
-                f"{label} look {units.factor:.3g}× too {'large' if units.factor > 1 else 'small'}: the bus sends "
-                f"{match[0]} where the profile says {unit}"
-            )
+        big = "large" if f > 1 else "small"
+        if match_unit is not None:
+            msg = f"{label} look {f:.3g}× too {big}: the bus sends {match_unit} where the profile says {unit}"
             if sensor == "W":
-                fix = {f"signals.wheel_speed_{c}.unit": match[0] for c in ("fl", "fr", "rl", "rr")}
+                fix = {f"signals.wheel_speed_{c}.unit": match_unit for c in ("fl", "fr", "rl", "rr")}
             else:
-                fix = {f"signals.{fam[sensor]}.unit": match[0]}
+                fix = {f"signals.{fam[sensor]}.unit": match_unit}
+        elif sensor == "W" and unit in ("rad/s", "rpm"):
+            radius = p.tyre_radius / f
+            msg = f"the wheel speeds look {f:.3g}× off: the dynamic tyre radius is ≈ {radius:.3f} m"
+            fix = {"vehicle.tyre_radius": round(radius, 4)}
         else:
-            big = "large" if units.factor > 1 else "small"
-            msg = f"{label} look {units.factor:.3g}× too {big} (no unit explains it)"
+            msg = f"{label} look {f:.3g}× too {big} (no unit explains it)"
             fix = {}
         findings.append(Finding(f"{fam[sensor]}.unit", "inconsistent", msg, unit_evidence + plaus, fix))
-        f = units.factor
         if sensor == "W":
             w = _scaled(w, speed=1 / f, wheel_yaw_rate=1 / f, accel=1 / f)
         elif sensor == "Y":
             w = _scaled(w, yaw_rate=1 / f, yaw_accel=1 / f)
         else:
             w = _scaled(w, lateral_accel=1 / f)
+    elif units.sensor == "T":
+        pass  # only the wheel-speed yaw rate is off: the track width check below says by how much
     elif units.sensor is not None:
         findings.append(
             Finding("units", "inconsistent", "; ".join(units.notes) or "sensor scales disagree", unit_evidence + plaus)

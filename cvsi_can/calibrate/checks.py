@@ -77,11 +77,12 @@ class SignResult:
 
 @dataclass(frozen=True)
 class UnitResult:
-    sensor: str | None  # "W", "Y", "A" or None (consistent / cannot tell)
+    sensor: str | None  # "W", "Y", "A", "T" (track width) or None (consistent / cannot tell)
     factor: float  # how much too large the decoded values are
     k_wy: Estimate | None
     k_ay: Estimate | None
     notes: list[str] = field(default_factory=list)
+    ranked: list[tuple[str, float, float]] = field(default_factory=list)  # (hypothesis, f, χ²)
 
 
 def pairwise(series: dict[str, FloatArray]) -> list[Pair]:
@@ -164,35 +165,56 @@ def unit_factor_candidates(family: str, unit: str, tyre_radius: float) -> dict[s
     return {u: mine / si(u) for u in table if u != unit}
 
 
-def unit_pattern(k_wy: Estimate | None, k_ay: Estimate | None, tolerance: float = 1.25) -> UnitResult:
-    """Which single sensor's scale explains the slopes (module doc); ``tolerance`` on each ratio."""
+def _log_sd(e: Estimate) -> float:
+    """σ of log|slope| from its 95 % interval (inf when the interval reaches 0 or beyond)."""
+    if not (e.lo * e.hi > 0 and math.isfinite(e.lo) and math.isfinite(e.hi)):
+        return math.inf
+    lo, hi = sorted((abs(e.lo), abs(e.hi)))
+    return max(math.log(hi / lo) / (2 * 1.96), 0.005)
+
+
+# (k_WY, k_AY) = (f^α, f^β) under each single-scale hypothesis
+_HYPOTHESES = {"W": (1.0, -1.0), "Y": (-1.0, -1.0), "A": (0.0, 1.0), "T": (1.0, 0.0)}
+
+
+def unit_pattern(k_wy: Estimate | None, k_ay: Estimate | None, tolerance: float = 1.08) -> UnitResult:
+    """Which single scale explains the slopes (module doc); ``tolerance`` on each ratio.
+
+    Hypotheses: the wheel speeds (k_WY, k_AY) = (f, 1/f), the yaw rate (1/f, 1/f), a_y (1, f),
+    the track width (f, 1) — only ψ̇_w is off, v and ψ̇ agree with a_y.  Each is fitted on
+    log|k| weighted by the slopes' own intervals (a slope a calm drive hardly knows counts for
+    little) and ranked by its χ²; ``ranked`` lists (name, f, χ²), best first.  A slope whose
+    interval reaches into the tolerance band counts as consistent.
+    """
     lt = math.log(tolerance)
     if k_wy is None or not (abs(k_wy.value) > 0):
         return UnitResult(None, 1.0, k_wy, k_ay, ["no turns with both the yaw rate and the wheel speeds known"])
-    lw = math.log(abs(k_wy.value))
-    if k_ay is None or not (abs(k_ay.value) > 0):
-        if abs(lw) <= lt or _reaches(k_wy, tolerance):
-            return UnitResult(None, 1.0, k_wy, k_ay, [])
-        return UnitResult(
-            "W?",
-            abs(k_wy.value),
-            k_wy,
-            k_ay,
-            ["without a lateral acceleration it cannot be told whether the wheel speeds or the yaw rate are off"],
-        )
-    la = math.log(abs(k_ay.value))
-    if (abs(lw) <= lt or _reaches(k_wy, tolerance)) and (abs(la) <= lt or _reaches(k_ay, tolerance)):
+    ok_w = _reaches(k_wy, tolerance) or abs(math.log(abs(k_wy.value))) <= lt
+    ok_a = k_ay is None or not (abs(k_ay.value) > 0) or _reaches(k_ay, tolerance)
+    ok_a = ok_a or abs(math.log(abs(k_ay.value))) <= lt  # type: ignore[union-attr]
+    if ok_w and ok_a:
         return UnitResult(None, 1.0, k_wy, k_ay, [])
-    hyps = [
-        ("W", abs(lw + la), math.exp(0.5 * (lw - la))),
-        ("Y", abs(lw - la), math.exp(-0.5 * (lw + la))),
-        ("A", abs(lw), math.exp(la)),
-    ]
-    hyps.sort(key=lambda h: h[1])
-    name, resid, f = hyps[0]
-    if resid > 2 * lt:
-        return UnitResult("?", 1.0, k_wy, k_ay, ["no single sensor's scale explains the slopes: several are off"])
-    return UnitResult(name, f, k_wy, k_ay, [])
+    obs = [(math.log(abs(k_wy.value)), _log_sd(k_wy))]
+    if k_ay is not None and abs(k_ay.value) > 0:
+        obs.append((math.log(abs(k_ay.value)), _log_sd(k_ay)))
+    else:
+        obs.append((0.0, math.inf))
+    ranked = []
+    for name, coef in _HYPOTHESES.items():
+        wsum = sum(c * c / sd**2 for c, (_, sd) in zip(coef, obs, strict=True) if math.isfinite(sd))
+        if wsum == 0:
+            continue
+        big_l = sum(c * lg / sd**2 for c, (lg, sd) in zip(coef, obs, strict=True) if math.isfinite(sd)) / wsum
+        chi2 = sum((lg - c * big_l) ** 2 / sd**2 for c, (lg, sd) in zip(coef, obs, strict=True) if math.isfinite(sd))
+        ranked.append((name, math.exp(big_l), chi2))
+    ranked.sort(key=lambda h: h[2])
+    notes = []
+    if k_ay is None:
+        notes.append("without a lateral acceleration the wheel speeds and the yaw rate cannot be told apart")
+    if not ranked:
+        return UnitResult("?", 1.0, k_wy, k_ay, ["the slopes are too uncertain to name a sensor"], [])
+    name, f, _ = ranked[0]
+    return UnitResult(name, f, k_wy, k_ay, notes, ranked)
 
 
 def _reaches(e: Estimate, tolerance: float) -> bool:
