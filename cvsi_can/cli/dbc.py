@@ -19,7 +19,7 @@ def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         help="print the path of the profile's DBC (for cantools decode, candump tooling)",
         description=(
             "Print the absolute path of the DBC that defines the CVSI_Status output frame "
-            "(one line, for `python -m cantools decode \"$(cvsi-can dbc)\" < LOG`). "
+            '(one line, for `python -m cantools decode "$(cvsi-can dbc)" < LOG`). '
             "--inputs prints the DBC(s) the profile decodes its inputs with instead, --all both; "
             "each distinct file once, one per line."
         ),

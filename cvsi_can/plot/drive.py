@@ -163,8 +163,9 @@ def drive_figure(
     vch2_model = float(m.vch2(params))
     yaw_kin, yaw_ss, ay_kin, ay_ss = _reference_curves(params, tl.speed, tl.steering_wheel_angle)
 
-    fig, axes = plt.subplots(6, 1, figsize=DRIVE_FIGSIZE, sharex=True,
-                             gridspec_kw={"height_ratios": [1, 1.2, 1, 0.8, 1.2, 1.4]})
+    fig, axes = plt.subplots(
+        6, 1, figsize=DRIVE_FIGSIZE, sharex=True, gridspec_kw={"height_ratios": [1, 1.2, 1, 0.8, 1.2, 1.4]}
+    )
     ax_swa, ax_yaw, ax_ay, ax_v, ax_vch, ax_cvsi = axes
     truth_t: np.ndarray | None = None
     note = ""
@@ -201,11 +202,23 @@ def drive_figure(
     evaluated = vch_evaluated(tl)
     ax_vch.plot(*vch_trace(t, tl.vch2, tl.speed, evaluated, vch_clip), color="k", lw=1.1, label="vch measured")
     # Break-away (Table 2): vch² < 0 and |vch²| < v², i.e. −v < vch < 0.
-    ax_vch.fill_between(t, -np.minimum(tl.speed, vch_clip), 0.0, color=CLASS_COLOURS[Cvsi.BREAK_AWAY], alpha=0.15,
-                        lw=0, label="break-away zone −v < vch < 0")
+    ax_vch.fill_between(
+        t,
+        -np.minimum(tl.speed, vch_clip),
+        0.0,
+        color=CLASS_COLOURS[Cvsi.BREAK_AWAY],
+        alpha=0.15,
+        lw=0,
+        label="break-away zone −v < vch < 0",
+    )
     if vch2_model != 0 and math.isfinite(vch2_model):
-        ax_vch.axhline(float(signed_vch(np.array([vch2_model]), vch_clip)[0]), color="tab:blue", lw=0.8, ls="-.",
-                       label="model vch (Eq. 11)")
+        ax_vch.axhline(
+            float(signed_vch(np.array([vch2_model]), vch_clip)[0]),
+            color="tab:blue",
+            lw=0.8,
+            ls="-.",
+            label="model vch (Eq. 11)",
+        )
     if truth is not None and truth_t is not None:
         ax_vch.plot(*vch_trace(truth_t, truth.vch2_true, truth.speed, ~np.isnan(truth.vch2_true), vch_clip), **tkw)
     ax_vch.axhline(0.0, color="0.5", lw=0.5)
@@ -213,9 +226,16 @@ def drive_figure(
     if empty:
         swa = np.abs(tl.steering_wheel_angle[np.isfinite(tl.steering_wheel_angle)])
         span = f"\n|δst| ≤ {float(np.max(swa)) * deg:.1f}° on this drive" if swa.size else ""
-        ax_vch.text(0.5, 0.5, "vch not evaluated on this drive\n" + gaps.removeprefix("not evaluated — ") + span,
-                    transform=ax_vch.transAxes, ha="center", va="center", fontsize=10,
-                    bbox={"boxstyle": "round", "fc": "white", "ec": "0.6", "alpha": 0.9})
+        ax_vch.text(
+            0.5,
+            0.5,
+            "vch not evaluated on this drive\n" + gaps.removeprefix("not evaluated — ") + span,
+            transform=ax_vch.transAxes,
+            ha="center",
+            va="center",
+            fontsize=10,
+            bbox={"boxstyle": "round", "fc": "white", "ec": "0.6", "alpha": 0.9},
+        )
     elif gaps:
         ax_vch.set_title("gaps: vch " + gaps, loc="left", fontsize=8)
     ax_vch.set_ylim(-vch_clip * 1.05, vch_clip * 1.05)
@@ -251,8 +271,7 @@ def _cvsi_axes(ax: Axes, t: np.ndarray, tl: TickTable, truth_t: np.ndarray | Non
         ax.axvspan(t[a], right, color="0.55", alpha=0.35, lw=0)
     ax.plot(t, tl.cvsi, drawstyle="steps-post", color="k", lw=1.3, label="CVSI")
     if truth is not None and truth_t is not None:
-        ax.plot(truth_t, truth.cvsi_true, drawstyle="steps-post", color="tab:orange", lw=1.0, ls="--",
-                label="truth")
+        ax.plot(truth_t, truth.cvsi_true, drawstyle="steps-post", color="tab:orange", lw=1.0, ls="--", label="truth")
     ax.set_yticks([int(k) for k in Cvsi])
     ax.set_yticklabels([f"{int(k)} {k.label}" for k in Cvsi], fontsize=8)
     for lab, k in zip(ax.get_yticklabels(), Cvsi, strict=True):
@@ -275,7 +294,8 @@ def plot_drive(
     tl = load_ticks(inp, config)
     tr = read_truth_csv(truth) if truth is not None else None
     if tr is not None and truth is not None and not (tr.time[-1] >= tl.time[0] and tr.time[0] <= tl.time[-1]):
-        print(f"cvsi-can plot: warning: {truth}: truth time does not overlap {inp}; aligned at the start",
-              file=sys.stderr)
+        print(
+            f"cvsi-can plot: warning: {truth}: truth time does not overlap {inp}; aligned at the start", file=sys.stderr
+        )
     fig = drive_figure(tl, config.vehicle, tr, title, steering_limit=config.classifier.steering_wheel_angle_limit)
     return save_figure(fig, out, dpi)

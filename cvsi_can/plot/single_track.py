@@ -60,12 +60,30 @@ def _root_locus(
             zero_re.append(float(np.real(z)))
             zero_c.append(float(val))
     lo, hi = float(np.min(values)), float(np.max(values))
-    sc = ax.scatter(pole_re, pole_im, c=pole_c, cmap=cmap_name, vmin=lo, vmax=hi, marker="x", s=18, linewidths=1.0,
-                    label="poles (x)")
+    sc = ax.scatter(
+        pole_re,
+        pole_im,
+        c=pole_c,
+        cmap=cmap_name,
+        vmin=lo,
+        vmax=hi,
+        marker="x",
+        s=18,
+        linewidths=1.0,
+        label="poles (x)",
+    )
     cmap = plt.get_cmap(cmap_name)
     edge = [cmap((c - lo) / (hi - lo) if hi > lo else 0.5) for c in zero_c]
-    ax.scatter(zero_re, np.zeros(len(zero_re)), marker="o", s=22, facecolors="none", edgecolors=edge,
-               linewidths=0.8, label="zeros of ψ̇/δst (o)")
+    ax.scatter(
+        zero_re,
+        np.zeros(len(zero_re)),
+        marker="o",
+        s=22,
+        facecolors="none",
+        edgecolors=edge,
+        linewidths=0.8,
+        label="zeros of ψ̇/δst (o)",
+    )
     ax.axhline(0.0, color="0.6", lw=0.6)
     ax.axvline(0.0, color="0.3", lw=0.8)
     ax.set_xlabel("Re(s) [1/s]")
@@ -95,9 +113,7 @@ def branch_speed(params: VehicleParams, v_lo: float = 0.5, v_hi: float = 100.0) 
     return v_hi
 
 
-def root_locus_speed_figure(
-    params: VehicleParams, v_min: float = 2.0, v_max: float = 50.0, n: int = 200
-) -> Figure:
+def root_locus_speed_figure(params: VehicleParams, v_min: float = 2.0, v_max: float = 50.0, n: int = 200) -> Figure:
     """Paper Fig. 2: poles and zeros of G11 = ψ̇/δst for v from 7.2 to 180 km/h."""
     plt = _pyplot()
     m = _model()
@@ -114,9 +130,14 @@ def root_locus_speed_figure(
     for v_mark, offset in marks:
         s = np.atleast_1d(m.poles(params, v_mark))
         top = s[np.argmax(np.imag(s) + np.real(s) * 1e-9)]
-        ax.annotate(f"{v_mark * MS2KMH:.1f} km/h", (float(np.real(top)), float(np.imag(top))),
-                    textcoords="offset points", xytext=offset, fontsize=8,
-                    arrowprops={"arrowstyle": "->", "lw": 0.6})
+        ax.annotate(
+            f"{v_mark * MS2KMH:.1f} km/h",
+            (float(np.real(top)), float(np.imag(top))),
+            textcoords="offset points",
+            xytext=offset,
+            fontsize=8,
+            arrowprops={"arrowstyle": "->", "lw": 0.6},
+        )
     vch2 = float(m.vch2(params))
     title = f"Fig. 2 — root locus of ψ̇/δst over speed, {v_min * MS2KMH:.1f}–{v_max * MS2KMH:.0f} km/h"
     sub = f"cR = {params.rear_cornering_stiffness:.0f} N/rad, c'F = {params.front_cornering_stiffness:.0f} N/rad"
@@ -144,8 +165,14 @@ def root_locus_stiffness_figure(
     sc = _root_locus(ax, plist, [speed] * n, rear, "plasma")
     cb = fig.colorbar(sc, ax=ax)
     cb.set_label("rear cornering stiffness cR [N/rad]")
-    ax.annotate("cR = c'F = 0: double pole at 0", (0.0, 0.0), textcoords="offset points", xytext=(-150, 20),
-                fontsize=8, arrowprops={"arrowstyle": "->", "lw": 0.6})
+    ax.annotate(
+        "cR = c'F = 0: double pole at 0",
+        (0.0, 0.0),
+        textcoords="offset points",
+        xytext=(-150, 20),
+        fontsize=8,
+        arrowprops={"arrowstyle": "->", "lw": 0.6},
+    )
     ax.set_title(
         f"Fig. 4 — root locus of ψ̇/δst over cornering stiffness, cR ∈ [0, {rear_max:.0f}] N/rad\n"
         f"{_stiffness_ratio_text(params)}, v = {speed:.0f} m/s ({speed * MS2KMH:.0f} km/h)",
@@ -166,8 +193,12 @@ def _steady_state_yaw_rate(params: VehicleParams, v: float, steering_wheel_angle
 
 
 def _step_figure(
-    plist: Sequence[VehicleParams], speeds: Sequence[float], labels: Sequence[str], title: str,
-    steering_wheel_step: float, duration: float,
+    plist: Sequence[VehicleParams],
+    speeds: Sequence[float],
+    labels: Sequence[str],
+    title: str,
+    steering_wheel_step: float,
+    duration: float,
 ) -> Figure:
     plt = _pyplot()
     m = _model()
@@ -201,8 +232,12 @@ def step_response_speed_figure(
     """Paper Fig. 3: ψ̇ after a δst step at several speeds."""
     speeds = [s / MS2KMH for s in speeds_kmh]
     return _step_figure(
-        [params] * len(speeds), speeds, [f"v = {s:.0f} km/h" for s in speeds_kmh],
-        "Fig. 3 — step responses of the yaw rate for different speeds", math.radians(steering_wheel_step_deg), duration,
+        [params] * len(speeds),
+        speeds,
+        [f"v = {s:.0f} km/h" for s in speeds_kmh],
+        "Fig. 3 — step responses of the yaw rate for different speeds",
+        math.radians(steering_wheel_step_deg),
+        duration,
     )
 
 
@@ -216,10 +251,13 @@ def step_response_stiffness_figure(
     """Paper Fig. 5: ψ̇ after a δst step for several cornering stiffnesses at v = 14 m/s."""
     plist = [_scaled_stiffness(params, c) for c in rear_stiffnesses]
     return _step_figure(
-        plist, [speed] * len(plist), [f"cR = {c:.0f} N/rad" for c in rear_stiffnesses],
+        plist,
+        [speed] * len(plist),
+        [f"cR = {c:.0f} N/rad" for c in rear_stiffnesses],
         f"Fig. 5 — step responses of the yaw rate for different cornering stiffness "
         f"({_stiffness_ratio_text(params)}, v = {speed:.0f} m/s)",
-        math.radians(steering_wheel_step_deg), duration,
+        math.radians(steering_wheel_step_deg),
+        duration,
     )
 
 

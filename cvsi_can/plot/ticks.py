@@ -125,8 +125,17 @@ def read_replay_csv(path: str | Path) -> TickTable:
         row = int(np.argmax(bad_class))
         raise PlotError(f"{p}:{row + 2}: column 'cvsi': {c['cvsi'][row]!r} with valid=1; expected a class -1..5")
     cvsi = np.where(valid, c["cvsi"], np.nan)
-    return TickTable(c["time"], c["speed"], c["steering_wheel_angle"], c["yaw_rate"], c["lateral_accel"],
-                    c["vch2"], cvsi, valid, str(p))
+    return TickTable(
+        c["time"],
+        c["speed"],
+        c["steering_wheel_angle"],
+        c["yaw_rate"],
+        c["lateral_accel"],
+        c["vch2"],
+        cvsi,
+        valid,
+        str(p),
+    )
 
 
 def read_truth_csv(path: str | Path) -> TruthTable:
@@ -134,9 +143,15 @@ def read_truth_csv(path: str | Path) -> TruthTable:
     p = Path(path)
     c = _read_csv(p, TRUTH_COLUMNS, empty_ok=TRUTH_COLUMNS[1:], inf_ok=("vch2_true",))
     return TruthTable(
-        time=c["time"], cvsi_true=c["cvsi_true"], vch2_true=c["vch2_true"], speed=c["speed"],
-        steering_wheel_angle=c["steering_wheel_angle"], yaw_rate=c["yaw_rate"], lateral_accel=c["lateral_accel"],
-        beta=c["beta"], source=str(p),
+        time=c["time"],
+        cvsi_true=c["cvsi_true"],
+        vch2_true=c["vch2_true"],
+        speed=c["speed"],
+        steering_wheel_angle=c["steering_wheel_angle"],
+        yaw_rate=c["yaw_rate"],
+        lateral_accel=c["lateral_accel"],
+        beta=c["beta"],
+        source=str(p),
     )
 
 
