@@ -1042,9 +1042,7 @@ def hook(event, args):
                    "os.link", "shutil.rmtree", "os.mkfifo"):
         writes.append(f"{event} {args!r}")
 sys.addaudithook(hook)
-import signal, threading
 from cvsi_can.cli import main
-threading.Timer(2.0, lambda: os.kill(os.getpid(), signal.SIGTERM)).start()
 code = main(["run", "-i", "virtual", "-c", "cvsi-least-privilege"])
 caps = [l for l in open("/proc/self/status") if l.startswith("CapEff")][0].split()[1]
 print("EXIT", code, "CAPEFF", caps, "WRITES", len(writes))
@@ -1068,12 +1066,16 @@ def test_daemon_runs_without_capabilities_and_without_writing_any_file(tmp_path:
     env = {**os.environ, "NOTIFY_SOCKET": str(sock_path), "PYTHONDONTWRITEBYTECODE": "1", "HOME": "/nonexistent"}
     cmd = ["setpriv", "--bounding-set=-all", "--inh-caps=-all", "--no-new-privs", sys.executable, "-c", _AUDIT]
     proc = subprocess.Popen(cmd, env=env, cwd="/", stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    messages = []
-    end = time.monotonic() + 30
-    while proc.poll() is None and time.monotonic() < end:
+    messages: list[str] = []
+    # SIGTERM once the daemon says READY=1 (setpriv execs, so proc.pid is the daemon): no timer that
+    # races with a slow start-up on a loaded machine
+    end = time.monotonic() + 60
+    while proc.poll() is None and time.monotonic() < end and not any("READY=1" in m for m in messages):
         with contextlib.suppress(TimeoutError):
             messages.append(sock.recv(4096).decode())
-    out, err = proc.communicate(timeout=30)
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
     sock.close()
     assert proc.returncode == 0, (out, err[-2000:])
     assert "EXIT 0 CAPEFF 0000000000000000 WRITES 0" in out, out
