@@ -379,3 +379,27 @@ def test_windows_steady_circle_is_calm_and_a_steering_step_is_not() -> None:
     calm = w.calm(Thresholds())
     # the window the steering jumps in is not steady; every other one is
     assert list(w.t0[~calm]) == [10.0]
+
+
+def test_several_logs_are_pooled(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    lines = RAV4_LOG.read_text().splitlines(keepends=True)
+    half = len(lines) // 2
+    a, b = tmp_path / "a.log", tmp_path / "b.log"
+    a.write_text("".join(lines[:half]))
+    b.write_text("".join(lines[half:]))
+    assert main(["calibrate", str(a), str(b), "--profile", "toyota-rav4", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert [d["name"] for d in doc["drives"]] == [str(a), str(b)]
+    assert sum(d["duration"] for d in doc["drives"]) == pytest.approx(60.0, abs=0.2)
+    # the same windows as the whole log (one may be lost at the cut)
+    whole = calibrate(load_config(None, "toyota-rav4"), [read_drive(RAV4_LOG, load_config(None, "toyota-rav4"))])
+    assert abs(doc["windows_used"] - len(whole.used_windows)) <= 1
+
+
+def test_profile_to_stdout(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    assert main(["calibrate", str(RAV4_LOG), "--profile", "toyota-rav4", "-o", "-"]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith("# Written by cvsi-can calibrate")
+    (tmp_path / "p.toml").write_text(text)
+    assert load_config(tmp_path / "p.toml").signals.sources["lateral_accel"].sign == -1
+    assert main(["calibrate", str(RAV4_LOG), "--profile", "toyota-rav4", "-o", "-", "--json"]) == 2

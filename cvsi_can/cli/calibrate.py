@@ -43,6 +43,9 @@ def _run(args: argparse.Namespace) -> int:
     from ..calibrate.report import profile_toml, to_json, to_text
 
     config = config_from_args(args)
+    if args.json and args.output == STDIO:
+        print("cvsi-can calibrate: --json and -o - both write to standard output; choose one", file=sys.stderr)
+        return EXIT_BAD_INPUT
     try:
         if args.output and args.output != STDIO:
             check_not_inputs([args.output], args.logs)
