@@ -59,7 +59,7 @@ from .io.candump import (
     iter_frames,
     timestamp_to_us,
 )
-from .io.logs import foreign_frames
+from .io.logs import FOREIGN_FORMATS, foreign_frames, foreign_suffix
 from .io.outputs import STDIO, OutputFile, OutputSet, printable
 from .types import Cvsi, TickOutput
 
@@ -757,8 +757,10 @@ def _dispatch(
 ) -> None:
     """The one place an input's format picks its reader (candump text, vectorized or per frame,
     or the other formats of :mod:`cvsi_can.io.logs`).  ``-`` (stdin) and FIFOs are candump text."""
-    # /dev/stdin, /dev/fd/N name a stream (or whatever file the shell redirected): candump text
-    candump = name == STDIO or is_candump(name) or _is_stream(name) or name.startswith(("/dev/", "/proc/self/fd/"))
+    # a FIFO, /dev/stdin, /dev/fd/N (a stream, or whatever file the shell redirected) without a
+    # suffix naming another format: candump text
+    stream = _is_stream(name) or name.startswith(("/dev/", "/proc/self/fd/"))
+    candump = name == STDIO or is_candump(name) or (stream and foreign_suffix(name)[0] not in FOREIGN_FORMATS)
     if candump and opts.vectorized and not opts.ticks_from_log:
         summary.vectorized = True
         chunks = iter_chunks(name, chunk_bytes=opts.chunk_bytes, skip_bad=opts.skip_bad, bad=summary.bad, progress=cb)
