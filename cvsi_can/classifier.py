@@ -230,7 +230,8 @@ def kinematic_evidence(
       breaks away has e > 0 growing.  A car whose yaw merely lags the steering (a fast
       reversal) has e < 0 while the yaw still lags (the body turns *back* more slowly than
       the path), which is exactly where q reads 4/5 or −1.
-    * STRONG — diverging (e > 0 and not below :data:`SUSTAINED_PEAK_SHARE` of its peak,
+    * STRONG — diverging (e ≥ ``sideslip_rate_confirm`` — a soft car's steady sideslip
+      alone is no divergence — and not below :data:`SUSTAINED_PEAK_SHARE` of its peak,
       d ≥ ``envelope_sideslip``) and outside the phase-plane envelope e + k·d ≥ c
       (``envelope_slope``, ``envelope_limit``).
     * CONFIRMS — e ≥ ``sideslip_rate_confirm`` and e ≥ ``sideslip_rate_share``·|ψ̇| (the
@@ -259,7 +260,7 @@ def kinematic_evidence(
     excess = -sign * sideslip_rate
     drift = -sign * sideslip if _isfinite(sideslip) else 0.0
     if (
-        excess > 0.0
+        excess >= params.sideslip_rate_confirm
         and drift >= params.envelope_sideslip
         and excess + params.envelope_slope * drift >= params.envelope_limit
         and excess >= SUSTAINED_PEAK_SHARE * peak

@@ -364,8 +364,20 @@ def step_values(
     if ctx.kinematic:
         wheel_yaw = (wheel_speed_rr - wheel_speed_rl) * ctx.inv_track
         beta_ref = ref.lateral_velocity / v if v > 0.0 else _NAN
+        v_dot = (v - state.speed) / dt if dt > 0.0 else 0.0  # (NaN while either speed is unknown)
         kstate = kinematic_step(
-            kstate, v, yaw, ay_f, wheel_yaw, delta, dt, alpha, ctx.estimator, cstate.cvsi not in _UNSTABLE, beta_ref
+            kstate,
+            v,
+            yaw,
+            ay_f,
+            wheel_yaw,
+            delta,
+            dt,
+            alpha,
+            ctx.estimator,
+            cstate.cvsi not in _UNSTABLE,
+            beta_ref,
+            v_dot,
         )
         rate = kstate.sideslip_rate
         if _isfinite(rate):

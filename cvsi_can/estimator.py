@@ -492,6 +492,7 @@ def kinematic_step(
     params: EstimatorParams,
     learn: bool,
     reference_sideslip: float = 0.0,
+    longitudinal_accel: float = 0.0,
 ) -> KinematicState:
     """Advance the kinematic indicator by one tick (inputs conditioned: filtered, ψ̇ offset-free).
 
@@ -527,9 +528,11 @@ def kinematic_step(
             learned += dt
             tau = min(params.lateral_accel_offset_time_constant, learned)
             offset = max(-limit, min(limit, offset + (dt / tau) * (residual - offset)))
-    rate = (lateral_accel - offset) / v - yaw_rate
     beta_ref = reference_sideslip if _isfinite(reference_sideslip) else 0.0
     beta = state.sideslip
+    # a_y = v (β̇ + ψ̇) + v̇ β: under hard braking the last term is a tenth of a_y
+    vdot_beta = longitudinal_accel * beta if _isfinite(longitudinal_accel) and _isfinite(beta) else 0.0
+    rate = (lateral_accel - offset - vdot_beta) / v - yaw_rate
     if not _isfinite(beta):
         beta = beta_ref
     elif dt > 0.0:

@@ -120,7 +120,7 @@ class EstimatorParams:
         ),
     )
     sideslip_leak_time: float = field(
-        default=1.0,
+        default=2.0,
         metadata=meta(
             "leakage time constant of the integral of the sideslip rate (the sideslip estimate): "
             "bounds the drift of a lateral-acceleration offset or a road bank",
