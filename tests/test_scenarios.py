@@ -262,3 +262,16 @@ def test_iso4138_steps_a_y_by_half_a_metre_per_second_squared(seed: int) -> None
     assert not truth.unstable.any()
     cornering = np.abs(truth.steering_wheel_angle) >= CFG.classifier.steering_wheel_angle_limit
     assert (truth.quasi_steady & cornering).sum() > 0.5 * cornering.sum()
+
+
+def test_classic_scenarios_sweep_on_seeds_after_0() -> None:
+    nominal = build_scenario("slalom", P, seed=0).notes
+    assert nominal["amplitude"] == pytest.approx(math.radians(60.0)) and nominal["frequency"] == 0.5
+    swept = [build_scenario("slalom", P, seed=k).notes for k in range(1, 8)]
+    amps = [math.degrees(n["amplitude"]) for n in swept]
+    assert all(40.0 <= a <= 80.0 for a in amps) and len(set(amps)) == len(amps)
+    assert all(12.0 <= n["speed"] <= 18.0 and 0.4 <= n["frequency"] <= 0.6 for n in swept)
+    # every swept µ-split still yaws the car on its own, every swept break-away still lets go
+    for k in (1, 2, 3):
+        for name in ("mu-split", "breakaway"):
+            assert compute_truth(simulate(build_scenario(name, P, seed=k)), CFG.classifier, 100.0).diverging.any()

@@ -22,6 +22,12 @@ returns a :class:`~cvsi_can.sim.vehicle.Scenario`.  Speeds in m/s, angles in rad
                        20.0 m/s (cR = 33 kN/rad for Table 1),
                        constant 6° steering wheel, speed rising 14 → 26 m/s.
 
+Seed 0 drives the values above; every other seed a point of the scenario's sweep (straight:
+15–35 m/s; circle: R 30–60 m; ramp-steer: 15–25 m/s, 5–20 °/s; slalom: 12–18 m/s, 40–80°,
+0.4–0.6 Hz; mu-split: 20–30 m/s, low µ 0.1–0.3, brakes at 0.35–0.6; breakaway: µ 0.4–0.6,
+ice µ 0.1–0.2 for 0.45–0.8 s, 16–20 m/s; oversteer-vehicle: 4–8° of steering; sine-dwell:
+FMVSS 126's amplitudes, see below).  The manoeuvres of :mod:`.manoeuvres` sweep likewise.
+
 Without ESC, the Table 1 car *spins* in the FMVSS 126 sine with dwell (its rear saturates in
 the fast reversal): ``sine-dwell`` is therefore scored as a drive with true instability.
 """
@@ -58,11 +64,23 @@ CRITICAL_SPEED = 20.0  # m/s, of the oversteer-vehicle scenario's car
 SINE_DWELL_FACTORS = (6.5, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0, 5.5, 6.0)  # × A, seed order
 
 
+def _sweep(seed: int) -> Callable[[float, float, float], float]:
+    """The sweep of a classic scenario: seed 0 drives its nominal values, every other seed a
+    point drawn uniformly within (lo, hi) — from a generator of its own, so that the driver's
+    irregularities of a seed do not depend on the sweep."""
+    rng = np.random.default_rng([seed, 0x5EE9])
+
+    def pick(nominal: float, lo: float, hi: float) -> float:
+        return nominal if seed == 0 else float(rng.uniform(lo, hi))
+
+    return pick
+
+
 # --------------------------------------------------------------------------- builders
 
 
 def _straight(p: VehicleParams, duration: float, rng: np.random.Generator, car: CarParams, seed: int) -> Scenario:
-    v0 = 22.0
+    v0 = _sweep(seed)(22.0, 15.0, 35.0)
     wob = wobble(rng, 1.5 * _DEG, (0.13, 0.31, 0.57))
 
     w = 2.0 * math.pi * 0.05
@@ -82,7 +100,7 @@ def _straight(p: VehicleParams, duration: float, rng: np.random.Generator, car: 
 def _circle(p: VehicleParams, duration: float, rng: np.random.Generator, car: CarParams, seed: int) -> Scenario:
     # driven onto the circle from a 2 s straight approach (as on a test track), then the
     # speed rises slowly while the driver holds the radius
-    radius, v0, v1, t_in, t_up = 40.0, 5.0, 17.0, 2.0, 3.5
+    radius, v0, v1, t_in, t_up = _sweep(seed)(40.0, 30.0, 60.0), 5.0, 17.0, 2.0, 3.5
     a = (v1 - v0) / max(duration - t_up, 1.0)
     wob = wobble(rng, 0.5 * _DEG, (0.21, 0.43))
     steer, rate = path_driver(p, lambda t: smoothstep(t, t_in, 1.0) / radius, kp=1.0, ki=1.0)
@@ -101,7 +119,8 @@ def _circle(p: VehicleParams, duration: float, rng: np.random.Generator, car: Ca
 
 
 def _ramp_steer(p: VehicleParams, duration: float, rng: np.random.Generator, car: CarParams, seed: int) -> Scenario:
-    v0, t0, rate_ = 20.0, 1.0, 10.0 * _DEG
+    pick = _sweep(seed)
+    v0, t0, rate_ = pick(20.0, 15.0, 25.0), 1.0, pick(10.0, 5.0, 20.0) * _DEG
     limit = 150.0 * _DEG
     wob = wobble(rng, 0.3 * _DEG, (0.37, 0.71))
 
@@ -121,7 +140,8 @@ def _ramp_steer(p: VehicleParams, duration: float, rng: np.random.Generator, car
 
 
 def _slalom(p: VehicleParams, duration: float, rng: np.random.Generator, car: CarParams, seed: int) -> Scenario:
-    v0, t0, amp, freq = 15.0, 1.0, 60.0 * _DEG, 0.5
+    pick = _sweep(seed)
+    v0, t0, amp, freq = pick(15.0, 12.0, 18.0), 1.0, pick(60.0, 40.0, 80.0) * _DEG, pick(0.5, 0.4, 0.6)
     wob = wobble(rng, 0.5 * _DEG, (0.17, 1.3))
 
     def steering(t: float, x: State) -> float:
@@ -188,7 +208,9 @@ def _sine_dwell(p: VehicleParams, duration: float, rng: np.random.Generator, car
 
 
 def _mu_split(p: VehicleParams, duration: float, rng: np.random.Generator, car: CarParams, seed: int) -> Scenario:
-    v0, t0, usage, mu_hi, mu_lo, v_release = 25.0, 1.0, 0.5, 1.0, 0.2, 3.0
+    pick = _sweep(seed)
+    v0, t0, usage, mu_hi, v_release = pick(25.0, 20.0, 30.0), 1.0, pick(0.5, 0.35, 0.6), 1.0, 3.0
+    mu_lo = pick(0.2, 0.1, 0.3)
     t_brake = t0 + float(rng.uniform(0.0, 0.05))
 
     def road(t: float, x: State) -> Road:
@@ -208,9 +230,10 @@ def _mu_split(p: VehicleParams, duration: float, rng: np.random.Generator, car: 
 
 
 def _breakaway(p: VehicleParams, duration: float, rng: np.random.Generator, car: CarParams, seed: int) -> Scenario:
-    radius, v0, mu, mu_ice = 100.0, 18.0, 0.5, 0.15
+    pick = _sweep(seed)
+    radius, v0, mu, mu_ice = 100.0, pick(18.0, 16.0, 20.0), pick(0.5, 0.4, 0.6), pick(0.15, 0.1, 0.2)
     t_ice = 3.0 + float(rng.uniform(0.0, 0.1))
-    t_grip = t_ice + 0.6  # a 0.6 s ice patch under the rear wheels
+    t_grip = t_ice + pick(0.6, 0.45, 0.8)  # an ice patch under the rear wheels
     reaction, yaw_gain, slip_gain = 0.2, 3.0, 8.0
     steer, rate = path_driver(p, lambda t: 1.0 / radius, kp=0.5, ki=0.5)
     limit = 400.0 * _DEG
@@ -250,7 +273,7 @@ def _oversteer_vehicle(
     # rear tyres and softens the front: cR is solved for the car *as it accelerates*, so the
     # critical speed the car passes is v_c (its static-load Eq. 11 gives a little less).
     v_c = CRITICAL_SPEED
-    v0, v1, swa = 14.0, 26.0, 6.0 * _DEG
+    v0, v1, swa = 14.0, 26.0, _sweep(seed)(6.0, 4.0, 8.0) * _DEG
     a = (v1 - v0) / max(duration - 1.0, 1.0)
     lf, lr, m = p.cg_to_front_axle, p.cg_to_rear_axle, p.mass
     fzf, fzr = axle_loads(m, lf, lr)
