@@ -19,8 +19,9 @@ def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "simulate",
         help="simulate a drive: candump log of the car's input frames (+ truth CSV)",
         description="Simulate a drive of the configured vehicle (nonlinear single-track model, "
-        "saturating tyres) and write the input frames its ECUs would send, encoded through the "
-        "profile's DBC, as a candump -L log; optionally the ground truth per tick (docs/method.md §7).",
+        "saturating tyres with relaxation, steering compliance, load transfer) and write the input "
+        "frames its ECUs would send, encoded through the profile's DBC, as a candump -L log; "
+        "optionally the ground truth per tick (docs/method.md §7).",
     )
     p.add_argument(
         "--scenario", required=True, choices=list(SCENARIOS), metavar="NAME", help="one of: " + ", ".join(SCENARIOS)
@@ -30,6 +31,11 @@ def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument("-o", "--output", required=True, metavar="OUT.log", help="candump -L log to write")
     p.add_argument("--truth", metavar="T.csv", help="truth CSV to write (one row per tick)")
     p.add_argument("--channel", default="vcan0", help="interface name written in the log (default vcan0)")
+    p.add_argument(
+        "--ideal-car",
+        action="store_true",
+        help="the paper's linear world (instant tyres, rigid steering, no load transfer) instead of a real car",
+    )
     add_sensor_options(p)
     add_config_options(p)
     p.set_defaults(func=_run)
@@ -71,7 +77,7 @@ def sensors_from_args(args: argparse.Namespace) -> SensorParams:
 def _run(args: argparse.Namespace) -> int:
     import math
 
-    from ..sim import SensorError, simulate_drive, write_log, write_truth
+    from ..sim import CarParams, SensorError, simulate_drive, write_log, write_truth
 
     config = config_from_args(args)
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
@@ -81,7 +87,8 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     try:
         sensors = sensors_from_args(args)
-        drive = simulate_drive(config, args.scenario, duration=args.duration, seed=args.seed, sensors=sensors)
+        car = CarParams.ideal() if args.ideal_car else None
+        drive = simulate_drive(config, args.scenario, duration=args.duration, seed=args.seed, sensors=sensors, car=car)
     except (SensorError, ValueError, FloatingPointError) as exc:
         print(f"cvsi-can simulate: {exc}", file=sys.stderr)
         return 2
