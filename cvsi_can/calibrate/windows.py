@@ -88,11 +88,13 @@ class Windows:
                 & np.isfinite(self.steering_wheel_angle + self.yaw_rate)
             )
 
-    def clusters(self, max_len: int = 5) -> npt.NDArray[np.int64]:
+    def clusters(self, max_len: int = 10) -> npt.NDArray[np.int64]:
         """Cluster ids for the robust covariance: consecutive windows (≤ ``max_len`` of them) share one.
 
-        Model errors (a tyre's relaxation, a driver's slow correction) last a few seconds, so
-        neighbouring windows are not independent; runs longer than ``max_len`` windows are split.
+        Model errors (a tyre's relaxation, a driver's slow correction, the load of one curve)
+        last a curve, so neighbouring windows are not independent; runs longer than ``max_len``
+        windows are split.  10 (a curve's length) gave 19/20 seeds inside the 95 % interval for
+        each of i_st·vch², ψ̇0 and δ0 in benchmarks/calibrate_accuracy.py; 5 gave 18/20 for i_st·vch².
         """
         n = len(self)
         if n == 0:
