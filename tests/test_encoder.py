@@ -18,7 +18,7 @@ from cvsi_can.config import ConfigError, load_config
 from cvsi_can.crc import crc8_sae_j1850, e2e_crc
 from cvsi_can.io.dbc import Decoder, Encoder
 from cvsi_can.params import QUANTITIES
-from cvsi_can.types import Cvsi, EstimatorKind, TickOutput
+from cvsi_can.types import Cvsi, EstimatorKind, Evidence, TickOutput
 
 ROOT = Path(__file__).resolve().parents[1]
 DBC = ROOT / "dbc" / "cvsi.dbc"
@@ -119,24 +119,46 @@ def test_not_available_is_valid_0_and_cvsi_sna(enc: Encoder, out: TickOutput) ->
         (-1e12, -300.0),
         (math.inf, 300.0),
         (-math.inf, -300.0),
-        (1e-4, 0.01),
+        (1e-4, 0.0),  # √ = 0.01 m/s: below half the 0.05 m/s LSB
+        (0.03**2, 0.05),  # 0.6 LSB rounds up
         (-(2.5**2), -2.5),
     ],
 )
 def test_char_velocity_is_signed_root_and_saturates(enc: Encoder, vch2: float, expect: float) -> None:
-    assert decode(enc.encode(tick(vch2=vch2)))["CharVelocity"] == pytest.approx(expect, abs=0.005)
+    assert decode(enc.encode(tick(vch2=vch2)))["CharVelocity"] == pytest.approx(expect, abs=1e-9)
 
 
 @pytest.mark.parametrize("vch2", [None, math.nan])
 def test_char_velocity_sna_when_undefined(enc: Encoder, vch2: float | None) -> None:
-    assert decode(enc.encode(tick(vch2=vch2)), scaling=False, decode_choices=False)["CharVelocity"] == 32767
+    assert decode(enc.encode(tick(vch2=vch2)), scaling=False, decode_choices=False)["CharVelocity"] == 8191
 
 
 @pytest.mark.parametrize(
-    ("speed", "raw"), [(0.0, 0), (15.0, 1500), (100.0, 10000), (150.0, 10000), (-1.0, 0), (math.nan, 65535)]
+    ("speed", "raw"), [(0.0, 0), (15.0, 300), (100.0, 2000), (200.0, 4000), (250.0, 4000), (-1.0, 0), (math.nan, 4095)]
 )
 def test_vehicle_speed_extremes_and_sna(enc: Encoder, speed: float, raw: int) -> None:
     assert decode(enc.encode(tick(speed=speed)), scaling=False, decode_choices=False)["VehicleSpeed"] == raw
+
+
+@pytest.mark.parametrize(
+    ("rate", "raw"),
+    [(0.0, 0), (0.3, 30), (-0.3, -30), (0.004, 0), (-0.006, -1), (1.26, 126), (5.0, 126), (-5.0, -127),
+     (math.inf, 127), (math.nan, 127)],
+)  # fmt: skip
+def test_sideslip_rate_saturates_and_sna_when_unavailable(enc: Encoder, rate: float, raw: int) -> None:
+    """SideslipRate: 0.01 rad/s, signed 8 bits, DBC range [−1.27, 1.26]; raw 127 = SNA (kinematics
+    unavailable: no a_y or ψ̇, or too slow)."""
+    got = decode(enc.encode(tick(sideslip_rate=rate)), scaling=False, decode_choices=False)["SideslipRate"]
+    assert got == raw
+
+
+@pytest.mark.parametrize(
+    ("evidence", "bit"),
+    [(Evidence.UNAVAILABLE, 0), (Evidence.NONE, 0), (Evidence.CONFIRMS, 1), (Evidence.STRONG, 1),
+     (Evidence.CONTRADICTED, 0)],
+)  # fmt: skip
+def test_kinematic_evidence_bit(enc: Encoder, evidence: Evidence, bit: int) -> None:
+    assert decode(enc.encode(tick(evidence=evidence)))["KinematicEvidence"] == bit
 
 
 def test_status_bits(enc: Encoder) -> None:
@@ -214,7 +236,7 @@ def test_output_decodes_with_python_m_cantools(enc: Encoder) -> None:
     outs = [
         tick(cvsi=Cvsi.OVERSTEER, vch2=-400.0, speed=15.0, estimator=EstimatorKind.YAW_RATE),
         tick(valid=False, cvsi=None, vch2=None, speed=math.nan, stale=frozenset({"yaw_rate"})),
-        tick(cvsi=Cvsi.NEUTRAL, vch2=1e9, speed=33.33, transient=True),
+        tick(cvsi=Cvsi.NEUTRAL, vch2=1e9, speed=33.35, transient=True),
         tick(cvsi=Cvsi.BREAK_AWAY, vch2=-100.0, speed=20.0, estimator=EstimatorKind.LATERAL_ACCEL),
         tick(cvsi=Cvsi.STRAIGHT_UNSTABLE, vch2=None, speed=8.0),
     ]
@@ -230,10 +252,15 @@ def test_output_decodes_with_python_m_cantools(enc: Encoder) -> None:
     got = _parse_cantools_decode(proc.stdout)
     assert len(got) == len(outs), proc.stdout
     expect = [
-        {"Valid": "1", "CVSI": "Oversteer", "CharVelocity": "-20.0 m/s", "VehicleSpeed": "15.0 m/s",
-         "Estimator": "YawRate"},
+        {
+            "Valid": "1",
+            "CVSI": "Oversteer",
+            "CharVelocity": "-20.0 m/s",
+            "VehicleSpeed": "15.0 m/s",
+            "Estimator": "YawRate",
+        },
         {"Valid": "0", "CVSI": "SNA", "CharVelocity": "SNA", "VehicleSpeed": "SNA", "StaleYawRate": "1"},
-        {"Valid": "1", "CVSI": "Neutral", "CharVelocity": "300.0 m/s", "VehicleSpeed": "33.33 m/s", "Transient": "1"},
+        {"Valid": "1", "CVSI": "Neutral", "CharVelocity": "300.0 m/s", "VehicleSpeed": "33.35 m/s", "Transient": "1"},
         {"Valid": "1", "CVSI": "BreakAway", "CharVelocity": "-10.0 m/s", "Estimator": "LateralAccel"},
         {"Valid": "1", "CVSI": "StraightUnstable", "CharVelocity": "SNA", "VehicleSpeed": "8.0 m/s"},
     ]
@@ -289,6 +316,11 @@ def reference_frame(msg: Any, out: TickOutput, counter: int, data_id: int | None
         vch = math.copysign(math.sqrt(abs(vch2)), vch2)
         values["CharVelocity"] = clamp("CharVelocity", max(-300.0, min(300.0, vch)))
     values["VehicleSpeed"] = clamp("VehicleSpeed", out.speed) if math.isfinite(out.speed) else "SNA"
+    if "SideslipRate" in sig:
+        rate = out.sideslip_rate
+        values["SideslipRate"] = clamp("SideslipRate", rate) if math.isfinite(rate) else "SNA"
+    if "KinematicEvidence" in sig:
+        values["KinematicEvidence"] = int(out.evidence in (Evidence.CONFIRMS, Evidence.STRONG))
     data = bytearray(msg.encode({name: values[name] for name in sig}, scaling=True, strict=True))
     if data_id is not None:
         data[0] = bitwise_crc8_j1850(bytes([data_id & 0xFF, data_id >> 8]) + bytes(data[1:8]))
@@ -326,6 +358,8 @@ TICKS = st.builds(
     implausible=NAMES,
     transient=st.booleans(),
     low_excitation=st.booleans(),
+    sideslip_rate=st.one_of(st.floats(), st.floats(-2.0, 2.0), ties(0.01, 0.0, 120)),
+    evidence=st.sampled_from(Evidence),
 )
 DEFAULT = load_config(None, "default")
 

@@ -864,7 +864,8 @@ class Encoder:
         for group in INPUT_GROUPS:
             suffix = self._GROUP_SIGNAL[group]
             names += [f"Stale{suffix}", f"Implausible{suffix}"]
-        return [*names, "Transient", "LowExcitation", "CharVelocity", "VehicleSpeed"]
+        tail = ["Transient", "LowExcitation", "KinematicEvidence", "SideslipRate", "CharVelocity", "VehicleSpeed"]
+        return [*names, *tail]
 
     def _compile(self, has_crc: bool) -> None:
         n = self.length
@@ -922,6 +923,8 @@ class Encoder:
             self._continuous("VehicleSpeed"),
             n,
             crc_constant,
+            place("KinematicEvidence", 1),
+            self._continuous("SideslipRate"),
         )
 
     def _continuous(self, name: str) -> tuple[_Slot, float, float, int, int, int, int, int, int, bytes] | None:
@@ -972,7 +975,7 @@ class Encoder:
         """The CVSI_Status payload for ``out``; advances the alive counter (wraps 15 → 0)."""
         # one attribute load for every constant: this runs once per tick in replay (~80 000 per log)
         (counter_mask, counter_bits, valid_bits, invalid_bits, estimator_bits, transient_bits,
-         low_excitation_bits, cv, cv_limit, vs, length, crc_constant) = self._plan  # fmt: skip
+         low_excitation_bits, cv, cv_limit, vs, length, crc_constant, evidence_bits, ss) = self._plan  # fmt: skip
         c = self.counter
         self.counter = (c + 1) & counter_mask
         word = counter_bits[c & counter_mask] if counter_bits is not None else self._slots["Counter"].place(c)
@@ -1001,6 +1004,8 @@ class Encoder:
             word ^= transient_bits
         if out.low_excitation:
             word ^= low_excitation_bits
+        if out.evidence.confirms:
+            word ^= evidence_bits
 
         # the two physical fields, inlined: nearest raw (round half to even) saturated to the
         # DBC range; comparing before round() also saturates a raw too large for a float
@@ -1022,6 +1027,15 @@ class Encoder:
                 word ^= sna_bits
             else:
                 x = ((v if v > 0.0 else 0.0) - offset) / scale
+                r = hi if x >= hi else (lo if x <= lo else round(x))
+                word ^= ((r << shift) & visible) ^ terms[r & mask] if shift >= 0 else slot.place(r)
+        if ss is not None:  # the kinematic sideslip rate, signed, saturated to the DBC range
+            slot, offset, scale, lo, hi, sna_bits, shift, visible, mask, terms = ss
+            v = out.sideslip_rate
+            if v - v != 0.0:  # NaN (unavailable) or ±inf
+                word ^= sna_bits
+            else:
+                x = (v - offset) / scale
                 r = hi if x >= hi else (lo if x <= lo else round(x))
                 word ^= ((r << shift) & visible) ^ terms[r & mask] if shift >= 0 else slot.place(r)
         return (word ^ crc_constant).to_bytes(length, "little")
