@@ -153,6 +153,20 @@ def test_every_mutation_caught_on_a_simulated_drive(
     assert len(cal.inconsistencies) == 1, [f.message for f in cal.inconsistencies]
 
 
+def test_a_wrong_vch2_is_blamed_on_vch2_not_on_the_steering_ratio(
+    drives: dict[int, MixedDrive], default_cfg: Config, tmp_path: Path
+) -> None:
+    path = tmp_path / "soft.toml"
+    # cR 60 → 51.4 kN/rad: Eq. 11 gives vch² ≈ 1250 m²/s², twice the car's
+    path.write_text('profile = "default"\n[vehicle]\nrear_cornering_stiffness = 51400.0\n')
+    cfg = load_config(path)
+    assert model.vch2(cfg.vehicle) == pytest.approx(2 * model.vch2(default_cfg.vehicle), rel=0.05)
+    cal = calibrate(cfg, [signals_from_frames(drives[SEEDS[0]].frames, cfg)])
+    assert [f.check for f in cal.inconsistencies] == ["vehicle.vch2"]
+    fix = cal.inconsistencies[0].fix["vehicle.rear_cornering_stiffness"]
+    assert fix == pytest.approx(default_cfg.vehicle.rear_cornering_stiffness, rel=0.05)
+
+
 @pytest.mark.parametrize("mutation", ["yaw_sign", "wheel_order", "ratio_half", "wheel_m_s"])
 def test_the_written_profile_is_consistent_with_the_drive(
     drives: dict[int, MixedDrive], default_cfg: Config, tmp_path: Path, mutation: str

@@ -53,6 +53,7 @@ TOL_GAIN = 1.25  # yaw gain against the profile's prediction: beyond ×/÷ this 
 TOL_VCH2 = 0.20  # relative difference of vch² from the profile's Eq. 11 that is inconsistent
 TOL_RATIO = 0.10  # relative difference of the steering ratio that is inconsistent
 TOL_TRACK = 0.10  # relative difference of the track width (wheel-speed yaw rate scale)
+VCH2_PLAUSIBLE = (15.0**2, 40.0**2)  # m²/s²: vch of real cars (the paper: 15–35 m/s in modern vehicles)
 
 
 @dataclass(frozen=True)
@@ -447,6 +448,7 @@ def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None 
         f"needs ≥ {MIN_STEADY:g} s of steady driving above {th.min_speed:g} m/s; the drives have {steady_s:g} s"
     )
 
+    k_finding: Finding | None = None  # the yaw gain's verdict; which parameter is off is decided below
     if gain is not None:
         gain_det = gain.k.half_width <= MAX_REL_WIDTH * abs(gain.k.value) and gain.k.value > 0
         q["yaw_gain"] = Quantity(
@@ -483,19 +485,18 @@ def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None 
                     f"looks {1 / k:.2g}× too small (the car's ≈ {p.steering_ratio / k:.3g}), or the car "
                     "understeers far more than the profile's vch²"
                 )
-            findings.append(
-                Finding(
-                    "vehicle.steering_ratio",
-                    "inconsistent",
-                    why,
-                    f"k = {_fmt(gain.k)} on {gain.n} steady windows",
-                    {"vehicle.steering_ratio": round(p.steering_ratio / k, 3)},
-                )
+            k_finding = Finding(
+                "vehicle.steering_ratio",
+                "inconsistent",
+                why,
+                f"k = {_fmt(gain.k)} on {gain.n} steady windows",
+                {"vehicle.steering_ratio": round(p.steering_ratio / k, 3)},
             )
     else:
         q["steering_offset"] = Quantity("steering_offset", "rad", None, None, False, need_offset, ("deg", 1 / _DEG))
 
     vfit = None
+    vch2_finding: Finding | None = None
     if gain is not None and vs.size >= 10 and corner.sum() >= 4:
         vfit = fit_vch2(
             vs, ds, rs, cl, steering_ratio=p.steering_ratio, wheelbase=p.wheelbase, start=gain, vch2_start=vch2_p
@@ -523,30 +524,25 @@ def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None 
             "i_st·vch² with the profile's i_st",
             ("m²/s²", 1.0),
         )
-        ratio_flagged = any(f.check == "vehicle.steering_ratio" for f in findings)
-        if ratio_flagged:
-            notes.append(
-                "vch² is fitted with the profile's steering ratio, which the yaw gain says is off: fix that first"
-            )
-        elif det and not vfit.vch2.contains(vch2_p) and abs(vfit.vch2.value / vch2_p - 1) > TOL_VCH2:
+        if det and not vfit.vch2.contains(vch2_p) and abs(vfit.vch2.value / vch2_p - 1) > TOL_VCH2:
             cr_fix: dict[str, Any] = {}
             cr = _rear_stiffness_for(p, vfit.vch2.value)
             if cr is not None:
                 cr_fix["vehicle.rear_cornering_stiffness"] = round(cr, 0)
-            findings.append(
-                Finding(
-                    "vehicle.vch2",
-                    "inconsistent",
-                    f"vch²: the drives say {vfit.vch2.value:.0f} m²/s² "
-                    f"(vch {math.sqrt(max(vfit.vch2.value, 0)):.1f} m/s), "
-                    f"the profile's Eq. 11 {vch2_p:.0f} m²/s² (vch {math.sqrt(max(vch2_p, 0)):.1f} m/s)",
-                    f"95 % interval {_fmt(vfit.vch2)} m²/s² on {vfit.n} steady windows, {cornering_s:g} s cornering",
-                    cr_fix,
-                )
+            vch2_finding = Finding(
+                "vehicle.vch2",
+                "inconsistent",
+                f"vch²: the drives say {vfit.vch2.value:.0f} m²/s² "
+                f"(vch {math.sqrt(max(vfit.vch2.value, 0)):.1f} m/s), "
+                f"the profile's Eq. 11 {vch2_p:.0f} m²/s² (vch {math.sqrt(max(vch2_p, 0)):.1f} m/s)",
+                f"95 % interval {_fmt(vfit.vch2)} m²/s² on {vfit.n} steady windows, {cornering_s:g} s cornering",
+                cr_fix,
             )
     else:
         q["vch2"] = Quantity("vch2", "m^2/s^2", None, vch2_p, False, need_vch2, ("m²/s²", 1.0))
 
+    ratio_det = False
+    ratio_finding: Finding | None = None
     ratio_ok = lo_s >= MIN_CORNERING_EACH_SPEED and hi_s >= MIN_CORNERING_EACH_SPEED and spread >= MIN_SPEED_SPREAD
     if vfit is not None and ratio_ok:
         rfit = fit_ratio_and_vch2(
@@ -565,23 +561,51 @@ def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None 
         q["vch2_free_ratio"] = Quantity(
             "vch2_free_ratio", "m^2/s^2", rfit.vch2, vch2_p, det, "vch² with i_st fitted too", ("m²/s²", 1.0)
         )
-        if (
-            det
-            and not rfit.steering_ratio.contains(p.steering_ratio)
-            and abs(rfit.steering_ratio.value / p.steering_ratio - 1) > TOL_RATIO
-            and not any(f.check == "vehicle.steering_ratio" for f in findings)
-        ):
-            findings.append(
-                Finding(
+        if det:
+            ratio_det = True
+            if (
+                not rfit.steering_ratio.contains(p.steering_ratio)
+                and abs(rfit.steering_ratio.value / p.steering_ratio - 1) > TOL_RATIO
+            ):
+                ratio_finding = Finding(
                     "vehicle.steering_ratio",
                     "inconsistent",
                     f"steering ratio: the drives say {rfit.steering_ratio.value:.2f}, the profile {p.steering_ratio:g}",
                     f"95 % interval {_fmt(rfit.steering_ratio)}",
                     {"vehicle.steering_ratio": round(rfit.steering_ratio.value, 3)},
                 )
-            )
     else:
         q["steering_ratio"] = Quantity("steering_ratio", "", None, p.steering_ratio, False, need_ratio, ("", 1.0))
+
+    # Which parameter is off.  A wrong steering ratio and a wrong vch² both change the yaw gain;
+    # only the gain's change with speed (the free-ratio fit) tells them apart.  Without it, a
+    # gain explained by a vch² in the range of real cars (vch 15–40 m/s) is blamed on vch², one
+    # that would need an implausible vch² (or a negative one) on the steering ratio.
+    if ratio_det:
+        if ratio_finding is not None:
+            findings.append(ratio_finding)
+            notes.append(
+                "vch² is fitted with the profile's steering ratio, which the drives say is off: fix that first"
+            )
+        elif vch2_finding is not None:
+            findings.append(vch2_finding)
+    elif vch2_finding is not None and vfit is not None and VCH2_PLAUSIBLE[0] <= vfit.vch2.value <= VCH2_PLAUSIBLE[1]:
+        findings.append(
+            dataclasses.replace(
+                vch2_finding,
+                message=vch2_finding.message
+                + " (or the steering ratio is off: without steady cornering at clearly different speeds the two "
+                "cannot be told apart)",
+            )
+        )
+    elif k_finding is not None:
+        findings.append(k_finding)
+        if vfit is not None:
+            notes.append(
+                "vch² is fitted with the profile's steering ratio, which the yaw gain says is off: fix that first"
+            )
+    elif vch2_finding is not None:
+        findings.append(vch2_finding)
 
     excitation = {
         "moving_s": float(moving.sum()) * WINDOW,

@@ -147,6 +147,10 @@ def profile_toml(config: Config, cal: Calibration) -> str:
             else "# The profile is consistent with the drives."
         ),
     ]
+    why_no_key = {
+        "yaw_rate_offset": "no profile key: the monitor learns it online",
+        "steering_offset": "no profile key: correct it in the steering angle sensor, or mind it reading the classes",
+    }
     for name in ("yaw_rate_offset", "steering_offset"):
         qu = cal.quantities.get(name)
         if qu is not None and qu.estimate is not None and qu.determined:
@@ -154,7 +158,7 @@ def profile_toml(config: Config, cal: Calibration) -> str:
             e = qu.estimate
             out.append(
                 f"# measured {name.replace('_', ' ')}: {e.value * k:+.3f} {unit} "
-                f"(95 % {e.lo * k:+.3f} … {e.hi * k:+.3f}); no profile key (the monitor learns the yaw-rate offset)"
+                f"(95 % {e.lo * k:+.3f} … {e.hi * k:+.3f}); {why_no_key[name]}"
             )
     out += ["", f"profile = {_toml_value(config.profile)}"]
     if config.description:
