@@ -64,6 +64,7 @@ from .io.outputs import STDIO, OutputFile, OutputSet, printable
 from .types import Cvsi, TickOutput
 
 __all__ = [
+    "CSV_EXTRA",
     "CSV_HEADER",
     "MAX_MAX_GAP",
     "ReplayOptions",
@@ -75,6 +76,10 @@ __all__ = [
 ]
 
 CSV_HEADER = "time,speed,steering_wheel_angle,yaw_rate,lateral_accel,vch2,cvsi,valid"
+# appended after the contract's columns: the kinematic sideslip rate β̇ (rad/s, empty when
+# unavailable) and the kinematic evidence (types.Evidence: 0 unavailable, 1 none, 2 confirms,
+# 3 strong, 4 yaw sensor contradicted)
+CSV_EXTRA = "sideslip_rate,evidence"
 CANDUMP_SUFFIXES = (".log", ".candump", ".txt")
 DEFAULT_MAX_GAP = 2.0  # s
 MAX_MAX_GAP = 3600.0  # s: a larger "gap" would tick through hours of a paused logger one by one
@@ -305,7 +310,7 @@ class _Outputs:
         self.log: OutputFile | None = self.set.open(log_path) if log_path else None
         self.csv: OutputFile | None = self.set.open(csv_path) if csv_path else None
         if self.csv is not None:
-            self.csv.write(CSV_HEADER + "\n")
+            self.csv.write(CSV_HEADER + "," + CSV_EXTRA + "\n")
         self.merge = merge and self.log is not None
         self.channel = "can0"
         self.ident = f"{can_id:08X}" if extended else f"{can_id:03X}"
@@ -321,7 +326,8 @@ class _Outputs:
             cvsi = str(int(out.cvsi)) if valid and out.cvsi is not None else ""
             self.csv.write(
                 f"{ts},{_fmt_float(out.speed)},{_fmt_float(out.steering_wheel_angle)},{_fmt_float(out.yaw_rate)},"
-                f"{_fmt_float(out.lateral_accel)},{_fmt_float(out.vch2)},{cvsi},{int(valid)}\n"
+                f"{_fmt_float(out.lateral_accel)},{_fmt_float(out.vch2)},{cvsi},{int(valid)},"
+                f"{_fmt_float(out.sideslip_rate)},{int(out.evidence)}\n"
             )
 
     def input_text(self, text: str) -> None:

@@ -154,7 +154,7 @@ def test_rav4_recording_no_unstable_class_and_valid_when_fresh(rav4: Config, tmp
     assert all(sig["Valid"] == 1 for _, sig, _ in ticks[1:])
     assert ticks[0][1]["Valid"] == 0  # the first tick comes before any input is complete
     rows = csv.read_text().splitlines()
-    assert rows[0] == CSV_HEADER and len(rows) == 1 + len(ticks)
+    assert rows[0] == CSV_HEADER + ",sideslip_rate,evidence" and len(rows) == 1 + len(ticks)
     assert all(r.split(",")[7] == "1" and r.split(",")[6] in {"0", "1", "2", "3"} for r in rows[2:])
 
 
@@ -463,9 +463,11 @@ def test_csv_columns_and_classes_of_a_steady_turn(default: Config, tmp_path: Pat
     c = tmp_path / "turn.csv"
     replay_file(p, default, csv_out=c)
     rows = [r.split(",") for r in c.read_text().splitlines()]
-    assert ",".join(rows[0]) == "time,speed,steering_wheel_angle,yaw_rate,lateral_accel,vch2,cvsi,valid"
+    assert ",".join(rows[0]) == "time,speed,steering_wheel_angle,yaw_rate,lateral_accel,vch2,cvsi,valid" + (
+        ",sideslip_rate,evidence"  # appended after the contract's columns
+    )
     for r in rows[1:]:
-        assert len(r) == 8
+        assert len(r) == 10
         assert (r[6] == "") == (r[7] == "0")
     # steady state at 20 m/s, 30 deg: q = v²/vch² = 0.64 -> understeer (1), vch² = 625 m²/s² (Eq. 12)
     tail = rows[-50:]
