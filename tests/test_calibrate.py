@@ -417,3 +417,16 @@ def test_profile_to_stdout(capsys: pytest.CaptureFixture[str], tmp_path: Path) -
     (tmp_path / "p.toml").write_text(text)
     assert load_config(tmp_path / "p.toml").signals.sources["lateral_accel"].sign == -1
     assert main(["calibrate", str(RAV4_LOG), "--profile", "toyota-rav4", "-o", "-", "--json"]) == 2
+
+
+def test_a_2_s_drive_determines_nothing_and_says_so(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    short = tmp_path / "short.log"
+    short.write_text("".join(RAV4_LOG.read_text().splitlines(keepends=True)[:2000]))
+    assert main(["calibrate", str(short), "--profile", "toyota-rav4", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    status = {f["check"]: f["status"] for f in doc["findings"]}
+    for check in ("wheel_order", "yaw_rate.sign", "steering_wheel_angle.sign", "lateral_accel.sign", "units"):
+        assert status[check] == "undetermined"
+    assert not any(e["determined"] for e in doc["estimates"].values())
+    assert main(["calibrate", str(short), "--profile", "toyota-rav4"]) == 0
+    assert "no inconsistency found, but the drives cannot tell" in capsys.readouterr().out

@@ -210,6 +210,16 @@ def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None 
             findings.append(Finding(check, "inconsistent", msg, evid, fix))
         else:
             findings.append(Finding(check, "ok", f"{SENSOR_NAMES[s]}: sign consistent", evid))
+    for s in ("W", "Y", "S", "A"):
+        if s not in present and (s != "A" or has_ay):
+            findings.append(
+                Finding(
+                    "wheel_order" if s == "W" else f"{quantity_of[s]}.sign",
+                    "undetermined",
+                    f"{SENSOR_NAMES[s]}: sign not determined (needs ≥ 8 s above {th.sign_min_speed:g} m/s with it "
+                    "and the wheel speeds known, and turns)",
+                )
+            )
     if has_ay and "A" in present:
         notes.append("a_y ≈ v·ψ̇ holds on a level road; on a banked one a_y also carries g·sin(bank): weaker evidence")
     flip = {s: (-1.0 if s in signs.flipped else 1.0) for s in ("W", "Y", "S", "A")}

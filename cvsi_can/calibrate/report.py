@@ -100,11 +100,13 @@ def to_text(cal: Calibration) -> str:
     for n in cal.notes:
         lines.append(f"note: {n}")
     bad = cal.inconsistencies
-    lines.append(
-        f"{len(bad)} inconsistenc{'y' if len(bad) == 1 else 'ies'}: " + "; ".join(f.check for f in bad)
-        if bad
-        else "the profile is consistent with the drives"
-    )
+    unknown = [f.check for f in cal.findings if f.status == "undetermined"]
+    if bad:
+        lines.append(f"{len(bad)} inconsistenc{'y' if len(bad) == 1 else 'ies'}: " + "; ".join(f.check for f in bad))
+    elif unknown:
+        lines.append("no inconsistency found, but the drives cannot tell: " + ", ".join(unknown))
+    else:
+        lines.append("the profile is consistent with the drives")
     return "\n".join(lines) + "\n"
 
 
