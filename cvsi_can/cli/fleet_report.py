@@ -31,6 +31,11 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     rows = print_report(args.dir, sys.stdout)
     if rows and not args.no_plots:
-        for path in write_plots(rows, args.plots or os.path.join(args.dir, "report")):
+        try:
+            written = write_plots(rows, args.plots or os.path.join(args.dir, "report"))
+        except ImportError:
+            print("cvsi-can fleet-report: the plots need matplotlib: pip install 'cvsi-can[plot]'", file=sys.stderr)
+            return 0
+        for path in written:
             print(f"wrote {path}", file=sys.stderr)
     return 0

@@ -28,14 +28,17 @@ def partition_dir(out: str, name: str, vehicle: str, date: str) -> str:
     return os.path.join(out, name, f"vehicle={quote(vehicle, safe='')}", f"date={date}")
 
 
-def write_atomic(table: pa.Table, path: str) -> None:
-    """Write ``table`` to ``path`` as Parquet: temp file, fsync, rename."""
+def write_atomic(table: pa.Table, path: str, *, dictionary: bool = False) -> None:
+    """Write ``table`` to ``path`` as Parquet: temp file, fsync, rename.
+
+    ``dictionary``: dictionary-encode the columns (worth it for the many rows of ``ticks``;
+    in a file of one or a few rows it only adds pages)."""
     d = os.path.dirname(path)
     os.makedirs(d, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".part", dir=d)
     try:
         with os.fdopen(fd, "wb") as fh:
-            pq.write_table(table, fh, compression="zstd")
+            pq.write_table(table, fh, compression="zstd", use_dictionary=dictionary)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)

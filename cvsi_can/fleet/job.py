@@ -30,6 +30,18 @@ from .task import TaskOptions, TaskResult, _Ctx, process_log
 
 log = logging.getLogger(__name__)
 
+# Dask's background work, tuned for tasks of pure-Python replay (measured with
+# benchmarks/fleet.py: together ~20 % of the CPU of 40 short logs at the defaults, ~0-5 % so):
+# the statistical profiler samples every thread's stack every 10 ms, the system monitor
+# polls psutil every 0.5 s, the event-loop watchdog ticks every 20 ms.  The workers of the
+# local cluster inherit this (the nanny hands its config on); for a cluster of your own, set
+# the same keys in its Dask config or environment (docs/fleet.md).
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.admin.tick.interval": "100ms",
+}
+
 
 @dataclass
 class FleetResult:
@@ -60,6 +72,7 @@ def _bokeh() -> bool:
 @contextlib.contextmanager
 def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
     """A ``distributed.Client``: on ``scheduler``, or on a new local cluster of ``workers``."""
+    import dask
     from distributed import Client, LocalCluster
 
     if scheduler:
@@ -70,15 +83,14 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
     # the scheduler runs in this process: its start/stop chatter is not the user's business
     if not log.isEnabledFor(logging.INFO):
         logging.getLogger("distributed").setLevel(logging.ERROR)
-    # the dashboard needs bokeh: offered when it is installed (on a free port), never required
-    dash = _bokeh()
+    # the dashboard (on a free port) shows something only with bokeh: announced then, never required
     with (
+        dask.config.set(LOCAL_CLUSTER_CONFIG),
         LocalCluster(
             n_workers=n,
             threads_per_worker=1,
             processes=True,
-            dashboard_address=":0" if dash else None,
-            scheduler_kwargs=None if dash else {"dashboard": False},
+            dashboard_address=":0",  # a free port: several jobs may run on one machine
             silence_logs=logging.ERROR,
         ) as cluster,
         Client(cluster) as client,

@@ -152,12 +152,15 @@ DATASETS: dict[str, tuple[Column, ...]] = {"logs": LOGS, "events": EVENTS, "tick
 PARTITION_COLUMNS = ("vehicle", "date")
 
 
-def arrow_schema(name: str) -> pa.Schema:
-    """The Arrow schema of dataset ``name`` (without the partition columns), with its metadata."""
+def arrow_schema(name: str, *, docs: bool = False) -> pa.Schema:
+    """The Arrow schema of dataset ``name`` (without the partition columns), with its metadata.
+
+    ``docs``: each field also carries its ``unit`` and ``doc`` (not written to the files: in a
+    one-row file they would be a third of its size; docs/fleet.md has them)."""
     from .. import __version__
 
     cols = DATASETS[name]
-    fields = [pa.field(c.name, c.type, metadata={"unit": c.unit, "doc": c.doc}) for c in cols]
+    fields = [pa.field(c.name, c.type, metadata={"unit": c.unit, "doc": c.doc} if docs else None) for c in cols]
     return pa.schema(
         fields,
         metadata={

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import pyarrow as pa
 
 from ..config import Config, ConfigError, load_config
-from ..io.candump import CandumpError
-from ..replay import ReplayOptions, ReplaySummary, is_candump, replay_file
+from ..io.candump import LogError
+from ..replay import DEFAULT_MAX_GAP, ReplayOptions, ReplaySummary, is_candump, no_usable_data, replay_file
 from .dataset import partition_dir, remove_ids, write_atomic
 from .episodes import Episode, TickLog, episode_row, find_episodes
 from .inputs import LogSpec, content_hash, log_format, path_id
@@ -36,7 +36,7 @@ class TaskOptions:
     out: str
     ticks: bool = False  # write DIR/ticks
     skip_bad: bool = False
-    max_gap: float = 2.0
+    max_gap: float = DEFAULT_MAX_GAP
 
 
 @dataclass(frozen=True)
@@ -123,25 +123,22 @@ def process_log(spec: LogSpec, options: TaskOptions, done: frozenset[str] = froz
             source = "config" if spec.config is not None and spec.profile is None else "manifest"
         config = _config(spec.config, profile)
         ticks = TickLog()
-        summary = replay_file(
-            path, config, options=ReplayOptions(skip_bad=options.skip_bad, max_gap=options.max_gap), on_tick=ticks.add
-        )
+        ropts = ReplayOptions(skip_bad=options.skip_bad, max_gap=options.max_gap)
+        summary = replay_file(path, config, options=ropts, on_tick=ticks.add)
     except NoProfileMatchError as exc:
         return ctx.error("profile", f"{path}: {exc}")
     except ConfigError as exc:
         return ctx.error("config", f"{path}: config error: {exc}", file=str(exc.file) if exc.file else spec.config)
-    except CandumpError as exc:
+    except LogError as exc:  # a malformed line (CandumpError) or an unreadable log of any format
         return ctx.error("read", str(exc), file=exc.path, line=exc.line_no)
     except ImportError as exc:
         extra = " (pip install 'cvsi-can[mdf]')" if log_format(path).startswith("mf4") else ""
         return ctx.error("read", f"{path}: cannot read {log_format(path)}: {exc}{extra}")
     except Exception as exc:  # any reader's failure on a bad file: that file's error row
         return ctx.error("read", f"{path}: cannot read as {log_format(path)}: {type(exc).__name__}: {exc}")
-    if summary.relevant == 0:
-        return ctx.error(
-            "profile",
-            f"{path}: no frame carries an input ID of profile {config.profile!r} ({summary.frames} frames read)",
-        )
+    why = no_usable_data(summary, ropts, config)  # the replay's own verdict (e.g. no frame of the profile)
+    if why is not None:
+        return ctx.error("profile" if summary.frames else "read", f"{path}: {why}")
     rate = float(config.loop.rate)
     episodes = find_episodes(ticks, rate)
     first_us = summary.first_us if summary.first_us is not None else 0
@@ -155,7 +152,7 @@ def process_log(spec: LogSpec, options: TaskOptions, done: frozenset[str] = froz
     row = _log_row(spec, h, size, profile or config.profile, source, summary, ticks, rate, episodes)
     # ticks and events first, logs last: the logs file marks the log done (dataset.py)
     if options.ticks:
-        write_atomic(_ticks_table(h, ticks), _where(options.out, "ticks", spec.vehicle, date, h))
+        write_atomic(_ticks_table(h, ticks), _where(options.out, "ticks", spec.vehicle, date, h), dictionary=True)
     write_atomic(table("events", ev_rows), _where(options.out, "events", spec.vehicle, date, h))
     write_atomic(table("logs", [row]), _where(options.out, "logs", spec.vehicle, date, h))
     remove_ids(options.out, "errors", h)

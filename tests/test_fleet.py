@@ -1,0 +1,478 @@
+"""cvsi-can fleet with real parts: a `dask scheduler` and two `dask worker` processes on 127.0.0.1.
+
+The fleet job pointed at them gives the same datasets as the embedded local cluster and the
+same per-tick values and episodes as a sequential `cvsi-can replay` of each log (read from
+its CSV and its CVSI_Status log, decoded with cantools: an independent path).  A worker
+killed mid-job, and a job killed and restarted, end in the same final dataset.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import math
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from cvsi_can.cli import main as cli_main
+from cvsi_can.config import load_config
+from cvsi_can.fleet.dataset import read_dataset
+from cvsi_can.fleet.demo import generate_fleet
+from cvsi_can.fleet.inputs import LogSpec, content_hash, default_vehicle, expand_inputs
+from cvsi_can.fleet.job import run_fleet
+from cvsi_can.fleet.schema import DATASETS, SCHEMA_VERSION
+from cvsi_can.fleet.task import TaskOptions
+from cvsi_can.sim import simulate_drive, write_log
+
+pytest.importorskip("distributed")
+
+REPO = Path(__file__).resolve().parent.parent
+BIN = Path(sys.executable).parent
+DEADLINE = 60.0  # s: any wait on a process
+
+
+# --------------------------------------------------------------------------- fixtures
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _dask(*args: str) -> subprocess.Popen[bytes]:
+    exe = BIN / "dask" if (BIN / "dask").exists() else shutil.which("dask")
+    assert exe, "the dask command (dask[distributed]) is not installed"
+    cmd = [str(exe), *args]
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+
+
+def _stop(p: subprocess.Popen[bytes]) -> None:
+    if p.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(p.pid, signal.SIGTERM)
+        try:
+            p.wait(5)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGKILL)
+            p.wait(5)
+
+
+class Cluster:
+    def __init__(self) -> None:
+        self.port = _free_port()
+        self.address = f"tcp://127.0.0.1:{self.port}"
+        self.procs: list[subprocess.Popen[bytes]] = []
+        self.workers: list[subprocess.Popen[bytes]] = []
+
+    def start(self, n_workers: int) -> None:
+        self.procs.append(_dask("scheduler", "--host", "127.0.0.1", "--port", str(self.port), "--no-dashboard"))
+        for _ in range(n_workers):
+            self.add_worker()
+        self.wait_workers(n_workers)
+
+    def add_worker(self) -> subprocess.Popen[bytes]:
+        # --no-nanny: the worker is this process, so killing it kills the worker (no restart)
+        w = _dask("worker", self.address, "--nthreads", "1", "--no-nanny", "--no-dashboard", "--host", "127.0.0.1")
+        self.procs.append(w)
+        self.workers.append(w)
+        return w
+
+    def client(self) -> object:
+        from distributed import Client
+
+        return Client(self.address, timeout="30s")
+
+    def wait_workers(self, n: int) -> None:
+        with self.client() as c:  # type: ignore[attr-defined]
+            c.wait_for_workers(n, timeout=DEADLINE)
+
+    def stop(self) -> None:
+        for p in reversed(self.procs):
+            _stop(p)
+
+
+@pytest.fixture(scope="module")
+def cluster() -> Iterator[Cluster]:
+    c = Cluster()
+    try:
+        c.start(2)
+        yield c
+    finally:
+        c.stop()
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """2 vehicles × 3 drives of 4 s (default profile), one RAV4 drive, one malformed, one unknown bus."""
+    root = tmp_path_factory.mktemp("fleet")
+    generate_fleet(str(root), vehicles=2, logs=3, duration=4.0, seed=3)
+    rav = root / "rav4-01"
+    rav.mkdir()
+    d = simulate_drive(load_config(None, "toyota-rav4"), "slalom", duration=4.0, seed=5)
+    write_log(rav / "drive-001.log", d.frames, channel="can0", time_offset=1767700000.0)
+    return root
+
+
+@pytest.fixture(scope="module")
+def seq_out(fleet: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The fleet's good logs through the tasks in this process (no Dask), with ticks."""
+    out = tmp_path_factory.mktemp("seq") / "out"
+    res = run_fleet(_specs(_good_paths(fleet)), TaskOptions(str(out), ticks=True), sequential=True)
+    assert [r.status for r in res.results] == ["done"] * len(res.results)
+    return out
+
+
+def _bad_logs(fleet: Path, root: Path) -> tuple[Path, Path]:
+    bad = root / "bad"
+    bad.mkdir(exist_ok=True)
+    good = sorted((fleet / "car-01").glob("*.log"))[0].read_text().splitlines()
+    broken = bad / "broken.log"
+    broken.write_text("\n".join([*good[:4], "(1767600000.100000) can0 0C2#12345", *good[4:50]]) + "\n")
+    alien = bad / "alien.log"
+    alien.write_text("".join(f"({1767600000 + k / 100:.6f}) can0 7E8#0102030405060708\n" for k in range(300)))
+    return broken, alien
+
+
+def _specs(paths: list[str]) -> list[LogSpec]:
+    return [LogSpec(p, default_vehicle(p)) for p in paths]
+
+
+def _good_paths(fleet: Path) -> list[str]:
+    return [p for p, _ in expand_inputs([str(fleet)]) if "/bad/" not in p]
+
+
+def _rows(out: Path, name: str) -> list[dict[str, object]]:
+    key = {"logs": ("log_hash",), "events": ("log_hash", "seq"), "ticks": ("log_hash", "time"), "errors": ("path",)}
+    rows = read_dataset(str(out), name).to_pylist()
+    return sorted(rows, key=lambda r: tuple(str(r[k]) for k in key[name]))
+
+
+# --------------------------------------------------------------------------- sequential reference
+
+
+def _sequential(
+    path: str, profile: str, tmp: Path
+) -> tuple[list[dict[str, object]], list[tuple[str, int, int, int | None]]]:
+    """Per-tick rows and episodes (kind, start µs, end µs, class) of `cvsi-can replay` of one log."""
+    import cantools
+
+    csv_out, log_out = tmp / "seq.csv", tmp / "seq.log"
+    # the CLI's own entry point, in this process (a subprocess per log would only add start-up time)
+    rc = cli_main(["replay", path, "--profile", profile, "--csv", str(csv_out), "-o", str(log_out), "--no-progress"])
+    assert rc == 0
+    ticks = []
+    with open(csv_out, newline="") as fh:
+        for r in csv.DictReader(fh):
+            ticks.append(
+                {
+                    "time": float(r["time"]),
+                    **{
+                        k: (float(r[k]) if r[k] else None)
+                        for k in ("speed", "steering_wheel_angle", "yaw_rate", "lateral_accel", "vch2")
+                    },
+                    "cvsi": int(r["cvsi"]) if r["cvsi"] else None,
+                    "valid": r["valid"] == "1",
+                }
+            )
+    db = cantools.database.load_file(str(load_config(None, profile).output.dbc))
+    msg = db.get_message_by_name("CVSI_Status")
+    stale, implausible = [], []
+    for line in log_out.read_text().splitlines():
+        data = bytes.fromhex(line.split("#")[1])
+        sig = msg.decode(data, decode_choices=False, scaling=True)
+        stale.append(any(sig[k] for k in sig if k.startswith("Stale")))
+        implausible.append(any(sig[k] for k in sig if k.startswith("Implausible")))
+    us = [round(t["time"] * 1e6) for t in ticks]  # type: ignore[operator]
+    episodes: list[tuple[str, int, int, int | None]] = []
+
+    def runs(flags: list[bool]) -> list[tuple[int, int]]:
+        out, a = [], None
+        for i, f in enumerate([*flags, False]):
+            if f and a is None:
+                a = i
+            elif not f and a is not None:
+                out.append((a, i - 1))
+                a = None
+        return out
+
+    severity = {5: 0, -1: 1, 4: 2}
+    for a, b in runs([t["cvsi"] in severity for t in ticks]):
+        worst = min((t["cvsi"] for t in ticks[a : b + 1]), key=lambda c: severity[c])  # type: ignore[index]
+        episodes.append(("unstable", us[a], us[b], worst))  # type: ignore[arg-type]
+    for kind, flags in (("stale", stale), ("implausible", implausible)):
+        for a, b in runs(flags):
+            if kind == "stale" and a == 0 and b + 1 <= 100:  # start-up (docs/fleet.md)
+                continue
+            episodes.append((kind, us[a], us[b], None))
+    return ticks, sorted(episodes, key=lambda e: (e[1], e[0]))
+
+
+# --------------------------------------------------------------------------- tests
+
+
+def test_external_cluster_equals_local_cluster_and_sequential_replay(
+    fleet: Path, cluster: Cluster, tmp_path: Path
+) -> None:
+    paths = _good_paths(fleet)
+    ext, loc = tmp_path / "ext", tmp_path / "loc"
+    r1 = run_fleet(_specs(paths), TaskOptions(str(ext), ticks=True), scheduler=cluster.address)
+    r2 = run_fleet(_specs(paths), TaskOptions(str(loc), ticks=True), workers=2)
+    assert [r.status for r in r1.results] == ["done"] * len(paths)
+    assert [r.status for r in r2.results] == ["done"] * len(paths)
+    for name in ("logs", "events", "ticks"):
+        a = [{k: v for k, v in r.items() if k != "path"} for r in _rows(ext, name)]
+        b = [{k: v for k, v in r.items() if k != "path"} for r in _rows(loc, name)]
+        assert a == b, name
+    logs = {r["log_hash"]: r for r in _rows(ext, "logs")}
+    assert len(logs) == len(paths)
+    ticks = _rows(ext, "ticks")
+    events = _rows(ext, "events")
+    unstable_seen = 0
+    for p in paths:
+        h = content_hash(p)
+        row = logs[h]
+        profile = "toyota-rav4" if "rav4" in p else "default"
+        assert row["profile"] == profile and row["profile_source"] == "matched"
+        assert row["vehicle"] == Path(p).parent.name
+        seq_ticks, seq_eps = _sequential(p, profile, tmp_path)
+        mine = [
+            {k: v for k, v in t.items() if k not in ("log_hash", "vehicle", "date")}
+            for t in ticks
+            if t["log_hash"] == h
+        ]
+        assert mine == seq_ticks, p
+        eps = [(e["kind"], _us(e["start"]), _us(e["end"]), e["cvsi"]) for e in events if e["log_hash"] == h]
+        assert sorted(eps, key=lambda e: (e[1], e[0])) == seq_eps, p
+        unstable_seen += sum(1 for e in eps if e[0] == "unstable")
+        # distance: ∑ speed / rate over the replay CSV's ticks, summed independently here
+        dist = sum(t["speed"] for t in seq_ticks if t["speed"] is not None) / 100.0  # type: ignore[misc]
+        assert row["distance_m"] == pytest.approx(dist, rel=1e-9)
+        assert row["ticks"] == len(seq_ticks)
+        assert row["valid_pct"] == pytest.approx(100.0 * sum(t["valid"] for t in seq_ticks) / len(seq_ticks))
+        n_unstable = sum(1 for e in eps if e[0] == "unstable")
+        assert row["unstable_episodes"] == n_unstable
+        if dist >= 1.0:
+            assert row["alarms_per_1000km"] == pytest.approx(n_unstable / (dist / 1e6))
+        assert str(row["date"]) == time.strftime("%Y-%m-%d", time.gmtime(_us(row["start"]) / 1e6))
+    assert unstable_seen > 0, "the generated fleet should provoke at least one unstable episode"
+
+
+def _us(ts: object) -> int:
+    import datetime as dt
+
+    assert isinstance(ts, dt.datetime)
+    return round((ts - dt.datetime(1970, 1, 1, tzinfo=dt.UTC)).total_seconds() * 1e6)
+
+
+def test_bad_logs_are_error_rows_and_the_rest_goes_on(fleet: Path, tmp_path: Path) -> None:
+    broken, alien = _bad_logs(fleet, tmp_path)
+    paths = [*_good_paths(fleet)[:2], str(broken), str(alien), str(tmp_path / "missing.log")]
+    specs = _specs(paths)
+    specs[-1] = LogSpec(specs[-1].path, "x", missing=True)
+    res = run_fleet(specs, TaskOptions(str(tmp_path / "out")), sequential=True)
+    status = {Path(r.path).name: r.status for r in res.results}
+    assert list(status.values()).count("done") == 2
+    errors = {Path(str(r["path"])).name: r for r in _rows(tmp_path / "out", "errors")}
+    assert set(errors) == {"broken.log", "alien.log", "missing.log"}
+    b = errors["broken.log"]
+    assert (b["kind"], b["line"], b["file"]) == ("read", 5, str(broken))
+    assert str(b["message"]).startswith(f"{broken}:5: ")
+    a = errors["alien.log"]
+    assert a["kind"] == "profile" and "0x7E8" in str(a["message"]) and "default needs" in str(a["message"])
+    assert errors["missing.log"]["kind"] == "io"
+    # no logs row, no events for the failed ones
+    done = {r["path"] for r in _rows(tmp_path / "out", "logs")}
+    assert done == set(paths[:2])
+
+
+def test_resume_skips_logs_already_done(fleet: Path, tmp_path: Path) -> None:
+    paths = _good_paths(fleet)[:3]
+    out = tmp_path / "out"
+    run_fleet(_specs(paths[:2]), TaskOptions(str(out)), sequential=True)
+    files = {p: p.stat().st_mtime_ns for p in out.rglob("*.parquet")}
+    res = run_fleet(_specs(paths), TaskOptions(str(out)), sequential=True)
+    assert sorted(r.status for r in res.results) == ["done", "skipped", "skipped"]
+    assert {p: p.stat().st_mtime_ns for p in files} == files  # the first two untouched
+    assert len(_rows(out, "logs")) == 3
+
+
+def test_parquet_files_carry_the_schema_version_and_docs_list_every_column(seq_out: Path) -> None:
+    for name in ("logs", "events", "ticks"):
+        files = list((seq_out / name).rglob("*.parquet"))
+        assert files
+        for f in files:
+            assert f.parent.name.startswith("date=") and f.parent.parent.name.startswith("vehicle=")
+            md = pq.read_schema(f).metadata
+            assert md[b"cvsi_can.dataset"] == name.encode()
+            assert md[b"cvsi_can.schema_version"] == str(SCHEMA_VERSION).encode()
+    doc = (REPO / "docs" / "fleet.md").read_text()
+    assert f"schema version {SCHEMA_VERSION}" in doc
+    for name, cols in DATASETS.items():
+        section = doc.split(f"### `{name}`")[1].split("###")[0]
+        for c in cols:
+            assert f"`{c.name}`" in section, (name, c.name)
+
+
+def test_manifest_names_vehicle_profile_and_metadata(fleet: Path, tmp_path: Path) -> None:
+    paths = _good_paths(fleet)[:2]
+    man = tmp_path / "manifest.csv"
+    rel = os.path.relpath(paths[1], tmp_path)
+    man.write_text(f"path,vehicle,profile,fleet_no\n{paths[0]},VIN-A,default,17\n{rel},VIN B/2,,\n")
+    out = tmp_path / "out"
+    subprocess.run(
+        [str(BIN / "cvsi-can"), "fleet", "--manifest", str(man), "--out", str(out), "--sequential"],
+        check=True,
+        capture_output=True,
+        timeout=DEADLINE,
+    )
+    rows = {r["vehicle"]: r for r in _rows(out, "logs")}
+    assert set(rows) == {"VIN-A", "VIN B/2"}
+    assert rows["VIN-A"]["profile_source"] == "manifest" and rows["VIN-A"]["meta"] == '{"fleet_no": "17"}'
+    assert rows["VIN B/2"]["profile_source"] == "matched"
+    bad = tmp_path / "bad.csv"
+    bad.write_text("path,profile\nx.log,no-such-car\n")
+    p = subprocess.run(
+        [str(BIN / "cvsi-can"), "fleet", "--manifest", str(bad), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=DEADLINE,
+    )
+    assert p.returncode == 2
+    assert f"{bad}:2: unknown profile 'no-such-car'" in p.stderr
+
+
+def test_fleet_report_table_and_plots(seq_out: Path) -> None:
+    out = seq_out
+    p = subprocess.run(
+        [str(BIN / "cvsi-can"), "fleet-report", str(out)], capture_output=True, text=True, timeout=DEADLINE
+    )
+    assert p.returncode == 0, p.stderr
+    lines = p.stdout.splitlines()
+    by_vehicle = {ln.split()[0]: ln.split() for ln in lines[1:]}
+    assert set(by_vehicle) == {"car-01", "car-02", "rav4-01"}
+    assert by_vehicle["car-01"][1] == "3"  # logs
+    # 3 drives of 4 s each: 0.00333 h, printed with 2 decimals
+    assert by_vehicle["car-01"][2] == f"{3 * 4.0 / 3600:.2f}"
+    for name in ("class_occupancy.png", "alarms_per_1000km.png", "vch2_learned.png"):
+        assert (out / "report" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _count_logs(out: Path) -> int:
+    return len(list((out / "logs").rglob("*.parquet"))) if (out / "logs").exists() else 0
+
+
+def _long_log(src: str, dst: Path, copies: int) -> None:
+    """``copies`` back-to-back repetitions of a drive: one log that takes a while to replay."""
+    lines = Path(src).read_text().splitlines()
+    span = float(lines[-1][1:].split(")")[0]) - float(lines[0][1:].split(")")[0]) + 0.01
+    out = []
+    for k in range(copies):
+        for ln in lines:
+            ts, rest = ln[1:].split(") ", 1)
+            out.append(f"({float(ts) + k * span:.6f}) {rest}")
+    dst.write_text("\n".join(out) + "\n")
+
+
+def test_job_killed_and_restarted_resumes_to_the_same_dataset(fleet: Path, cluster: Cluster, tmp_path: Path) -> None:
+    paths = _good_paths(fleet)
+    long = tmp_path / "long" / "drive-long.log"
+    long.parent.mkdir()
+    _long_log(paths[0], long, 30)
+    paths = [*paths, str(long)]
+    ref = tmp_path / "ref"
+    run_fleet(_specs(paths), TaskOptions(str(ref)), sequential=True)
+
+    out = tmp_path / "out"
+    cmd = [str(BIN / "cvsi-can"), "fleet", *paths, "--out", str(out), "--scheduler", cluster.address, "--no-progress"]
+    job = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        end = time.monotonic() + DEADLINE
+        # the long log goes first (largest first) and is still running when the short ones are done
+        while _count_logs(out) < len(paths) - 1 and job.poll() is None and time.monotonic() < end:
+            time.sleep(0.005)
+        os.killpg(job.pid, signal.SIGKILL)
+        job.wait(10)
+    finally:
+        _stop(job)
+    at_kill = _count_logs(out)
+    assert 0 < at_kill < len(paths), "the job should have been killed mid-way"
+    # whole files only: nothing but hidden temp files can be left half-written
+    for f in out.rglob("*.parquet"):
+        pq.read_table(f)
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=DEADLINE)
+    assert p.returncode == 0, p.stderr
+    assert "already done" in p.stderr
+    for name in ("logs", "events"):
+        assert _rows(out, name) == _rows(ref, name), name
+
+
+def test_worker_killed_mid_job_loses_and_duplicates_nothing(fleet: Path, cluster: Cluster, tmp_path: Path) -> None:
+    paths = _good_paths(fleet)
+    long = tmp_path / "long" / "drive-long.log"
+    long.parent.mkdir()
+    _long_log(paths[1], long, 30)
+    paths = [*paths, str(long)]
+    ref = tmp_path / "ref"
+    run_fleet(_specs(paths), TaskOptions(str(ref)), sequential=True)
+    out = tmp_path / "out"
+    victim = cluster.add_worker()
+    cluster.wait_workers(3)
+    killed: list[int] = []
+
+    with cluster.client() as client:  # type: ignore[attr-defined]
+        pids = client.run(os.getpid)  # worker address -> its process (no nanny: the worker itself)
+
+        def killer() -> None:
+            # once a log is done, kill a worker while it is running a task (the long log's, likely)
+            end = time.monotonic() + DEADLINE
+            while time.monotonic() < end:
+                if _count_logs(out) >= 1:
+                    for addr, keys in client.processing().items():
+                        if keys and addr in pids:
+                            os.kill(pids[addr], signal.SIGKILL)
+                            killed.append(pids[addr])
+                            return
+                time.sleep(0.005)
+
+        t = threading.Thread(target=killer, daemon=True)
+        t.start()
+        res = run_fleet(_specs(paths), TaskOptions(str(out)), client=client)
+        t.join(DEADLINE)
+    assert killed, "a worker should have been killed mid-job"
+    assert [r.status for r in res.results] == ["done"] * len(paths)
+    assert _count_logs(out) == len(paths)
+    for name in ("logs", "events"):
+        assert _rows(out, name) == _rows(ref, name), name
+    _stop(victim)  # if it was not the one killed
+
+
+def test_sequential_mode_matches_math_of_episode_fields(seq_out: Path) -> None:
+    """Each event's speed is the mean of its ticks' speeds; its peaks are signed maxima of |x|."""
+    out = seq_out
+    ticks = _rows(out, "ticks")
+    checked = 0
+    for e in _rows(out, "events"):
+        t0, t1 = _us(e["start"]) / 1e6, _us(e["end"]) / 1e6
+        sel = [t for t in ticks if t["log_hash"] == e["log_hash"] and t0 - 1e-7 <= t["time"] <= t1 + 1e-7]  # type: ignore[operator]
+        assert len(sel) == e["ticks"]
+        sp = [t["speed"] for t in sel if t["speed"] is not None]
+        if sp:
+            assert e["speed"] == pytest.approx(sum(sp) / len(sp))  # type: ignore[arg-type]
+        yr = [t["yaw_rate"] for t in sel if t["yaw_rate"] is not None and math.isfinite(t["yaw_rate"])]  # type: ignore[arg-type]
+        if yr:
+            assert e["yaw_rate"] == max(yr, key=abs)  # type: ignore[arg-type]
+        checked += 1
+    assert checked > 0
