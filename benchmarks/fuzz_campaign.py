@@ -14,10 +14,12 @@ mix and every distinct contract violation; exit status 1 if there was any.
     python benchmarks/fuzz_campaign.py --iterations 20000 --atheris   # + coverage-guided runs
 
 ``--total N`` splits N inputs over the targets by weight (cheap targets get more); each target's
-share is cut into ``--shards`` pieces with seeds ``seed*1000 + k``, run on ``--workers``
-processes.  ``--max-seconds S`` bounds each shard (it stops early and reports what it did), so
-the run is bounded whatever the machine's load.  ``--atheris`` runs each harness in a subprocess
-(``-runs=N``, crash artifacts under ``--out``) when atheris is installed.
+share is cut into ``--shards`` pieces with seeds ``seed*1000 + k``, run round-robin on
+``--workers`` processes.  ``--max-seconds S`` bounds each shard, ``--deadline S`` the whole run
+(shards stop early and report what they did), so the run is bounded whatever the machine's
+load; ``--record F`` appends each finished shard's counts to F as it finishes.
+``--atheris`` runs each harness in a subprocess (``-runs=N``, crash artifacts under ``--out``)
+when atheris is installed.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import importlib
+import itertools
 import json
 import re
 import subprocess
@@ -50,6 +53,9 @@ TARGETS: dict[str, Any] = {
 }
 # share of a --total budget: roughly inverse to the cost of one input
 WEIGHTS = {"config": 0.12, "decoder": 0.3, "candump": 0.5, "dbcpath": 0.03, "logs": 0.035, "cli": 0.015}
+# longest mutated input per target: enough for what it parses (candump: ~50 lines; decoder: ~90
+# frames; cli: 16 option bytes), while a config keeps room for 1,200-deep nesting
+MAX_LEN = {"config": 8192, "decoder": 1024, "candump": 2048, "dbcpath": 8192, "logs": 4096, "cli": 64}
 
 
 def corpus(name: str) -> list[bytes]:
@@ -72,19 +78,22 @@ def _key(exc: BaseException) -> str:
     return re.split(r": ['\"]", key, maxsplit=1)[0][:90]
 
 
-def shard(name: str, iterations: int, seed: int, max_seconds: float) -> dict[str, Any]:
-    """One bounded run of one target (in a worker process)."""
+def shard(name: str, iterations: int, seed: int, max_seconds: float, until: float = 0.0) -> dict[str, Any]:
+    """One bounded run of one target (in a worker process): at most ``max_seconds`` of its own,
+    and not past the wall-clock time ``until`` (0: no bound)."""
     found: dict[str, int] = {}
     examples: dict[str, str] = {}
     one = _target(name)
-    deadline = time.monotonic() + max_seconds if max_seconds > 0 else None
+    ends = [t for t in (time.time() + max_seconds if max_seconds > 0 else 0.0, until) if t > 0]
+    deadline = min(ends) if ends else None
     stopped = False
 
-    def bounded(data: bytes) -> str:
+    def stop() -> bool:
         nonlocal stopped
-        if deadline is not None and time.monotonic() > deadline:
-            stopped = True
-            return "not-run"
+        stopped = deadline is not None and time.time() > deadline
+        return stopped
+
+    def bounded(data: bytes) -> str:
         return str(one(data))
 
     def on_defect(data: bytes, exc: BaseException) -> None:
@@ -93,9 +102,7 @@ def shard(name: str, iterations: int, seed: int, max_seconds: float) -> dict[str
         examples.setdefault(k, f"{str(exc)[:300]} <- input {data[:80]!r}")
 
     started = time.perf_counter()
-    counts = ft.run_plain(bounded, corpus(name), iterations, seed, on_defect)
-    not_run = counts.pop("not-run", 0)
-    counts["inputs"] -= not_run
+    counts = ft.run_plain(bounded, corpus(name), iterations, seed, on_defect, max_len=MAX_LEN[name], stop=stop)
     return {
         "target": name,
         "seed": seed,
@@ -108,14 +115,21 @@ def shard(name: str, iterations: int, seed: int, max_seconds: float) -> dict[str
 
 
 def plain(names: list[str], budget: dict[str, int], args: argparse.Namespace) -> list[dict[str, Any]]:
-    jobs = []
+    per_target: list[list[tuple[str, int, int, float, float]]] = []
+    until = time.time() + args.deadline if args.deadline > 0 else 0.0
     for name in names:
         n = budget[name]
         shards = max(1, min(args.shards, n // 500 or 1))
-        for k in range(shards):
-            per = n // shards + (1 if k < n % shards else 0)
-            jobs.append((name, per, args.seed * 1000 + k, args.max_seconds))
+        per_target.append(
+            [
+                (name, n // shards + (1 if k < n % shards else 0), args.seed * 1000 + k, args.max_seconds, until)
+                for k in range(shards)
+            ]
+        )
+    # round-robin over the targets: stopped by --deadline, every target has had its turns
+    jobs = [job for group in itertools.zip_longest(*per_target) for job in group if job is not None]
     results: dict[str, dict[str, Any]] = {}
+    record = open(args.record, "a", encoding="utf-8") if args.record else None  # noqa: SIM115
 
     def merge(r: dict[str, Any]) -> None:
         acc = results.setdefault(
@@ -130,6 +144,9 @@ def plain(names: list[str], budget: dict[str, int], args: argparse.Namespace) ->
             acc["defect_kinds"][k] = acc["defect_kinds"].get(k, 0) + v
         for k, v in r["examples"].items():
             acc["examples"].setdefault(k, v)
+        if record is not None:  # each finished shard on disk at once: a killed campaign keeps its figures
+            record.write(json.dumps({k: v for k, v in r.items() if k != "examples"}) + "\n")
+            record.flush()
 
     if args.workers <= 1:
         for job in jobs:
@@ -141,7 +158,10 @@ def plain(names: list[str], budget: dict[str, int], args: argparse.Namespace) ->
                 merge(fut.result())
                 if args.progress:
                     done = sum(r.get("inputs", 0) for r in results.values())
-                    print(f"  ... {done} inputs so far", file=sys.stderr, flush=True)
+                    bad = sum(r.get("defects", 0) for r in results.values())
+                    print(f"  ... {done} inputs, {bad} violations so far", file=sys.stderr, flush=True)
+    if record is not None:
+        record.close()
     return [results[n] for n in names if n in results]
 
 
@@ -194,6 +214,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     ap.add_argument("--shards", type=int, default=8, help="pieces per target, each its own seed (default 8)")
     ap.add_argument("--max-seconds", type=float, default=0.0, help="bound each shard's run time (default: none)")
+    ap.add_argument("--deadline", type=float, default=0.0, help="stop every shard S seconds after the start")
+    ap.add_argument("--record", default="", help="append each finished shard's counts to this JSON-lines file")
     ap.add_argument("--progress", action="store_true", help="print a running count to stderr")
     ap.add_argument("--atheris", action="store_true", help="also run the coverage-guided atheris harnesses")
     ap.add_argument("--out", default=str(ROOT / "out" / "fuzz"), help="atheris crash artifacts (default out/fuzz)")

@@ -544,13 +544,19 @@ def run_plain(
     iterations: int,
     seed: int = 0,
     on_defect: Callable[[bytes, Defect], None] | None = None,
+    *,
+    max_len: int = 8192,
+    stop: Callable[[], bool] | None = None,
 ) -> dict[str, int]:
-    """Run ``target`` over the corpus and ``iterations`` mutations of it; count outcomes."""
+    """Run ``target`` over the corpus and ``iterations`` mutations of it (each at most
+    ``max_len`` bytes); count outcomes.  ``stop()``, checked every 64 inputs, ends it early."""
     rng = random.Random(seed)
     pool = [bytes(c) for c in corpus] or [b""]
     counts: dict[str, int] = {"inputs": 0, "defects": 0}
     for i in range(len(pool) + iterations):
-        data = pool[i] if i < len(pool) else mutate(rng, rng.choice(pool))
+        if stop is not None and not i & 63 and stop():
+            break
+        data = pool[i] if i < len(pool) else mutate(rng, rng.choice(pool), max_len)
         counts["inputs"] += 1
         try:
             outcome = target(data)
