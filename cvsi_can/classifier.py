@@ -360,9 +360,12 @@ def classify_values(
         # the steering (or a sensor lies) — keep the last stable class, flag the transient
         candidate = state.held
         transient = True
-    elif strong and candidate not in _UNSTABLE:
-        # the car turns away from its path beyond the envelope: unstable now, whatever q says
-        candidate = Cvsi.BREAK_AWAY if cornering else Cvsi.STRAIGHT_UNSTABLE
+    elif strong and candidate is Cvsi.OVERSTEER:
+        # q already says the car turns more than its steering asks, and it turns away from its
+        # path beyond the envelope: break-away now, before q reaches its band.  (Not against
+        # an understeer or neutral verdict: a soft car's hard lane change reaches 9° of
+        # sideslip, stably, with the envelope exceeded.)
+        candidate = Cvsi.BREAK_AWAY
         transient = False
     if candidate in _UNSTABLE and not current_unstable and not strong:
         recovering = (

@@ -126,10 +126,11 @@ FROZEN_TIME_MOTION = 0.15  # s (yaw rate, lateral acceleration: they move fastes
 CONTRADICTION_TIME = 0.1  # s
 _YAW_IMPLAUSIBLE = frozenset(("yaw_rate",))
 # a frozen steering wheel does not veto an unstable class while the body turns this much
-# faster than its path (share of ψ̇): a µ-split yaw (~1), a spin; a slalom's β̇ stays below
-SLIDE_SHARE = 0.5
-# ... held this long: a lane change's first yaw also runs ahead of its path for ~0.1 s
-SLIDE_TIME = 0.3  # s
+# faster than its path (share of ψ̇): a µ-split yaw (~1), a spin
+SLIDE_SHARE = 0.8
+# ... held this long: the reversal of a fast S-bend also turns the body ahead of its path
+# (share ≥ 0.8 for up to 0.4 s at 7 m/s² and 44 m/s on the simulator)
+SLIDE_TIME = 0.5  # s
 
 
 # --------------------------------------------------------------------------- pure core
@@ -524,6 +525,7 @@ class MonitorCore:
             "non_driven": {"rear": _WHEELS[:2], "front": _WHEELS[2:]}.get(config.vehicle.driven_axle, _WHEELS),
         }.get(config.estimator.speed_method, _WHEELS)
         self._needed_base: tuple[str, ...] = ("steering_wheel_angle", *wheels_needed)
+        self._kinematic_needed = config.estimator.kinematic and "lateral_accel" in self._quantities
         self._frames = 0
         self._unknown = 0
         self._error_frames = 0
@@ -700,11 +702,10 @@ class MonitorCore:
         return frozen
 
     def _slides(self, out: TickOutput) -> bool:
-        """The kinematics see a plain slide: beyond their envelope, or the body turning at
-        least SLIDE_SHARE faster than its path, at a yaw rate of at least ψ̇_thr, for
-        SLIDE_TIME, with a sideslip of at least ``envelope_sideslip`` against the yaw."""
-        if out.evidence is Evidence.STRONG:
-            return True
+        """The kinematics see a plain slide: the body turning at least SLIDE_SHARE faster than
+        its path, at a yaw rate of at least ψ̇_thr, for SLIDE_TIME, with a sideslip of at
+        least ``envelope_sideslip`` against the yaw.  (Not the envelope alone: a fast S-bend's
+        reversal crosses it briefly, which a frozen steering wheel would turn into an alarm.)"""
         if out.time - self._slide_since < SLIDE_TIME - 1e-9:
             return False
         # ... and the sideslip it built up is beyond a hard manoeuvre's (the body turning
@@ -808,6 +809,11 @@ class MonitorCore:
 
     def _needed(self, fresh: dict[str, float]) -> tuple[str, ...]:
         source = self.config.estimator.source
+        if self._kinematic_needed and (source == "yaw_rate" or (source == "auto" and "yaw_rate" in fresh)):
+            # the profile has a lateral acceleration and the kinematic indicator confirms every
+            # unstable class with it: a stale or implausible one (a frozen accelerometer) is
+            # no reason to fall back on the model alone — the output is not available
+            return (*self._needed_base, "yaw_rate", "lateral_accel")
         if source == "yaw_rate":
             return (*self._needed_base, "yaw_rate")
         if source == "lateral_accel":

@@ -18,8 +18,9 @@ from cvsi_can import model
 from cvsi_can.config import Config, load_config
 from cvsi_can.core import DEFAULT_TIMEOUT, SLIDE_TIME, MonitorCore, StepContext, StepInputs, StepState, step
 from cvsi_can.crc import e2e_crc
+from cvsi_can.events import episodes
 from cvsi_can.params import VehicleParams
-from cvsi_can.types import Cvsi, EstimatorKind, Sample
+from cvsi_can.types import Cvsi, EstimatorKind, Evidence, Sample, TickOutput
 
 DBC = Path(__file__).resolve().parents[1] / "cvsi_can" / "dbc" / "cvsi.dbc"
 DB: Any = cantools.database.load_file(str(DBC))
@@ -294,7 +295,7 @@ def test_stuck_sensor_is_implausible_but_a_hands_off_mu_split_is_still_flagged(c
     the hands off; it becomes 'stuck' only when the car's yaw motion changes meanwhile.  A
     µ-split yaw with the wheel held exactly still must still be flagged: an unstable class on
     a frozen wheel needs the kinematics to see a plain slide first (SLIDE_TIME, 5° of
-    sideslip: a frozen sensor in a turn must not fake one), so within 0.6 s instead of 0.2 s,
+    sideslip: a frozen sensor in a turn must not fake one), so within 0.7 s instead of 0.2 s,
     not available (never a stable class) meanwhile; and a yaw-rate sensor frozen through a turn is flagged
     implausible."""
     rng = np.random.default_rng(8)
@@ -332,7 +333,7 @@ def test_stuck_sensor_is_implausible_but_a_hands_off_mu_split_is_still_flagged(c
     onset = 5.0 + 0.1  # true yaw reaches ψ̇_thr
     first = next(o.time for o in outs if o.cvsi == Cvsi.STRAIGHT_UNSTABLE)
     # (the slide must have lasted SLIDE_TIME and built up envelope_sideslip: 5° at 0.25 rad/s)
-    assert onset <= first <= onset + 0.2 + SLIDE_TIME + 0.1
+    assert onset <= first <= onset + 0.2 + SLIDE_TIME
     assert all(o.valid for o in outs if o.time < 5.0)
     dwell = cfg.classifier.unstable_dwell  # (the last stable class is reported while it runs)
     assert all(o.cvsi is None or o.cvsi.unstable for o in outs if onset + 0.1 <= o.time < first - dwell - 0.011)
@@ -345,3 +346,121 @@ def test_stuck_sensor_is_implausible_but_a_hands_off_mu_split_is_still_flagged(c
     flagged = [o for o in outs if "yaw_rate" in o.implausible]
     assert flagged and not any(o.cvsi is not None and o.cvsi.unstable for o in outs)
     assert all(not o.valid for o in outs if o.time > flagged[0].time)
+
+
+# --------------------------------------------------------------------------- episodes (cvsi_can.events)
+
+
+def _tick(t: float, cvsi: Cvsi | None, rate: float = math.nan, evidence: Evidence = Evidence.NONE) -> TickOutput:
+    return TickOutput(
+        t, cvsi is not None, cvsi, None, None, 20.0 + t, 0.1 * t, 0.01 * t, sideslip_rate=rate, evidence=evidence
+    )
+
+
+def test_episodes_are_runs_of_unstable_ticks_described_by_their_first_tick() -> None:
+    seq = [
+        _tick(0.00, Cvsi.UNDERSTEER),
+        _tick(0.01, Cvsi.HIGH_OVERSTEER, -0.2, Evidence.CONFIRMS),
+        _tick(0.02, Cvsi.BREAK_AWAY, 0.5, Evidence.STRONG),
+        _tick(0.03, Cvsi.HIGH_OVERSTEER, math.nan, Evidence.CONFIRMS),
+        _tick(0.04, None),  # not available ends a run
+        _tick(0.05, Cvsi.STRAIGHT_UNSTABLE),  # a run still open at the end
+    ]
+    eps = episodes(seq)
+    assert len(eps) == 2
+    a, b = eps
+    assert (a.start, a.end, a.ticks) == (0.01, 0.03, 3)
+    assert a.cvsi == Cvsi.BREAK_AWAY and a.classes == (Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY)
+    assert (a.speed, a.steering_wheel_angle, a.yaw_rate) == (20.01, 0.1 * 0.01, 0.01 * 0.01)
+    assert a.max_sideslip_rate == 0.5 and a.evidence == Evidence.STRONG
+    assert b.cvsi == Cvsi.STRAIGHT_UNSTABLE and b.ticks == 1 and b.duration == 0.0
+    assert math.isnan(b.max_sideslip_rate) and b.evidence == Evidence.NONE
+    assert episodes([_tick(0.0, Cvsi.UNDERSTEER), _tick(0.01, Cvsi.OVERSTEER)]) == []
+
+
+# --------------------------------------------------------------------------- frozen sensors (F20)
+
+# what freezes: (message, its signals whose raw bits stay as they were), per input quantity
+_FREEZE = {
+    "steering_wheel_angle": ("SteeringWheel", ("SteeringWheelAngle",)),
+    "yaw_rate": ("ESP_Sensors", ("YawRate",)),
+    "lateral_accel": ("ESP_Sensors", ("LateralAccel",)),
+    "esp_frame": ("ESP_Sensors", ("YawRate", "LateralAccel", "LongitudinalAccel")),
+    "wheel_speed_fl": ("WheelSpeeds", ("WheelSpeedFL",)),
+    "wheel_speed_fr": ("WheelSpeeds", ("WheelSpeedFR",)),
+    "wheel_speed_rl": ("WheelSpeeds", ("WheelSpeedRL",)),
+    "wheel_speed_rr": ("WheelSpeeds", ("WheelSpeedRR",)),
+}
+_FREEZE_SCENARIOS = ("slalom", "s-bend", "lane-change", "step-steer", "circle")
+
+
+def _frozen_frames(
+    frames: list[tuple[float, int, bytes]], what: str, t_freeze: float
+) -> list[tuple[float, int, bytes]]:
+    """The sensor element stops at t_freeze while its ECU keeps sending: its signals' raw bits
+    repeat, the alive counter keeps counting and the CRC is recomputed (valid frames)."""
+    msg = DB.get_message_by_name(_FREEZE[what][0])
+    mask = 0
+    for name in _FREEZE[what][1]:
+        sig = msg.get_signal_by_name(name)
+        mask |= ((1 << sig.length) - 1) << sig.start  # little-endian (Intel) fields
+    held = None
+    out = []
+    for t, fid, data in frames:
+        if fid == msg.frame_id:
+            word = int.from_bytes(data, "little")
+            if t < t_freeze or held is None:
+                held = word & mask
+            else:
+                frame = bytearray(((word & ~mask) | held).to_bytes(8, "little"))
+                frame[0] = e2e_crc(fid, frame)
+                data = bytes(frame)
+        out.append((t, fid, data))
+    return out
+
+
+@pytest.fixture(scope="module")
+def freeze_drives() -> dict[str, list[tuple[float, int, bytes]]]:
+    from cvsi_can.sim import simulate_drive
+
+    cfg = load_config(None, "default")
+    drives = {}
+    for name in _FREEZE_SCENARIOS:
+        drive = simulate_drive(cfg, name, seed=3, duration=8.0)
+        drives[name] = [(f.timestamp, f.arbitration_id, bytes(f.data)) for f in drive.frames]
+    return drives
+
+
+@pytest.mark.parametrize("what", sorted(_FREEZE))
+def test_a_frozen_sensor_reads_implausible_never_an_alarm(
+    freeze_drives: dict[str, list[tuple[float, int, bytes]]], what: str
+) -> None:
+    """F20: each input frozen (counter live, CRC valid) at five instants of five stable drives
+    — S-bend, lane change and slalom included — raises no unstable tick; a frozen yaw rate,
+    lateral acceleration or wheel speed reads implausible within its stuck time (the sensors'
+    noise moves a live one by an LSB), a frozen steering wheel once the yaw motion moved."""
+    from cvsi_can.core import STUCK_TIME, WHEEL_STUCK_TIME
+
+    cfg = load_config(None, "default")
+    checked = ("yaw_rate", "lateral_accel") if what == "esp_frame" else (what,)
+    limit = WHEEL_STUCK_TIME if what.startswith("wheel") else max(STUCK_TIME[q] for q in checked)
+    for name, frames in freeze_drives.items():
+        t0 = frames[0][0]
+        for t_freeze in (1.0, 2.5, 4.0, 5.0, 6.0):
+            core = MonitorCore(cfg)
+            i, k, n = 0, 0, len(frames)
+            outs = []
+            frozen = _frozen_frames(frames, what, t0 + t_freeze)
+            while i < n:
+                t = t0 + k / cfg.loop.rate
+                while i < n and frozen[i][0] <= t:
+                    core.feed(*frozen[i])
+                    i += 1
+                outs.append(core.tick(t)[0])
+                k += 1
+            where = f"{what} frozen at {t_freeze} s of {name}"
+            assert not [o.time for o in outs if o.cvsi is not None and o.cvsi.unstable], where
+            if what != "steering_wheel_angle":
+                flagged = [o.time - t0 for o in outs if set(checked) & o.implausible]
+                assert flagged, where
+                assert flagged[0] <= t_freeze + limit + 0.05, (where, flagged[0])
