@@ -39,6 +39,13 @@ __all__ = ["GainFit", "RatioFit", "Vch2Fit", "fit_gain", "fit_ratio_and_vch2", "
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
+# Relative 95 % error of b = i_st l / vch² that no amount of data removes: Eq. 9 is the linear
+# steady state, a real car's windows are neither perfectly steady nor linear (tyre relaxation,
+# steering compliance, load transfer within |v̇| ≤ 0.3 m/s²).  On the simulator's real car
+# (benchmarks/calibrate_accuracy.py, 40 seeds) the fitted i_st·vch² erred by +0.5 % on average
+# (sd 0.6 %) while its statistical interval was ±1.1 %: 35/40 seeds inside without this term.
+MODEL_ERROR = 0.01
+
 
 @dataclass(frozen=True)
 class GainFit:
@@ -247,7 +254,10 @@ def fit_vch2(
     theta, resid, jac = _gauss_newton(_yaw_model(v, d, a), theta0, r - r0.value)
     cov, dof = cluster_covariance(jac, resid, clusters)
     cov = _with_offset(cov, jac, r0, dof)
-    b = _est(theta, cov, 0, dof)
+    b_stat = _est(theta, cov, 0, dof)
+    # the steady-state relation's own error on a real car, added in quadrature (see MODEL_ERROR)
+    h = math.hypot(b_stat.half_width, MODEL_ERROR * abs(b_stat.value))
+    b = Estimate(b_stat.value, b_stat.value - h, b_stat.value + h)
     inv = b.scaled(1.0 / a)
     vch2 = _inverse(inv)
     product = _inverse(b, steering_ratio * a)  # i_st · a / b
