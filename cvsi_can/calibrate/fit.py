@@ -186,27 +186,31 @@ def fit_yaw_offset(
     """
     v, r, rw, yw, cl = wheel
     xw = np.column_stack((np.ones_like(v), v, rw, yw))
-    if accel is None or accel[0].size < 5:
-        lf = linear_fit(xw, r, cl)
-        rms = float(np.sqrt(np.mean(lf.resid**2))) if lf.resid.size else math.nan
-        return lf.estimate(0), lf.estimate(2), rms
-    va, ra, ay, ya, cla = accel
-    z = np.zeros_like(va)
-    xa = np.column_stack((np.ones_like(va), z, z, z, ay / va, 1.0 / va, ya))
-    x = np.vstack((np.hstack((xw, np.zeros((v.size, 3)))), xa))
-    y = np.concatenate((r, ra))
-    clusters = np.concatenate((cl, cla))
+    if accel is not None and accel[0].size >= 5:
+        va, ra, ay, ya, cla = accel
+        z = np.zeros_like(va)
+        xa = np.column_stack((np.ones_like(va), z, z, z, ay / va, 1.0 / va, ya))
+        x = np.vstack((np.hstack((xw, np.zeros((v.size, 3)))), xa))
+        y = np.concatenate((r, ra))
+        clusters = np.concatenate((cl, cla))
+        kind = np.concatenate((np.where(v == 0.0, 0, 1), np.full(va.size, 2)))
+    else:
+        x, y, clusters = xw, r, cl
+        kind = np.where(v == 0.0, 0, 1)
+    # three kinds of rows, each weighted by its own residual scale: standstill (the sensor's
+    # noise only), the wheels while moving (their noise and slip), a_y/v (the car's dynamics)
     w = np.ones(y.size)
-    nw = v.size
     for _ in range(2):
         lf = linear_fit(x * w[:, None], y * w, clusters)
         res = y - x @ lf.coef
-        s_w = float(np.sqrt(np.mean(res[:nw] ** 2))) or 1.0
-        s_a = float(np.sqrt(np.mean(res[nw:] ** 2))) or 1.0
-        w = np.concatenate((np.full(nw, 1.0 / s_w), np.full(va.size, 1.0 / s_a)))
+        for k in range(3):
+            m = kind == k
+            if m.any():
+                w[m] = 1.0 / max(float(np.sqrt(np.mean(res[m] ** 2))), 1e-6)
     lf = linear_fit(x * w[:, None], y * w, clusters)
     res = y - x @ lf.coef
-    return lf.estimate(0), lf.estimate(2), float(np.sqrt(np.mean(res[:nw] ** 2)))
+    moving = kind == 1
+    return lf.estimate(0), lf.estimate(2), float(np.sqrt(np.mean(res[moving] ** 2))) if moving.any() else math.nan
 
 
 def _yaw_model(
