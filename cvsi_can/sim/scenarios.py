@@ -23,7 +23,7 @@ returns a :class:`~cvsi_can.sim.vehicle.Scenario`.  Speeds in m/s, angles in rad
                        constant 6° steering wheel, speed rising 14 → 26 m/s.
 
 Seed 0 drives the values above; every other seed a point of the scenario's sweep (straight:
-15–35 m/s; circle: R 30–60 m; ramp-steer: 15–25 m/s, 5–20 °/s; slalom: 12–18 m/s, 40–80°,
+15–35 m/s; circle: R 30–60 m; ramp-steer: 15–22 m/s, 5–15 °/s; slalom: 12–18 m/s, 40–80°,
 0.4–0.6 Hz; mu-split: 20–30 m/s, low µ 0.1–0.3, brakes at 0.35–0.6; breakaway: µ 0.4–0.6,
 ice µ 0.1–0.2 for 0.45–0.8 s, 16–20 m/s; oversteer-vehicle: 4–8° of steering; sine-dwell:
 FMVSS 126's amplitudes, see below).  The manoeuvres of :mod:`.manoeuvres` sweep likewise.
@@ -120,7 +120,7 @@ def _circle(p: VehicleParams, duration: float, rng: np.random.Generator, car: Ca
 
 def _ramp_steer(p: VehicleParams, duration: float, rng: np.random.Generator, car: CarParams, seed: int) -> Scenario:
     pick = _sweep(seed)
-    v0, t0, rate_ = pick(20.0, 15.0, 25.0), 1.0, pick(10.0, 5.0, 20.0) * _DEG
+    v0, t0, rate_ = pick(20.0, 15.0, 22.0), 1.0, pick(10.0, 5.0, 15.0) * _DEG
     limit = 150.0 * _DEG
     wob = wobble(rng, 0.3 * _DEG, (0.37, 0.71))
 
