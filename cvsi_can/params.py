@@ -28,30 +28,40 @@ class VehicleParams:
 
     ``front_cornering_stiffness`` is the paper's effective c'F (steering compliance
     included), ``rear_cornering_stiffness`` its cR; both per axle.
+
+    Every field has a physical range (metadata ``range``, enforced by the config loader, so a
+    mistyped 1e308 or 5e-324 is a config error naming its key): road vehicles from a light
+    quadricycle to a loaded truck.  Within them every quantity the core derives (vch², the
+    reference model's coefficients, 1/(i_st l), 1/track) is finite and non-zero.  Code and
+    tests may still build a VehicleParams outside them (the paper's c'F = cR = 0 case).
     """
 
-    mass: float = field(default=1720.0, metadata=meta("vehicle mass m", "kg", positive=True))
-    yaw_inertia: float = field(default=2275.0, metadata=meta("moment of inertia about z, Jz", "kg*m^2", positive=True))
+    mass: float = field(
+        default=1720.0, metadata=meta("vehicle mass m (a light quadricycle to a loaded truck)", "kg", (200.0, 60000.0))
+    )
+    yaw_inertia: float = field(default=2275.0, metadata=meta("moment of inertia about z, Jz", "kg*m^2", (50.0, 1.0e6)))
     front_cornering_stiffness: float = field(
-        default=50000.0, metadata=meta("effective front axle cornering stiffness c'F", "N/rad", (0.0, None))
+        default=50000.0,
+        metadata=meta("effective front axle cornering stiffness c'F (per axle)", "N/rad", (5000.0, 2.0e6)),
     )
     rear_cornering_stiffness: float = field(
-        default=60000.0, metadata=meta("rear axle cornering stiffness cR", "N/rad", (0.0, None))
+        default=60000.0, metadata=meta("rear axle cornering stiffness cR (per axle)", "N/rad", (5000.0, 2.0e6))
     )
     cg_to_front_axle: float = field(
-        default=1.30, metadata=meta("distance from the centre of gravity to the front axle, lF", "m", positive=True)
+        default=1.30, metadata=meta("distance from the centre of gravity to the front axle, lF", "m", (0.2, 6.0))
     )
     cg_to_rear_axle: float = field(
-        default=1.43, metadata=meta("distance from the centre of gravity to the rear axle, lR", "m", positive=True)
+        default=1.43, metadata=meta("distance from the centre of gravity to the rear axle, lR", "m", (0.2, 6.0))
     )
     steering_ratio: float = field(
-        default=13.5, metadata=meta("steering gear ratio i_st (steering wheel / road wheel)", "", positive=True)
+        default=13.5, metadata=meta("steering gear ratio i_st (steering wheel / road wheel)", "", (5.0, 40.0))
     )
     track_width: float = field(
-        default=1.50, metadata=meta("track width (wheel-speed kinematics, simulator)", "m", positive=True)
+        default=1.50,
+        metadata=meta("rear track width (the wheel-speed yaw rate, the simulator's wheel speeds)", "m", (0.8, 3.0)),
     )
     tyre_radius: float = field(
-        default=0.31, metadata=meta("dynamic rolling radius (wheel speeds given in rad/s or rpm)", "m", positive=True)
+        default=0.31, metadata=meta("dynamic rolling radius (wheel speeds given in rad/s or rpm)", "m", (0.15, 1.2))
     )
     driven_axle: str = field(
         default="rear", metadata=meta("driven axle (speed from the non-driven axle)", choices=("front", "rear", "all"))

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from cvsi_can import model
+from cvsi_can.config import ConfigError, load_config
 from cvsi_can.params import VehicleParams
 
 P = VehicleParams()  # paper Table 1
@@ -213,3 +214,75 @@ def test_cli_model_table_and_errors(capsys: pytest.CaptureFixture[str], tmp_path
     assert info.value.code == 2
     assert "vehicle.mass" in capsys.readouterr().err
     assert main(["model", "--speeds", "-5"]) == 2
+
+
+# --------------------------------------------------------------------------- parameter ranges (F14, F4)
+
+_ABSURD = [
+    ("mass", 1e308), ("mass", 5e-324), ("mass", 0.0), ("yaw_inertia", 1e-300),
+    ("front_cornering_stiffness", 1e-200), ("rear_cornering_stiffness", 1e308),
+    ("cg_to_front_axle", 1e-300), ("cg_to_rear_axle", 1e9), ("steering_ratio", 1e308),
+    ("steering_ratio", 1e-300), ("track_width", 0.0), ("tyre_radius", 1e-320),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("key", "value"), _ABSURD)
+def test_absurd_vehicle_parameters_are_config_errors_naming_the_key(tmp_path: Path, key: str, value: float) -> None:
+    cfg = tmp_path / "v.toml"
+    cfg.write_text(f"[vehicle]\n{key} = {value!r}\n")
+    with pytest.raises(ConfigError, match=rf"vehicle\.{key}: got .*expected a value in \["):
+        load_config(cfg)
+
+
+def test_every_vehicle_parameter_has_a_physical_range() -> None:
+    for f in dataclasses.fields(VehicleParams):
+        if f.type in ("float", float):
+            lo, hi = f.metadata["range"]
+            assert lo is not None and hi is not None and 0 < lo < hi, f.name
+
+
+def _corners() -> list[VehicleParams]:
+    """Every combination of the range ends of the model's parameters (2⁷ vehicles)."""
+    import itertools
+
+    names = ["mass", "yaw_inertia", "front_cornering_stiffness", "rear_cornering_stiffness",
+             "cg_to_front_axle", "cg_to_rear_axle", "steering_ratio"]  # fmt: skip
+    ranges = {f.name: f.metadata["range"] for f in dataclasses.fields(VehicleParams)}
+    return [VehicleParams(**dict(zip(names, c, strict=True))) for c in itertools.product(*(ranges[n] for n in names))]
+
+
+def test_model_cli_is_consistent_with_itself_at_every_corner_of_the_ranges() -> None:
+    """F14: the tendency, vch and critical speed never contradict each other (no 'understeer …
+    vch: none (vch² < 0)'), and vch² is finite and non-zero wherever it is not neutral."""
+    from cvsi_can.cli.model import render_table, summary
+
+    for p in _corners():
+        s = summary(p, [10.0, 30.0])
+        text = render_table(s, "corner")
+        tendency = s["tendency"]
+        if tendency == "understeer":
+            assert s["vch2"] is not None and 0.0 < s["vch2"] < math.inf and s["vch"] is not None, p
+            assert s["critical_speed"] is None and "none (vch^2 < 0" not in text, p
+        elif tendency == "oversteer":
+            assert s["vch2"] is not None and -math.inf < s["vch2"] < 0.0 and s["vch"] is None, p
+            assert s["critical_speed"] == pytest.approx(math.sqrt(-s["vch2"])), p
+
+
+def test_core_never_divides_by_zero_at_the_corners_of_the_ranges() -> None:
+    """F4: the core step on any vehicle within the ranges, a slalom at 1–60 m/s, gives finite
+    outputs or 'not available' and never raises."""
+    from cvsi_can.core import StepContext, StepState, step_values
+
+    base = load_config(None, "default")
+    for p in _corners():
+        ctx = StepContext.from_config(base.replace(vehicle=p))
+        state = StepState()
+        for k in range(60):
+            v = 1.0 + k
+            d = 0.5 * math.sin(0.3 * k)
+            state, out = step_values(
+                state, k * 0.01, d, v, v, v, v, 0.2 * d, 0.2 * d * v, frozenset(), frozenset(), ctx
+            )
+            assert out.valid == (out.cvsi is not None)
+            assert out.q is None or not math.isnan(out.q)
+            assert math.isfinite(out.speed) and (math.isnan(out.sideslip_rate) or math.isfinite(out.sideslip_rate))

@@ -106,13 +106,17 @@ def render_table(s: dict[str, Any], profile: str) -> str:
     vch = s["vch"]
     lines.append(f"vehicle profile:    {profile}")
     lines.append(f"steering tendency:  {s['tendency']}")
+    # every line follows the one verdict (the sign of Eq. 11's denominator, model.steering_tendency)
+    tendency = s["tendency"]
     lines.append("vch^2 (Eq. 11):     " + ("inf (neutral steer)" if v2 is None else f"{v2:.2f} m^2/s^2"))
-    if vch is not None:
-        lines.append(f"vch:                {vch:.2f} m/s ({vch / KMH:.1f} km/h)")
-    elif v2 is None:
+    if tendency == "neutral" or v2 is None:
         lines.append("vch:                inf (neutral steer)")
-    else:
+    elif tendency == "oversteer":
         lines.append("vch:                none (vch^2 < 0: oversteering)")
+    elif vch is not None:
+        lines.append(f"vch:                {vch:.2f} m/s ({vch / KMH:.1f} km/h)")
+    else:  # pragma: no cover - an understeering vch² is > 0 within the parameter ranges
+        lines.append("vch:                not representable (parameters outside their ranges)")
     crit = s["critical_speed"]
     lines.append(
         "critical speed:     "
