@@ -50,7 +50,7 @@ def test_user_overrides(tmp_path: Path) -> None:
         ("[classifier]\nunstable_dwell = -0.1\n", "classifier.unstable_dwell", "expected a value in"),
         ("[estimator]\nyaw_rate_offset_steering_limit = 3.0\n", "estimator.yaw_rate_offset_steering_limit", "[0, 0.5]"),
         ("[estimator]\nspeed_method = \"median\"\n", "estimator.speed_method", "expected one of"),
-        ("[vehicle]\nmass = -1.0\n", "vehicle.mass", "> 0"),
+        ("[vehicle]\nmass = -1.0\n", "vehicle.mass", "[200, 60000] kg"),
         ("[vehicle]\nmass = nan\n", "vehicle.mass", "finite"),
         ("[loop]\nrate = 1e6\n", "loop.rate", "expected a value in"),
         ("[vehicle.mass]\nx = 1\n", "vehicle.mass", "expected a number"),
