@@ -1,6 +1,6 @@
 """CVSI decision logic — paper Table 2 / Table 3 / Fig. 7, SPEC §6 — with its guards.
 
-Pure: :func:`classify` maps (state, one tick's conditioned inputs, thresholds) to
+Pure: :func:`classify_values` maps (state, one tick's conditioned inputs, thresholds) to
 (new state, output); the state is an immutable record.  Total: any float input, NaN and
 ±inf included, yields a class or ``None`` (not available) and never raises.
 
@@ -31,48 +31,17 @@ Guards (why each exists, details in docs/theory.md):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Final
 
 from .params import ClassifierParams
 from .record import Record
 from .types import Cvsi, Evidence
 
-__all__ = [
-    "ClassifierInput",
-    "ClassifierOutput",
-    "ClassifierState",
-    "band",
-    "classify",
-    "classify_values",
-    "kinematic_evidence",
-]
+__all__ = ["ClassifierState", "band", "classify_values", "kinematic_evidence"]
 
 _isfinite = math.isfinite
 _UNSTABLE = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))
 _CORNERING = (Cvsi.UNDERSTEER, Cvsi.NEUTRAL, Cvsi.OVERSTEER, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY)
-
-
-@dataclass(frozen=True, slots=True)
-class ClassifierInput:
-    """One tick's conditioned inputs (SI, ISO 8855).
-
-    ``measured``: yaw rate (offset-compensated) or a_y / v.
-    ``kinematic``: the static kinematic reference ψ̇_kin = v δst / (i_st l) (Eq. 12).
-    ``reference``: the dynamic kinematic reference (equals ``kinematic`` in steady state);
-    NaN = use ``kinematic``.
-    ``predicted``: the reference vehicle's predicted yaw rate (what the steering explains);
-    NaN = none.  ``dt``: time since the previous tick (s).
-    """
-
-    speed: float
-    steering_wheel_angle: float
-    measured: float
-    kinematic: float
-    reference: float = math.nan
-    predicted: float = math.nan
-    dt: float = 0.01
-    settled: bool = True  # False while the dynamic reference is fresh from a (re)start
 
 
 class ClassifierState(Record):
@@ -95,19 +64,6 @@ class ClassifierState(Record):
         self.pending: Final[float] = pending  # how long (s) an unstable condition has held, not yet reported
         self.candidate: Final[Cvsi | None] = candidate  # last class before the dwell (the hysteresis reference)
         self.measured: Final[float] = measured  # last measured yaw rate (the recovery guard's rate of change)
-
-
-@dataclass(frozen=True, slots=True)
-class ClassifierOutput:
-    cvsi: Cvsi | None
-    q: float | None  # v²/vch² the class was decided on; None when not evaluated
-    vch2: float | None  # v²/q (±inf for q = 0); None when not evaluated
-    transient: bool = False
-    low_excitation: bool = False
-    candidate: Cvsi | None = None  # the class before the dwell (for diagnostics)
-
-
-NOT_AVAILABLE = ClassifierOutput(None, None, None)
 
 
 def band(q: float, params: ClassifierParams) -> Cvsi:
@@ -276,27 +232,6 @@ def kinematic_evidence(
     return Evidence.NONE
 
 
-def classify(
-    state: ClassifierState, inp: ClassifierInput, params: ClassifierParams
-) -> tuple[ClassifierState, ClassifierOutput]:
-    """One tick of the decision logic (SPEC §6).  Never raises."""
-    new_state, reported, q, vch2, transient, low_excitation, candidate = classify_values(
-        state,
-        inp.speed,
-        inp.steering_wheel_angle,
-        inp.measured,
-        inp.kinematic,
-        inp.reference,
-        inp.predicted,
-        inp.dt,
-        inp.settled,
-        params,
-    )
-    if new_state is _STATE0 and reported is None:
-        return new_state, NOT_AVAILABLE
-    return new_state, ClassifierOutput(reported, q, vch2, transient, low_excitation, candidate)
-
-
 _STATE0 = ClassifierState()
 _NOT_AVAILABLE_VALUES = (_STATE0, None, None, None, False, False, None)
 
@@ -314,9 +249,19 @@ def classify_values(
     params: ClassifierParams,
     evidence: Evidence = Evidence.UNAVAILABLE,
 ) -> tuple[ClassifierState, Cvsi | None, float | None, float | None, bool, bool, Cvsi | None]:
-    """:func:`classify` on plain arguments, returning (new state, cvsi, q, vch2, transient,
-    low_excitation, candidate): the per-tick path of :func:`cvsi_can.core.step`, which so
-    builds neither a ClassifierInput nor a ClassifierOutput (~2 µs a tick)."""
+    """One tick of the decision logic (docs/theory.md §4).  Never raises.
+
+    ``v``, ``delta``: speed and steering wheel angle.  ``meas``: the measured yaw rate
+    (offset-compensated) or a_y/v.  ``kin``: the static kinematic reference ψ̇_kin = v δst /
+    (i_st l) (Eq. 12).  ``reference``: the dynamic kinematic reference (equals ``kin`` in
+    steady state; NaN = use ``kin``).  ``predicted``: the reference vehicle's predicted yaw
+    rate (what the steering explains; NaN = none).  ``dt``: time since the previous tick.
+    ``settled``: False while the dynamic reference is fresh from a (re)start.
+    ``evidence``: the kinematic indicator's verdict (:func:`kinematic_evidence`).
+
+    Returns (new state, cvsi or None when not available, q, vch2 = v²/q, transient,
+    low_excitation, candidate = the class before the dwell); q and vch2 None when not
+    evaluated.  Plain values, no input/output records: this runs every tick."""
     if not (_isfinite(v) and _isfinite(delta) and _isfinite(meas) and _isfinite(kin)) or v < params.v_min:
         return _NOT_AVAILABLE_VALUES
     lim = params.steering_wheel_angle_limit

@@ -5,11 +5,10 @@ classifier -> encode``.
 
 Two layers:
 
-* :func:`step` — the pure functional core: (state, one tick's held inputs) -> (state,
-  :class:`~cvsi_can.types.TickOutput`).  Plain floats only: replay calls it ~100k times
-  (:func:`step_values` is the same on unpacked inputs, the shell's per-tick path; the
-  speed-ups are commented where they are, and ``tests/test_core_golden.py`` holds them to
-  the outputs of the code before them bit for bit).
+* :func:`step_values` — the pure functional core: (state, one tick's held inputs) ->
+  (state, :class:`~cvsi_can.types.TickOutput`).  Plain floats only: replay calls it ~100k
+  times (the speed-ups are commented where they are; ``tests/test_core_golden.py`` pins
+  the outputs).
 * :class:`MonitorCore` — the thin imperative wrapper: owns the :class:`Decoder` /
   :class:`Encoder`, holds the latest sample per quantity with its timestamp, decides
   staleness and plausibility at each tick and counts what happened (:attr:`stats`).
@@ -22,7 +21,6 @@ from __future__ import annotations
 
 import collections
 import math
-from dataclasses import dataclass
 from typing import Any, Final
 
 from .classifier import ClassifierState, classify_values, kinematic_evidence
@@ -34,6 +32,7 @@ from .estimator import (
     ReferenceVehicle,
     YawOffsetState,
     kinematic_step,
+    lowpass,
     lowpass_alpha,
     reference_step,
     vehicle_speed,
@@ -54,9 +53,7 @@ __all__ = [
     "STUCK_TIME",
     "MonitorCore",
     "StepContext",
-    "StepInputs",
     "StepState",
-    "step",
     "step_values",
 ]
 
@@ -206,24 +203,6 @@ class StepContext(Record):
         )
 
 
-@dataclass(frozen=True, slots=True)
-class StepInputs:
-    """One tick's held inputs (SI, ISO 8855); NaN = unavailable (stale or implausible).
-
-    ``stale`` / ``implausible`` name the quantities concerned (reported in the output).
-    """
-
-    steering_wheel_angle: float
-    wheel_speed_fl: float
-    wheel_speed_fr: float
-    wheel_speed_rl: float
-    wheel_speed_rr: float
-    yaw_rate: float = _NAN
-    lateral_accel: float = _NAN
-    stale: frozenset[str] = _EMPTY
-    implausible: frozenset[str] = _EMPTY
-
-
 # the (immutable) initial states
 _OFFSET0 = YawOffsetState()
 _REFERENCE0 = ReferenceState()
@@ -281,32 +260,6 @@ class StepState(Record):
         self.excess_peak: Final[float] = excess_peak  # the largest excess (rad/s) in that time
 
 
-def _lp(y: float, x: float, alpha: float) -> float:
-    if not _isfinite(x):
-        return _NAN  # an unknown value must not be smeared into later ones
-    if not _isfinite(y):
-        return x
-    return y + alpha * (x - y)
-
-
-def step(state: StepState, now: float, inp: StepInputs, ctx: StepContext) -> tuple[StepState, TickOutput]:
-    """One tick of the functional core.  Never raises on any float input."""
-    return step_values(
-        state,
-        now,
-        inp.steering_wheel_angle,
-        inp.wheel_speed_fl,
-        inp.wheel_speed_fr,
-        inp.wheel_speed_rl,
-        inp.wheel_speed_rr,
-        inp.yaw_rate,
-        inp.lateral_accel,
-        inp.stale,
-        inp.implausible,
-        ctx,
-    )
-
-
 def step_values(
     state: StepState,
     now: float,
@@ -321,8 +274,10 @@ def step_values(
     implausible: frozenset[str],
     ctx: StepContext,
 ) -> tuple[StepState, TickOutput]:
-    """:func:`step` on the fields of :class:`StepInputs`: what :meth:`MonitorCore.tick` calls,
-    so that it need not build a StepInputs every tick (~1.5 µs)."""
+    """One tick of the functional core on one tick's held inputs (SI, ISO 8855; NaN =
+    unavailable: stale or implausible, which ``stale`` / ``implausible`` name for the
+    output).  Plain floats, no input record: :meth:`MonitorCore.tick` calls it every tick.
+    Never raises on any float input."""
     t_prev = state.time
     dt = now - t_prev if _isfinite(t_prev) else _NAN
     alpha = lowpass_alpha(dt, ctx.filter_cutoff) if _isfinite(dt) else 1.0
@@ -335,10 +290,10 @@ def step_values(
         ctx.driven_axle,
         ctx.wheel_speed_tolerance,
     )
-    v = _lp(state.speed, v_raw, alpha)
-    delta = _lp(state.steering_wheel_angle, steering_wheel_angle, alpha)
-    yaw_f = _lp(state.yaw_rate, yaw_rate, alpha)
-    ay_f = _lp(state.lateral_accel, lateral_accel, alpha)
+    v = lowpass(state.speed, v_raw, alpha)
+    delta = lowpass(state.steering_wheel_angle, steering_wheel_angle, alpha)
+    yaw_f = lowpass(state.yaw_rate, yaw_rate, alpha)
+    ay_f = lowpass(state.lateral_accel, lateral_accel, alpha)
     # the reference keeps its state through a short loss of v or δst (frames lost, a stale
     # input) and continues over the gap: restarting it from a steady state in the middle of
     # a slalom would make it wrong exactly where it matters
@@ -741,9 +696,9 @@ class MonitorCore:
         raw = (("yaw", raw_yaw), ("ay", raw_ay), ("wheels", raw_wheels))
         alpha = lowpass_alpha(elapsed, STUCK_FILTER) if elapsed == elapsed else 1.0
         motion = self._motion
-        motion["yaw"] = _lp(motion["yaw"], raw_yaw, alpha)
-        motion["ay"] = _lp(motion["ay"], raw_ay, alpha)
-        motion["wheels"] = _lp(motion["wheels"], raw_wheels, alpha)
+        motion["yaw"] = lowpass(motion["yaw"], raw_yaw, alpha)
+        motion["ay"] = lowpass(motion["ay"], raw_ay, alpha)
+        motion["wheels"] = lowpass(motion["wheels"], raw_wheels, alpha)
         alarm = self._state.classifier.cvsi in _UNSTABLE
         changed, stuck_since = self._changed, self._stuck_since
         known: list[tuple[str, float]] | None = None  # the finite raw motions, once a tick

@@ -1,9 +1,9 @@
 """Online estimation of the characteristic velocity — paper Eq. 9–13, SPEC §4.
 
 Pure functions on plain floats (the per-tick path of replay runs ~100k times, so no numpy
-on scalars), plus three small filters written as pure step functions on frozen states:
+on scalars), plus the small filters of the per-tick path as pure step functions:
 
-* :func:`lowpass_step` — first-order low-pass (exact discretisation for a held input);
+* :func:`lowpass` — first-order low-pass (exact discretisation for a held input);
 * :func:`yaw_rate_offset_step` — learns the yaw-rate sensor offset while standing still or
   driving straight;
 * :func:`reference_step` — the vehicle's own linear single-track model (Eq. 1) run as a
@@ -29,22 +29,15 @@ __all__ = [
     "KINEMATIC_MIN_SPEED",
     "REFERENCE_SETTLE_TIME",
     "KinematicState",
-    "LowPassState",
     "ReferenceState",
     "ReferenceVehicle",
     "YawOffsetState",
     "kinematic_lateral_accel",
     "kinematic_step",
     "kinematic_yaw_rate",
+    "lowpass",
     "lowpass_alpha",
-    "lowpass_step",
-    "q_from_lateral_accel",
-    "q_from_ratio",
-    "q_from_yaw_rate",
     "reference_step",
-    "vch2_from_lateral_accel",
-    "vch2_from_q",
-    "vch2_from_yaw_rate",
     "vehicle_speed",
     "yaw_rate_offset_step",
 ]
@@ -54,6 +47,9 @@ _isfinite = math.isfinite
 
 
 # --------------------------------------------------------------------------- Eq. 9–13
+#
+# q = ψ̇_kin/ψ̇ − 1 = v²/vch² (Eq. 12 in ratio form; ÿ_kin/ÿ − 1 for Eq. 13) is computed where
+# it is decided on, in the classifier (_cornering_q), with its excitation floor.
 
 
 def kinematic_yaw_rate(v: float, steering_wheel_angle: float, steering_ratio: float, wheelbase: float) -> float:
@@ -64,55 +60,6 @@ def kinematic_yaw_rate(v: float, steering_wheel_angle: float, steering_ratio: fl
 def kinematic_lateral_accel(v: float, steering_wheel_angle: float, steering_ratio: float, wheelbase: float) -> float:
     """ÿ_kin = v² δst / (i_st l)."""
     return v * v * steering_wheel_angle / (steering_ratio * wheelbase)
-
-
-def q_from_ratio(kinematic: float, measured: float) -> float:
-    """q = v²/vch² = kinematic / measured − 1 (SPEC §4's well-conditioned form).
-
-    ``measured == 0`` gives ±inf (the sign of ``kinematic``), 0/0 gives NaN.
-    """
-    if not (_isfinite(kinematic) and _isfinite(measured)):
-        return _NAN
-    if measured == 0.0:
-        return _NAN if kinematic == 0.0 else math.copysign(math.inf, kinematic)
-    return kinematic / measured - 1.0
-
-
-def q_from_yaw_rate(
-    v: float, steering_wheel_angle: float, yaw_rate: float, steering_ratio: float, wheelbase: float
-) -> float:
-    """q from the yaw rate: ψ̇_kin/ψ̇ − 1 (Eq. 12 rearranged)."""
-    return q_from_ratio(kinematic_yaw_rate(v, steering_wheel_angle, steering_ratio, wheelbase), yaw_rate)
-
-
-def q_from_lateral_accel(
-    v: float, steering_wheel_angle: float, lateral_accel: float, steering_ratio: float, wheelbase: float
-) -> float:
-    """q from the lateral acceleration: ÿ_kin/ÿ − 1 with ÿ_kin = v² δst/(i_st l) (Eq. 13, v² form)."""
-    return q_from_ratio(kinematic_lateral_accel(v, steering_wheel_angle, steering_ratio, wheelbase), lateral_accel)
-
-
-def vch2_from_q(v: float, q: float) -> float:
-    """vch² = v² / q; ±inf for q = ±0 (neutral steer), NaN when unknown."""
-    if not (_isfinite(v) and not math.isnan(q)):
-        return _NAN
-    if q == 0.0:
-        return math.copysign(math.inf, q)
-    return v * v / q
-
-
-def vch2_from_yaw_rate(
-    v: float, steering_wheel_angle: float, yaw_rate: float, steering_ratio: float, wheelbase: float
-) -> float:
-    """Eq. 12 as printed: vch² = −v² / (1 − δst v / (ψ̇ i_st l)).  Ill-conditioned; prefer q."""
-    return vch2_from_q(v, q_from_yaw_rate(v, steering_wheel_angle, yaw_rate, steering_ratio, wheelbase))
-
-
-def vch2_from_lateral_accel(
-    v: float, steering_wheel_angle: float, lateral_accel: float, steering_ratio: float, wheelbase: float
-) -> float:
-    """Eq. 13 with δst v² (solving Eq. 10): vch² = −v² / (1 − δst v² / (ÿ i_st l))."""
-    return vch2_from_q(v, q_from_lateral_accel(v, steering_wheel_angle, lateral_accel, steering_ratio, wheelbase))
 
 
 # --------------------------------------------------------------------------- vehicle speed
@@ -178,15 +125,6 @@ def vehicle_speed(
 # --------------------------------------------------------------------------- low-pass
 
 
-class LowPassState(Record):
-    """Output of a first-order low-pass; NaN = not yet initialised."""
-
-    _fields = ("y",)
-
-    def __init__(self, y: float = _NAN) -> None:
-        self.y: Final[float] = y
-
-
 def lowpass_alpha(dt: float, cutoff: float) -> float:
     """Smoothing factor 1 − exp(−2π f_c dt): exact for an input held over ``dt``.
 
@@ -198,14 +136,17 @@ def lowpass_alpha(dt: float, cutoff: float) -> float:
     return 1.0 - math.exp(-2.0 * math.pi * cutoff * dt)  # dt = inf gives 1: follow the input
 
 
-def lowpass_step(state: LowPassState, x: float, dt: float, cutoff: float) -> LowPassState:
-    """One step of y ← y + α (x − y).  Starts at the first finite input; a non-finite input
-    resets it (an unknown value must not be smeared into later ones)."""
+def lowpass(y: float, x: float, alpha: float) -> float:
+    """One step of the first-order low-pass y ← y + α (x − y) (α from :func:`lowpass_alpha`).
+
+    Starts at the first finite input (``y`` NaN); a non-finite input gives NaN — an unknown
+    value must not be smeared into later ones, and the filter restarts from the next known one.
+    """
     if not _isfinite(x):
-        return LowPassState()
-    if not _isfinite(state.y):
-        return LowPassState(x)
-    return LowPassState(state.y + lowpass_alpha(dt, cutoff) * (x - state.y))
+        return _NAN
+    if not _isfinite(y):
+        return x
+    return y + alpha * (x - y)
 
 
 # --------------------------------------------------------------------------- yaw-rate offset
@@ -343,7 +284,6 @@ class ReferenceState(Record):
         "lateral_accel",
         "kinematic_yaw_rate",
         "kinematic_lateral_accel",
-        "kinematic_step",
         "age",
     )
 
@@ -501,13 +441,7 @@ def kinematic_step(
     unstable class is reported).  Returns β̇ = NaN (and β reset) when a_y, ψ̇ or v is
     unknown or v < :data:`KINEMATIC_MIN_SPEED`.
     """
-    prev = state.wheel_yaw_rate
-    if not _isfinite(wheel_yaw_rate):
-        wy = _NAN
-    elif not _isfinite(prev):
-        wy = wheel_yaw_rate
-    else:
-        wy = prev + alpha * (wheel_yaw_rate - prev)
+    wy = lowpass(state.wheel_yaw_rate, wheel_yaw_rate, alpha)
     offset, learned = state.lateral_accel_offset, state.learned_time
     if not (_isfinite(v) and _isfinite(yaw_rate) and _isfinite(lateral_accel) and v >= KINEMATIC_MIN_SPEED):
         return KinematicState(_NAN, _NAN, offset, learned, wy)

@@ -8,6 +8,7 @@ import dataclasses
 import itertools
 import math
 from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -15,9 +16,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cvsi_can import model
-from cvsi_can.classifier import ClassifierInput, ClassifierOutput, ClassifierState, band, classify
+from cvsi_can.classifier import ClassifierState, band, classify_values
 from cvsi_can.config import load_config
-from cvsi_can.core import StepContext, StepInputs, StepState, step
+from cvsi_can.core import StepContext, StepState, step_values
 from cvsi_can.params import ClassifierParams, VehicleParams
 from cvsi_can.types import Cvsi, TickOutput
 
@@ -39,6 +40,58 @@ RAW = dataclasses.replace(
 
 
 # --------------------------------------------------------------------------- helpers
+#
+# The tests call the production per-tick functions (core.step_values, classifier.
+# classify_values); these named tuples only spell their positional arguments out.
+
+_NONE: frozenset[str] = frozenset()
+
+
+class StepInputs(NamedTuple):
+    """One tick's held inputs, in the order of core.step_values (SI; NaN = unavailable)."""
+
+    steering_wheel_angle: float
+    wheel_speed_fl: float
+    wheel_speed_fr: float
+    wheel_speed_rl: float
+    wheel_speed_rr: float
+    yaw_rate: float = math.nan
+    lateral_accel: float = math.nan
+
+
+def step(state: StepState, now: float, inp: StepInputs, ctx: StepContext) -> tuple[StepState, TickOutput]:
+    return step_values(state, now, *inp, _NONE, _NONE, ctx)
+
+
+class ClassifierInput(NamedTuple):
+    """The arguments of classifier.classify_values between the state and the thresholds."""
+
+    speed: float
+    steering_wheel_angle: float
+    measured: float
+    kinematic: float
+    reference: float = math.nan
+    predicted: float = math.nan
+    dt: float = 0.01
+    settled: bool = True
+
+
+class ClassifierOutput(NamedTuple):
+    """What classifier.classify_values returns besides the state."""
+
+    cvsi: Cvsi | None
+    q: float | None
+    vch2: float | None
+    transient: bool
+    low_excitation: bool
+    candidate: Cvsi | None
+
+
+def classify(
+    state: ClassifierState, inp: ClassifierInput, params: ClassifierParams
+) -> tuple[ClassifierState, ClassifierOutput]:
+    new_state, *rest = classify_values(state, *inp, params)
+    return new_state, ClassifierOutput(*rest)
 
 
 def simulate_linear(
@@ -452,8 +505,7 @@ mirror_input = st.builds(
 
 
 def _mirror(inp: ClassifierInput) -> ClassifierInput:
-    return dataclasses.replace(
-        inp,
+    return inp._replace(
         steering_wheel_angle=-inp.steering_wheel_angle,
         measured=-inp.measured,
         kinematic=-inp.kinematic,

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from cvsi_can import model
 from cvsi_can.config import Config, load_config
-from cvsi_can.core import DEFAULT_TIMEOUT, SLIDE_TIME, MonitorCore, StepContext, StepInputs, StepState, step
+from cvsi_can.core import DEFAULT_TIMEOUT, SLIDE_TIME, MonitorCore, StepContext, StepState, step_values
 from cvsi_can.crc import e2e_crc
 from cvsi_can.events import episodes
 from cvsi_can.params import VehicleParams
@@ -253,7 +253,7 @@ def test_step_is_total(rows: list[tuple[float, ...]]) -> None:
     ctx = StepContext.from_config(load_config(None, "default"))
     state = StepState()
     for now, d, fl, fr, rl, rr, yaw, ay in rows:
-        state, out = step(state, now, StepInputs(d, fl, fr, rl, rr, yaw, ay), ctx)
+        state, out = step_values(state, now, d, fl, fr, rl, rr, yaw, ay, frozenset(), frozenset(), ctx)
         assert out.valid == (out.cvsi is not None)
 
 

@@ -11,9 +11,9 @@ import pytest
 
 from cvsi_can import estimator as E  # noqa: N812
 from cvsi_can import model
-from cvsi_can.classifier import ClassifierInput, ClassifierState, classify
+from cvsi_can.classifier import ClassifierState, classify_values
 from cvsi_can.config import load_config
-from cvsi_can.core import StepContext, StepInputs, StepState, step
+from cvsi_can.core import StepContext, StepState, step_values
 from cvsi_can.params import ClassifierParams, EstimatorParams, VehicleParams
 from cvsi_can.types import Cvsi
 
@@ -90,16 +90,21 @@ def test_estimator_recovers_vch2_from_independent_steady_state(p: VehicleParams,
     ay = v * r  # a_y = v̇_y + v ψ̇ with v̇_y = 0
     i, wb = p.steering_ratio, p.wheelbase
     truth = model.vch2(p)
-    q_yaw = E.q_from_yaw_rate(v, delta, r, i, wb)
-    q_ay = E.q_from_lateral_accel(v, delta, ay, i, wb)
+    cp = dataclasses.replace(ClassifierParams(), reference="static")
+    kin = E.kinematic_yaw_rate(v, delta, i, wb)
+    # the classifier's q and vch² (what runs), from the yaw rate (Eq. 12) and from a_y / v (Eq. 13)
+    _, _, q_yaw, vch2_yaw, *_ = classify_values(ClassifierState(), v, delta, r, kin, math.nan, math.nan, 0.01, True, cp)
+    _, _, q_ay, vch2_ay, *_ = classify_values(
+        ClassifierState(), v, delta, ay / v, kin, math.nan, math.nan, 0.01, True, cp
+    )
+    assert q_yaw is not None and q_ay is not None and vch2_yaw is not None and vch2_ay is not None
     if math.isinf(truth):
         assert abs(q_yaw) < 1e-6 and abs(q_ay) < 1e-6
-        assert abs(E.vch2_from_yaw_rate(v, delta, r, i, wb)) > 1e6 * v * v
+        assert abs(vch2_yaw) > 1e6 * v * v
         return
-    assert E.vch2_from_q(v, q_yaw) == pytest.approx(truth, rel=1e-3)
-    assert E.vch2_from_q(v, q_ay) == pytest.approx(truth, rel=1e-3)
-    assert E.vch2_from_yaw_rate(v, delta, r, i, wb) == pytest.approx(truth, rel=1e-3)
-    assert E.vch2_from_lateral_accel(v, delta, ay, i, wb) == pytest.approx(truth, rel=1e-3)
+    assert vch2_yaw == pytest.approx(truth, rel=1e-3)
+    assert vch2_ay == pytest.approx(truth, rel=1e-3)
+    assert E.kinematic_lateral_accel(v, delta, i, wb) / ay - 1.0 == pytest.approx(q_ay, rel=1e-9)
     # Eq. 12 exactly as printed, evaluated by hand
     eq12 = -v * v / (1 - delta * v / (r * i * wb))
     assert eq12 == pytest.approx(truth, rel=1e-3)
@@ -117,12 +122,11 @@ def test_classifier_gives_spec_class_in_steady_state(p: VehicleParams, v: float,
     for reference in ("static", "dynamic"):
         params = dataclasses.replace(cp, reference=reference)
         st = ClassifierState()
-        out = None
+        cvsi = q = None
         for _ in range(20):  # long enough for the dwell of an unstable class
-            st, out = classify(st, ClassifierInput(v, delta, r, kin, kin, r, 0.01), params)
-        assert out is not None
-        assert out.cvsi == expected, (reference, q_true)
-        assert out.q == pytest.approx(q_true, rel=1e-3, abs=1e-9)
+            st, cvsi, q, *_ = classify_values(st, v, delta, r, kin, kin, r, 0.01, True, params)
+        assert cvsi == expected, (reference, q_true)
+        assert q == pytest.approx(q_true, rel=1e-3, abs=1e-9)
 
 
 @pytest.mark.parametrize(("p", "v"), [c for c in CASES if c[0] is not NEUTRAL])
@@ -140,24 +144,16 @@ def test_core_step_reports_vch2_in_steady_state(p: VehicleParams, v: float, sour
     st = StepState()
     out = None
     for k in range(300):
-        st, out = step(st, k * 0.01, StepInputs(delta, v, v, v, v, r, v * r), ctx)
+        st, out = step_values(st, k * 0.01, delta, v, v, v, v, r, v * r, frozenset(), frozenset(), ctx)
     assert out is not None and out.valid
     assert out.vch2 == pytest.approx(model.vch2(p), rel=1e-3)
     assert out.cvsi == spec_class(v * v / model.vch2(p), cfg.classifier)
     assert out.transient is False
 
 
-def test_kinematic_and_ratio_forms() -> None:
+def test_kinematic_forms() -> None:
     assert E.kinematic_yaw_rate(20.0, 0.27, 13.5, 2.7) == pytest.approx(20 * 0.27 / (13.5 * 2.7))
     assert E.kinematic_lateral_accel(20.0, 0.27, 13.5, 2.7) == pytest.approx(400 * 0.27 / (13.5 * 2.7))
-    assert E.q_from_ratio(0.3, 0.2) == pytest.approx(0.5)
-    assert E.q_from_ratio(0.3, 0.0) == math.inf
-    assert E.q_from_ratio(-0.3, 0.0) == -math.inf
-    assert math.isnan(E.q_from_ratio(0.0, 0.0))
-    assert math.isnan(E.q_from_ratio(math.nan, 1.0))
-    assert E.vch2_from_q(10.0, 0.0) == math.inf
-    assert E.vch2_from_q(10.0, -0.5) == pytest.approx(-200.0)
-    assert math.isnan(E.vch2_from_q(10.0, math.nan))
 
 
 def test_vehicle_speed_methods() -> None:
@@ -183,17 +179,18 @@ def test_vehicle_speed_methods() -> None:
 
 def test_lowpass_exact_first_order() -> None:
     fc, dt = 2.0, 0.01
-    st = E.LowPassState()
-    st = E.lowpass_step(st, 0.0, dt, fc)
+    alpha = E.lowpass_alpha(dt, fc)
+    y = E.lowpass(math.nan, 0.0, alpha)  # starts at the first finite input
+    assert y == 0.0
     for n in range(1, 101):
-        st = E.lowpass_step(st, 1.0, dt, fc)
-        assert st.y == pytest.approx(1.0 - math.exp(-2 * math.pi * fc * n * dt), rel=1e-12)
+        y = E.lowpass(y, 1.0, alpha)
+        assert y == pytest.approx(1.0 - math.exp(-2 * math.pi * fc * n * dt), rel=1e-12)
     # at t = τ = 1/(2π fc) the step response is 1 − 1/e regardless of dt
     tau = 1 / (2 * math.pi * fc)
-    st = E.lowpass_step(E.lowpass_step(E.LowPassState(), 0.0, dt, fc), 1.0, tau, fc)
-    assert st.y == pytest.approx(1 - 1 / math.e)
-    assert E.lowpass_step(st, math.nan, dt, fc) == E.LowPassState()
-    assert E.lowpass_step(st, 5.0, 0.0, fc).y == st.y  # no time passed
+    assert E.lowpass(0.0, 1.0, E.lowpass_alpha(tau, fc)) == pytest.approx(1 - 1 / math.e)
+    assert math.isnan(E.lowpass(y, math.nan, alpha))  # an unknown value is not smeared
+    assert E.lowpass(y, 5.0, E.lowpass_alpha(0.0, fc)) == y  # no time passed
+    assert E.lowpass_alpha(math.nan, fc) == 0.0 and E.lowpass_alpha(math.inf, fc) == 1.0
 
 
 def test_offset_learner() -> None:
@@ -261,4 +258,11 @@ def test_reference_is_total() -> None:
         for d in (math.nan, math.inf, 0.0, 1.0):
             for dt in (math.nan, -1.0, 0.0, 0.01, 1e9):
                 st = E.reference_step(E.ReferenceState(), rv, v, d, dt)
-                E.reference_step(st, rv, v, d, dt)
+                st2 = E.reference_step(st, rv, v, d, dt)
+                for s in (st, st2):
+                    values = (s.lateral_velocity, s.yaw_rate, s.lateral_accel, s.kinematic_yaw_rate)
+                    if abs(v) <= 1e3 and math.isfinite(d):
+                        # known inputs of a car: a finite reference (no overflow, no 0/0)
+                        assert all(math.isfinite(x) for x in values[1:]), (v, d, dt, s)
+                    elif not (math.isfinite(v) and math.isfinite(d)):
+                        assert all(math.isnan(x) for x in values), (v, d, dt, s)
