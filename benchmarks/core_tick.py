@@ -1,6 +1,6 @@
 """Cost of one monitor tick, and the guard figures of docs/theory.md.
 
-1. µs per call of the pure ``core.step`` and of ``MonitorCore.tick`` (step + staleness +
+1. µs per call of the pure ``core.step_values`` and of ``MonitorCore.tick`` (step + staleness +
    CVSI_Status encode), 100 Hz ticks on a steady 0.5 Hz slalom; best of 5 runs of 20k ticks.
 2. False unstable share on linear-model slaloms with a 0.4 °/s yaw offset and noise:
    the paper's static formula unguarded, static with the other guards, and the shipped
@@ -27,7 +27,7 @@ T: Any = importlib.import_module("test_classifier")  # the test drives, one defi
 
 from cvsi_can import model  # noqa: E402
 from cvsi_can.config import load_config  # noqa: E402
-from cvsi_can.core import MonitorCore, StepContext, StepInputs, StepState, step  # noqa: E402
+from cvsi_can.core import MonitorCore, StepContext, StepState, step_values  # noqa: E402
 from cvsi_can.types import Cvsi, Sample  # noqa: E402
 
 
@@ -38,13 +38,14 @@ def time_step(n: int = 20000) -> tuple[float, float]:
     for k in range(n):
         t = k * 0.01
         d = 1.0 * math.sin(math.pi * t)
-        inputs.append((t, StepInputs(d, 15.0, 15.0, 15.0, 15.0, 0.2 * math.sin(math.pi * t - 0.2), 3.0)))
+        inputs.append((t, (d, 15.0, 15.0, 15.0, 15.0, 0.2 * math.sin(math.pi * t - 0.2), 3.0)))
     best_step = math.inf
+    none: frozenset[str] = frozenset()
     for _ in range(5):
         st = StepState()
         t0 = time.perf_counter()
         for t, inp in inputs:
-            st, _ = step(st, t, inp, ctx)
+            st, _ = step_values(st, t, *inp, none, none, ctx)
         best_step = min(best_step, (time.perf_counter() - t0) / n)
     core = MonitorCore(cfg)
     best_tick = math.inf
@@ -83,12 +84,16 @@ def slalom_shares() -> None:
     raw, static = T.RAW, dataclasses.replace(T.CP, reference="static")
     print(f"{'drive':34} {'static, unguarded':>18} {'static + guards':>16} {'dynamic (shipped)':>18}")
     for v, f, amp in ((15.0, 0.5, 60), (25.0, 0.5, 60), (15.0, 1.0, 60), (25.0, 1.0, 30)):
+
         def steer(t: float, f: float = f, amp: float = amp) -> float:
             return amp * T.DEG * min(1.0, t) * math.sin(2 * math.pi * f * t)
 
         sim = T.simulate_linear(T.P, v, steer, 20.0, h=0.002)
         inputs = T.sensors(sim, v, seed=1)
-        shares = [len(T.unstable(T.run_core(inputs, c))) / len(inputs) for c in (raw, static, T.CP)]
+        # (the paper's formula and its first guards: without the kinematic indicator)
+        shares = [
+            len(T.unstable(T.run_core(inputs, c, kinematic=c is T.CP))) / len(inputs) for c in (raw, static, T.CP)
+        ]
         name = f"slalom {f:g} Hz {amp}° at {v:g} m/s"
         print(f"{name:34} {shares[0]:17.1%} {shares[1]:15.1%} {shares[2]:17.1%}")
 
@@ -112,7 +117,7 @@ def delays() -> None:
     def yaw_mu(t: float) -> float:
         return 0.0 if t < t0 else min(0.25, 1.0 * (t - t0))
 
-    inputs = T._synthetic(5.0, v, lambda t: 0.0, yaw_mu)
+    inputs = T._synthetic(5.0, v, lambda t: 0.0, yaw_mu, lateral_accel=lambda t: 0.0)  # the path stays straight
     outs = T.run_core(inputs)
     onset = next(t for t, _ in inputs if yaw_mu(t - 0.005) >= T.CP.yaw_rate_threshold)
     first = T._first_after([o.time for o in outs if o.cvsi == Cvsi.STRAIGHT_UNSTABLE], onset)
@@ -121,7 +126,7 @@ def delays() -> None:
 
 def main() -> None:
     s, t = time_step()
-    print(f"core.step:               {s:6.1f} µs/tick (pure functional core)")
+    print(f"core.step_values:        {s:6.1f} µs/tick (pure functional core)")
     print(f"MonitorCore.tick fed:    {time_tick_fed():6.1f} µs/tick (staleness + step + CVSI_Status encode)")
     print(f"MonitorCore.tick stale:  {t:6.1f} µs/tick")
     print()
