@@ -4,7 +4,8 @@ Prints: the job on a started local cluster of 1 and of 2 workers (speed-up; goal
 2 cores), the same tasks run sequentially in one process without Dask (Dask's overhead =
 1-worker time / sequential time - 1; goal <= 10 %), the cluster start-up, the dataset sizes
 in bytes per hour of driving for logs/events/ticks, and the time to read the events of all
-logs back with pyarrow and DuckDB (goal < 1 s).  Wall times, best of ``--repeat`` runs.
+logs back with pyarrow and DuckDB (goal < 1 s).  Wall times, best of ``--repeat`` runs;
+CPU seconds of every process (the figure other jobs on a shared machine do not inflate).
 
     python benchmarks/fleet.py [--logs 200] [--duration 18] [--work DIR] [--repeat 2]
 """
@@ -36,6 +37,15 @@ def _cpu() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
+def _warm() -> None:
+    """What the first task of a process pays once: imports, the shipped profiles' decoders."""
+    from cvsi_can.fleet.matching import profile_ids
+    from cvsi_can.fleet.task import _config
+
+    profile_ids()
+    _config(None, "default")
+
+
 def _du(path: Path) -> int:
     return sum(f.stat().st_size for f in path.rglob("*.parquet"))
 
@@ -45,7 +55,7 @@ def main() -> int:
     ap.add_argument("--logs", type=int, default=200)
     ap.add_argument("--duration", type=float, default=18.0, help="s per log (200 x 18 s = 1 h)")
     ap.add_argument("--work", default="/tmp/cvsi-fleet-bench")
-    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=3)
     a = ap.parse_args()
     work = Path(a.work)
     logs_dir = work / f"logs-{a.logs}x{a.duration:g}"
@@ -62,8 +72,8 @@ def main() -> int:
     in_bytes = sum(os.path.getsize(p) for p in paths)
 
     def job(name: str, client: Any = None, **kw: object) -> tuple[float, float, Path]:
-        """Best wall time of ``repeat`` runs, and the CPU seconds (all processes) of that run."""
-        best, best_cpu = float("inf"), 0.0
+        """Best wall time and least CPU seconds (all processes) of ``repeat`` runs."""
+        best, best_cpu = float("inf"), float("inf")
         out = work / f"out-{name}"
         for _ in range(a.repeat):
             shutil.rmtree(out, ignore_errors=True)
@@ -71,10 +81,10 @@ def main() -> int:
             r = run_fleet(specs, TaskOptions(str(out), ticks=True), client=client, **kw)  # type: ignore[arg-type]
             c1 = _cpu() + (sum(client.run(_cpu).values()) if client is not None else 0.0)
             assert r.count("done") == len(specs), r.format()
-            if r.seconds < best:
-                best, best_cpu = r.seconds, c1 - c0
+            best, best_cpu = min(best, r.seconds), min(best_cpu, c1 - c0)
         return best, best_cpu, out
 
+    _warm()
     load0 = os.getloadavg()[0]
     seq, seq_cpu, out_seq = job("sequential", sequential=True)
     timings, cpu, startup = {}, {}, {}
@@ -82,6 +92,7 @@ def main() -> int:
         t = time.perf_counter()
         with dask_client(None, n) as client:
             client.wait_for_workers(n)
+            client.run(_warm)  # each worker's one-time imports: start-up, not per-task overhead
             startup[n] = time.perf_counter() - t
             timings[n], cpu[n], _ = job(f"w{n}", client=client)
     load1 = os.getloadavg()[0]

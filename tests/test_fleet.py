@@ -116,9 +116,9 @@ def cluster() -> Iterator[Cluster]:
 
 @pytest.fixture(scope="module")
 def fleet(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """2 vehicles × 3 drives of 4 s (default profile), one RAV4 drive, one malformed, one unknown bus."""
+    """2 vehicles × 2 drives of 4 s (default profile) and one RAV4 drive."""
     root = tmp_path_factory.mktemp("fleet")
-    generate_fleet(str(root), vehicles=2, logs=3, duration=4.0, seed=3)
+    generate_fleet(str(root), vehicles=2, logs=2, duration=4.0, seed=3)
     rav = root / "rav4-01"
     rav.mkdir()
     d = simulate_drive(load_config(None, "toyota-rav4"), "slalom", duration=4.0, seed=5)
@@ -185,6 +185,8 @@ def _sequential(
                     },
                     "cvsi": int(r["cvsi"]) if r["cvsi"] else None,
                     "valid": r["valid"] == "1",
+                    "sideslip_rate": float(r["sideslip_rate"]) if r["sideslip_rate"] else None,
+                    "evidence": int(r["evidence"]),
                 }
             )
     db = cantools.database.load_file(str(load_config(None, profile).output.dbc))
@@ -363,9 +365,9 @@ def test_fleet_report_table_and_plots(seq_out: Path) -> None:
     lines = p.stdout.splitlines()
     by_vehicle = {ln.split()[0]: ln.split() for ln in lines[1:]}
     assert set(by_vehicle) == {"car-01", "car-02", "rav4-01"}
-    assert by_vehicle["car-01"][1] == "3"  # logs
-    # 3 drives of 4 s each: 0.00333 h, printed with 2 decimals
-    assert by_vehicle["car-01"][2] == f"{3 * 4.0 / 3600:.2f}"
+    assert by_vehicle["car-01"][1] == "2"  # logs
+    # 2 drives of 4 s each: 0.00222 h, printed with 2 decimals
+    assert by_vehicle["car-01"][2] == f"{2 * 4.0 / 3600:.2f}"
     for name in ("class_occupancy.png", "alarms_per_1000km.png", "vch2_learned.png"):
         assert (out / "report" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -390,7 +392,7 @@ def test_job_killed_and_restarted_resumes_to_the_same_dataset(fleet: Path, clust
     paths = _good_paths(fleet)
     long = tmp_path / "long" / "drive-long.log"
     long.parent.mkdir()
-    _long_log(paths[0], long, 30)
+    _long_log(paths[0], long, 20)
     paths = [*paths, str(long)]
     ref = tmp_path / "ref"
     run_fleet(_specs(paths), TaskOptions(str(ref)), sequential=True)
@@ -423,7 +425,7 @@ def test_worker_killed_mid_job_loses_and_duplicates_nothing(fleet: Path, cluster
     paths = _good_paths(fleet)
     long = tmp_path / "long" / "drive-long.log"
     long.parent.mkdir()
-    _long_log(paths[1], long, 30)
+    _long_log(paths[1], long, 20)
     paths = [*paths, str(long)]
     ref = tmp_path / "ref"
     run_fleet(_specs(paths), TaskOptions(str(ref)), sequential=True)

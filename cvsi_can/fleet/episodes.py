@@ -43,6 +43,8 @@ class TickLog:
     lateral_accel: list[float] = field(default_factory=list)
     stale: list[frozenset[str]] = field(default_factory=list)
     implausible: list[frozenset[str]] = field(default_factory=list)
+    sideslip_rate: list[float] = field(default_factory=list)  # NaN when unavailable
+    evidence: list[int] = field(default_factory=list)  # types.Evidence
 
     def __len__(self) -> int:
         return len(self.time_us)
@@ -62,6 +64,8 @@ class TickLog:
         self.lateral_accel.append(_f(out.lateral_accel))
         self.stale.append(out.stale)
         self.implausible.append(out.implausible)
+        self.sideslip_rate.append(_f(out.sideslip_rate))
+        self.evidence.append(int(out.evidence))
 
 
 def _f(x: float | None) -> float:

@@ -131,6 +131,10 @@ TICKS: tuple[Column, ...] = (
     Column("vch2", pa.float64(), "m²/s²", "measured vch² (null when undefined)"),
     Column("cvsi", pa.int8(), "", "the class -1..5 (null when not valid)"),
     Column("valid", pa.bool_(), "", "the tick holds a class"),
+    Column("sideslip_rate", pa.float64(), "rad/s", "kinematic sideslip rate β̇ = a_y/v − ψ̇ (null when unavailable)"),
+    Column(
+        "evidence", pa.int8(), "", "kinematic evidence: 0 unavailable, 1 none, 2 confirms, 3 strong, 4 contradicted"
+    ),
 )
 
 ERRORS: tuple[Column, ...] = (

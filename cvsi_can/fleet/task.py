@@ -179,6 +179,8 @@ def _ticks_table(h: str, t: TickLog) -> pa.Table:
         "vch2": [_nan_none(v) for v in t.vch2],
         "cvsi": t.cvsi,
         "valid": t.valid,
+        "sideslip_rate": [_nan_none(v) for v in t.sideslip_rate],
+        "evidence": t.evidence,
     }
     return columns_table("ticks", data, n)
 
