@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from cvsi_can import model
 from cvsi_can.config import Config, load_config
-from cvsi_can.core import DEFAULT_TIMEOUT, SLIDE_TIME, MonitorCore, StepContext, StepState, step_values
+from cvsi_can.core import SLIDE_TIME, MonitorCore, StepContext, StepState, step_values
 from cvsi_can.crc import e2e_crc
 from cvsi_can.events import episodes
 from cvsi_can.params import VehicleParams
@@ -226,21 +226,33 @@ def test_hold_accepts_pre_decoded_samples_and_matches_feed(cfg: Config) -> None:
     assert outs_a == outs_b
 
 
-def test_deterministic(cfg: Config) -> None:
-    runs = []
-    for _ in range(2):
-        core = MonitorCore(cfg)
-        runs.append([p for _, p in drive(core, 1.0, speed=15.0, steering_deg=60.0, yaw_dps=12.0)])
-    assert runs[0] == runs[1]
+def test_reset_forgets_everything_a_drive_left_behind(cfg: Config) -> None:
+    """Deterministic: a core that has driven something else (a spin-like yaw, a frozen steering
+    wheel, a learned offset), then reset(), gives the very outputs of a fresh core on the same
+    frames — no filter, reference, kinematic, stuck-sensor or slide state survives reset()."""
+    fresh = MonitorCore(cfg)
+    expect = [o for o, _ in drive(fresh, 1.0, speed=15.0, steering_deg=60.0, yaw_dps=12.0, ay=3.0)]
+    used = MonitorCore(cfg)
+    drive(used, 3.0, speed=25.0, steering_deg=0.0, yaw_dps=20.0, ay=0.0)  # frozen wheel, yaw unexplained
+    drive(used, 2.0, speed=10.0, steering_deg=-90.0, yaw_dps=-15.0, ay=-2.0, t0=3.0)
+    used.reset()
+    got = [o for o, _ in drive(used, 1.0, speed=15.0, steering_deg=60.0, yaw_dps=12.0, ay=3.0)]
+    assert got == expect
+    assert any(o.valid for o in expect)  # (a drive that was classified, not all "not available")
 
 
-def test_never_received_is_stale_and_default_timeout() -> None:
+def test_never_received_is_stale_with_its_dbc_timeout() -> None:
+    """Before any frame every input is stale; each times out after loop.stale_factor (3) of
+    its message's GenMsgCycleTime in dbc/cvsi.dbc (10 ms steering and ESP, 20 ms wheels)."""
     cfg = load_config(None, "default")
     core = MonitorCore(cfg)
     out, _ = core.tick(0.0)
-    assert not out.valid
-    assert out.stale == frozenset(core.timeouts)
-    assert DEFAULT_TIMEOUT > 0
+    assert not out.valid and out.cvsi is None
+    wheels = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
+    assert out.stale == frozenset(("steering_wheel_angle", "yaw_rate", "lateral_accel", *wheels))
+    assert core.timeouts == pytest.approx(
+        {"steering_wheel_angle": 0.03, "yaw_rate": 0.03, "lateral_accel": 0.03, **dict.fromkeys(wheels, 0.06)}
+    )
 
 
 any_float = st.floats(allow_nan=True, allow_infinity=True)

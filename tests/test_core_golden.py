@@ -1,22 +1,29 @@
-"""Golden outputs of the monitor core: a speed-up of ``core.step`` / ``MonitorCore.tick``
-must leave every CVSI_Status payload and every ``TickOutput`` field bit-for-bit unchanged.
+"""Golden outputs of the monitor core, in two parts:
 
-``tests/files/core_golden.json`` holds, per drive, a SHA-256 of its input frames (so a
-change of the simulator or of the recording is told apart from a change of the core), of
-its CVSI_Status payloads and of its ``TickOutput`` fields (floats by ``repr``, so exact).
+* ``tests/files/core_golden/classes.txt`` — reviewable text: per drive, the runs of its
+  reported class (``start–end  class`` in seconds of the drive, ``sna`` with the input
+  groups that were stale or implausible), so that a change of behaviour shows in a diff as
+  *which* class changed *where*;
+* ``tests/files/core_golden/hashes.json`` — per drive a SHA-256 of its input frames (so a
+  change of the simulator or of the recording is told apart from a change of the core), of
+  its CVSI_Status payloads, of every ``TickOutput`` field (floats by ``repr``, so exact) and,
+  separately, of the core's counters (``stats``): a speed-up of ``core.step_values`` /
+  ``MonitorCore.tick`` must leave all of them bit-for-bit unchanged.
+
 The drives: the simulator's scenarios on the default profile (two seeds), one of them with
 stale / babbling inputs, one fed through ``hold`` instead of ``feed``, and the RAV4
 recording (comma2k19 (comma.ai), MIT licence) on ``toyota-rav4``.  Every drive runs with
 ``filter_cutoff`` pinned to 2.0 and 5.0 Hz so the golden does not follow shipped defaults.
 
-The golden was produced by the core as it was before its speed-up (2026-12-13); regenerate
-it only for an intended change of the outputs:
+Regenerate it only for an intended change of the outputs, and review the diff of
+classes.txt:
 
     python tests/test_core_golden.py --regenerate
 """
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import json
 import sys
@@ -30,7 +37,9 @@ from cvsi_can.core import MonitorCore
 from cvsi_can.types import Sample, TickOutput
 
 ROOT = Path(__file__).resolve().parents[1]
-GOLDEN = ROOT / "tests" / "files" / "core_golden.json"
+GOLDEN_DIR = ROOT / "tests" / "files" / "core_golden"
+CLASSES = GOLDEN_DIR / "classes.txt"
+HASHES = GOLDEN_DIR / "hashes.json"
 RAV4 = ROOT / "tests" / "files" / "rav4" / "rav4-comma2k19-seg40.log"
 
 SCENARIOS = ("straight", "slalom", "breakaway", "mu-split", "circle", "sine-dwell", "oversteer-vehicle")
@@ -146,8 +155,40 @@ def _fields(out: TickOutput) -> str:
             sorted(out.implausible),
             out.transient,
             out.low_excitation,
+            out.sideslip_rate,
+            out.sideslip,
+            out.evidence,
         )
     )
+
+
+def _groups(names: frozenset[str]) -> list[str]:
+    return sorted({"wheel_speed" if q.startswith("wheel_speed") else q for q in names})
+
+
+class _Runs:
+    """Run-length text of the reported class: one line per run."""
+
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+        self._key: str | None = None
+        self._start = self._end = 0.0
+
+    def add(self, t: float, out: TickOutput) -> None:
+        if out.cvsi is not None and out.valid:
+            key = str(int(out.cvsi))
+        else:
+            why = [f"stale {g}" for g in _groups(out.stale)] + [f"implausible {g}" for g in _groups(out.implausible)]
+            key = "sna" + (f" ({', '.join(why)})" if why else "")
+        if key != self._key:
+            self.flush()
+            self._key, self._start = key, t
+        self._end = t
+
+    def flush(self) -> None:
+        if self._key is not None:
+            self.lines.append(f"{self._start:8.3f}-{self._end:8.3f}  {self._key}")
+        self._key = None
 
 
 def run(
@@ -155,6 +196,7 @@ def run(
 ) -> dict[str, str]:
     """Feed ``frames`` (or hold ``samples``) in time order, tick at the loop rate, hash."""
     core = MonitorCore(cfg)
+    runs = _Runs()
     h_in, h_pay, h_out = hashlib.sha256(), hashlib.sha256(), hashlib.sha256()
     for f in frames:
         h_in.update(repr((f[0], f[1], f[3])).encode() + f[2])
@@ -162,6 +204,7 @@ def run(
         h_in.update(repr(samples).encode())
         frames = [(s.timestamp, 0, b"", False) for s in samples]
     i, n = 0, len(frames)
+    start = frames[0][0] if frames else 0.0
     for t in _ticks(frames, cfg.loop.rate):
         while i < n and frames[i][0] <= t:
             if samples is not None:
@@ -178,8 +221,16 @@ def run(
         out, payload = core.tick(t)
         h_pay.update(payload)
         h_out.update(_fields(out).encode() + b"\n")
-    h_out.update(json.dumps(core.stats, sort_keys=True).encode())  # the counters too
-    return {"inputs": h_in.hexdigest(), "payloads": h_pay.hexdigest(), "outputs": h_out.hexdigest()}
+        runs.add(t - start, out)
+    runs.flush()
+    stats = hashlib.sha256(json.dumps(core.stats, sort_keys=True).encode()).hexdigest()  # the counters, apart
+    return {
+        "inputs": h_in.hexdigest(),
+        "payloads": h_pay.hexdigest(),
+        "outputs": h_out.hexdigest(),
+        "stats": stats,
+        "classes": "\n".join(runs.lines),
+    }
 
 
 def drives() -> Iterator[tuple[str, Callable[[], dict[str, str]]]]:
@@ -233,27 +284,47 @@ def drives() -> Iterator[tuple[str, Callable[[], dict[str, str]]]]:
             yield (f"rav4/fc{fc:g}", lambda fc=fc: run(rav4_frames(), _config("toyota-rav4", fc)))  # type: ignore[misc]
 
 
-def _load() -> dict[str, dict[str, str]]:
-    data: dict[str, dict[str, str]] = json.loads(GOLDEN.read_text())
-    return data
+def _read_classes() -> dict[str, str]:
+    """classes.txt: ``== name`` then that drive's runs."""
+    out: dict[str, list[str]] = {}
+    name = ""
+    for line in CLASSES.read_text().splitlines():
+        if line.startswith("== "):
+            name = line[3:]
+            out[name] = []
+        elif line and name:
+            out[name].append(line)
+    return {k: "\n".join(v) for k, v in out.items()}
+
+
+def _write(result: dict[str, dict[str, str]]) -> None:
+    GOLDEN_DIR.mkdir(exist_ok=True)
+    text = [f"== {name}\n{r['classes']}\n" for name, r in result.items()]
+    CLASSES.write_text("\n".join(text))
+    hashes = {name: {k: v for k, v in r.items() if k != "classes"} for name, r in result.items()}
+    HASHES.write_text(json.dumps(hashes, indent=1, sort_keys=True) + "\n")
 
 
 def test_core_outputs_match_golden() -> None:
-    golden = _load()
+    classes = _read_classes()
+    hashes: dict[str, dict[str, str]] = json.loads(HASHES.read_text())
     names = []
     mismatches = []
     for name, compute in drives():
         names.append(name)
-        if name not in golden:
-            mismatches.append(f"{name}: not in {GOLDEN.name}")
+        if name not in hashes or name not in classes:
+            mismatches.append(f"{name}: not in {GOLDEN_DIR.name}")
             continue
-        got, want = compute(), golden[name]
+        got, want = compute(), hashes[name]
         if got["inputs"] != want["inputs"]:
             pytest.fail(
                 f"{name}: the input frames changed (simulator, profile or recording), so the golden no "
                 "longer applies; regenerate it from a core known to be right"
             )
-        for key in ("payloads", "outputs"):
+        if got["classes"] != classes[name]:
+            diff = difflib.unified_diff(classes[name].splitlines(), got["classes"].splitlines(), lineterm="", n=1)
+            mismatches.append(f"{name}: class runs differ from the golden:\n" + "\n".join(list(diff)[2:40]))
+        for key in ("payloads", "outputs", "stats"):
             if got[key] != want[key]:
                 mismatches.append(f"{name}: {key} differ from the golden")
     assert not mismatches, "\n".join(mismatches)
@@ -262,8 +333,8 @@ def test_core_outputs_match_golden() -> None:
 
 def _regenerate() -> None:
     result = {name: compute() for name, compute in drives()}
-    GOLDEN.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
-    print(f"wrote {len(result)} drives to {GOLDEN}")
+    _write(result)
+    print(f"wrote {len(result)} drives to {GOLDEN_DIR}")
 
 
 if __name__ == "__main__":
