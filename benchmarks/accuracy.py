@@ -1,4 +1,4 @@
-"""Regenerate the accuracy tables of docs/accuracy.md and the README's headline table.
+"""Regenerate the per-seed accuracy tables of docs/accuracy.md (offline, per class, input stalls, real time).
 
 Runs, with the default profile (a real car; the monitor's profile off it, as ``cvsi-can bench``):
 
@@ -11,7 +11,7 @@ Runs, with the default profile (a real car; the monitor's profile off it, as ``c
     python benchmarks/accuracy.py [--seeds 5] [--no-realtime] [-o docs/accuracy.md]
 
 Prints the tables and writes them between the ``<!-- accuracy:NAME -->`` markers of the
-output file (the prose around them is kept).
+output file (the prose around them is kept).  It never writes the README.
 """
 
 from __future__ import annotations
@@ -86,13 +86,8 @@ def main() -> int:
         print(f"\n{name}:\n{table}")
         text = _replace(text, name, table)
     out.write_text(text, encoding="utf-8")
-    # the headline table lives in the README too when the README carries its markers
-    readme = ROOT / "README.md"
-    written = [str(out)]
-    if readme.exists() and "<!-- accuracy:offline -->" in (text := readme.read_text(encoding="utf-8")):
-        readme.write_text(_replace(text, "offline", tables["offline"]), encoding="utf-8")
-        written.append(readme.name)
-    print(f"\nwrote {' and '.join(written)} in {time.monotonic() - t0:.0f} s", file=sys.stderr)
+    # the README is not this script's to write: it says where its table comes from
+    print(f"\nwrote {out} in {time.monotonic() - t0:.0f} s", file=sys.stderr)
     return 0
 
 
