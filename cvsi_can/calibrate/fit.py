@@ -42,9 +42,10 @@ IntArray = npt.NDArray[np.int64]
 # Relative 95 % error of b = i_st l / vch² that no amount of data removes: Eq. 9 is the linear
 # steady state, a real car's windows are neither perfectly steady nor linear (tyre relaxation,
 # steering compliance, load transfer within |v̇| ≤ 0.3 m/s²).  On the simulator's real car
-# (benchmarks/calibrate_accuracy.py, 40 seeds) the fitted i_st·vch² erred by +0.5 % on average
-# (sd 0.6 %) while its statistical interval was ±1.1 %: 35/40 seeds inside without this term.
-MODEL_ERROR = 0.01
+# (benchmarks/calibrate_accuracy.py, seeds 0–39) the fitted i_st·vch² erred by +0.5 % on
+# average, +1.9 % at most, while its statistical interval was about ±1 %: 35/40 seeds inside it
+# alone, 36/40 with a 1 % term, 39/40 with this 1.5 % (chosen there; seeds 40–79 are the check).
+MODEL_ERROR = 0.015
 
 
 @dataclass(frozen=True)
