@@ -1000,6 +1000,10 @@ OVERSTEER_LIMIT_NOTE = (
 )
 
 
+def _whole_ms(x: float) -> int:
+    return round(1000.0 * x)
+
+
 def _fmt_ms(values: Sequence[float]) -> str:
     if not values:
         return "–"
@@ -1036,7 +1040,8 @@ def criteria(
     spins = [s for s in scores if s.scenario in SPIN_SCENARIOS and s.unstable_drive and s.beta_flag_time is not None]
     delays = [s.beta_delay for s in spins if s.beta_delay is not None]
     missed = [s for s in spins if s.beta_delay is None]
-    late = [s for s in spins if s.beta_delay is not None and s.beta_delay > spin_delay]
+    # compared at the printed resolution (whole ms), so that a line never reads "100 ms … not met"
+    late = [s for s in spins if s.beta_delay is not None and _whole_ms(s.beta_delay) > _whole_ms(spin_delay)]
     fig = f"{len(spins)} drives: {_fmt_ms(delays)}" + (f", {len(missed)} missed" if missed else "")
     if late:
         fig += f", {len(late)} later than {spin_delay * 1000:.0f} ms"
@@ -1070,7 +1075,7 @@ def criteria(
         d = [s.detection_delay for s in ss if s.detection_delay is not None]
         miss = len(ss) - len(d)
         fig = f"{len(ss)} drives: {_fmt_ms(d)}" + (f", {miss} missed" if miss else "")
-        ok = bool(ss) and not miss and max(d) <= target
+        ok = bool(ss) and not miss and _whole_ms(max(d)) <= _whole_ms(target)
         label = (
             "µ-split flagged after the µ-split yaw (abs(ψ̇) ≥ ψ̇_thr)"
             if name == "mu-split"
