@@ -12,6 +12,7 @@ import contextlib
 import csv
 import math
 import os
+import re
 import shutil
 import signal
 import socket
@@ -270,6 +271,11 @@ def test_external_cluster_equals_local_cluster_and_sequential_replay(
             assert row["alarms_per_1000km"] == pytest.approx(n_unstable / (dist / 1e6))
         assert str(row["date"]) == time.strftime("%Y-%m-%d", time.gmtime(_us(row["start"]) / 1e6))
     assert unstable_seen > 0, "the generated fleet should provoke at least one unstable episode"
+    # resumed on the cluster: every log is skipped, nothing is rewritten
+    mtimes = {f: f.stat().st_mtime_ns for f in ext.rglob("*.parquet")}
+    again = run_fleet(_specs(paths), TaskOptions(str(ext), ticks=True), scheduler=cluster.address)
+    assert [r.status for r in again.results] == ["skipped"] * len(paths)
+    assert {f: f.stat().st_mtime_ns for f in ext.rglob("*.parquet")} == mtimes
 
 
 def _us(ts: object) -> int:
@@ -416,7 +422,12 @@ def test_job_killed_and_restarted_resumes_to_the_same_dataset(fleet: Path, clust
         pq.read_table(f)
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=DEADLINE)
     assert p.returncode == 0, p.stderr
-    assert "already done" in p.stderr
+    # the logs done before the kill are skipped, the others replayed (a task the dead client left
+    # running on the cluster may have finished in between: then it is skipped too)
+    m = re.search(r"(\d+) replayed, (\d+) already done, 0 errors", p.stderr)
+    assert m is not None, p.stderr
+    replayed, skipped = int(m.group(1)), int(m.group(2))
+    assert replayed + skipped == len(paths) and skipped >= at_kill
     for name in ("logs", "events"):
         assert _rows(out, name) == _rows(ref, name), name
 

@@ -162,7 +162,9 @@ def _run_dask(
         out.dashboard = str(link)
         if announce is not None:
             announce(f"Dask dashboard: {link}")
-    done_arg: Any = client.scatter(done, broadcast=True) if done else frozenset()
+    # one copy of the done set per worker, not one per task (in a list: scatter() would spread
+    # a bare collection's items as separate futures)
+    done_arg: Any = client.scatter([done], broadcast=True)[0] if done else frozenset()
     futures = [client.submit(process_log, s, options, done_arg, pure=False) for s in order]
     spec_of = {f.key: s for f, s in zip(futures, order, strict=True)}
     for fut in as_completed(futures):
