@@ -102,6 +102,7 @@ CLASSES: tuple[int, ...] = (-1, 0, 1, 2, 3, 4, 5)
 YAW_TOLERANCE = 0.05  # relative, on 1 + q (see acceptable)
 STEERING_TOLERANCE = math.radians(0.5)  # rad at the steering wheel
 _UNSTABLE = sorted(UNSTABLE_CLASSES)
+_SEVERITY = (5, -1, 4)  # most severe first (cvsi_can.events)
 BETA_FLAG = math.radians(5.0)  # |β| from which a spin's detection delay is counted
 BETA_SPIN = math.radians(10.0)  # … and before which it must be flagged
 FMVSS_WINDOW = 1.75  # s after the completion of steer: the last FMVSS 126 criterion
@@ -116,6 +117,7 @@ class Outputs:
     speed: FloatArray | None = None  # the monitor's vehicle speed (m/s)
     sideslip_rate: FloatArray | None = None  # the monitor's kinematic β̇ (rad/s), NaN where it has none
     evidence: tuple[str, ...] | None = None  # the monitor's kinematic evidence per tick ("" = none)
+    episodes: tuple[Any, ...] | None = None  # the core's own episodes (cvsi_can.events.Episode)
 
     def __post_init__(self) -> None:
         if self.time.shape != self.cvsi.shape:
@@ -161,7 +163,7 @@ class Event:
 
     start: float  # s, drive clock
     end: float  # s, the last tick of the run
-    cvsi: int  # the class held longest in the run
+    cvsi: int  # the most severe class of the run (5, then −1, then 4), as cvsi_can.events says
     classes: tuple[int, ...]  # every class the run went through, in order of appearance
     speed: float  # m/s at the start (the monitor's; the truth's when the monitor gives none)
     max_sideslip_rate: float  # the monitor's largest |β̇| in the run (rad/s), NaN when it reports none
@@ -366,27 +368,33 @@ def events(outputs: Outputs, truth: Truth, config: Config, *, grace: float = 0.2
     true_beta_rate = np.gradient(truth.beta, 1.0 / rate) if len(truth) > 1 else np.zeros(len(truth))
     true_u = truth.unstable
     g = math.ceil(grace * rate)
+    # the core's episodes (cvsi_can.events) where the runner collected them: the same runs,
+    # described in the product's own terms; else described here from the classes alone
+    by_start = {round(e.start * 1e6): e for e in outputs.episodes or ()}
     result = []
     for a, b in _runs(out_u):
         cls = outputs.cvsi[a:b]
-        values, counts = np.unique(cls, return_counts=True)
-        order: list[int] = []
-        for c in cls.tolist():
-            if not order or order[-1] != c:
-                order.append(int(c))
-        seen = tuple(dict.fromkeys(order))
+        seen = tuple(dict.fromkeys(int(c) for c in cls.tolist()))
+        worst = min(seen, key=_SEVERITY.index)
         speed = float(outputs.speed[a]) if outputs.speed is not None else float(truth.speed[j[a]])
         if outputs.sideslip_rate is not None and np.isfinite(outputs.sideslip_rate[a:b]).any():
             beta_rate = float(np.nanmax(np.abs(outputs.sideslip_rate[a:b])))
         else:
             beta_rate = math.nan
         ev = "" if outputs.evidence is None else ",".join(dict.fromkeys(e for e in outputs.evidence[a:b] if e))
+        core_ep = by_start.get(round(float(outputs.time[a]) * 1e6))
+        if core_ep is not None:
+            worst = int(core_ep.cvsi)
+            seen = tuple(int(c) for c in core_ep.classes)
+            speed = float(core_ep.speed)
+            beta_rate = float(core_ep.max_sideslip_rate)
+            ev = _evidence_name(core_ep.evidence)
         lo, hi = max(int(j[a]) - g, 0), min(int(j[b - 1]) + g + 1, len(truth))
         result.append(
             Event(
                 start=float(outputs.time[a]),
                 end=float(outputs.time[b - 1]),
-                cvsi=int(values[int(np.argmax(counts))]),
+                cvsi=worst,
                 classes=seen,
                 speed=speed,
                 max_sideslip_rate=beta_rate,
@@ -514,12 +522,15 @@ def score(
     )
 
 
-def _trim(outputs: Outputs, keep: BoolArray) -> tuple[FloatArray | None, FloatArray | None, tuple[str, ...] | None]:
+def _trim(
+    outputs: Outputs, keep: BoolArray
+) -> tuple[FloatArray | None, FloatArray | None, tuple[str, ...] | None, tuple[Any, ...] | None]:
     ev = None if outputs.evidence is None else tuple(e for e, k in zip(outputs.evidence, keep, strict=True) if k)
     return (
         None if outputs.speed is None else outputs.speed[keep],
         None if outputs.sideslip_rate is None else outputs.sideslip_rate[keep],
         ev,
+        outputs.episodes,
     )
 
 
@@ -527,8 +538,10 @@ def _trim(outputs: Outputs, keep: BoolArray) -> tuple[FloatArray | None, FloatAr
 
 
 def run_offline(drive: Drive, config: Config) -> Outputs:
-    """MonitorCore on the drive's clock, replay timeline rule (integer µs)."""
+    """MonitorCore on the drive's clock, replay timeline rule (integer µs); the core's own
+    episodes (:mod:`cvsi_can.events`) collected alongside."""
     from .core import MonitorCore
+    from .events import EpisodeBuilder
 
     core = MonitorCore(config)
     frames = drive.frames
@@ -542,6 +555,7 @@ def run_offline(drive: Drive, config: Config) -> Outputs:
     speeds: list[float] = []
     beta_rates: list[float] = []
     evidence: list[str] = []
+    builder = EpisodeBuilder()
     i, k, n = 0, 0, len(frames)
     feed = core.feed
     while True:
@@ -560,10 +574,17 @@ def run_offline(drive: Drive, config: Config) -> Outputs:
         beta_rates.append(float(getattr(out, "sideslip_rate", math.nan)))
         ev = getattr(out, "evidence", None)
         evidence.append(_evidence_name(ev))
+        builder.add(out)
         k += 1
+    builder.finish()
     o = Outputs.from_lists(times, classes)
     return Outputs(
-        o.time, o.cvsi, np.asarray(speeds, dtype=float), np.asarray(beta_rates, dtype=float), tuple(evidence)
+        o.time,
+        o.cvsi,
+        np.asarray(speeds, dtype=float),
+        np.asarray(beta_rates, dtype=float),
+        tuple(evidence),
+        tuple(builder.done),
     )
 
 

@@ -172,3 +172,19 @@ def test_bench_prints_no_fail_for_a_known_limit_and_check_follows_the_claims(cap
     rc = main(["bench", "--scenario", "mu-split", "--offline", "--check", "--mu-split-delay", "0.001"])
     out = capsys.readouterr().out
     assert rc == 1 and "| not met |" in out
+
+
+def test_bench_events_are_the_cores_episodes_with_the_truth_beside_them() -> None:
+    from cvsi_can.bench import run_offline
+
+    drive = simulate_drive(CFG, "breakaway", seed=0)
+    out = run_offline(drive, CFG)
+    assert out.episodes
+    s = score(drive.truth, out, CFG)
+    unstable = np.isin(out.cvsi, [-1, 4, 5])
+    starts = out.time[np.flatnonzero(unstable & ~np.concatenate(([False], unstable[:-1])))]
+    assert [e.start for e in s.events] == pytest.approx(starts.tolist())
+    assert [e.cvsi for e in s.events] == [int(ep.cvsi) for ep in out.episodes]
+    assert [e.classes for e in s.events] == [tuple(int(c) for c in ep.classes) for ep in out.episodes]
+    # the break-away itself: the truth was unstable there
+    assert any(e.true_unstable and e.cvsi in (4, 5) for e in s.events)
