@@ -430,3 +430,23 @@ def test_a_2_s_drive_determines_nothing_and_says_so(tmp_path: Path, capsys: pyte
     assert not any(e["determined"] for e in doc["estimates"].values())
     assert main(["calibrate", str(short), "--profile", "toyota-rav4"]) == 0
     assert "no inconsistency found, but the drives cannot tell" in capsys.readouterr().out
+
+
+def test_a_python_can_csv_log_gives_the_same_calibration(tmp_path: Path) -> None:
+    """The non-candump reader path (cvsi_can.io.logs) decodes to the same drive."""
+    import base64
+
+    from cvsi_can.io.candump import iter_frames
+
+    csv = tmp_path / "rav4.csv"
+    rows = ["timestamp,arbitration_id,extended,remote,error,dlc,data"]
+    for _, _, fr in iter_frames(RAV4_LOG):
+        data = base64.b64encode(fr.data).decode()
+        rows.append(f"{fr.timestamp:.6f},{fr.arbitration_id:x},0,0,0,{len(fr.data)},{data}")
+    csv.write_text("\n".join(rows) + "\n")
+    cfg = load_config(None, "toyota-rav4")
+    a = calibrate(cfg, [read_drive(RAV4_LOG, cfg)])
+    b = calibrate(cfg, [read_drive(csv, cfg)])
+    assert [(f.check, f.status) for f in a.findings] == [(f.check, f.status) for f in b.findings]
+    ea, eb = a.quantities["yaw_rate_offset"].estimate, b.quantities["yaw_rate_offset"].estimate
+    assert ea is not None and eb is not None and ea.value == pytest.approx(eb.value, abs=1e-9)
