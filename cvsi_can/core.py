@@ -467,7 +467,7 @@ class MonitorCore:
         self._stuck_since: dict[str, float] = {}  # q -> its value's change time when found stuck
         self._frozen: dict[str, float] = {}  # q -> its value's change time when an alarm was vetoed
         self._stuck_ticks: collections.Counter[str] = collections.Counter()
-        self._sliding = False  # the kinematics saw a plain slide at the last tick (_slides)
+        self._last: TickOutput | None = None  # the last tick's output (_sliding)
         self._slide_since = math.inf  # when that slide began (_track_slide)
         self._wheels = tuple(q for q in _WHEELS if q in self._value)
         self._noise_peers = tuple(q for q in self._quantities if q != "steering_wheel_angle")
@@ -586,7 +586,7 @@ class MonitorCore:
             for q, since in list(frozen.items()):
                 if self._changed[q] != since:
                     del frozen[q]  # it moved again: alive
-                elif q == "steering_wheel_angle" and self._sliding:
+                elif q == "steering_wheel_angle" and self._sliding():
                     # the kinematics have seen a plain slide for SLIDE_TIME: a hands-off
                     # µ-split or spin, the wheel rightly still — flagged after all
                     del frozen[q]
@@ -606,7 +606,7 @@ class MonitorCore:
                     implausible.append(q)
                     self._stuck_ticks[q] += 1
                 self._state, out = self._step(previous, now, fresh, stale, implausible)
-        self._sliding = self._slides(out)
+        self._last = out
         self._ticks += 1
         if stale:
             self._stale_ticks += 1
@@ -668,6 +668,11 @@ class MonitorCore:
         drift = -out.sideslip if out.yaw_rate >= 0.0 else out.sideslip
         return drift >= self._ctx.classifier.envelope_sideslip
 
+    def _sliding(self) -> bool:
+        """:meth:`_slides` at the last tick (evaluated only where a frozen steering wheel asks)."""
+        last = self._last
+        return last is not None and self._slides(last)
+
     def _track_slide(self, out: TickOutput) -> None:
         """When the body began to turn SLIDE_SHARE faster than its path at |ψ̇| ≥ ψ̇_thr."""
         yaw = out.yaw_rate
@@ -722,7 +727,7 @@ class MonitorCore:
                     if _isfinite(xm) and abs(xm - x0) >= STUCK_MOTION:
                         stuck = True
                         break
-            if stuck and q == "steering_wheel_angle" and self._sliding:
+            if stuck and q == "steering_wheel_angle" and self._sliding():
                 # a steering wheel held still while the yaw changes is also what a spin or a
                 # µ-split looks like: not while the kinematics see a plain slide
                 stuck = False
@@ -788,7 +793,7 @@ class MonitorCore:
             self._motion_range[q].clear()
         self._stuck_since.clear()
         self._frozen.clear()
-        self._sliding = False
+        self._last = None
         self._slide_since = math.inf
         self._motion = {"yaw": _NAN, "ay": _NAN, "wheels": _NAN}
         self._jumped.clear()
