@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ROOT / "docs" / "figures"
 PAGE = ROOT / "docs" / "figures.md"  # written whole: edit this script, not the page
 DATA = ROOT / "tests" / "files" / "rav4"
-SIM = (("slalom", 1), ("breakaway", 1))
+SIM = (("slalom", 0), ("breakaway", 0))  # seed 0: the values the scenario documents (the paper's slalom)
 CAPTURE_AT = 3.7  # s into the break-away drive: the car is sliding
 
 
@@ -182,7 +182,7 @@ steer (q through 0), vch leaves through +∞ and returns from −∞: the line i
 rather than drawn across the break-away band.
 
 ```sh
-cvsi-can simulate --scenario breakaway --seed 1 -o drive.log --truth truth.csv
+cvsi-can simulate --scenario breakaway --seed 0 -o drive.log --truth truth.csv
 cvsi-can plot drive.log --truth truth.csv -o breakaway.png
 ```
 
