@@ -336,14 +336,16 @@ def step_values(
             v_dot,
         )
         rate = kstate.sideslip_rate
+        # the body's yaw rate the kinematics used: the sensor's, else the rear wheels'
+        body_yaw = yaw if _isfinite(yaw) else kstate.wheel_yaw_rate
         if _isfinite(rate):
             # how long the body has turned faster than its path, in the direction of its yaw
-            excess = -rate if yaw >= 0.0 else rate
+            excess = -rate if body_yaw >= 0.0 else rate
             if excess >= ctx.classifier.sideslip_rate_confirm and _isfinite(dt):
                 excess_time = state.excess_time + dt
                 excess_peak = max(state.excess_peak, excess)
             evidence = kinematic_evidence(
-                yaw,
+                body_yaw,
                 ay_f / v,
                 kstate.wheel_yaw_rate,
                 rate,

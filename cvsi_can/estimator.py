@@ -438,10 +438,15 @@ def kinematic_step(
 
     ``wheel_yaw_rate`` is the raw rear-axle value, low-passed here with ``alpha``.  ``learn``
     allows the lateral-acceleration offset to be learnt (the caller clears it while an
-    unstable class is reported).  Returns β̇ = NaN (and β reset) when a_y, ψ̇ or v is
-    unknown or v < :data:`KINEMATIC_MIN_SPEED`.
+    unstable class is reported).  Without a yaw rate the wheel-speed yaw rate stands in for
+    it.  Returns β̇ = NaN (and β reset) when a_y, both yaw rates or v are unknown or
+    v < :data:`KINEMATIC_MIN_SPEED`.
     """
     wy = lowpass(state.wheel_yaw_rate, wheel_yaw_rate, alpha)
+    if not _isfinite(yaw_rate):
+        # no yaw-rate sensor this tick (stale, implausible, not in the profile): the rear
+        # wheels measure the body's rotation too
+        yaw_rate = wy
     offset, learned = state.lateral_accel_offset, state.learned_time
     if not (_isfinite(v) and _isfinite(yaw_rate) and _isfinite(lateral_accel) and v >= KINEMATIC_MIN_SPEED):
         return KinematicState(_NAN, _NAN, offset, learned, wy)
