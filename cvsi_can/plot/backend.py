@@ -71,13 +71,17 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = DEFAULT_DPI) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, dpi=dpi, format="png")
     plt.close(fig)
+    from ..io.outputs import write_atomic  # the product's one output policy (atomic, devices kept)
+
     try:
         from PIL import Image  # matplotlib's own dependency
     except ImportError:  # pragma: no cover
-        out.write_bytes(buf.getvalue())
+        write_atomic(out, buf.getvalue())
         return out
     # A 256-colour palette keeps line plots sharp at a third of the RGBA size (README-friendly).
     buf.seek(0)
+    png = io.BytesIO()
     with Image.open(buf) as img:
-        img.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(out, format="png", optimize=True)
+        img.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(png, format="png", optimize=True)
+    write_atomic(out, png.getvalue())
     return out
