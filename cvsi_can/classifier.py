@@ -1,4 +1,4 @@
-"""CVSI decision logic — paper Table 2 / Table 3 / Fig. 7, SPEC §6 — with its guards.
+"""CVSI decision logic — paper Table 2 / Table 3 / Fig. 7, docs/method.md §6 — with its guards.
 
 Pure: :func:`classify_values` maps (state, one tick's conditioned inputs, thresholds) to
 (new state, output); the state is an immutable record.  Total: any float input, NaN and
@@ -67,7 +67,7 @@ class ClassifierState(Record):
 
 
 def band(q: float, params: ClassifierParams) -> Cvsi:
-    """The cornering class of q, SPEC §6 table (no hysteresis).  NaN gives neutral."""
+    """The cornering class of q, docs/method.md §6 table (no hysteresis).  NaN gives neutral."""
     eps, eta = params.neutral_band, params.high_oversteer_band
     if q > eps:
         return Cvsi.UNDERSTEER

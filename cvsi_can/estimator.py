@@ -1,4 +1,4 @@
-"""Online estimation of the characteristic velocity — paper Eq. 9–13, SPEC §4.
+"""Online estimation of the characteristic velocity — paper Eq. 9–13, docs/method.md §4.
 
 Pure functions on plain floats (the per-tick path of replay runs ~100k times, so no numpy
 on scalars), plus the small filters of the per-tick path as pure step functions:
@@ -53,7 +53,7 @@ _isfinite = math.isfinite
 
 
 def kinematic_yaw_rate(v: float, steering_wheel_angle: float, steering_ratio: float, wheelbase: float) -> float:
-    """ψ̇_kin = v δst / (i_st l): the yaw rate of a car whose tyres do not slip (SPEC §4)."""
+    """ψ̇_kin = v δst / (i_st l): the yaw rate of a car whose tyres do not slip (docs/method.md §4)."""
     return v * steering_wheel_angle / (steering_ratio * wheelbase)
 
 

@@ -154,7 +154,7 @@ class EstimatorParams:
 
 @dataclass(frozen=True)
 class ClassifierParams:
-    """Decision logic thresholds (paper Table 2, SPEC §6)."""
+    """Decision logic thresholds (paper Table 2, docs/method.md §6)."""
 
     v_min: float = field(default=2.0, metadata=meta("below this speed CVSI is not available", "m/s", (0.0, 30.0)))
     steering_wheel_angle_limit: float = field(
@@ -195,7 +195,7 @@ class ClassifierParams:
         ),
     )
     band_hysteresis: float = field(
-        default=0.03, metadata=meta("hysteresis on every band edge of q (SPEC §6 table)", "", (0.0, 0.5))
+        default=0.03, metadata=meta("hysteresis on every band edge of q (docs/method.md §6 table)", "", (0.0, 0.5))
     )
     steering_wheel_angle_hysteresis: float = field(
         default=0.01, metadata=meta("hysteresis on δst,Lim (straight run <-> cornering)", "rad", (0.0, 0.5))

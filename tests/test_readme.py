@@ -129,11 +129,8 @@ def test_python_api_example_prints_what_the_readme_says() -> None:
     assert proc.stdout.splitlines() == list(promised[0])
 
 
-# Files another session is rewriting now; their "SPEC" citations are listed for it to replace.
-PENDING_SPEC_CITATIONS = {
-    "cvsi_can/classifier.py", "cvsi_can/core.py", "cvsi_can/estimator.py", "cvsi_can/params.py", "docs/theory.md",
-    "docs/configuration.md",  # generated from params.py's field docs
-}
+# Files allowed to say "SPEC" (none: every citation points at docs/method.md).
+PENDING_SPEC_CITATIONS: set[str] = set()
 
 
 def test_nothing_cites_a_spec_outside_the_repository() -> None:
