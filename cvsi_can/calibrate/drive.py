@@ -27,6 +27,7 @@ from ..config import Config
 from ..io.candump import F_ERR, F_EXT, F_RTR, LogError, display_name, iter_chunks
 from ..io.dbc import Decoder
 from ..io.logs import foreign_frames
+from ..params import QUANTITIES
 
 __all__ = ["GRID_RATE", "MAX_HOLE", "MAX_PAUSE", "DriveSignals", "read_drive", "signals_from_frames"]
 
@@ -35,15 +36,6 @@ FloatArray = npt.NDArray[np.float64]
 GRID_RATE = 50.0  # Hz: bins of 20 ms, finer than any dynamics the fits use
 MAX_HOLE = 0.2  # s: a longer stretch without a sample is unknown, not interpolated
 MAX_PAUSE = 1.0  # s: longer pauses in the log are shortened to this
-_QUANTITIES = (
-    "steering_wheel_angle",
-    "wheel_speed_fl",
-    "wheel_speed_fr",
-    "wheel_speed_rl",
-    "wheel_speed_rr",
-    "yaw_rate",
-    "lateral_accel",
-)
 
 
 @dataclass(frozen=True)
@@ -121,7 +113,7 @@ def _assemble(
         for q, (ts, xs) in series.items()
     }
     rej = {f"{q}/{why}": int(n) for (q, why), n in sorted(decoder.rejections.items())}
-    samples = {q: int(joined[q][0].size) if q in joined else 0 for q in _QUANTITIES}
+    samples = {q: int(joined[q][0].size) if q in joined else 0 for q in QUANTITIES}
     every = [tt for tt, _ in joined.values() if tt.size]
     if not every:
         e = np.empty(0)
@@ -132,7 +124,7 @@ def _assemble(
     span = float(_shorten(union[-1:], starts, removed)[0]) - t0
     n_bins = math.floor(span * GRID_RATE) + 1
     grids: dict[str, FloatArray] = {}
-    for q in _QUANTITIES:
+    for q in QUANTITIES:
         if q in joined and joined[q][0].size:
             tt, xx = joined[q]
             order = np.argsort(tt, kind="stable")
