@@ -26,6 +26,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, get_type_hints
 
+from .io.outputs import file_kind
 from .params import (
     QUANTITIES,
     BusParams,
@@ -72,23 +73,9 @@ def _pseudo_filesystems() -> frozenset[int]:
 _PSEUDO_DEVS = _pseudo_filesystems()
 
 
-def _file_kind(mode: int) -> str:
-    if stat.S_ISDIR(mode):
-        return "a directory"
-    if stat.S_ISFIFO(mode):
-        return "a FIFO"
-    if stat.S_ISCHR(mode):
-        return "a character device"
-    if stat.S_ISBLK(mode):
-        return "a block device"
-    if stat.S_ISSOCK(mode):
-        return "a socket"
-    return "not a regular file"
-
-
 def _regular_file_problem(st: os.stat_result, path: str, limit: int) -> str | None:
     if not stat.S_ISREG(st.st_mode):
-        return f"is {_file_kind(st.st_mode)}; expected a regular file"
+        return f"is {file_kind(st.st_mode)}; expected a regular file"
     if st.st_dev in _PSEUDO_DEVS or os.path.realpath(path).startswith(("/proc/", "/sys/")):
         return "is a kernel pseudo-file (/proc, /sys); expected a regular file"
     if st.st_size > limit:

@@ -41,6 +41,7 @@ __all__ = [
     "OutputFile",
     "OutputSet",
     "check_not_inputs",
+    "file_kind",
     "printable",
     "write_atomic",
 ]
@@ -83,9 +84,14 @@ def _why(exc: OSError) -> str:
     return exc.strerror or str(exc)
 
 
-def _kind(mode: int) -> str:
+def file_kind(mode: int) -> str:
+    """What a non-regular file is, for an error message ("is a FIFO; expected ...")."""
     if stat.S_ISDIR(mode):
         return "a directory"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO"
+    if stat.S_ISCHR(mode):
+        return "a character device"
     if stat.S_ISBLK(mode):
         return "a block device"
     if stat.S_ISSOCK(mode):
@@ -141,7 +147,7 @@ class OutputFile:
             fd = os.open(target, os.O_WRONLY | os.O_NOCTTY | os.O_CLOEXEC)
             return self._fdopen(fd, encoding)
         if st is not None and not stat.S_ISREG(st.st_mode):
-            raise OutputError(self.path, f"is {_kind(st.st_mode)}; expected a file, a FIFO, a device or '-'")
+            raise OutputError(self.path, f"is {file_kind(st.st_mode)}; expected a file, a FIFO, a device or '-'")
         if st is not None:
             self._mode = stat.S_IMODE(st.st_mode)
             self._owner = (st.st_uid, st.st_gid)
