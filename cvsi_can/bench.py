@@ -682,37 +682,6 @@ def score_drive(
     )
 
 
-class _OutputDecoder:
-    """CVSI_Status from the bus, decoded with the output DBC; CRC and counter checked."""
-
-    def __init__(self, config: Config) -> None:
-        from .crc import e2e_crc
-        from .io.dbc import Encoder, load_dbc
-
-        enc = Encoder(config)
-        self.can_id = enc.can_id
-        self.is_extended_id = enc.is_extended_id
-        db = load_dbc(config.output.dbc, key="output.dbc")
-        self.message = db.get_message_by_name(config.output.message)
-        self.data_id = config.output.data_id if config.output.data_id >= 0 else self.can_id & 0xFFFF
-        self._crc = e2e_crc
-        self.crc_errors = 0
-        self.counter_errors = 0
-        self._last_counter: int | None = None
-
-    def decode(self, data: bytes) -> int | None:
-        if data[0] != self._crc(self.data_id, data):
-            self.crc_errors += 1
-        sig = self.message.decode(data, decode_choices=False, scaling=True)
-        counter = int(sig.get("Counter", 0))
-        if self._last_counter is not None and counter != (self._last_counter + 1) % 16:
-            self.counter_errors += 1
-        self._last_counter = counter
-        if not int(sig.get("Valid", 0)):
-            return None
-        return round(float(sig["CVSI"]))
-
-
 def run_realtime(
     drive: Drive,
     config: Config,
@@ -726,9 +695,12 @@ def run_realtime(
     import can
 
     from .daemon import Daemon
+    from .io.dbc import Encoder
+    from .monitor import StatusDecoder
 
     channel = channel or f"cvsi-bench-{id(drive):x}"
-    dec = _OutputDecoder(config)
+    dec = StatusDecoder(config)
+    extended = Encoder(config).is_extended_id
     bus = can.Bus(
         interface=interface,
         channel=channel,
@@ -736,8 +708,8 @@ def run_realtime(
         can_filters=[
             {
                 "can_id": dec.can_id,
-                "can_mask": 0x1FFFFFFF if dec.is_extended_id else 0x7FF,
-                "extended": dec.is_extended_id,
+                "can_mask": 0x1FFFFFFF if extended else 0x7FF,
+                "extended": extended,
             }
         ],
     )
@@ -766,7 +738,8 @@ def run_realtime(
             if msg.arbitration_id != dec.can_id or msg.is_error_frame:
                 continue
             rx_t.append(now)
-            rx_c.append(dec.decode(bytes(msg.data)))
+            view = dec.decode(bytes(msg.data))
+            rx_c.append(int(view.cvsi) if view is not None and view.valid and view.cvsi is not None else None)
 
     try:
         # wait until the daemon ticks on the bus, then start the car a little later

@@ -147,8 +147,11 @@ class Snapshot:
     faults: dict[str, int] = field(default_factory=dict)
 
 
-class _StatusDecoder:
-    """CVSI_Status frames of the profile's output message, via cantools."""
+class StatusDecoder:
+    """CVSI_Status frames of the profile's output message, via cantools: the one reader of the
+    product's own output (monitor and bench).  A frame of the wrong length, with a bad CRC or an
+    undecodable payload is dropped (``decode`` gives None) and counted in ``faults``; a counter
+    that does not advance by one (modulo the DBC's Counter length) is counted and the frame kept."""
 
     def __init__(self, config: Config) -> None:
         out = config.output
@@ -162,6 +165,14 @@ class _StatusDecoder:
         self.counter_modulo = 1 << int(counter.length) if counter is not None else 16
         self.last_counter: int | None = None
         self.faults: collections.Counter[str] = collections.Counter()
+
+    @property
+    def crc_errors(self) -> int:
+        return self.faults["status crc"]
+
+    @property
+    def counter_errors(self) -> int:
+        return self.faults["status counter"]
 
     def _sna(self, name: str, raw: int) -> bool:
         s = self.signals.get(name)
@@ -252,7 +263,7 @@ class BusMonitor:
         self.bus_name = bus_name
         self.decoder = Decoder(config)
         self.core = MonitorCore(config)  # its timeouts define "stale" in both modes
-        self.status_decoder = _StatusDecoder(config)
+        self.status_decoder = StatusDecoder(config)
         self.quantities = tuple(q for q in QUANTITIES if q in config.signals.sources)
         self._value = dict.fromkeys(self.quantities, math.nan)
         self._last: dict[str, float | None] = dict.fromkeys(self.quantities)
