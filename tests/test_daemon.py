@@ -34,7 +34,7 @@ import pytest
 from can.interfaces.virtual import VirtualBus
 
 from cvsi_can.cli import main as cli_main
-from cvsi_can.config import Config, load_config
+from cvsi_can.config import Config
 from cvsi_can.core import MonitorCore
 from cvsi_can.crc import e2e_crc
 from cvsi_can.daemon import Daemon, bus_kwargs
@@ -184,25 +184,6 @@ class Running:
         self.daemon.stop()
         self.thread.join(10)
         assert not self.thread.is_alive()
-
-
-@pytest.fixture
-def channel() -> str:
-    return f"cvsi-test-{uuid.uuid4().hex[:8]}"
-
-
-@pytest.fixture
-def config_file(tmp_path: Path) -> Path:
-    # inputs go stale after 10 cycle times (not 3): the sender thread shares a loaded 2-core
-    # machine with other test runs, and a 30 ms hiccup of the *sender* is not what is tested
-    path = tmp_path / "daemon-test.toml"
-    path.write_text('profile = "default"\n[loop]\nstale_factor = 10.0\n')
-    return path
-
-
-@pytest.fixture
-def config(config_file: Path) -> Config:
-    return load_config(config_file)
 
 
 def check_frame(t: Tick) -> dict[str, Any]:

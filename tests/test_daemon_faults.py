@@ -57,24 +57,6 @@ pytestmark = pytest.mark.timeout(180)
 
 
 @pytest.fixture
-def channel() -> str:
-    return f"cvsi-faults-{uuid.uuid4().hex[:8]}"
-
-
-@pytest.fixture
-def config_file(tmp_path: Path) -> Path:
-    # inputs go stale after 10 cycle times: the sender thread shares a loaded machine (test_daemon.py)
-    path = tmp_path / "daemon-test.toml"
-    path.write_text('profile = "default"\n[loop]\nstale_factor = 10.0\n')
-    return path
-
-
-@pytest.fixture
-def config(config_file: Path) -> Config:
-    return load_config(config_file)
-
-
-@pytest.fixture
 def notify_socket(tmp_path: Path) -> Iterator[tuple[socket.socket, str]]:
     path = str(tmp_path / "n.sock")
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
