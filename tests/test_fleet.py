@@ -394,11 +394,33 @@ def _long_log(src: str, dst: Path, copies: int) -> None:
     dst.write_text("\n".join(out) + "\n")
 
 
+def _outlasting_log(src: str, dst: Path, shorts: list[str], scratch: Path) -> None:
+    """A long log (repetitions of ``src``) that takes several times longer than all ``shorts``.
+
+    Sized by timing, not by a fixed repetition count: the compiled core replays about 3× faster
+    than the pure-Python one while the per-log fixed cost stays, so a fixed count that outlasts the
+    short logs on one build finished with them on the other (CI, compiled build).
+    """
+    t0 = time.perf_counter()
+    run_fleet(_specs(shorts), TaskOptions(str(scratch / "shorts")), sequential=True)
+    target = max(2.0, 6.0 * (time.perf_counter() - t0))
+    copies = 20
+    for attempt in range(6):
+        _long_log(src, dst, copies)
+        t0 = time.perf_counter()
+        run_fleet(_specs([str(dst)]), TaskOptions(str(scratch / f"long-{attempt}")), sequential=True)
+        took = time.perf_counter() - t0
+        if took >= target:
+            return
+        copies = int(copies * min(8.0, 1.2 * target / took)) + 1
+    raise AssertionError(f"could not make a log that outlasts the short ones ({took:.2f} s < {target:.2f} s)")
+
+
 def test_job_killed_and_restarted_resumes_to_the_same_dataset(fleet: Path, cluster: Cluster, tmp_path: Path) -> None:
     paths = _good_paths(fleet)
     long = tmp_path / "long" / "drive-long.log"
     long.parent.mkdir()
-    _long_log(paths[0], long, 20)
+    _outlasting_log(paths[0], long, paths, tmp_path / "sizing")
     paths = [*paths, str(long)]
     ref = tmp_path / "ref"
     run_fleet(_specs(paths), TaskOptions(str(ref)), sequential=True)
@@ -436,7 +458,7 @@ def test_worker_killed_mid_job_loses_and_duplicates_nothing(fleet: Path, cluster
     paths = _good_paths(fleet)
     long = tmp_path / "long" / "drive-long.log"
     long.parent.mkdir()
-    _long_log(paths[1], long, 20)
+    _outlasting_log(paths[1], long, paths, tmp_path / "sizing")
     paths = [*paths, str(long)]
     ref = tmp_path / "ref"
     run_fleet(_specs(paths), TaskOptions(str(ref)), sequential=True)
