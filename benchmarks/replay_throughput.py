@@ -1,31 +1,41 @@
-"""Replay throughput against the obvious baseline, and memory against log length.
+"""Replay throughput against the obvious baseline, on three kinds of log, in one run.
 
-Generates (in a temp dir) a candump log of N frames on the default bus (dbc/cvsi.dbc) of
-which 10 % are the profile's inputs at their DBC rates (SteeringWheel and ESP_Sensors at
-100 Hz, WheelSpeeds at 50 Hz, a gentle slalom with valid CRCs and alive counters); the
-other 90 % are unrelated 8-byte frames on 40 other IDs at random instants (about 2,250
-frames/s: a busy 500 kbit/s bus).  Then, side by side on that same file:
+Builds (in a temp dir, or ``--keep DIR``) three candump logs of about ``--frames`` lines each:
 
-1. **baseline**: python-can ``can.LogReader`` + cantools ``decode_message`` on every
-   relevant frame (no monitor at all);
-2. **input stage**: the vectorized reader + ``Decoder.decode_arrays`` (the work the baseline
-   does: read, find, decode);
-3. **full replay**: ``cvsi-can replay -o OUT.log`` (the same plus one MonitorCore tick per
-   10 ms and the output log); the time inside ``MonitorCore.tick`` is reported separately;
-4. memory: peak RSS of a replay subprocess on 1 M and 20 M lines (the child's ``VmHWM``),
-   at ``loop.rate`` = 10 Hz so that the core's per-tick cost does not make the 20 M run long.
+* **bench** — the default bus (dbc/cvsi.dbc): 10 % the profile's inputs at their DBC rates
+  (SteeringWheel and ESP_Sensors at 100 Hz, WheelSpeeds at 50 Hz, a gentle slalom with valid
+  CRCs and alive counters), 90 % unrelated 8-byte frames on 40 other IDs at random instants;
+* **mix** — 42 simulated drives (every scenario of :mod:`cvsi_can.sim` at seeds 0-2, one
+  after the other) with background traffic on 40 other IDs (about 14 % relevant), repeated
+  and time-shifted up to the size;
+* **rav4** — the RAV4 recording (tests/files/rav4, 53,800 frames, about 28 % relevant)
+  repeated and time-shifted (``--profile toyota-rav4``).
 
-    python benchmarks/replay_throughput.py                 # 2 M frames, memory at 1 M and 20 M
-    python benchmarks/replay_throughput.py --frames 500000 --memory 1000000,4000000
+On each log, side by side:
 
-Rates are frames (lines) per CPU second of the benchmark process (``time.process_time``: on a
-shared machine other jobs inflate wall time, not CPU time); wall times are shown too.  The
-ratios are measured in one run.
+1. **baseline**: python-can ``can.LogReader`` + cantools ``decode_message`` on every frame
+   of the profile's IDs (no monitor at all), in a child process;
+2. **replay**: ``cvsi-can replay LOG -o OUT.log`` in a child process, and again with
+   ``--csv OUT.csv``.
+
+Every figure is the child's CPU time (user + system, from ``wait4``: on a shared machine
+other jobs inflate wall time, not CPU time). **End to end** is the whole child, start-up
+included; **in-loop** is the time inside the loop (the baseline's ``for msg in LogReader``,
+the replay's ``replay_file``). The ratio columns are baseline / replay of the same run.
+``us/tick`` is the replay's in-loop CPU per output tick (parse, decode, core, output: all of
+it); ``csv us/tick`` is (in-loop with --csv - without) / ticks. Peak RSS is the replay
+child's ``VmHWM``.
+
+    python benchmarks/replay_throughput.py                       # 2 M frames per log
+    python benchmarks/replay_throughput.py --frames 300000 --logs bench,rav4
+    python benchmarks/replay_throughput.py --memory 1000000,20000000   # peak RSS against length
+    python benchmarks/replay_throughput.py --startup             # start-up CPU and import time only
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import subprocess
 import sys
@@ -39,16 +49,24 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cvsi_can.config import load_config  # noqa: E402
 from cvsi_can.crc import TABLE  # noqa: E402
 
 DBC = ROOT / "cvsi_can" / "dbc" / "cvsi.dbc"
+RAV4_DBC = ROOT / "cvsi_can" / "dbc" / "toyota_rav4.dbc"
+RAV4_LOG = ROOT / "tests" / "files" / "rav4" / "rav4-comma2k19-seg40.log"
 SWA_ID, ESP_ID, WHEEL_ID = 0xC2, 0x130, 0x1A0
+RAV4_IDS = (0x24, 0x25, 0xAA)
 RELEVANT_RATE = 250.0  # frames/s of the three input messages
 I_ST, L, VCH2 = 13.5, 2.73, 624.96
 _HEX = np.frombuffer(b"0123456789ABCDEF", dtype=np.uint8)
 _CRC = np.asarray(TABLE, dtype=np.uint8)
 LINE = 46  # "(1700000000.000000) can0 123#0011223344556677\n"
+T0_US = 1_700_000_000_000_000
+# background IDs: none of the default profile's, nor its output (0x3E0)
+POOL = np.array([i for i in range(0x080, 0x7F0, 0x2B) if i not in (SWA_ID, ESP_ID, WHEEL_ID, 0x3E0)][:40])
+
+
+# --------------------------------------------------------------------------- logs
 
 
 def _crc(payload: np.ndarray, data_id: int) -> np.ndarray:
@@ -105,6 +123,7 @@ def _input_frames(k0: int, k1: int, t0_us: int, rng: np.random.Generator) -> tup
 
 
 def _format(ts_us: np.ndarray, ids: np.ndarray, payload: np.ndarray) -> bytes:
+    """candump -L lines of 8-byte standard frames on can0 (vectorized)."""
     n = ts_us.size
     m = np.empty((n, LINE), np.uint8)
     sec, us = np.divmod(ts_us, 1_000_000)
@@ -125,22 +144,20 @@ def _format(ts_us: np.ndarray, ids: np.ndarray, payload: np.ndarray) -> bytes:
 
 
 def generate(path: Path, frames: int, relevant_share: float = 0.10, seed: int = 1) -> float:
-    """Write the benchmark log; returns its duration in s.  Bounded memory (1 M frames at a time)."""
+    """The benchmark log; returns its duration in s.  Bounded memory (1 M frames at a time)."""
     rng = np.random.default_rng(seed)
-    t0_us = 1_700_000_000_000_000
     slots = round(frames * relevant_share / RELEVANT_RATE * 100)  # 10 ms slots
-    pool = np.array([i for i in range(0x080, 0x7F0, 0x2B) if i not in (SWA_ID, ESP_ID, WHEEL_ID, 0x3E0)][:40])
     per_slot_other = frames / slots - 2.5
     block = max(1, int(1_000_000 / (per_slot_other + 2.5)))
     written = 0
     with path.open("wb") as fh:
         for k0 in range(0, slots, block):
             k1 = min(slots, k0 + block)
-            t_in, id_in, pl_in = _input_frames(k0, k1, t0_us, rng)
+            t_in, id_in, pl_in = _input_frames(k0, k1, T0_US, rng)
             target = round(frames * (k1 / slots)) - written - t_in.size
             n_other = max(0, target)
-            t_other = t0_us + k0 * 10_000 + np.sort(rng.integers(0, (k1 - k0) * 10_000, n_other))
-            id_other = rng.choice(pool, n_other)
+            t_other = T0_US + k0 * 10_000 + np.sort(rng.integers(0, (k1 - k0) * 10_000, n_other))
+            id_other = rng.choice(POOL, n_other)
             pl_other = rng.integers(0, 256, (n_other, 8), dtype=np.uint8)
             ts = np.concatenate((t_in, t_other))
             ids = np.concatenate((id_in, id_other))
@@ -151,107 +168,172 @@ def generate(path: Path, frames: int, relevant_share: float = 0.10, seed: int = 
     return slots / 100.0
 
 
-def _now() -> tuple[float, float]:
-    return time.perf_counter(), time.process_time()
+def generate_mix(path: Path, frames: int, relevant_share: float = 0.14, seeds: int = 3) -> float:
+    """42 simulated drives one after the other (every scenario at seeds 0..seeds-1), background
+    traffic on POOL, repeated and time-shifted up to ``frames`` lines; returns the duration in s."""
+    from cvsi_can.config import load_config
+    from cvsi_can.sim import SCENARIOS, simulate_drive
+
+    cfg = load_config(None, "default")
+    rng = np.random.default_rng(7)
+    ts_l, id_l, pl_l = [], [], []
+    t_off = 0
+    for seed in range(seeds):
+        for name in SCENARIOS:
+            drive = simulate_drive(cfg, name, seed=seed)
+            fr = [f for f in drive.frames if len(f.data) == 8 and not f.is_extended_id]
+            ts = np.array([round(f.timestamp * 1e6) for f in fr], np.int64) + t_off
+            ts_l.append(ts)
+            id_l.append(np.array([f.arbitration_id for f in fr], np.int64))
+            pl_l.append(np.frombuffer(b"".join(f.data for f in fr), np.uint8).reshape(-1, 8))
+            t_off = int(ts[-1]) + 100_000  # 0.1 s between drives (within --max-gap)
+    ts_in, id_in, pl_in = np.concatenate(ts_l), np.concatenate(id_l), np.concatenate(pl_l)
+    span = t_off
+    n_other = round(ts_in.size * (1 - relevant_share) / relevant_share)
+    t_other = np.sort(rng.integers(0, span, n_other))
+    ts = np.concatenate((ts_in, t_other))
+    ids = np.concatenate((id_in, rng.choice(POOL, n_other)))
+    pl = np.concatenate((pl_in, rng.integers(0, 256, (n_other, 8), dtype=np.uint8)))
+    order = np.argsort(ts, kind="stable")
+    ts, ids, pl = ts[order], ids[order], pl[order]
+    written = 0
+    rep = 0
+    with path.open("wb") as fh:
+        while written < frames:
+            take = min(ts.size, frames - written)
+            fh.write(_format(T0_US + rep * span + ts[:take], ids[:take], pl[:take]))
+            written += take
+            rep += 1
+    return (rep - 1) * span / 1e6 + float(ts[take - 1]) / 1e6
 
 
-def _since(start: tuple[float, float]) -> tuple[float, float]:
-    """(wall, CPU) seconds since ``start``; the CPU time is what other jobs on the machine do not inflate."""
-    return time.perf_counter() - start[0], time.process_time() - start[1]
+def generate_rav4(path: Path, frames: int) -> float:
+    """The RAV4 recording repeated, each copy shifted to follow the last; returns the duration in s."""
+    lines = RAV4_LOG.read_bytes().splitlines()
+    ts = np.array([int(x[1 : x.index(b")")].replace(b".", b"")) for x in lines], np.int64)
+    rest = [x[x.index(b")") :] for x in lines]
+    step = int(ts[-1] - ts[0]) + 11_000  # one 89 Hz cycle after the last frame
+    written = 0
+    rep = 0
+    with path.open("wb") as fh:
+        while written < frames:
+            take = min(len(lines), frames - written)
+            base = ts[:take] - ts[0] + T0_US + rep * step
+            sec, us = np.divmod(base, 1_000_000)
+            fh.write(
+                b"".join(
+                    b"(%d.%06d%s\n" % (s, u, r) for s, u, r in zip(sec.tolist(), us.tolist(), rest[:take], strict=True)
+                )
+            )
+            written += take
+            rep += 1
+    return ((rep - 1) * step + int(ts[take - 1] - ts[0])) / 1e6
 
 
-def baseline(path: Path) -> tuple[int, int, tuple[float, float]]:
-    import can
-    import cantools
+# --------------------------------------------------------------------------- children
 
-    db: Any = cantools.database.load_file(str(DBC))
-    ids = {SWA_ID, ESP_ID, WHEEL_ID}
-    n = rel = 0
-    start = _now()
-    for msg in can.LogReader(str(path)):
-        n += 1
-        if msg.arbitration_id in ids:
-            db.decode_message(msg.arbitration_id, msg.data)
-            rel += 1
-    return n, rel, _since(start)
-
-
-def input_stage(path: Path) -> tuple[int, int, tuple[float, float]]:
-    """The vectorized reader + decode_arrays: the baseline's work (read, select, decode)."""
-    from cvsi_can.io.candump import F_ERR, F_EXT, F_RTR, iter_chunks
-    from cvsi_can.io.dbc import Decoder
-    from cvsi_can.replay import Timeline
-
-    dec = Decoder(load_config(None, "default"))
-    keys = np.array(sorted(f["can_id"] | (1 << 32 if f["extended"] else 0) for f in dec.can_filters()), np.int64)
-    tl = Timeline(2_000_000)
-    n = samples = 0
-    start = _now()
-    for ch in iter_chunks(path):
-        eff, _ = tl.map_array(ch.ts_us)
-        n += len(ch)
-        key = ch.can_id.astype(np.int64) | ((ch.flags & F_EXT).astype(np.int64) << 32)
-        rel = np.flatnonzero(np.isin(key, keys) & ((ch.flags & (F_ERR | F_RTR)) == 0))
-        for k in np.unique(key[rel]).tolist():
-            rows = rel[key[rel] == k]
-            res = dec.decode_arrays(k & 0xFFFFFFFF, eff[rows] / 1e6, ch.payload[rows], bool(k >> 32), ch.length[rows])
-            samples += sum(v[0].size for v in res.values())
-    return n, samples, _since(start)
-
-
-class _TimedCore:
-    """MonitorCore with the CPU time inside ``tick`` summed (delegation: the compiled
-    MonitorCore is a native class, which can be neither patched nor subclassed)."""
-
-    spent = 0.0
-    ticks = 0
-
-    def __init__(self, config: Any) -> None:
-        from cvsi_can.core import MonitorCore
-
-        self._core = MonitorCore(config)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._core, name)
-
-    def tick(self, now: float) -> Any:
-        t = time.process_time()
-        r = self._core.tick(now)
-        _TimedCore.spent += time.process_time() - t
-        _TimedCore.ticks += 1
-        return r
-
-
-def full_replay(path: Path, out: Path, timed: bool) -> tuple[object, tuple[float, float], float, int]:
-    """The replay as ``cvsi-can replay`` runs it; ``timed`` also sums the time inside the core's tick
-    (which costs the two clock reads per tick it measures, so the untimed run gives the rate)."""
-    from cvsi_can import replay
-
-    _TimedCore.spent, _TimedCore.ticks = 0.0, 0
-    orig = replay.MonitorCore
-    if timed:
-        replay.MonitorCore = _TimedCore  # type: ignore[misc,assignment]
-    start = _now()
-    try:
-        s = replay.replay_file(path, load_config(None, "default"), log_out=out)
-    finally:
-        replay.MonitorCore = orig  # type: ignore[misc]
-    return s, _since(start), _TimedCore.spent, _TimedCore.ticks
-
-
-_CHILD = """
-import sys, time, dataclasses
-from cvsi_can.config import load_config
-from cvsi_can.replay import replay_file
-cfg = load_config(None, "default")
-cfg = cfg.replace(loop=dataclasses.replace(cfg.loop, rate=10.0))
-t = time.perf_counter()
-s = replay_file(sys.argv[1], cfg, log_out=sys.argv[2])
-# VmHWM is this process's own peak (ru_maxrss would include the parent's RSS at fork: Linux folds
-# the pre-exec high-water mark into it)
-hwm = next(int(x.split()[1]) for x in open("/proc/self/status") if x.startswith("VmHWM:"))
-print(s.frames, s.ticks, time.perf_counter() - t, hwm)
+_BASELINE = """
+import sys, time
+t = time.process_time()
+import can, cantools
+db = cantools.database.load_file(sys.argv[2])
+ids = {int(x) for x in sys.argv[3].split(",")}
+n = rel = 0
+t = time.process_time()
+for msg in can.LogReader(sys.argv[1]):
+    n += 1
+    if msg.arbitration_id in ids:
+        db.decode_message(msg.arbitration_id, msg.data)
+        rel += 1
+loop = time.process_time() - t
+print(n, rel, loop)
 """
+
+# cvsi-can replay as installed, with replay_file timed (the in-loop figure) and VmHWM at exit
+_REPLAY = """
+import json, os, sys, time
+import cvsi_can.replay as r
+_orig = r.replay_file
+_t = []
+def _timed(*a, **k):
+    t = time.process_time()
+    s = _orig(*a, **k)
+    _t.append((time.process_time() - t, s.frames, s.ticks))
+    return s
+r.replay_file = _timed
+from cvsi_can.cli import main
+rc = main(sys.argv[2:])
+hwm = next(int(x.split()[1]) for x in open("/proc/self/status") if x.startswith("VmHWM:"))
+with open(sys.argv[1], "w") as fh:
+    json.dump({"rc": rc, "loop": _t, "hwm_kb": hwm}, fh)
+"""
+
+
+def run_child(argv: list[str]) -> tuple[str, float]:
+    """Run a child python; (its stdout, its CPU seconds: user + system, from the rusage of the
+    reaped children before and after)."""
+    import resource
+
+    def cpu() -> float:
+        ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return ru.ru_utime + ru.ru_stime
+
+    before = cpu()
+    p = subprocess.Popen([sys.executable, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT)
+    out, err = p.communicate()
+    if p.returncode:
+        raise RuntimeError(f"{argv[:3]} failed ({p.returncode}): {err.decode()[-2000:]}")
+    return out.decode(), cpu() - before
+
+
+def baseline(log: Path, dbc: Path, ids: tuple[int, ...]) -> dict[str, Any]:
+    out, cpu = run_child(["-c", _BASELINE, str(log), str(dbc), ",".join(map(str, ids))])
+    n, rel, loop = out.split()
+    return {"frames": int(n), "relevant": int(rel), "loop": float(loop), "total": cpu}
+
+
+def replay(log: Path, profile: str, work: Path, csv: bool, extra: tuple[str, ...] = ()) -> dict[str, Any]:
+    stats = work / "stats.json"
+    args = ["replay", str(log), "--profile", profile, "-o", str(work / "out.log"), "--no-progress", *extra]
+    if csv:
+        args += ["--csv", str(work / "out.csv")]
+    _, cpu = run_child(["-c", _REPLAY, str(stats), *args])
+    d = json.loads(stats.read_text())
+    loop, frames, ticks = d["loop"][0]
+    return {"frames": frames, "ticks": ticks, "loop": loop, "total": cpu, "hwm_mb": d["hwm_kb"] / 1024}
+
+
+def startup(work: Path) -> None:
+    """CPU of ``cvsi-can replay`` on a 200-line log, and whether python-can / cantools were imported."""
+    tiny = work / "tiny.log"
+    tiny.write_bytes(b"".join(RAV4_LOG.read_bytes().splitlines(keepends=True)[:200]))
+    for label in ("first run (builds the plan cache)", "next run"):
+        _, cpu = run_child(
+            ["-m", "cvsi_can", "replay", str(tiny), "--profile", "toyota-rav4", "-o", str(work / "t.out")]
+        )
+        print(f"start-up  cvsi-can replay of a 200-line candump log, {label}: {cpu:.3f} s CPU")
+    probe = (
+        "import sys; from cvsi_can.cli import main; main(sys.argv[1:]);"
+        "print(' '.join(m for m in ('can', 'cantools', 'pandas', 'asammdf') if m in sys.modules) or '-')"
+    )
+    out, _ = run_child(["-c", probe, "replay", str(tiny), "--profile", "toyota-rav4", "-o", str(work / "t.out")])
+    print(f"          modules of python-can/cantools imported by it: {out.strip()}")
+    r = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "cvsi_can", "replay", str(tiny), "-o", str(work / "t.out")],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    top = []
+    for line in r.stderr.splitlines():
+        parts = line.removeprefix("import time:").split("|")
+        if len(parts) == 3 and parts[1].strip().isdigit() and not parts[2].startswith("  "):
+            top.append((int(parts[1]), parts[2].strip()))  # a top-level import: (cumulative us, name)
+    top.sort(reverse=True)
+    print(
+        "          -X importtime, largest top-level imports (ms): "
+        + ", ".join(f"{n} {c / 1000:.0f}" for c, n in top[:6])
+    )
 
 
 def _core_kind() -> str:
@@ -260,72 +342,92 @@ def _core_kind() -> str:
     return "compiled (mypyc)" if not core.__file__.endswith(".py") else "pure Python"
 
 
-def memory(path: Path, out: Path) -> tuple[int, int, float, int]:
-    r = subprocess.run(
-        [sys.executable, "-c", _CHILD, str(path), str(out)], capture_output=True, text=True, check=True, cwd=ROOT
-    )
-    frames, ticks, secs, rss_kb = r.stdout.split()
-    return int(frames), int(ticks), float(secs), int(rss_kb)
+LOGS = {
+    "bench": ("benchmark log (10 % inputs)", "default", DBC, (SWA_ID, ESP_ID, WHEEL_ID)),
+    "mix": ("42 simulated drives + background (14 %)", "default", DBC, (SWA_ID, ESP_ID, WHEEL_ID)),
+    "rav4": ("RAV4 recording repeated (28 %)", "toyota-rav4", RAV4_DBC, RAV4_IDS),
+}
+
+
+def build(kind: str, path: Path, frames: int) -> float:
+    if kind == "bench":
+        return generate(path, frames)
+    if kind == "mix":
+        return generate_mix(path, frames)
+    return generate_rav4(path, frames)
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--frames", type=int, default=2_000_000)
-    ap.add_argument("--memory", default="1000000,20000000", help="comma-separated line counts ('' = skip)")
-    ap.add_argument("--keep", metavar="DIR", help="generate into DIR and keep the files")
+    ap.add_argument("--frames", type=int, default=2_000_000, help="lines per log (default 2 M)")
+    ap.add_argument("--logs", default="bench,mix,rav4", help="which logs: bench, mix, rav4 (comma-separated)")
+    ap.add_argument("--no-csv", action="store_true", help="skip the --csv runs")
+    ap.add_argument("--memory", default="", help="also: peak RSS at these line counts (bench log, 10 Hz)")
+    ap.add_argument("--startup", action="store_true", help="only the start-up figures")
+    ap.add_argument("--keep", metavar="DIR", help="generate into DIR and keep (and reuse) the logs")
     args = ap.parse_args()
     tmp = tempfile.TemporaryDirectory(prefix="cvsi-replay-bench-") if not args.keep else None
     work = Path(args.keep) if args.keep else Path(tmp.name)  # type: ignore[union-attr]
     work.mkdir(parents=True, exist_ok=True)
     try:
-        log = work / "bench.log"
-        t = time.perf_counter()
-        dur = generate(log, args.frames)
-        print(
-            f"log: {args.frames:,} frames, {log.stat().st_size / 1e6:.0f} MB, {dur:.0f} s of driving, 10 % inputs"
-            f" (generated in {time.perf_counter() - t:.1f} s)"
+        print(f"core: {_core_kind()}; CPU seconds of each child process (user + system)")
+        startup(work)
+        if args.startup:
+            return 0
+        rows = []
+        for kind in [k.strip() for k in args.logs.split(",") if k.strip()]:
+            label, profile, dbc, ids = LOGS[kind]
+            log = work / f"{kind}-{args.frames}.log"
+            if not log.exists():
+                t = time.perf_counter()
+                dur = build(kind, log, args.frames)
+                print(f"log {kind}: {label}, {log.stat().st_size / 1e6:.0f} MB, {dur:.0f} s"
+                      f" (built in {time.perf_counter() - t:.1f} s)")  # fmt: skip
+            b = baseline(log, dbc, ids)
+            r = replay(log, profile, work, csv=False)
+            c = None if args.no_csv else replay(log, profile, work, csv=True)
+            assert r["frames"] == b["frames"], (r, b)
+            rows.append((kind, b, r, c))
+        print()
+        head = (
+            f"{'log':6} {'frames':>9} {'rel %':>5} {'ticks':>8} | {'baseline s':>10} {'(loop)':>7} |"
+            f" {'replay s':>8} {'(loop)':>7} {'e2e x':>6} {'loop x':>6} {'us/tick':>7} |"
+            f" {'+csv s':>7} {'e2e x':>6} {'csv us/tick':>11} | {'RSS MB':>6}"
         )
-        n, rel, (wb, tb) = baseline(log)
-        print("rates are per CPU second of this process (wall-clock seconds in brackets)")
-        print(
-            f"baseline  python-can LogReader + cantools decode_message: {n / tb:>12,.0f} frames/s"
-            f"  ({tb:.2f} s [{wb:.2f}], {rel:,} decoded)"
-        )
-        n2, samples, (wi, ti) = input_stage(log)
-        assert n2 == n
-        print(
-            f"input     vectorized reader + decode_arrays:            {n / ti:>12,.0f} frames/s"
-            f"  ({ti:.2f} s [{wi:.2f}], {samples:,} samples)"
-        )
-        s, (wr, tr), _, _ = full_replay(log, work / "out.log", timed=False)
-        assert s.frames == n and not s.rejections, s.format()  # type: ignore[attr-defined]
-        _, (_, tr_timed), t_core, ticks = full_replay(log, work / "out.log", timed=True)
-        print(
-            f"replay    cvsi-can replay -o OUT.log (vectorized):      {n / tr:>12,.0f} frames/s"
-            f"  ({tr:.2f} s [{wr:.2f}], {ticks:,} ticks; the core {_core_kind()})"
-        )
-        print(
-            f"          of which MonitorCore.tick (a second, timed run): {t_core:.2f} s"
-            f" = {t_core / ticks * 1e6:.1f} us/tick"
-            f" ({t_core / tr_timed * 100:.0f} % of that run); the rest {(tr_timed - t_core) / n * 1e6:.2f} us/frame"
-        )
-        print(
-            f"ratio     input stage / baseline: {tb / ti:.1f}x    full replay / baseline: {tb / tr:.1f}x"
-        )
-        sizes = [int(x) for x in args.memory.split(",") if x.strip()]
-        for size in sizes:
-            p = work / f"mem{size}.log"
-            generate(p, size, seed=2)
-            frames, mticks, secs, rss = memory(p, work / f"mem{size}.out.log")
-            print(
-                f"memory    {frames:>11,} lines: peak RSS {rss / 1024:7.1f} MB"
-                f"  ({secs:.1f} s, {mticks:,} ticks at 10 Hz, {frames / secs:,.0f} frames/s)"
+        print(head)
+        print("-" * len(head))
+        for kind, b, r, c in rows:
+            n = b["frames"]
+            per_tick = r["loop"] / r["ticks"] * 1e6
+            line = (
+                f"{kind:6} {n:>9,} {100 * b['relevant'] / n:>5.1f} {r['ticks']:>8,} |"
+                f" {b['total']:>10.2f} {b['loop']:>7.2f} | {r['total']:>8.2f} {r['loop']:>7.2f}"
+                f" {b['total'] / r['total']:>6.1f} {b['loop'] / r['loop']:>6.1f} {per_tick:>7.2f} |"
             )
-            p.unlink()
+            if c is not None:
+                dt = (c["loop"] - r["loop"]) / r["ticks"] * 1e6
+                line += f" {c['total']:>7.2f} {b['total'] / c['total']:>6.1f} {dt:>11.2f} |"
+            else:
+                line += f" {'-':>7} {'-':>6} {'-':>11} |"
+            print(line + f" {max(r['hwm_mb'], c['hwm_mb'] if c else 0):>6.1f}")
+        print("e2e x = baseline end to end / replay end to end (start-up included); loop x = in-loop ratio;")
+        print("us/tick = replay in-loop CPU per output tick (everything: parse, decode, core, output)")
+        for size in [int(x) for x in args.memory.split(",") if x.strip()]:
+            p = work / f"mem{size}.log"
+            if not p.exists():
+                generate(p, size, seed=2)
+            m = replay(p, "default", work, csv=False, extra=("--config", str(_rate10(work))))
+            print(f"memory    {m['frames']:>11,} lines: peak RSS {m['hwm_mb']:7.1f} MB ({m['total']:.1f} s CPU, 10 Hz)")
     finally:
         if tmp is not None:
             tmp.cleanup()
     return 0
+
+
+def _rate10(work: Path) -> Path:
+    p = work / "rate10.toml"
+    p.write_text('profile = "default"\n[loop]\nrate = 10.0\n')
+    return p
 
 
 if __name__ == "__main__":
