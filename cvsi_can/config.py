@@ -298,6 +298,13 @@ def _coerce(value: Any, tp: Any, key: str, md: dict[str, Any]) -> Any:
     elif tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"got {value!r}; expected a string", key=key)
+    elif tp == tuple[int, ...]:
+        if isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+            value = tuple(value)
+        else:
+            raise ConfigError(f"got {value!r}; expected a list of integers (raw values, e.g. [255, 254])", key=key)
+        if any(abs(v) >= 1 << 64 for v in value):
+            raise ConfigError("got an integer wider than 64 bits; expected raw values of a CAN signal", key=key)
     elif tp == tuple[str, ...]:
         if isinstance(value, str):
             value = (value,)
@@ -390,6 +397,18 @@ def _validate(cfg: Config) -> None:
         family = "wheel_speed" if q.startswith("wheel_speed") else q
         if src.unit not in UNITS[family]:
             raise ConfigError(f"got {src.unit!r}; expected one of {', '.join(UNITS[family])}", key=f"signals.{q}.unit")
+    for q, src in cfg.signals.sources.items():
+        qs = src.quality
+        if qs.signal and not qs.ok:
+            raise ConfigError(
+                f"quality signal {qs.signal!r} given but no accepted raw values; expected e.g. "
+                f'quality = {{ signal = "{qs.signal}", ok = [3] }}',
+                key=f"signals.{q}.quality.ok",
+            )
+        if qs.ok and not qs.signal:
+            raise ConfigError("accepted values given but no quality signal", key=f"signals.{q}.quality.signal")
+        if any(v < 0 for v in qs.ok):
+            raise ConfigError(f"got {list(qs.ok)}; expected unsigned raw values", key=f"signals.{q}.quality.ok")
     missing = [q for q in QUANTITIES[:5] if q not in cfg.signals.sources]
     if missing:
         raise ConfigError(f"the profile gives no source for {', '.join(missing)}", key="signals")

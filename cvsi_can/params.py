@@ -331,6 +331,24 @@ QUANTITIES: tuple[str, ...] = (
 
 
 @dataclass(frozen=True)
+class QualitySource:
+    """A quality / validity signal that says whether a quantity's value can be used.
+
+    ``quality = { signal = "YAW_QF", ok = [3] }``: in every frame of the quantity's message,
+    the raw value of ``signal`` must be one of ``ok``; otherwise the quantity is implausible
+    (not held as a value; not an alarm).  Typical: a yaw sensor's quality field (3 = OK,
+    1 = no data, 0 = faulty), a steering sensor's "not initialised" bit at power-up.
+    """
+
+    signal: str = field(
+        default="", metadata=meta("quality/validity signal in the same message; empty = none (docs/configuration.md)")
+    )
+    ok: tuple[int, ...] = field(
+        default=(), metadata=meta("raw values of that signal meaning the value is usable (e.g. [3])")
+    )
+
+
+@dataclass(frozen=True)
 class SignalSource:
     """Where one physical quantity comes from on the bus.
 
@@ -357,14 +375,28 @@ class SignalSource:
     dbc: str = field(default="", metadata=meta("DBC file for this signal; empty = [signals].dbc"))
     counter_signal: str = field(
         default="",
-        metadata=meta("alive-counter signal of this quantity's message (VW: LWI_BZ); empty = [signals].counter_signal"),
+        metadata=meta(
+            "alive-counter signal of this quantity's message (VW: LWI_BZ); empty = [signals].counter_signal "
+            "(a name the message does not have skips the check for it)"
+        ),
     )
     crc_signal: str = field(
         default="", metadata=meta("CRC signal of this quantity's message; empty = [signals].crc_signal")
     )
     timeout: float = field(
-        default=0.0, metadata=meta("staleness timeout; 0 = stale_factor x the DBC cycle time", "s", (0.0, 60.0))
+        default=0.0,
+        metadata=meta(
+            "staleness timeout; 0 = stale_factor x the DBC cycle time (0.5 s when the DBC gives none)", "s", (0.0, 60.0)
+        ),
     )
+    invalid: tuple[int, ...] = field(
+        default=(),
+        metadata=meta(
+            "raw values of the signal(s) that are no measurement (beside the DBC value-table names of "
+            "docs/configuration.md); rejected as sna"
+        ),
+    )
+    quality: QualitySource = field(default_factory=QualitySource)
 
 
 @dataclass(frozen=True)
@@ -375,7 +407,8 @@ class SignalsParams:
         default="cvsi.dbc", metadata=meta("default DBC for every input (relative to the config file, or a shipped DBC)")
     )
     counter_signal: str = field(
-        default="Counter", metadata=meta("name of the alive-counter signal, checked where a message has it")
+        default="Counter",
+        metadata=meta('name of the alive-counter signal, checked where a message has it; "" = no counter check'),
     )
     crc_signal: str = field(
         default="CRC", metadata=meta("name of the CRC-8/SAE-J1850 signal, checked where a message has it")

@@ -20,20 +20,47 @@ trusted is dropped and counted in :attr:`Decoder.rejections` under ``(quantity, 
              1..``signals.max_counter_jump`` (a repeat is a duplicated frame, a step back a
              reordered one); the first frame, and the first after a gap longer than
              ``loop.stale_factor`` cycle times, is accepted
-``sna``      a raw value the DBC names SNA (``VAL_``, case-insensitive)
+``sna``      a raw value that is no measurement: one the DBC's value table (``VAL_``) names
+             with a name of :data:`INVALID_VALUE_NAMES` (SNA, Fault, Init, NoDataExists, ...;
+             case, spaces and underscores ignored), or one the profile lists in
+             ``signals.<quantity>.invalid``
+``quality``  the profile's ``signals.<quantity>.quality`` signal (same message) holds a raw
+             value not in its ``ok`` list: the quantity is then delivered as a NaN sample,
+             which the core reads as *implausible* (not stale, not an alarm) until a frame
+             with a good quality value arrives
 ``range``    the physical value lies outside the DBC signal's ``[min|max]``
 ``decode``   the value is not finite (cannot happen with integer raw values; kept as a guard)
 
 A message-level rejection (dlc, crc, counter) is counted once for every quantity the
 message carries, so the counts read "how many yaw-rate samples were lost, and why".
+
+Where the per-signal decode rules live (plain data, for anything that compiles a decode
+plan from a :class:`Decoder`): the invalid raw values of a signal are
+:attr:`SignalCodec.invalid` (unsigned raw ints: the value-table names of
+:data:`INVALID_VALUE_NAMES` plus the profile's ``invalid`` list), read through
+``_QuantityPlan.parts`` and, flattened, through ``_MessagePlan.simple``; a quantity's quality
+rule is ``_QuantityPlan.quality`` (the quality signal's codec) and
+``_QuantityPlan.quality_ok`` (accepted unsigned raw values); a quantity with a quality rule
+always takes the general path (``_MessagePlan.general``).  Both rules are applied in
+:meth:`Decoder._decode_general` / the ``simple`` loop of :meth:`Decoder.decode` and, the same
+arithmetic on arrays, in :meth:`Decoder.decode_arrays`.
+
+Cycle times: each message's ``GenMsgCycleTime`` is read at load; a needed message without one
+is named in :attr:`Decoder.warnings` (and logged once) with the fallback used (staleness
+after :data:`NO_CYCLE_TIME_TIMEOUT` s unless ``signals.<quantity>.timeout`` is set; the counter
+resynchronises after 1 s).  The interval between frames of each message is measured from
+traffic (median of the last :data:`CYCLE_WINDOW` intervals): :meth:`Decoder.cycle_times`
+reports it beside the DBC's, flagging a disagreement of more than 50 %.
 """
 
 from __future__ import annotations
 
 import collections
+import logging
 import math
 import os
 import re
+import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -50,18 +77,80 @@ from ..types import INPUT_GROUPS, Cvsi, EstimatorKind, Sample, TickOutput
 from .outputs import printable
 
 __all__ = [
+    "CYCLE_WINDOW",
+    "INVALID_VALUE_NAMES",
+    "NO_CYCLE_TIME_TIMEOUT",
     "REASONS",
     "UNIT_FACTORS",
+    "CycleTime",
     "Decoder",
     "Encoder",
     "SignalCodec",
     "check_output_id",
+    "is_invalid_label",
     "load_dbc",
     "payload_words",
     "unit_factor",
 ]
 
-REASONS: tuple[str, ...] = ("dlc", "crc", "counter", "sna", "range", "decode")
+REASONS: tuple[str, ...] = ("dlc", "crc", "counter", "sna", "quality", "range", "decode")
+
+log = logging.getLogger(__name__)
+
+# Value-table names (VAL_) that mark a raw value as no measurement, compared after lowering the
+# case and dropping spaces, underscores, hyphens, dots and slashes ("Not available" =
+# "not_available" = "NOTAVAILABLE").  Whole names only: "NoError" or "Init_Done" are not in it.
+# docs/configuration.md lists them (tests/test_profile_robustness.py keeps the two equal).
+INVALID_VALUE_NAMES: tuple[str, ...] = (
+    "sna",
+    "signalnotavailable",
+    "notavailable",
+    "na",
+    "unavailable",
+    "novalue",
+    "nodata",
+    "nodataexists",
+    "invalid",
+    "notvalid",
+    "invalidvalue",
+    "error",
+    "err",
+    "fault",
+    "faulty",
+    "failure",
+    "failed",
+    "defect",
+    "init",
+    "initializing",
+    "initialising",
+    "initvalue",
+    "notinitialized",
+    "notinitialised",
+    "uninitialized",
+    "uninitialised",
+    "unknown",
+    "undefined",
+    "fehler",
+    "ungueltig",
+    "ungültig",
+    "nichtverfuegbar",
+    "nichtverfügbar",
+)
+_INVALID_NAMES = frozenset(INVALID_VALUE_NAMES)
+_LABEL_NOISE = re.compile(r"[\s_\-./]+")
+
+# staleness timeout (s) of an input whose DBC message has no cycle time (the core's DEFAULT_TIMEOUT)
+NO_CYCLE_TIME_TIMEOUT = 0.5
+# frame intervals per message kept for the measured cycle time (their median)
+CYCLE_WINDOW = 64
+_CYCLE_MIN_INTERVALS = 8  # fewer than this: not measured yet
+CYCLE_DISAGREEMENT = 0.5  # |measured - DBC| / DBC beyond this is reported
+
+
+def is_invalid_label(label: object) -> bool:
+    """Whether a value-table name marks its raw value as no measurement (:data:`INVALID_VALUE_NAMES`)."""
+    return _LABEL_NOISE.sub("", str(label)).lower() in _INVALID_NAMES
+
 
 _EXT = 1 << 31
 # Returned for every frame that yields nothing; callers must not mutate it.
@@ -118,12 +207,21 @@ class SignalCodec:
     biased_max: int
     minimum: float | None
     maximum: float | None
-    sna: frozenset[int] = field(default_factory=frozenset)  # unsigned raw values named SNA
+    sna: frozenset[int] = field(default_factory=frozenset)  # unsigned raw values named SNA (the Encoder's)
     message_length: int = 8
+    # unsigned raw values that are no measurement (decoding): value-table names of
+    # INVALID_VALUE_NAMES (SNA included) and the profile's ``invalid`` list
+    invalid: frozenset[int] = field(default_factory=frozenset)
 
     @classmethod
-    def from_cantools(cls, signal: Any, message_length: int, *, where: str = "") -> SignalCodec:
-        """Compile a ``cantools`` signal of a message ``message_length`` bytes long."""
+    def from_cantools(
+        cls, signal: Any, message_length: int, *, where: str = "", invalid: Sequence[int] = ()
+    ) -> SignalCodec:
+        """Compile a ``cantools`` signal of a message ``message_length`` bytes long.
+
+        ``invalid``: raw values (signed or unsigned, as the user wrote them) that are no
+        measurement beside the value-table names; each must fit the field (ConfigError on ``where``).
+        """
         name = signal.name
         if signal.is_float:
             raise ConfigError(f"signal {name} is an IEEE float; only integer signals are supported", key=where)
@@ -166,9 +264,21 @@ class SignalCodec:
         lo = lo_raw if r_lo is None else max(lo_raw, r_lo)
         hi = hi_raw if r_hi is None else min(hi_raw, r_hi)
         sna: set[int] = set()
+        bad: set[int] = set()
         for raw_value, label in (signal.choices or {}).items():
             if str(label).strip().lower() == "sna":
                 sna.add(int(raw_value) & mask)
+            if is_invalid_label(label):
+                bad.add(int(raw_value) & mask)
+        for r in invalid:
+            if not (-sign_bit if sign_bit else 0) <= r <= mask:
+                lo_s = -sign_bit if sign_bit else 0
+                raise ConfigError(
+                    f"raw value {r} does not fit signal {name} ({length} bits"
+                    f"{', signed' if sign_bit else ''}: {lo_s}..{mask})",
+                    key=where.replace(".signal", ".invalid") if where.endswith(".signal") else where,
+                )
+            bad.add(r & mask)
         return cls(
             name=name,
             byteorder=byteorder,
@@ -185,6 +295,7 @@ class SignalCodec:
             maximum=maximum,
             sna=frozenset(sna),
             message_length=message_length,
+            invalid=frozenset(bad),
         )
 
     # -- decoding (int or numpy array) -------------------------------------------------
@@ -213,6 +324,15 @@ class SignalCodec:
             return raw in self.sna
         out = np.zeros(np.shape(raw), dtype=bool)
         for v in self.sna:
+            out |= raw == v
+        return out
+
+    def is_invalid(self, raw: Any) -> Any:
+        """Raw value is no measurement (:attr:`invalid`); int or numpy array."""
+        if isinstance(raw, int):
+            return raw in self.invalid
+        out = np.zeros(np.shape(raw), dtype=bool)
+        for v in self.invalid:
             out |= raw == v
         return out
 
@@ -312,15 +432,25 @@ def check_output_id(config: Config) -> None:
     out_msg = _get_message(out_db, out.message, key="output.message", dbc_path=out.dbc)
     can_id = out.can_id if out.can_id >= 0 else int(out_msg.frame_id)
     ext = bool(out_msg.is_extended_frame) or can_id > 0x7FF
-    origin = f"{can_id:#x}" if out.can_id >= 0 else f"{can_id:#x} (the ID of {out_msg.name}; can_id = -1)"
+    origin = (
+        f"output message {out_msg.name} on {can_id:#x} (output.can_id)"
+        if out.can_id >= 0
+        else f"{can_id:#x} (the ID of output message {out_msg.name}; can_id = -1)"
+    )
     sig = config.signals
+    input_dbcs = [
+        load_dbc(path, key="signals.dbc") for path in sorted({s.dbc or sig.dbc for s in sig.sources.values()})
+    ]
+    used = {(int(m.frame_id), bool(m.is_extended_frame)) for db in input_dbcs for m in db.messages}
+    free = next((i for i in range(can_id + 1, 0x800 if not ext else 1 << 29) if (i, ext) not in used), None)
+    hint = f" (e.g. output.can_id = {free:#x}, free in the input DBC)" if free is not None else ""
     for q, src in sig.sources.items():  # the profile's own input messages: always a conflict
         path = src.dbc or sig.dbc
         msg = _get_message(load_dbc(path, key="signals.dbc"), src.message, key=f"signals.{q}.message", dbc_path=path)
         if int(msg.frame_id) == can_id and bool(msg.is_extended_frame) == ext:
             raise ConfigError(
                 f"{origin} is the ID of message {msg.name}, the input signals.{q} is read from; the monitor "
-                "would read its own output as an input: choose an ID no input message uses",
+                f"would read its own output as an input: choose an ID no input message uses{hint}",
                 key="output.can_id",
             )
     for path in sorted({src.dbc or sig.dbc for src in sig.sources.values()}):
@@ -331,7 +461,7 @@ def check_output_id(config: Config) -> None:
                 raise ConfigError(
                     f"{origin} is the ID of message {msg.name} in input DBC {printable(path)}; the monitor "
                     "and that ECU would send on one ID (a daemon --record replayed with --ticks-from-log "
-                    "could not tell them apart): choose an ID no message of the input DBC uses",
+                    f"could not tell them apart): choose an ID no message of the input DBC uses{hint}",
                     key="output.can_id",
                 )
 
@@ -383,6 +513,8 @@ class _QuantityPlan:
     sign_negative_raw: int
     factor: float  # unit conversion x profile sign
     mux: _Mux | None
+    quality: _Part | None = None  # signals.<q>.quality.signal
+    quality_ok: frozenset[int] = frozenset()  # its accepted unsigned raw values
 
 
 @dataclass(slots=True)
@@ -401,19 +533,59 @@ class _MessagePlan:
     quantities: list[_QuantityPlan]
     names: tuple[str, ...]  # quantity names, for message-level rejections
     # single-signal quantities flattened for the hot loop:
-    # (quantity, reads_big_word, shift, mask, sna, sign_bit, biased_min, biased_max, k, c0), SI value = biased*k + c0
+    # (quantity, reads_big_word, shift, mask, invalid, sign_bit, biased_min, biased_max, k, c0),
+    # SI value = biased*k + c0
     simple: tuple[tuple[str, bool, int, int, frozenset[int], int, int, int, float, float], ...] = ()
     general: tuple[_QuantityPlan, ...] = ()
     last_counter: int = -1
     last_time: float = -math.inf
+    # measured cycle time: arrival of the last frame on this ID, the last CYCLE_WINDOW intervals
+    seen_last: float = -math.inf
+    intervals: collections.deque[float] = field(default_factory=lambda: collections.deque(maxlen=CYCLE_WINDOW))
+    timeout_set: bool = False  # every quantity of the message has its own signals.<q>.timeout
+
+
+@dataclass(frozen=True)
+class CycleTime:
+    """One needed message's cycle time: the DBC's (``GenMsgCycleTime``) and the one measured from traffic."""
+
+    message: str
+    dbc: str
+    quantities: tuple[str, ...]
+    dbc_cycle: float | None  # s
+    measured: float | None  # s; None until CYCLE_WINDOW / 8 intervals were seen
+
+    @property
+    def disagrees(self) -> bool:
+        """Measured and DBC cycle time differ by more than :data:`CYCLE_DISAGREEMENT` (50 %)."""
+        m, d = self.measured, self.dbc_cycle
+        return m is not None and d is not None and abs(m - d) > CYCLE_DISAGREEMENT * d
+
+    def describe(self) -> str:
+        """``WheelSpeeds 20.1/20 ms`` (measured/DBC), with a warning when they disagree."""
+        m = "?" if self.measured is None else f"{self.measured * 1000:.4g}"
+        d = "none" if self.dbc_cycle is None else f"{self.dbc_cycle * 1000:g}"
+        text = f"{self.message} {m}/{d} ms"
+        if self.disagrees:
+            text += " (WARNING: measured and DBC cycle time differ by more than 50 %)"
+        return text
 
 
 class Decoder:
-    """Decodes the profile's input frames to SI, ISO 8855 :class:`Sample` s (see module doc)."""
+    """Decodes the profile's input frames to SI, ISO 8855 :class:`Sample` s (see module doc).
+
+    :attr:`warnings`: what the profile leaves to a fallback (a needed message without a
+    cycle time), one line each, also logged at load.  :attr:`quality_bad`: quantity -> the
+    raw value of its quality signal, for every quantity whose latest frame said "not usable".
+    """
+
+    _warned: ClassVar[set[str]] = set()  # logged once per process (a fleet builds many decoders)
 
     def __init__(self, config: Config) -> None:
         self.config = config
         self.rejections: collections.Counter[tuple[str, str]] = collections.Counter()
+        self.quality_bad: dict[str, int] = {}
+        self.warnings: list[str] = []
         sig = config.signals
         plans: dict[tuple[str, str], _MessagePlan] = {}
         quantity_messages: dict[str, _MessagePlan] = {}
@@ -437,7 +609,9 @@ class Decoder:
                     key=f"{key}.counter_signal",
                 )
             parts = tuple(
-                self._part(msg, _get_signal(msg, s, key=f"{key}.signal", dbc_path=dbc_path), f"{key}.signal")
+                self._part(
+                    msg, _get_signal(msg, s, key=f"{key}.signal", dbc_path=dbc_path), f"{key}.signal", src.invalid
+                )
                 for s in src.signal
             )
             sign_part = None
@@ -446,12 +620,32 @@ class Decoder:
                 sign_part = self._part(msg, sign_sig, f"{key}.sign_signal")
             mux = self._mux(msg, [_get_signal(msg, s, key=f"{key}.signal", dbc_path=dbc_path) for s in src.signal], key)
             factor = src.sign * unit_factor(q, src.unit, config.vehicle.tyre_radius)
-            plan.quantities.append(_QuantityPlan(q, parts, sign_part, src.sign_negative_value, factor, mux))
+            quality, quality_ok = None, frozenset[int]()
+            if src.quality.signal:
+                qkey = f"{key}.quality.signal"
+                quality = self._part(msg, _get_signal(msg, src.quality.signal, key=qkey, dbc_path=dbc_path), qkey)
+                wide = [v for v in src.quality.ok if v > quality.codec.mask]
+                if wide:
+                    raise ConfigError(
+                        f"raw value {wide[0]} does not fit quality signal {src.quality.signal} "
+                        f"({quality.codec.length} bits: 0..{quality.codec.mask})",
+                        key=f"{key}.quality.ok",
+                    )
+                quality_ok = frozenset(src.quality.ok)
+            plan.quantities.append(
+                _QuantityPlan(q, parts, sign_part, src.sign_negative_value, factor, mux, quality, quality_ok)
+            )
             quantity_messages[q] = plan
         by_id: dict[int, _MessagePlan] = {}
         for plan in plans.values():
             plan.names = tuple(qp.quantity for qp in plan.quantities)
-            bigs = [pt.big for qp in plan.quantities for pt in (*qp.parts, qp.sign_part, qp.mux) if pt is not None]
+            plan.timeout_set = all(sig.sources[qp.quantity].timeout > 0.0 for qp in plan.quantities)
+            bigs = [
+                pt.big
+                for qp in plan.quantities
+                for pt in (*qp.parts, qp.sign_part, qp.mux, qp.quality)
+                if pt is not None
+            ]
             if plan.counter is not None:
                 bigs.append(plan.counter.big)
             plan.need_little = not all(bigs)
@@ -459,16 +653,15 @@ class Decoder:
             simple = []
             general = []
             for qp in plan.quantities:
-                if len(qp.parts) == 1 and qp.sign_part is None and qp.mux is None:
+                if len(qp.parts) == 1 and qp.sign_part is None and qp.mux is None and qp.quality is None:
                     part = qp.parts[0]
                     c = part.codec
                     k = c.scale * qp.factor
                     c0 = c.biased_offset * qp.factor
                     if not math.isfinite(abs(k) * (c.mask + 1) + abs(c0)):
                         raise ConfigError(f"signal {c.name}: scale/offset overflow", key=f"signals.{qp.quantity}")
-                    simple.append(
-                        (qp.quantity, part.big, c.shift, c.mask, c.sna, c.sign_bit, c.biased_min, c.biased_max, k, c0)
-                    )
+                    bounds = (c.sign_bit, c.biased_min, c.biased_max)
+                    simple.append((qp.quantity, part.big, c.shift, c.mask, c.invalid, *bounds, k, c0))
                 else:
                     general.append(qp)
             plan.simple = tuple(simple)
@@ -486,11 +679,29 @@ class Decoder:
         self._max_jump = self.config.signals.max_counter_jump
         self._by_quantity = quantity_messages
         self.frame_ids: frozenset[int] = frozenset(p.frame_id for p in by_id.values())
+        self._warn_cycle_times()
 
     # -- construction -----------------------------------------------------------------
-    def _part(self, msg: Any, signal: Any, key: str) -> _Part:
-        codec = SignalCodec.from_cantools(signal, msg.length, where=key)
+    def _part(self, msg: Any, signal: Any, key: str, invalid: Sequence[int] = ()) -> _Part:
+        codec = SignalCodec.from_cantools(signal, msg.length, where=key, invalid=invalid)
         return _Part(codec, codec.byteorder == "big")
+
+    def _warn_cycle_times(self) -> None:
+        """One warning per needed message without a cycle time whose staleness falls back."""
+        for plan in sorted(self._plans.values(), key=lambda p: p.frame_id):
+            if plan.cycle_time is not None or plan.timeout_set:
+                continue
+            keys = ", ".join(f"signals.{q}.timeout" for q in plan.names)
+            text = (
+                f"message {plan.name} (0x{plan.frame_id:X}, {', '.join(plan.names)}) has no cycle time "
+                f"(GenMsgCycleTime) in {printable(plan.dbc)}: its inputs go stale after the fallback "
+                f"{NO_CYCLE_TIME_TIMEOUT:g} s, whatever its real cycle; set {keys} "
+                f"(loop.stale_factor x its cycle time), or add the cycle time to the DBC"
+            )
+            self.warnings.append(text)
+            if text not in Decoder._warned:
+                Decoder._warned.add(text)
+                log.warning("%s", text)
 
     def _mux(self, msg: Any, signals: Sequence[Any], key: str) -> _Mux | None:
         muxed = [s for s in signals if s.multiplexer_ids]
@@ -553,6 +764,15 @@ class Decoder:
         plan = self._by_quantity.get(quantity)
         return None if plan is None else plan.cycle_time
 
+    def cycle_times(self) -> list[CycleTime]:
+        """Per needed message, in CAN-ID order: DBC and measured cycle time (see :class:`CycleTime`)."""
+        out = []
+        for p in sorted(self._plans.values(), key=lambda p: (p.extended, p.frame_id)):
+            iv = p.intervals
+            measured = statistics.median(iv) if len(iv) >= _CYCLE_MIN_INTERVALS else None
+            out.append(CycleTime(p.name, p.dbc, p.names, p.cycle_time, measured))
+        return out
+
     def message_of(self, quantity: str) -> str | None:
         plan = self._by_quantity.get(quantity)
         return None if plan is None else plan.name
@@ -566,6 +786,8 @@ class Decoder:
         for p in self._plans.values():
             p.last_counter = -1
             p.last_time = -math.inf
+            p.seen_last = -math.inf  # the next file's first frame is no interval of this one
+        self.quality_bad.clear()
 
     # -- hot path -----------------------------------------------------------------------
     def _reject(self, plan: _MessagePlan, reason: str) -> list[Sample]:
@@ -579,6 +801,10 @@ class Decoder:
         plan = self._plans.get(arbitration_id | _EXT if is_extended_id else arbitration_id)
         if plan is None:
             return _EMPTY
+        seen = plan.seen_last
+        plan.seen_last = timestamp
+        if seen != -math.inf:
+            plan.intervals.append(timestamp - seen)
         if len(data) != plan.length:
             return self._reject(plan, "dlc")
         if plan.crc_data_id >= 0:
@@ -605,9 +831,9 @@ class Decoder:
             if last >= 0 and 0.0 <= dt <= plan.counter_gap and not 1 <= (counter - last) & c.mask <= self._max_jump:
                 return self._reject(plan, "counter")
         out: list[Sample] = []
-        for quantity, word_is_big, shift, mask, sna, sign_bit, lo, hi, k, c0 in plan.simple:
+        for quantity, word_is_big, shift, mask, invalid, sign_bit, lo, hi, k, c0 in plan.simple:
             raw = ((big if word_is_big else little) >> shift) & mask
-            if raw in sna:
+            if raw in invalid:
                 self.rejections[(quantity, "sna")] += 1
                 continue
             b = raw ^ sign_bit
@@ -622,17 +848,29 @@ class Decoder:
         return out
 
     def _decode_general(self, qp: _QuantityPlan, little: int, big: int, timestamp: float) -> Sample | None:
-        """A quantity summed from several signals, with a sign bit, or multiplexed."""
+        """A quantity summed from several signals, with a sign bit, multiplexed, or with a quality signal."""
         mux = qp.mux
         if mux is not None:
             mc = mux.codec
             if (((big if mux.big else little) >> mc.shift) & mc.mask) not in mux.values:
                 return None  # another multiplexer page: this quantity is not in the frame
+        quality = qp.quality
+        if quality is not None:
+            qc = quality.codec
+            qraw = ((big if quality.big else little) >> qc.shift) & qc.mask
+            if qraw not in qp.quality_ok:
+                # the sensor says its value is not usable: a NaN sample, which the core holds
+                # and reports as implausible (no value invented, no staleness delay)
+                self.rejections[(qp.quantity, "quality")] += 1
+                self.quality_bad[qp.quantity] = qraw
+                return Sample(qp.quantity, math.nan, timestamp)
+            if self.quality_bad:
+                self.quality_bad.pop(qp.quantity, None)
         total: float = 0.0
         for part in qp.parts:
             c = part.codec
             raw = ((big if part.big else little) >> c.shift) & c.mask
-            if raw in c.sna:
+            if raw in c.invalid:
                 self.rejections[(qp.quantity, "sna")] += 1
                 return None
             b = raw ^ c.sign_bit
@@ -643,7 +881,7 @@ class Decoder:
         if qp.sign_part is not None:
             sc = qp.sign_part.codec
             sraw = ((big if qp.sign_part.big else little) >> sc.shift) & sc.mask
-            if sraw in sc.sna:
+            if sraw in sc.invalid:
                 self.rejections[(qp.quantity, "sna")] += 1
                 return None
             if sraw == qp.sign_negative_raw:
@@ -676,6 +914,10 @@ class Decoder:
         t = np.asarray(timestamps, dtype=np.float64)
         p = np.asarray(payloads, dtype=np.uint8)
         n = t.shape[0]
+        if n:
+            arrivals = t if plan.seen_last == -math.inf else np.concatenate(([plan.seen_last], t))
+            plan.intervals.extend(np.diff(arrivals)[-CYCLE_WINDOW:].tolist())
+            plan.seen_last = float(t[-1])
         dl = np.full(n, p.shape[1], dtype=np.int64) if lengths is None else np.asarray(lengths, dtype=np.int64)
         if p.shape[1] < plan.length:
             pad = np.zeros((n, plan.length), dtype=np.uint8)
@@ -704,10 +946,10 @@ class Decoder:
             entry = simple.get(qp.quantity)
             if entry is not None:
                 # the very float operations of decode(), so replay and daemon agree to the bit
-                _q, word_is_big, shift, mask, sna, sign_bit, lo, hi, k, c0 = entry
+                _q, word_is_big, shift, mask, invalid, sign_bit, lo, hi, k, c0 = entry
                 raw = ((big if word_is_big else little) >> shift) & mask
                 bad_sna = np.zeros(n, dtype=bool)
-                for v in sna:
+                for v in invalid:
                     bad_sna |= raw == v
                 b = raw ^ sign_bit
                 bad_range = ~bad_sna & ((b < lo) | (b > hi))
@@ -721,31 +963,53 @@ class Decoder:
             if qp.mux is not None:
                 mraw = qp.mux.codec.raw(big if qp.mux.big else little)
                 keep &= np.isin(mraw, np.fromiter(qp.mux.values, dtype=np.uint64))
+            bad_quality = self._quality_arrays(qp, big, little, keep)
             total = np.zeros(n, dtype=np.float64)
             bad_sna = np.zeros(n, dtype=bool)
             bad_range = np.zeros(n, dtype=bool)
             for part in qp.parts:
                 c = part.codec
                 raw = c.raw(big if part.big else little)
-                s = c.is_sna(raw) & ~bad_sna & ~bad_range
+                s = c.is_invalid(raw) & ~bad_sna & ~bad_range
                 bad_sna |= s
                 bad_range |= ~c.in_range(raw) & ~bad_sna & ~bad_range
                 total += c.physical(raw)
             if qp.sign_part is not None:
                 sc = qp.sign_part.codec
                 sraw = sc.raw(big if qp.sign_part.big else little)
-                s = sc.is_sna(sraw) & ~bad_sna & ~bad_range
+                s = sc.is_invalid(sraw) & ~bad_sna & ~bad_range
                 bad_sna |= s
                 total = np.where(sraw == qp.sign_negative_raw, -total, total)
             values = total * qp.factor
             bad_fin = ~np.isfinite(values) & ~bad_sna & ~bad_range
+            valued = keep & ~bad_quality  # a bad quality value is counted as that alone
             for reason, bad in (("sna", bad_sna), ("range", bad_range), ("decode", bad_fin)):
-                cnt = int((keep & bad).sum())
+                cnt = int((valued & bad).sum())
                 if cnt:
                     self.rejections[(qp.quantity, reason)] += cnt
-            keep &= ~(bad_sna | bad_range | bad_fin)
-            out[qp.quantity] = (t[keep], values[keep])
+            emit = (valued & ~(bad_sna | bad_range | bad_fin)) | (keep & bad_quality)
+            values = np.where(bad_quality, np.nan, values)
+            out[qp.quantity] = (t[emit], values[emit])
         return out
+
+    def _quality_arrays(self, qp: _QuantityPlan, big: np.ndarray, little: np.ndarray, keep: np.ndarray) -> np.ndarray:
+        """Rows of ``keep`` whose quality signal says "not usable" (counted; :attr:`quality_bad` as after them)."""
+        if qp.quality is None:
+            return np.zeros(keep.shape[0], dtype=bool)
+        qraw = qp.quality.codec.raw(big if qp.quality.big else little)
+        ok = np.isin(qraw, np.fromiter(qp.quality_ok, dtype=np.uint64, count=len(qp.quality_ok)))
+        bad = keep & ~ok
+        cnt = int(bad.sum())
+        if cnt:
+            self.rejections[(qp.quantity, "quality")] += cnt
+        rows = np.flatnonzero(keep)
+        if rows.size:
+            last = int(rows[-1])
+            if bad[last]:
+                self.quality_bad[qp.quantity] = int(qraw[last])
+            else:
+                self.quality_bad.pop(qp.quantity, None)
+        return bad
 
     def _count(self, plan: _MessagePlan, reason: str, count: int) -> None:
         if count:
