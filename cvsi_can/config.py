@@ -456,7 +456,8 @@ def load_config(path: str | Path | None = None, profile: str | None = None) -> C
     try:
         cfg: Config = _build(Config, merged, "")
         _validate(cfg)
-        from .io.dbc import check_output_id
+        # through the plan cache (io/plan.py): a cached configuration loads without cantools
+        from .io.plan import check_output_id
 
         check_output_id(cfg)
     except ConfigError as exc:

@@ -38,6 +38,7 @@ from .estimator import (
     vehicle_speed,
     yaw_rate_offset_step,
 )
+from .io import plan
 from .io.dbc import Decoder, Encoder
 from .params import QUANTITIES, ClassifierParams, EstimatorParams
 from .record import Record
@@ -431,8 +432,9 @@ class MonitorCore:
 
     def __init__(self, config: Config) -> None:
         self.config = config
-        self.decoder = Decoder(config)
-        self.encoder = Encoder(config)
+        # the DBC plans through the cache (io/plan.py): no cantools when they are cached
+        self.decoder: Decoder = plan.decoder(config)
+        self.encoder: Encoder = plan.encoder(config)
         self._ctx = StepContext.from_config(config)
         self._state = StepState()
         self._quantities: tuple[str, ...] = tuple(q for q in QUANTITIES if q in config.signals.sources)

@@ -788,9 +788,9 @@ def _is_stream(path: str) -> bool:
 
 
 def _probe_output(config: Config) -> tuple[int, bool]:
-    from .io.dbc import Encoder
+    from .io.plan import encoder
 
-    enc = Encoder(config)
+    enc = encoder(config)
     return enc.can_id, enc.is_extended_id
 
 

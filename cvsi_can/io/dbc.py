@@ -68,7 +68,6 @@ from math import sqrt as _sqrt
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
-import cantools
 import numpy as np
 
 from ..config import MAX_DBC_BYTES, Config, ConfigError, check_dbc_path, dbc_problem, read_regular_file
@@ -412,6 +411,10 @@ def load_dbc(path: str | Path, *, key: str = "signals.dbc") -> Any:
     # cantools' own default for DBC files; undefined cp1252 bytes do not stop a parse
     text = data.decode("cp1252", errors="replace")
     try:
+        # imported here, not at the top: cantools imports python-can, asammdf and pandas (0.4 s), which
+        # a replay whose plans are cached (io/plan.py) never needs
+        import cantools
+
         db = cantools.database.load_string(text, database_format="dbc", strict=False)
     except Exception as exc:  # cantools raises several parser error types
         raise ConfigError(_parse_error(exc), key=key, file=printable(p)) from None
