@@ -62,6 +62,7 @@ import can
 from .config import Config
 from .core import MonitorCore
 from .io.candump import format_line
+from .io.output_id import OutputIdWatch
 from .notify import Notifier
 from .recorder import Recorder
 from .reload import RELOAD_TIMEOUT, Reloader, ReloadResult, carry_over
@@ -105,6 +106,9 @@ class DaemonStatus:
     core_stats: dict[str, Any] = field(default_factory=dict)
     record: str = ""  # "" (not recording), "recording PATH", or why recording stopped
     reloading: bool = False
+    output_id: str = ""  # another sender on the output ID (io/output_id.py): why nothing is sent
+    quality: str = ""  # inputs whose quality signal says "not usable", with its raw value
+    cycles: str = ""  # measured vs DBC cycle time per needed message (Decoder.cycle_times)
 
     @property
     def inputs(self) -> dict[str, str]:
@@ -123,6 +127,9 @@ class DaemonStatus:
             f"reconnects {self.reconnects}; tx dropped {self.tx_dropped}"
             + ("; reload in progress" if self.reloading else "")
             + (f"; {self.record}" if self.record else "")
+            + (f"; {self.output_id}" if self.output_id else "")
+            + (f"; quality {self.quality}" if self.quality else "")
+            + (f"; cycle {self.cycles}" if self.cycles else "")
         )
 
 
@@ -199,6 +206,9 @@ class Daemon:
         self.reloads = 0
         self.reload_failures = 0
         self.last_output: TickOutput | None = None
+        # frames of other nodes on our output ID: no transmission while they send (io/output_id.py)
+        self.out_watch = OutputIdWatch.for_encoder(self.core.encoder)
+        self._now = 0.0  # tick clock of the latest tick, s
         # lateness of each tick behind its (first) deadline, ns, missed ones included (benchmarks read it)
         self.lateness_ns: deque[int] = deque(maxlen=200_000)
         self._ready_sent = False
@@ -257,7 +267,20 @@ class Daemon:
             core_stats=self._core_stats(),
             record=self._record_state(),
             reloading=self.reloader.pending is not None,
+            output_id=self._output_id_state(),
+            quality=", ".join(
+                f"{q} ({self.config.signals.sources[q].quality.signal}={raw})"
+                for q, raw in sorted(self.core.decoder.quality_bad.items())
+                if q in self.config.signals.sources
+            ),
+            cycles=", ".join(c.describe() for c in self.core.decoder.cycle_times()),
         )
+
+    def _output_id_state(self) -> str:
+        w = self.out_watch
+        if w.blocking(self._now):
+            return f"NOT SENDING ({w.withheld} ticks withheld): {w.describe(self._now)}"
+        return f"sending again; earlier {w.describe(self._now)}" if w.foreign else ""
 
     def _record_state(self) -> str:
         if self.record_error:
@@ -276,7 +299,9 @@ class Daemon:
 
     # ------------------------------------------------------------------ bus handling
     def _filters(self) -> Any:  # python-can's CanFilter typed dicts
-        return list(self.core.decoder.can_filters())
+        enc = self.core.encoder  # and the output ID: another sender there stops the transmission
+        own = {"can_id": enc.can_id, "can_mask": 0x1FFFFFFF if enc.is_extended_id else 0x7FF}
+        return [*self.core.decoder.can_filters(), {**own, "extended": enc.is_extended_id}]
 
     # ------------------------------------------------------------------ frames
     def _ingest(self, msg: can.Message, us: int) -> None:
@@ -285,6 +310,9 @@ class Daemon:
         if msg.is_error_frame:
             self.link.error_frame(msg.arbitration_id, data)
         self.frames += 1
+        w = self.out_watch
+        if msg.arbitration_id == w.can_id and msg.is_extended_id == w.extended and not msg.is_error_frame:
+            w.heard(ts, data, is_rx=msg.is_rx)
         self._latest[msg.arbitration_id, msg.is_extended_id] = (us, msg)
         self.core.feed(
             ts,
@@ -343,6 +371,7 @@ class Daemon:
                 core.feed(us / 1e6, msg.arbitration_id, bytes(msg.data), is_extended_id=msg.is_extended_id)
         kept = carry_over(self.core, core)
         self.config, self.core = new, core
+        self.out_watch = OutputIdWatch.for_encoder(core.encoder)
         self.link.refilter()
         self.reloads += 1
         files = ", ".join(new.files) or "defaults"
@@ -388,6 +417,7 @@ class Daemon:
             self.link.fault("send", exc)
             return
         self.tx_sent += 1
+        self.out_watch.sent(payload)
 
     def _receive_until(self, deadline_ns: int) -> None:
         mono = time.monotonic_ns
@@ -527,7 +557,10 @@ class Daemon:
             self.ticks += 1
             link = self.link
             was_up = link.bus is not None
-            if self.config.output.enabled:
+            self._now = us / 1e6
+            if self.config.output.enabled and not self.out_watch.allow(self._now):
+                pass  # another node sends on the output ID: not one frame more there (status says so)
+            elif self.config.output.enabled:
                 self._send(payload)
             rec = self.recorder
             if rec is not None:

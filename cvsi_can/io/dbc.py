@@ -435,11 +435,7 @@ def check_output_id(config: Config) -> None:
     out_msg = _get_message(out_db, out.message, key="output.message", dbc_path=out.dbc)
     can_id = out.can_id if out.can_id >= 0 else int(out_msg.frame_id)
     ext = bool(out_msg.is_extended_frame) or can_id > 0x7FF
-    origin = (
-        f"output message {out_msg.name} on {can_id:#x} (output.can_id)"
-        if out.can_id >= 0
-        else f"{can_id:#x} (the ID of output message {out_msg.name}; can_id = -1)"
-    )
+    origin = f"{can_id:#x}" if out.can_id >= 0 else f"{can_id:#x} (the ID of {out_msg.name}; can_id = -1)"
     sig = config.signals
     input_dbcs = [
         load_dbc(path, key="signals.dbc") for path in sorted({s.dbc or sig.dbc for s in sig.sources.values()})
@@ -462,9 +458,10 @@ def check_output_id(config: Config) -> None:
             # the output message itself, defined beside the inputs (dbc/cvsi.dbc), is not
             if msg.name != out_msg.name and int(msg.frame_id) == can_id and bool(msg.is_extended_frame) == ext:
                 raise ConfigError(
-                    f"{origin} is the ID of message {msg.name} in input DBC {printable(path)}; the monitor "
-                    "and that ECU would send on one ID (a daemon --record replayed with --ticks-from-log "
-                    f"could not tell them apart): choose an ID no message of the input DBC uses{hint}",
+                    f"{origin} is the ID of message {msg.name} in input DBC {printable(path)}; the monitor's "
+                    f"{out_msg.name} and that ECU's {msg.name} would share one ID (a daemon --record replayed "
+                    f"with --ticks-from-log could not tell them apart): choose an ID no message of the input "
+                    f"DBC uses{hint}",
                     key="output.can_id",
                 )
 
@@ -702,6 +699,11 @@ class Decoder:
                 f"(loop.stale_factor x its cycle time), or add the cycle time to the DBC"
             )
             self.warnings.append(text)
+        self.log_warnings()
+
+    def log_warnings(self) -> None:
+        """Log each of :attr:`warnings` once per process (also for a decoder restored from a cache)."""
+        for text in self.warnings:
             if text not in Decoder._warned:
                 Decoder._warned.add(text)
                 log.warning("%s", text)

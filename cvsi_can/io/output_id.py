@@ -18,6 +18,7 @@ Pure bookkeeping on timestamps given by the caller: no clock, no I/O.
 
 from __future__ import annotations
 
+import logging
 from collections import deque
 from typing import Any
 
@@ -35,6 +36,8 @@ FOREIGN_HOLD_PERIODS = 3.0
 FOREIGN_HOLD_MAX = 30.0  # s
 _RECENT_SENT = 8  # own payloads remembered to recognise an echo (receive_own_messages)
 
+log = logging.getLogger("cvsi_can.daemon")
+
 
 class OutputIdWatch:
     """Frames seen on the output ID that this monitor did not send."""
@@ -51,6 +54,8 @@ class OutputIdWatch:
         self.last_foreign: float | None = None
         self.period: float | None = None  # the latest interval between two foreign frames
         self.withheld = 0  # daemon: ticks not transmitted because of them
+        self.resumed = 0  # daemon: times transmission started again after them
+        self._blocked = False
         self._sent: deque[bytes] = deque(maxlen=_RECENT_SENT)
 
     @classmethod
@@ -125,6 +130,20 @@ class OutputIdWatch:
         """Another node sent on the output ID within :meth:`hold` of ``now``: do not transmit."""
         last = self.last_foreign
         return last is not None and now - last < self.hold()
+
+    def allow(self, now: float) -> bool:
+        """The daemon may transmit at ``now``; counts withheld ticks and logs each stop and resume."""
+        if self.blocking(now):
+            if not self._blocked:
+                self._blocked = True
+                log.error("%s: not transmitting while it sends", self.describe(now))
+            self.withheld += 1
+            return False
+        if self._blocked:
+            self._blocked = False
+            self.resumed += 1
+            log.warning("no other sender on the output ID %s for %.1f s: transmitting again", self.label, self.hold())
+        return True
 
     def describe(self, now: float | None = None) -> str:
         """One line about the foreign frames seen ('' when none)."""
