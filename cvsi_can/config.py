@@ -142,15 +142,53 @@ def read_regular_file(path: str, limit: int) -> tuple[bytes | None, os.stat_resu
 
 
 class ConfigError(ValueError):
-    """A configuration problem, with the file and the key's dotted path."""
+    """A configuration problem, with the file, the line that sets the key (where it can be
+    found) and the key's dotted path: ``user.toml:12: signals.yaw_rate.invalid: ...``."""
 
-    def __init__(self, message: str, *, key: str = "", file: str | Path | None = None) -> None:
+    def __init__(self, message: str, *, key: str = "", file: str | Path | None = None, line: int | None = None) -> None:
         self.key = key
         self.message = message
         self.file = str(file) if file is not None else None
-        where = f"{self.file}: " if self.file else ""
+        self.line = line if self.file else None
+        where = f"{self.file}:{line}: " if self.file and line else f"{self.file}: " if self.file else ""
         what = f"{key}: " if key else ""
         super().__init__(f"{where}{what}{message}")
+
+
+_TABLE_HEADER = re.compile(r"^\s*\[\[?\s*([A-Za-z0-9_.\-\s\"']+?)\s*\]\]?\s*(#.*)?$")
+_KEY_LINE = re.compile(r"^\s*([A-Za-z0-9_.\-\s\"']+?)\s*=")
+
+
+def _dotted(text: str) -> str:
+    return ".".join(part.strip().strip("\"'") for part in text.split("."))
+
+
+def key_line(path: str | Path, key: str) -> int | None:
+    """1-based line of ``path`` that sets ``key`` (or the table holding it), if it can be found.
+
+    A best-effort reading of the TOML text (table headers and ``key =`` lines, dotted keys
+    and inline tables as one key), for error messages only; ``None`` when the key is not
+    written in that file (a default, or set by another layer)."""
+    if not key:
+        return None
+    data, _, _ = read_regular_file(str(path), MAX_CONFIG_BYTES)
+    if data is None:
+        return None
+    table = ""
+    header_line: int | None = None
+    for n, line in enumerate(data.decode("utf-8", errors="replace").splitlines(), start=1):
+        m = _TABLE_HEADER.match(line)
+        if m:
+            table = _dotted(m.group(1))
+            if table == key and header_line is None:
+                header_line = n
+            continue
+        m = _KEY_LINE.match(line)
+        if m:
+            full = f"{table}.{_dotted(m.group(1))}" if table else _dotted(m.group(1))
+            if full == key or key.startswith(full + "."):
+                return n
+    return header_line
 
 
 @dataclass(frozen=True)
@@ -440,7 +478,7 @@ def load_config(path: str | Path | None = None, profile: str | None = None) -> C
         ppath = profile_path(name)
     except ConfigError as exc:
         if exc.file is None and user_path is not None:
-            raise ConfigError(exc.message, key=exc.key, file=user_path) from None
+            raise ConfigError(exc.message, key=exc.key, file=user_path, line=key_line(user_path, exc.key)) from None
         raise
     base = _read_toml(ppath)
     _absolutise_dbc(base, ppath.parent)
@@ -452,16 +490,24 @@ def load_config(path: str | Path | None = None, profile: str | None = None) -> C
         # a profile's own mistakes must be reported against the profile file
         _build(Config, base | {"profile": name}, "")
     except ConfigError as exc:
-        raise ConfigError(exc.message, key=exc.key, file=ppath) from None
+        raise ConfigError(exc.message, key=exc.key, file=ppath, line=key_line(ppath, exc.key)) from None
     try:
         cfg: Config = _build(Config, merged, "")
         _validate(cfg)
         # through the plan cache (io/plan.py): a cached configuration loads without cantools
-        from .io.plan import check_output_id
+        from .io.plan import check_output_id, decoder
 
         check_output_id(cfg)
+        # the signal map against its DBCs, here so that its mistakes name the file (and the
+        # load warns about what falls back: Decoder.warnings)
+        decoder(cfg).log_warnings()
     except ConfigError as exc:
-        raise ConfigError(exc.message, key=exc.key, file=user_path or ppath) from None
+        where = user_path or ppath
+        # a key the user file does not set was set by the profile
+        line = key_line(where, exc.key)
+        if line is None and user_path is not None and key_line(ppath, exc.key) is not None:
+            where, line = ppath, key_line(ppath, exc.key)
+        raise ConfigError(exc.message, key=exc.key, file=where, line=line) from None
     files = tuple(str(p) for p in (ppath, user_path) if p is not None)
     return cfg.replace(files=files)
 

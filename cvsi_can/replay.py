@@ -37,7 +37,7 @@ import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import IO
+from typing import IO, Any
 
 import numpy as np
 
@@ -60,6 +60,7 @@ from .io.candump import (
     timestamp_to_us,
 )
 from .io.logs import FOREIGN_FORMATS, foreign_frames, foreign_suffix
+from .io.output_id import OutputIdWatch
 from .io.outputs import STDIO, OutputFile, OutputSet, printable
 from .types import Cvsi, TickOutput
 
@@ -212,6 +213,10 @@ class ReplaySummary:
     stale_by_quantity: dict[str, int] = field(default_factory=dict)
     invalid_ticks: int = 0
     output_frames: int = 0  # frames with the output message's ID fed as inputs (no --ticks-from-log)
+    foreign_output: int = 0  # ... of which no CVSI_Status (length/CRC): another ECU on the output ID
+    first_foreign_us: int | None = None  # log clock of the first of them
+    output_label: str = ""  # the output ID as text
+    cycle_times: list[Any] = field(default_factory=list)  # Decoder.cycle_times(): measured vs DBC
     jump_rejections: dict[str, int] = field(default_factory=dict)  # the core's rate-of-change check
     classes: collections.Counter[str] = field(default_factory=collections.Counter)
     backwards: int = 0
@@ -268,11 +273,19 @@ class ReplaySummary:
             lines.append(
                 "  stale ticks by input: " + ", ".join(f"{q} {n}" for q, n in sorted(self.stale_by_quantity.items()))
             )
-        if self.output_frames:
+        if self.foreign_output and self.first_foreign_us is not None:
+            first = f"{self.first_foreign_us // 1_000_000}.{self.first_foreign_us % 1_000_000:06d}"
             lines.append(
-                f"  note: the log already carries {self.output_frames} output frames (a daemon --record?);"
-                " --ticks-from-log replays them as the tick instants"
+                f"  WARNING: {self.foreign_output} frames on the output ID {self.output_label} are no CVSI_Status"
+                f" (first at {first}): another ECU sends on this ID; choose a free output.can_id"
             )
+        if self.output_frames > self.foreign_output:
+            lines.append(
+                f"  note: the log already carries {self.output_frames - self.foreign_output} output frames"
+                " (a daemon --record?); --ticks-from-log replays them as the tick instants"
+            )
+        if self.cycle_times:
+            lines.append("  cycle times (measured/DBC): " + ", ".join(c.describe() for c in self.cycle_times))
         names = {str(int(c)): c.label for c in Cvsi}
         hist = ", ".join(
             (f"not available: {n}" if c == "sna" else f"{c} {names.get(c, '?')}: {n}")
@@ -360,6 +373,8 @@ class _Engine:
         self.k = 0
         self.out_id = self.core.encoder.can_id
         self.out_ext = self.core.encoder.is_extended_id
+        self.watch = OutputIdWatch.for_encoder(self.core.encoder)  # other ECUs on the output ID
+        summary.output_label = self.watch.label
         self.frame_ids = self.core.decoder.frame_ids
         # (ID, extended) of the profile's messages: what counts as "relevant"
         self.relevant_keys = frozenset(
@@ -406,6 +421,7 @@ class _Engine:
         s.invalid_ticks = st["invalid_ticks"]
         s.classes = collections.Counter(st["classes"])
         s.rejections = collections.Counter(self.core.decoder.rejections)
+        s.cycle_times = self.core.decoder.cycle_times()
         tl = self.timeline
         if self.t0 is not None and tl.last is not None:
             s.span_us = tl.last - self.t0
@@ -445,6 +461,7 @@ def _run_per_frame(eng: _Engine, frames: Iterable[tuple[bytes | None, Frame]]) -
             and fr.arbitration_id == eng.out_id
             and fr.is_extended_id == eng.out_ext
             and not (fr.is_error_frame or fr.is_remote_frame)
+            and eng.watch.is_status(fr.data)  # another ECU's frame on the ID is no tick
         ):
             s.log_ticks += 1
             eng.do_tick(eff, fr.timestamp_us)
@@ -464,6 +481,9 @@ def _run_per_frame(eng: _Engine, frames: Iterable[tuple[bytes | None, Frame]]) -
                 s.relevant += 1
             elif fr.arbitration_id == eng.out_id and fr.is_extended_id == eng.out_ext:
                 s.output_frames += 1
+                if not eng.watch.is_status(fr.data):
+                    s.first_foreign_us = fr.timestamp_us if s.first_foreign_us is None else s.first_foreign_us
+                    s.foreign_output += 1
         core.feed(
             eff / 1_000_000,
             fr.arbitration_id,
@@ -519,7 +539,14 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
         s.relevant += int(relevant.sum())
         if len(s.ids) < MAX_IDS_SEEN:
             s.see_ids(np.unique(row_key[~special]).tolist())
-        s.output_frames += int(((row_key == out_key) & ~special).sum())
+        on_out = np.flatnonzero((row_key == out_key) & ~special)
+        s.output_frames += int(on_out.size)
+        if on_out.size:
+            foreign = on_out[~eng.watch.status_rows(ch.payload[on_out], ch.length[on_out])]
+            if foreign.size:
+                s.foreign_output += int(foreign.size)
+                if s.first_foreign_us is None:
+                    s.first_foreign_us = int(ch.ts_us[foreign[0]])
         s.error_frames += int(((flags & F_ERR) != 0).sum())
         s.remote_frames += int(((flags & F_RTR) != 0).sum())
 

@@ -540,7 +540,7 @@ def test_f9_fifo_as_config_or_dbc_does_not_hang(tmp_path: Path) -> None:
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
     assert r.stdout.splitlines() == [
         f"{fifo}: config is a FIFO; expected a regular file",
-        f"{tmp_path / 'c.toml'}: signals.dbc: DBC {fifo} is a FIFO; expected a regular file",
+        f"{tmp_path / 'c.toml'}:3: signals.dbc: DBC {fifo} is a FIFO; expected a regular file",  # line 3 sets it
     ]
 
 
