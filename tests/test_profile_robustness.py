@@ -341,11 +341,17 @@ def test_input_dbc_with_the_output_id_is_a_config_error(tmp_path: Path) -> None:
         load_config(path)
     text = str(info.value)
     assert info.value.key == "output.can_id"
-    for part in ("CVSI_Status", "BodyInfo_3_FD1", str(OEM / "body_on_3e0.dbc"), "output.can_id = 0x3e1"):
+    for part in ("CVSI_Status", "BodyInfo_3_FD1", str(OEM / "body_on_3e0.dbc"), "0x3e0"):
         assert part in text, (part, text)
-    # the ID it suggests is free: that config loads
-    fixed = write_profile(tmp_path, "body_on_3e0.dbc", tail="\n[output]\ncan_id = 0x3E1\n")
-    assert load_config(fixed).output.can_id == 0x3E1
+    # it suggests a free ID: one no message of the input or the output DBC uses, and that config loads
+    m = re.search(r"output\.can_id = (0x[0-9a-f]+), free in the input and output DBCs", text)
+    assert m, text
+    free = int(m.group(1), 16)
+    used = {msg.frame_id for name in ("body_on_3e0.dbc",) for msg in db_of(name).messages}
+    used |= {msg.frame_id for msg in cantools.database.load_file(str(ROOT / "cvsi_can" / "dbc" / "cvsi.dbc")).messages}
+    assert free > 0x3E0 and free not in used and all(i in used for i in range(0x3E0, free))
+    fixed = write_profile(tmp_path, "body_on_3e0.dbc", tail=f"\n[output]\ncan_id = {free:#x}\n")
+    assert load_config(fixed).output.can_id == free
 
 
 def _foreign_frame() -> bytes:

@@ -440,9 +440,10 @@ def check_output_id(config: Config) -> None:
     input_dbcs = [
         load_dbc(path, key="signals.dbc") for path in sorted({s.dbc or sig.dbc for s in sig.sources.values()})
     ]
-    used = {(int(m.frame_id), bool(m.is_extended_frame)) for db in input_dbcs for m in db.messages}
+    # a free ID to suggest: none of the input DBCs' nor the output DBC's (the monitor's other frames)
+    used = {(int(m.frame_id), bool(m.is_extended_frame)) for db in (*input_dbcs, out_db) for m in db.messages}
     free = next((i for i in range(can_id + 1, 0x800 if not ext else 1 << 29) if (i, ext) not in used), None)
-    hint = f" (e.g. output.can_id = {free:#x}, free in the input DBC)" if free is not None else ""
+    hint = f" (e.g. output.can_id = {free:#x}, free in the input and output DBCs)" if free is not None else ""
     for q, src in sig.sources.items():  # the profile's own input messages: always a conflict
         path = src.dbc or sig.dbc
         msg = _get_message(load_dbc(path, key="signals.dbc"), src.message, key=f"signals.{q}.message", dbc_path=path)
