@@ -312,7 +312,7 @@ class Daemon:
         self.frames += 1
         w = self.out_watch
         if msg.arbitration_id == w.can_id and msg.is_extended_id == w.extended and not msg.is_error_frame:
-            w.heard(ts, data, is_rx=msg.is_rx)
+            w.heard(ts, data)
         self._latest[msg.arbitration_id, msg.is_extended_id] = (us, msg)
         self.core.feed(
             ts,

@@ -348,7 +348,8 @@ def test_input_dbc_with_the_output_id_is_a_config_error(tmp_path: Path) -> None:
     assert m, text
     free = int(m.group(1), 16)
     used = {msg.frame_id for name in ("body_on_3e0.dbc",) for msg in db_of(name).messages}
-    used |= {msg.frame_id for msg in cantools.database.load_file(str(ROOT / "cvsi_can" / "dbc" / "cvsi.dbc")).messages}
+    out_db: Any = cantools.database.load_file(str(ROOT / "cvsi_can" / "dbc" / "cvsi.dbc"))
+    used |= {msg.frame_id for msg in out_db.messages}
     assert free > 0x3E0 and free not in used and all(i in used for i in range(0x3E0, free))
     fixed = write_profile(tmp_path, "body_on_3e0.dbc", tail=f"\n[output]\ncan_id = {free:#x}\n")
     assert load_config(fixed).output.can_id == free
@@ -396,8 +397,7 @@ def test_output_id_watch_hold_and_own_echo() -> None:
     w = OutputIdWatch(0x3E0, False, 8, 0x3E0, True)
     assert w.allow(0.0) and not w.blocking(0.0)
     w.sent(b"\x01" * 8)
-    assert not w.heard(0.1, b"\x01" * 8)  # our own frame echoed back
-    assert not w.heard(0.1, b"\x02" * 8, is_rx=False)  # python-can marks it as ours
+    assert not w.heard(0.1, b"\x01" * 8)  # our own frame echoed back (receive_own_messages)
     assert w.heard(1.0, _foreign_frame()) and w.foreign == 1
     assert not w.allow(1.5) and w.withheld == 1
     assert w.heard(2.0, _foreign_frame())  # 1 Hz: hold = 3 periods

@@ -114,9 +114,13 @@ class OutputIdWatch:
         """A frame this monitor handed to the bus (to recognise its echo)."""
         self._sent.append(payload)
 
-    def heard(self, t: float, data: bytes, *, is_rx: bool = True) -> bool:
-        """A frame received on the output ID; True when it is foreign (not our own echo)."""
-        if not is_rx or data in self._sent:
+    def heard(self, t: float, data: bytes) -> bool:
+        """A frame received on the output ID; True when it is foreign (not our own echo).
+
+        Our own frame comes back (``receive_own_messages``) with a payload we just sent.
+        python-can's ``is_rx`` is no help: SocketCAN clears it for every frame sent from the
+        same host, so another process's frames on a vcan would pass as ours."""
+        if data in self._sent:
             return False
         self.see_foreign(t)
         return True
