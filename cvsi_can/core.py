@@ -530,9 +530,53 @@ class MonitorCore:
     def hold_values(self, quantity: str, values: list[float], times: list[float], start: int, stop: int) -> None:
         """Hold ``values[start:stop]`` (taken at ``times``) of one quantity, in order: the same
         as :meth:`hold` on each (the vectorized replay's path, one call per quantity per tick
-        instead of one per sample)."""
+        instead of one per sample).  The held value, its time and its change time stay in
+        locals across the run (what :meth:`hold_value` reads and writes through dicts)."""
+        q = quantity
+        samples = self._samples
+        if q not in samples or stop <= start:
+            return
+        samples[q] += stop - start
+        rate, tol = self._rates[q]
+        last = self._value[q]
+        last_t = self._time[q]
+        changed = self._changed[q]
+        jumps = 0
         for i in range(start, stop):
-            self.hold_value(quantity, values[i], times[i])
+            x = values[i]
+            t = times[i]
+            if last == last and abs(x - last) > tol + rate * abs(t - last_t):  # (not NaN: something to compare)
+                jumps += 1
+                continue
+            if x != last:
+                changed = t
+            last = x
+            last_t = t
+        if jumps:
+            self._jumped.add(q)
+            self._jump_rejections[q] += jumps
+        self._value[q] = last
+        self._time[q] = last_t
+        self._changed[q] = changed
+
+    def tick_block(
+        self, times: list[float], holds: list[tuple[str, list[float], list[float], list[int]]]
+    ) -> tuple[list[TickOutput], list[bytes]]:
+        """:meth:`tick` at each of ``times``, each after holding, per quantity, the samples
+        ``values[bounds[j]:bounds[j + 1]]`` of ``holds`` entry ``(quantity, values, times,
+        bounds)`` (:meth:`hold_values`): the vectorized replay's block of ticks in one call."""
+        outs: list[TickOutput] = []
+        payloads: list[bytes] = []
+        for j in range(len(times)):
+            for q, values, ts, bounds in holds:
+                a = bounds[j]
+                b = bounds[j + 1]
+                if b > a:
+                    self.hold_values(q, values, ts, a, b)
+            out, payload = self.tick(times[j])
+            outs.append(out)
+            payloads.append(payload)
+        return outs, payloads
 
     def hold_value(self, q: str, x: float, t: float) -> None:
         """:meth:`hold` on the fields of a :class:`Sample`."""

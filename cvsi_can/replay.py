@@ -314,6 +314,53 @@ def _fmt_float(x: float | None) -> str:
     return repr(float(x))
 
 
+def _stamps(log_us: np.ndarray) -> list[str]:
+    """``SECONDS.MICROSECONDS`` of each tick (as :meth:`_Outputs.tick` writes it)."""
+    sec, frac = np.divmod(log_us, 1_000_000)
+    return [f"{s}.{f:06d}" for s, f in zip(sec.tolist(), frac.tolist(), strict=True)]
+
+
+def _status_lines(stamps: list[str], middle: str, payloads: list[bytes]) -> str:
+    """``(STAMP) CHANNEL ID#HEX`` lines, the hex of the whole block in one call."""
+    n = 2 * len(payloads[0])
+    if any(2 * len(p) != n for p in payloads):  # (the encoder's length is fixed; kept general)
+        return "".join(f"({t}{middle}{p.hex().upper()}\n" for t, p in zip(stamps, payloads, strict=True))
+    hexed = b"".join(payloads).hex().upper()
+    return "".join(f"({t}{middle}{hexed[i * n : (i + 1) * n]}\n" for i, t in enumerate(stamps))
+
+
+_CVSI_TEXT = {int(c): str(int(c)) for c in Cvsi}
+
+
+def _floats(xs: list[float | None]) -> list[str]:
+    """:func:`_fmt_float` of each (``repr`` per float, empty for NaN and None)."""
+    return ["" if x is None or x != x else repr(float(x)) for x in xs]
+
+
+def _csv_rows(stamps: list[str], outs: list[TickOutput]) -> str:
+    """The CSV rows of a block of ticks, column by column (byte for byte :meth:`_Outputs.tick`'s)."""
+    valid = [bool(o.valid) and o.cvsi is not None for o in outs]
+    cvsi = [
+        _CVSI_TEXT.get(int(o.cvsi), str(int(o.cvsi))) if v and o.cvsi is not None else ""
+        for o, v in zip(outs, valid, strict=True)
+    ]
+    cols = (
+        stamps,
+        _floats([o.speed for o in outs]),
+        _floats([o.steering_wheel_angle for o in outs]),
+        _floats([o.yaw_rate for o in outs]),
+        _floats([o.lateral_accel for o in outs]),
+        _floats([o.vch2 for o in outs]),
+        cvsi,
+        ["1" if v else "0" for v in valid],
+        _floats([o.sideslip_rate for o in outs]),
+        [str(int(o.evidence)) for o in outs],
+    )
+    return "".join(
+        f"{a},{b},{c},{d},{e},{f},{g},{h},{i},{j}\n" for a, b, c, d, e, f, g, h, i, j in zip(*cols, strict=True)
+    )
+
+
 class _Outputs:
     """The -o candump log (status frames, optionally merged with the input) and the CSV."""
 
@@ -328,6 +375,8 @@ class _Outputs:
         self.channel = "can0"
         self.ident = f"{can_id:08X}" if extended else f"{can_id:03X}"
         self._lines: list[str] = []
+        # ``on_tick(log_us, out, payload)`` after each tick's outputs (cvsi_can.fleet)
+        self.on_tick: Callable[[int, TickOutput, bytes], None] | None = None
 
     def tick(self, log_us: int, out: TickOutput, payload: bytes) -> None:
         sec, frac = divmod(log_us, 1_000_000)
@@ -342,6 +391,22 @@ class _Outputs:
                 f"{_fmt_float(out.lateral_accel)},{_fmt_float(out.vch2)},{cvsi},{int(valid)},"
                 f"{_fmt_float(out.sideslip_rate)},{int(out.evidence)}\n"
             )
+        if self.on_tick is not None:
+            self.on_tick(log_us, out, payload)
+
+    def ticks(self, log_us: np.ndarray, outs: list[TickOutput], payloads: list[bytes]) -> None:
+        """:meth:`tick` for a block of ticks, formatted per block (the same bytes)."""
+        if not outs:
+            return
+        stamps = _stamps(log_us)
+        if self.log is not None:
+            self.log.write(_status_lines(stamps, f") {self.channel} {self.ident}#", payloads))
+        if self.csv is not None:
+            self.csv.write(_csv_rows(stamps, outs))
+        if self.on_tick is not None:
+            on_tick = self.on_tick
+            for t, out, payload in zip(log_us.tolist(), outs, payloads, strict=True):
+                on_tick(t, out, payload)
 
     def input_text(self, text: str) -> None:
         """Input lines (merge), each ending in a newline."""
@@ -641,13 +706,21 @@ def _tick_block(
             h.done = int(ends[-1]) - 1
     # offset of the stretch each tick belongs to: that of the first frame after it
     nxt = np.searchsorted(eff, ticks, "right")
-    log_l = (ticks - off[np.minimum(nxt, eff.shape[0] - 1)]).tolist()
+    log_us = ticks - off[np.minimum(nxt, eff.shape[0] - 1)]
     spec: list[list[int]] = [[] for _ in range(m)]
+    n_spec = 0
     if spec_rows.size:
         for r, j in zip(spec_rows.tolist(), np.searchsorted(ticks, eff[spec_rows], "left").tolist(), strict=True):
             if j < m:
                 spec[j].append(r)
+                n_spec += 1
     merge = outputs.merge
+    if not merge and not n_spec:
+        # the usual block: every hold and tick in one call of the core, the outputs formatted per block
+        outs, payloads = core.tick_block((ticks / 1_000_000).tolist(), todo)
+        outputs.ticks(log_us, outs, payloads)
+        return
+    log_l = log_us.tolist()
     nxt_l = nxt.tolist() if merge else []
     merge_from = 0
     tick = core.tick
@@ -726,14 +799,7 @@ def replay_file(
         opts.merge,
         *core_probe,
     )
-    if on_tick is not None:  # ``on_tick(log_us, out, payload)`` after each tick's outputs (cvsi_can.fleet)
-        _base_tick = outputs.tick
-
-        def _tick(log_us: int, out: TickOutput, payload: bytes) -> None:
-            _base_tick(log_us, out, payload)
-            on_tick(log_us, out, payload)
-
-        outputs.tick = _tick  # type: ignore[method-assign]
+    outputs.on_tick = on_tick  # ``on_tick(log_us, out, payload)`` after each tick's outputs (cvsi_can.fleet)
     try:
         eng = _Engine(config, opts, outputs, summary)
         total = _size(name)
@@ -766,14 +832,7 @@ def replay_frames(
         opts.merge,
         *_probe_output(config),
     )
-    if on_tick is not None:
-        base = outputs.tick
-
-        def tick(log_us: int, out: TickOutput, payload: bytes) -> None:
-            base(log_us, out, payload)
-            on_tick(log_us, out, payload)
-
-        outputs.tick = tick  # type: ignore[method-assign]
+    outputs.on_tick = on_tick
     try:
         eng = _Engine(config, opts, outputs, summary)
         _run_per_frame(eng, ((None, f) for f in frames))
