@@ -318,8 +318,9 @@ def startup(work: Path) -> None:
     )
     out, _ = run_child(["-c", probe, "replay", str(tiny), "--profile", "toyota-rav4", "-o", str(work / "t.out")])
     print(f"          modules of python-can/cantools imported by it: {out.strip()}")
+    args = ["replay", str(tiny), "--profile", "toyota-rav4", "-o", str(work / "t.out")]
     r = subprocess.run(
-        [sys.executable, "-X", "importtime", "-m", "cvsi_can", "replay", str(tiny), "-o", str(work / "t.out")],
+        [sys.executable, "-X", "importtime", "-m", "cvsi_can", *args],
         capture_output=True,
         text=True,
         cwd=ROOT,

@@ -14,7 +14,7 @@ The cache is a directory of pickles under ``$XDG_CACHE_HOME/cvsi-can`` (else
 which modules run compiled, the source of ``io/dbc.py`` and of this module (a new decoding
 rule invalidates every plan), the configuration (``repr``) and the bytes of every DBC it
 names.  A changed DBC is a new key: the plan is rebuilt.  Files are written atomically
-(temp file + rename); the oldest beyond :data:`MAX_ENTRIES` are removed.  Loading goes
+(temp file + rename); the least recently used beyond :data:`MAX_ENTRIES` are removed.  Loading goes
 through a restricted unpickler that admits only this package's classes and a few plain
 containers, so a foreign file in the cache cannot run code; anything unreadable, stale or
 refused is rebuilt.  ``CVSI_CAN_NO_PLAN_CACHE=1`` turns the cache off; an unwritable cache
@@ -23,6 +23,7 @@ directory only costs the start-up time.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import os
@@ -40,7 +41,7 @@ if TYPE_CHECKING:
 __all__ = ["MAX_ENTRIES", "cache_dir", "cached", "check_output_id", "decoder", "encoder", "plan_key"]
 
 FORMAT = 2  # bump when the file layout changes
-MAX_ENTRIES = 64
+MAX_ENTRIES = 128  # least recently used beyond this are removed (a test suite makes many configs)
 _HERE = Path(__file__).resolve().parent
 _SOURCES = (_HERE / "dbc.py", Path(__file__).resolve())
 _SAFE_BUILTINS = frozenset(("set", "frozenset", "dict", "list", "tuple", "bytearray", "complex", "slice", "range"))
@@ -110,6 +111,12 @@ def _read(path: Path) -> bytes | None:
         return None
 
 
+def _touch(path: Path) -> None:
+    """Mark a plan as used (the pruning removes the least recently used)."""
+    with contextlib.suppress(OSError):
+        os.utime(path)
+
+
 def _write(directory: Path, path: Path, data: bytes) -> None:
     try:
         directory.mkdir(mode=0o700, parents=True, exist_ok=True)
@@ -148,6 +155,8 @@ def cached(kind: str, config: Config, build: Callable[[], T]) -> T:
         except Exception:  # a truncated, foreign or outdated file: rebuilt below
             box = None
         if isinstance(box, tuple) and len(box) == 2 and box[0] == kind:
+            if key not in _memo:
+                _touch(path)
             _memo[key] = data
             return box[1]
     obj = build()
