@@ -62,6 +62,7 @@ import can
 from .config import Config
 from .core import MonitorCore
 from .io.candump import format_line
+from .io.diag import DIAG_EVERY
 from .io.output_id import OutputIdWatch
 from .notify import Notifier
 from .recorder import Recorder
@@ -203,6 +204,8 @@ class Daemon:
         self.frames = 0
         self.tx_sent = 0
         self.tx_dropped = 0
+        self.diag_sent = 0  # CVSI_Diag frames (io/diag.py), best effort: a full queue drops one
+        self.diag_dropped = 0
         self.reloads = 0
         self.reload_failures = 0
         self.last_output: TickOutput | None = None
@@ -419,6 +422,24 @@ class Daemon:
         self.tx_sent += 1
         self.out_watch.sent(payload)
 
+    def _send_diag(self, payload: bytes) -> None:
+        """CVSI_Diag (every 10th tick): best effort — dropped and counted when the bus cannot
+        take it; the bus faults are CVSI_Status's to detect, one tick later at most."""
+        bus = self.link.bus
+        if bus is None:
+            self.diag_dropped += 1
+            return
+        diag = self.core.diag
+        try:
+            bus.send(
+                can.Message(arbitration_id=diag.can_id, is_extended_id=diag.is_extended_id, data=payload),
+                timeout=SEND_TIMEOUT,
+            )
+        except (can.CanError, OSError):
+            self.diag_dropped += 1
+            return
+        self.diag_sent += 1
+
     def _receive_until(self, deadline_ns: int) -> None:
         mono = time.monotonic_ns
         while not self._stop.is_set():
@@ -485,7 +506,8 @@ class Daemon:
         )
         iface = self.link.interface or self.config.bus.interface or (type(bus).__name__ if bus is not None else "")
         ids = ", ".join(
-            f"0x{f['can_id']:08X}" if f.get("extended") else f"0x{f['can_id']:03X}" for f in self._filters()
+            f"0x{f['can_id']:08X}" if f.get("extended") else f"0x{f['can_id']:03X}"
+            for f in self.core.decoder.can_filters()  # the inputs (_filters adds the output ID: other senders)
         )
         messages = sorted({src.message for src in self.config.signals.sources.values()})
         enc = self.core.encoder
@@ -498,6 +520,14 @@ class Daemon:
             if self.config.output.enabled
             else f"not sending (output.enabled = false); ticking at {self.rate:g} Hz",
         ]
+        diag = self.core.diag
+        if self.config.output.enabled:
+            every = 1000.0 * DIAG_EVERY / self.rate
+            lines.append(
+                f"sending CVSI_Diag 0x{diag.can_id:03X} every {every:g} ms (learnt vch, offsets, profile suspects)"
+                if diag.enabled
+                else f"not sending CVSI_Diag: {self.config.output.dbc} has no such message (learning all the same)"
+            )
         rec = self.recorder
         if rec is not None:
             kept = f" ({rec.kept} exists and is kept)" if rec.kept is not None else ""
@@ -562,6 +592,8 @@ class Daemon:
                 pass  # another node sends on the output ID: not one frame more there (status says so)
             elif self.config.output.enabled:
                 self._send(payload)
+                if core.diag.payload is not None:
+                    self._send_diag(core.diag.payload)
             rec = self.recorder
             if rec is not None:
                 rec.write(
@@ -574,6 +606,17 @@ class Daemon:
                         timestamp_us=us,
                     )
                 )
+                if core.diag.payload is not None:  # what replay -o writes for this tick too
+                    rec.write(
+                        format_line(
+                            None,
+                            self.record_channel,
+                            core.diag.can_id,
+                            core.diag.payload,
+                            is_extended_id=core.diag.is_extended_id,
+                            timestamp_us=us,
+                        )
+                    )
             if self._on_tick is not None:
                 self._on_tick(out, payload)
             k += 1
