@@ -375,3 +375,50 @@ def test_output_permissions_follow_umask(tmp_path: Path) -> None:
     mask = os.umask(0)
     os.umask(mask)
     assert target.stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+@st.composite
+def uniform_log(draw: st.DrawFn) -> bytes:
+    """Lines all of one length and layout (the row-major fast path, _uniform_block), one of
+    them perhaps with a byte replaced (which the fast path must hand to the exact parser)."""
+    sec_digits = draw(st.integers(1, 12))
+    iface = draw(st.sampled_from(["can0", "vcan12", "x", "can-bus_7"]))
+    ext = draw(st.booleans())
+    nbytes = draw(st.integers(0, 8))
+    hexd = st.text("0123456789abcdefABCDEF", min_size=1, max_size=1)
+    lines = []
+    for _ in range(draw(st.integers(1, 30))):
+        sec = draw(st.integers(0, 10**sec_digits - 1))
+        ident = (
+            draw(st.integers(0, 0x3FFFFFFF if ext else 0xFFF))  # (beyond the masks: the exact parser decides)
+        )
+        data = "".join(draw(hexd) for _ in range(2 * nbytes))
+        ident_s = f"{ident:08X}" if ext else f"{ident:03X}"
+        lines.append(f"({sec:0{sec_digits}d}.{draw(st.integers(0, 999_999)):06d}) {iface} {ident_s}#{data}")
+    if draw(st.booleans()):
+        i = draw(st.integers(0, len(lines) - 1))
+        j = draw(st.integers(0, len(lines[i]) - 1))
+        lines[i] = lines[i][:j] + draw(st.sampled_from("0aF#.() Rz\t")) + lines[i][j + 1 :]
+    return ("\n".join(lines) + "\n").encode("ascii")
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(text=uniform_log())
+def test_vectorized_reader_equals_exact_reader_on_uniform_blocks(tmp_path: Path, text: bytes) -> None:
+    p = tmp_path / "u.log"
+    p.write_bytes(text)
+    exact_err = vec_err = None
+    try:
+        exact = list(iter_frames(p))
+    except CandumpError as e:
+        exact_err = str(e)
+    try:
+        vec = _vectorized(p, 1 << 20, False, None)
+    except CandumpError as e:
+        vec_err = str(e)
+    assert exact_err == vec_err
+    if exact_err is None:
+        assert vec == exact
+    b1, b2 = BadLines(), BadLines()
+    assert _vectorized(p, 1 << 20, True, b2) == list(iter_frames(p, skip_bad=True, bad=b1))
+    assert b1 == b2

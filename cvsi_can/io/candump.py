@@ -616,6 +616,53 @@ def _prefix_of(line: bytes) -> tuple[int, int] | None:
     return c1, c2
 
 
+def _uniform_block(
+    buf: bytes,
+    a: np.ndarray,
+    ln: np.ndarray,
+    has_cr: np.ndarray,
+    ok: np.ndarray,
+    ts_us: np.ndarray,
+    can_id: np.ndarray,
+    payload: np.ndarray,
+    flags: np.ndarray,
+    length: np.ndarray,
+    channel_idx: np.ndarray,
+    channels: list[str],
+) -> bool:
+    """The usual block — every line of one length and one layout, LF ends, one interface —
+    parsed by :func:`_fast_prefix` from the block itself: its lines are the rows of an
+    (n, L + 1) view, transposed in one copy (no per-line gather, no padding mask).  False
+    (nothing written) for any other block, which the general path parses."""
+    n = ln.shape[0]
+    width = int(ln[0])
+    if width > _WIN or width < 17 or has_cr.any() or not (ln == width).all():
+        return False
+    prefix = _prefix_of(buf[:width])
+    if prefix is None:
+        return False
+    c1, c2 = prefix
+    ext = not (c2 + 4 < width and buf[c2 + 4] == 35)  # '#' after 3 ID digits: a standard frame
+    rt = np.empty((width + 16, n), dtype=np.uint8)
+    rt[:width] = a[: n * (width + 1)].reshape(n, width + 1)[:, :width].T
+    rt[width:] = _U48  # past the line: '0' (short data read as zero-padded)
+    g_ok, g_ts, g_id, g_pl, g_len = _fast_prefix(rt, ln, c1, c2, ext, np.ones(n, dtype=bool))
+    names = rt[c1 + 1 : c2]
+    if not g_ok.all() or not (names == names[:, :1]).all():
+        return False
+    name = names[:, 0].tobytes().decode("ascii")
+    if name not in channels:
+        channels.append(name)
+    ok[:] = True
+    ts_us[:] = g_ts
+    can_id[:] = g_id
+    payload[:] = g_pl
+    length[:] = g_len
+    flags[:] = F_EXT if ext else 0
+    channel_idx[:] = channels.index(name)
+    return True
+
+
 def _parse_block(
     buf: bytes,
     first_line_no: int,
@@ -651,7 +698,9 @@ def _parse_block(
     length = np.zeros(n, dtype=np.int16)
     channel_idx = np.zeros(n, dtype=np.uint16)
     ok = np.zeros(n, dtype=bool)
-    if n:
+    if n and _uniform_block(buf, a, ln, has_cr, ok, ts_us, can_id, payload, flags, length, channel_idx, channels):
+        pass  # every line parsed row-major
+    elif n:
         big_l = int(min(_WIN, max(int(ln.max()), 1)))
         w = np.lib.stride_tricks.sliding_window_view(a, _WIN)
         rt = np.empty((big_l + 16, n), dtype=np.uint8)
