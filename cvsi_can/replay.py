@@ -59,6 +59,7 @@ from .io.candump import (
     iter_frames,
     timestamp_to_us,
 )
+from .io.diag import DiagOutput
 from .io.logs import FOREIGN_FORMATS, foreign_frames, foreign_suffix
 from .io.output_id import OutputIdWatch
 from .io.outputs import STDIO, OutputFile, OutputSet, printable
@@ -364,6 +365,8 @@ def _csv_rows(stamps: list[str], outs: list[TickOutput]) -> str:
 class _Outputs:
     """The -o candump log (status frames, optionally merged with the input) and the CSV."""
 
+    diag: DiagOutput | None = None  # the core's CVSI_Diag source (set by _Engine): its frames go to -o too
+
     def __init__(self, log_path: str | None, csv_path: str | None, merge: bool, can_id: int, extended: bool) -> None:
         # one run's outputs commit together or not at all (cvsi_can.io.outputs)
         self.set = OutputSet()
@@ -383,6 +386,9 @@ class _Outputs:
         ts = f"{sec}.{frac:06d}"
         if self.log is not None:
             self.log.write(f"({ts}) {self.channel} {self.ident}#{payload.hex().upper()}\n")
+            if self.diag is not None:  # CVSI_Diag, at the tick the daemon sends it
+                for _, p in self.diag.drain():
+                    self.log.write(f"({ts}) {self.channel} {self.diag.ident}#{p.hex().upper()}\n")
         if self.csv is not None:
             valid = bool(out.valid) and out.cvsi is not None
             cvsi = str(int(out.cvsi)) if valid and out.cvsi is not None else ""
@@ -400,13 +406,26 @@ class _Outputs:
             return
         stamps = _stamps(log_us)
         if self.log is not None:
-            self.log.write(_status_lines(stamps, f") {self.channel} {self.ident}#", payloads))
+            text = _status_lines(stamps, f") {self.channel} {self.ident}#", payloads)
+            if self.diag is not None:  # each CVSI_Diag line after its tick's status line
+                text = self._with_diag(text, stamps)
+            self.log.write(text)
         if self.csv is not None:
             self.csv.write(_csv_rows(stamps, outs))
         if self.on_tick is not None:
             on_tick = self.on_tick
             for t, out, payload in zip(log_us.tolist(), outs, payloads, strict=True):
                 on_tick(t, out, payload)
+
+    def _with_diag(self, text: str, stamps: list[str]) -> str:
+        assert self.diag is not None
+        sent = self.diag.drain()
+        if not sent:
+            return text
+        lines = text.splitlines(keepends=True)
+        for j, p in reversed(sent):  # (tick ordinal in the block, payload)
+            lines.insert(j + 1, f"({stamps[j]}) {self.channel} {self.diag.ident}#{p.hex().upper()}\n")
+        return "".join(lines)
 
     def input_text(self, text: str) -> None:
         """Input lines (merge), each ending in a newline."""
@@ -437,6 +456,9 @@ class _Engine:
         self.t0: int | None = None
         self.k = 0
         self.out_id = self.core.encoder.can_id
+        if self.core.diag.enabled and outputs.log is not None:
+            outputs.diag = self.core.diag
+            self.core.diag.collect = True
         self.out_ext = self.core.encoder.is_extended_id
         self.watch = OutputIdWatch.for_encoder(self.core.encoder)  # other ECUs on the output ID
         summary.output_label = self.watch.label

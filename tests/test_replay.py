@@ -428,14 +428,16 @@ def test_merge_output_is_a_playable_candump_log(default: Config, tmp_path: Path)
     p = write(tmp_path / "in.log", lines)
     o = tmp_path / "merged.log"
     s = replay_file(p, default, options=ReplayOptions(merge=True), log_out=o)
-    merged = o.read_text().splitlines()
+    written = o.read_text().splitlines()
+    merged = [x for x in written if " 3E1#" not in x]  # CVSI_Diag: every 10th tick, beside its status line
+    assert len(written) - len(merged) == (s.ticks + 9) // 10
     assert len(merged) == len(lines) + s.ticks
     assert [x for x in merged if "3E0#" not in x] == [x.rstrip("\n") for x in lines]
     stamps = [parse_line(x).timestamp_us for x in merged]  # type: ignore[union-attr]
     assert stamps == sorted(stamps)
     from cantools.logreader import Parser
 
-    assert sum(1 for _ in Parser(io.StringIO(o.read_text()))) == len(merged)
+    assert sum(1 for _ in Parser(io.StringIO(o.read_text()))) == len(written)
     # a tick follows every frame at or before it, precedes every later frame
     for i, x in enumerate(merged):
         if "3E0#" in x and 0 < i < len(merged) - 1:
@@ -577,7 +579,7 @@ def test_live_daemon_and_replay_of_its_recording_give_identical_status_frames(de
     assert replayed == live
     assert any(STATUS.decode(p)["Valid"] == 1 for p in live)  # the drive was seen, not only "not available"
     # and the replayed log is the recording's status lines, byte for byte
-    recorded = [x for x in record.read_text().splitlines() if " 3E0#" in x]
+    recorded = [x for x in record.read_text().splitlines() if " 3E0#" in x or " 3E1#" in x]  # CVSI_Diag too
     assert out.read_text().splitlines() == recorded
 
 
@@ -593,4 +595,4 @@ def test_replaying_a_replay_notes_the_output_frames(default: Config, tmp_path: P
     o = tmp_path / "again.log"
     s = replay_file(merged, default, options=ReplayOptions(ticks_from_log=True), log_out=o)
     assert s.log_ticks == first.ticks and s.output_frames == 0
-    assert o.read_text().splitlines() == [x for x in merged.read_text().splitlines() if " 3E0#" in x]
+    assert o.read_text().splitlines() == [x for x in merged.read_text().splitlines() if " 3E0#" in x or " 3E1#" in x]
