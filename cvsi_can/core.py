@@ -23,10 +23,9 @@ import collections
 import math
 from typing import Any, Final
 
-from .classifier import SIDESLIP_SIGN_FLOOR, ClassifierState, classify_values, kinematic_evidence
+from .classifier import ClassifierState, classify_values, kinematic_evidence
 from .config import Config
 from .estimator import (
-    REFERENCE_MAX_DT,
     REFERENCE_SETTLE_TIME,
     KinematicState,
     ReferenceState,
@@ -154,8 +153,6 @@ class StepContext(Record):
         "classifier",
         "inv_track",
         "kinematic",
-        "reference_lag",
-        "relaxation_length",
     )
 
     def __init__(
@@ -173,8 +170,6 @@ class StepContext(Record):
         classifier: ClassifierParams,
         inv_track: float = 0.0,
         kinematic: bool = False,
-        reference_lag: float = 0.0,
-        relaxation_length: float = 0.0,
     ) -> None:
         self.config: Final[Config] = config
         self.reference_vehicle: Final[ReferenceVehicle] = reference_vehicle
@@ -189,8 +184,6 @@ class StepContext(Record):
         self.classifier: Final[ClassifierParams] = classifier
         self.inv_track: Final[float] = inv_track  # 1 / track width (rear-wheel yaw rate)
         self.kinematic: Final[bool] = kinematic  # estimator.kinematic: the second indicator is used
-        self.reference_lag: Final[float] = reference_lag  # s, the reference's input lag (speed-independent part)
-        self.relaxation_length: Final[float] = relaxation_length  # m, … plus this / v
 
     @classmethod
     def from_config(cls, config: Config) -> StepContext:
@@ -209,8 +202,6 @@ class StepContext(Record):
             config.classifier,
             1.0 / p.track_width,
             est.kinematic,
-            est.reference_lag,
-            est.reference_relaxation_length,
         )
 
 
@@ -238,8 +229,6 @@ class StepState(Record):
         "contradicted",
         "excess_time",
         "excess_peak",
-        "reference_steering",
-        "reference_lagged",
     )
 
     def __init__(
@@ -257,8 +246,6 @@ class StepState(Record):
         contradicted: float = 0.0,
         excess_time: float = 0.0,
         excess_peak: float = 0.0,
-        reference_steering: float = _NAN,
-        reference_lagged: ReferenceState = _REFERENCE0,
     ) -> None:
         self.time: Final[float] = time
         self.speed: Final[float] = speed  # low-pass outputs
@@ -273,8 +260,6 @@ class StepState(Record):
         self.contradicted: Final[float] = contradicted  # s the yaw sensor has been contradicted (CONTRADICTION_TIME)
         self.excess_time: Final[float] = excess_time  # s the body has turned faster than its path (classifier)
         self.excess_peak: Final[float] = excess_peak  # the largest excess (rad/s) in that time
-        self.reference_steering: Final[float] = reference_steering  # δst lagged for the lagged reference (rad)
-        self.reference_lagged: Final[ReferenceState] = reference_lagged  # the reference driven by it
 
 
 def step_values(
@@ -314,32 +299,10 @@ def step_values(
     # the reference keeps its state through a short loss of v or δst (frames lost, a stale
     # input) and continues over the gap: restarting it from a steady state in the middle of
     # a slalom would make it wrong exactly where it matters
-    #
-    # Phase compensation: a real car answers the steering later than the linear single-track
-    # model does — its tyres build side force over a rolled distance (relaxation length σ: a lag
-    # σ/v), the column and the assist twist, and the yaw sensor's filter and ECU add their delay
-    # to the yaw rate but not to the steering angle.  Uncompensated, a fast reversal reads as
-    # the yaw "refusing" to follow (−1, then 4/5 while the yaw lags).  How much later a given
-    # car is, the profile does not know (its stiffnesses are off too, which shifts the model's
-    # own phase either way), so the classifier gets two references that bracket it: the linear
-    # model on δst, and the same model on δst through a first-order lag τ = reference_lag + σ/v
-    # (exact for a held input).  A yaw explained by either is no divergence.
-    delta_ref = state.reference_steering
-    ref_lag = state.reference_lagged
     if _isfinite(v) and _isfinite(delta):
         ref_time = state.reference_time
         ref_dt = now - ref_time if _isfinite(ref_time) else _NAN
-        tau = ctx.reference_lag + ctx.relaxation_length / max(v, 1.0)
-        if not (_isfinite(delta_ref) and _isfinite(ref_dt) and ref_dt <= REFERENCE_MAX_DT):
-            delta_ref = delta  # (re)start: the reference restarts from a steady state anyway
-        elif ref_dt <= 0.0:
-            pass  # no time has passed (or the clock went back): the lag holds its state
-        elif tau > 0.0:
-            delta_ref += (1.0 - math.exp(-ref_dt / tau)) * (delta - delta_ref)
-        else:
-            delta_ref = delta
         ref = reference_step(state.reference, ctx.reference_vehicle, v, delta, ref_dt)
-        ref_lag = reference_step(ref_lag, ctx.reference_vehicle, v, delta_ref, ref_dt)
         ref_time = now
     else:
         ref, ref_time = state.reference, state.reference_time
@@ -355,7 +318,6 @@ def step_values(
     # the second indicator: kinematic sideslip rate, cross-checked by the rear wheels
     kstate = state.kinematic
     contradicted = excess_time = excess_peak = 0.0
-    slide = _NAN
     evidence = Evidence.UNAVAILABLE
     if ctx.kinematic:
         wheel_yaw = (wheel_speed_rr - wheel_speed_rl) * ctx.inv_track
@@ -384,10 +346,6 @@ def step_values(
             if excess >= ctx.classifier.sideslip_rate_confirm and _isfinite(dt):
                 excess_time = state.excess_time + dt
                 excess_peak = max(state.excess_peak, excess)
-            # the excess while it makes |β| grow (β not on the other side: a swing back onto the path)
-            beta = kstate.sideslip
-            drift = (-beta if body_yaw >= 0.0 else beta) if _isfinite(beta) else 0.0
-            slide = excess if drift >= -SIDESLIP_SIGN_FLOOR else 0.0
             evidence = kinematic_evidence(
                 body_yaw,
                 ay_f / v,
@@ -417,44 +375,13 @@ def step_values(
     params = ctx.classifier
     if kind is _YAW_RATE:
         result = classify_values(
-            cstate,
-            v,
-            delta,
-            yaw,
-            kin,
-            ref.kinematic_yaw_rate,
-            ref.yaw_rate,
-            dt,
-            settled,
-            params,
-            evidence,
-            ref_lag.kinematic_yaw_rate,
-            ref_lag.yaw_rate,
-            slide,
-            delta_ref,
+            cstate, v, delta, yaw, kin, ref.kinematic_yaw_rate, ref.yaw_rate, dt, settled, params, evidence
         )
     elif kind is _LATERAL_ACCEL and v > 0.0:
         # a_y / v: q = ÿ_kin/ÿ − 1 is unchanged and the yaw-rate floors apply (classifier doc)
         inv_v = 1.0 / v
         ref_ay, pred_ay = ref.kinematic_lateral_accel * inv_v, ref.lateral_accel * inv_v
-        lag_ay, lag_pred = ref_lag.kinematic_lateral_accel * inv_v, ref_lag.lateral_accel * inv_v
-        result = classify_values(
-            cstate,
-            v,
-            delta,
-            ay_f * inv_v,
-            kin,
-            ref_ay,
-            pred_ay,
-            dt,
-            settled,
-            params,
-            evidence,
-            lag_ay,
-            lag_pred,
-            _NAN,
-            delta_ref,
-        )
+        result = classify_values(cstate, v, delta, ay_f * inv_v, kin, ref_ay, pred_ay, dt, settled, params, evidence)
     else:
         result = classify_values(cstate, v, delta, _NAN, kin, _NAN, _NAN, dt, True, params)
     cstate, cvsi, q, vch2, transient, low_excitation, _ = result
@@ -462,21 +389,7 @@ def step_values(
         kind = _NONE
 
     new_state = StepState(
-        now,
-        v,
-        delta,
-        yaw_f,
-        ay_f,
-        offset,
-        ref,
-        cstate,
-        ref_time,
-        kstate,
-        contradicted,
-        excess_time,
-        excess_peak,
-        delta_ref,
-        ref_lag,
+        now, v, delta, yaw_f, ay_f, offset, ref, cstate, ref_time, kstate, contradicted, excess_time, excess_peak
     )
     out = TickOutput(
         now,
