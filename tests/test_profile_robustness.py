@@ -555,3 +555,33 @@ def test_every_special_value_is_documented() -> None:
         "wheel-speed yaw rate",
     ):
         assert needle in DOCS, needle
+
+
+def test_the_new_decode_rules_survive_the_plan_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """io/plan.py restores a pickled Decoder: its invalid sets and quality rules are plain data on it."""
+    from cvsi_can.io import plan
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.delenv("CVSI_CAN_NO_PLAN_CACHE", raising=False)
+    cfg = load_config(write_profile(tmp_path, "invalid_names.dbc", {"signals.yaw_rate": YAW_QF}))
+    built, restored = plan.decoder(cfg), plan.decoder(cfg)
+    assert built is not restored
+    db = db_of("invalid_names.dbc")
+    frames = [
+        raw_frame(db, "Yaw_Data_FD1", VehYaw_W_Actl=40000, VehYawWActl_D_Qf=1, VehLatAcc_A_Actl=4095),
+        raw_frame(db, "SteeringPinion_Data", SteWhlRelInit_An_Sns=32766),
+        raw_frame(db, "Yaw_Data_FD1", VehYaw_W_Actl=40000, VehYawWActl_D_Qf=3),
+    ]
+    results = []
+    for dec in (built, restored):
+        got = [
+            [(s.quantity, repr(s.value)) for s in dec.decode(1.0 + k, fid, data)]
+            for k, (fid, data) in enumerate(frames)
+        ]
+        results.append((got, dict(dec.rejections)))
+    assert results[0] == results[1]
+    assert results[0][1] == {
+        ("yaw_rate", "quality"): 1,
+        ("lateral_accel", "sna"): 1,
+        ("steering_wheel_angle", "sna"): 1,
+    }
