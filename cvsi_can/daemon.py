@@ -312,10 +312,15 @@ class Daemon:
         data = bytes(msg.data)
         if msg.is_error_frame:
             self.link.error_frame(msg.arbitration_id, data)
-        self.frames += 1
         w = self.out_watch
-        if msg.arbitration_id == w.can_id and msg.is_extended_id == w.extended and not msg.is_error_frame:
-            w.heard(ts, data)
+        if (
+            msg.arbitration_id == w.can_id
+            and msg.is_extended_id == w.extended
+            and not msg.is_error_frame
+            and not w.heard(ts, data)
+        ):
+            return  # our own frame echoed (receive_own_messages): recorded once, at its tick
+        self.frames += 1
         self._latest[msg.arbitration_id, msg.is_extended_id] = (us, msg)
         self.core.feed(
             ts,

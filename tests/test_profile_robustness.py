@@ -585,3 +585,26 @@ def test_the_new_decode_rules_survive_the_plan_cache(tmp_path: Path, monkeypatch
         ("lateral_accel", "sna"): 1,
         ("steering_wheel_angle", "sna"): 1,
     }
+
+
+def test_own_frames_echoed_back_are_neither_foreign_nor_recorded_twice(
+    channel: str, config: Config, tmp_path: Path
+) -> None:
+    """receive_own_messages: the daemon now listens on its output ID; its own frames come back."""
+    bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=True)
+    record = tmp_path / "rec.log"
+    d = Daemon(config, bus=bus, record=record, status_interval=0)
+    th = threading.Thread(target=d.run, daemon=True)
+    try:
+        th.start()
+        deadline = time.monotonic() + 20.0
+        while d.tx_sent < 30 and time.monotonic() < deadline:
+            time.sleep(0.02)
+    finally:
+        d.stop()
+        th.join(10)
+        bus.shutdown()
+    assert d.tx_sent >= 30
+    assert (d.out_watch.foreign, d.out_watch.withheld) == (0, 0)
+    status_lines = [line for line in record.read_text().splitlines() if " 3E0#" in line]
+    assert len(status_lines) == d.ticks  # one per tick, no echo
