@@ -37,17 +37,28 @@ from .params import ClassifierParams
 from .record import Record
 from .types import Cvsi, Evidence
 
-__all__ = ["ClassifierState", "band", "classify_values", "kinematic_evidence"]
+__all__ = ["SIDESLIP_SIGN_FLOOR", "ClassifierState", "band", "classify_values", "kinematic_evidence"]
 
 _isfinite = math.isfinite
 _UNSTABLE = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))
 _CORNERING = (Cvsi.UNDERSTEER, Cvsi.NEUTRAL, Cvsi.OVERSTEER, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY)
+# how far a class is from a car that follows its steering (the order in which two verdicts
+# on the same tick are reconciled: the milder one stands)
+_SEVERITY = {
+    Cvsi.STRAIGHT_STABLE: 0,
+    Cvsi.UNDERSTEER: 1,
+    Cvsi.NEUTRAL: 2,
+    Cvsi.OVERSTEER: 3,
+    Cvsi.HIGH_OVERSTEER: 4,
+    Cvsi.STRAIGHT_UNSTABLE: 5,
+    Cvsi.BREAK_AWAY: 6,
+}
 
 
 class ClassifierState(Record):
     """What the decision logic remembers between ticks (immutable; see :mod:`cvsi_can.record`)."""
 
-    _fields = ("cvsi", "held", "cornering", "pending", "candidate", "measured")
+    _fields = ("cvsi", "held", "cornering", "pending", "candidate", "measured", "yaw_acceleration")
 
     def __init__(
         self,
@@ -57,6 +68,7 @@ class ClassifierState(Record):
         pending: float = 0.0,
         candidate: Cvsi | None = None,
         measured: float = math.nan,
+        yaw_acceleration: float = math.nan,
     ) -> None:
         self.cvsi: Final[Cvsi | None] = cvsi  # reported class
         self.held: Final[Cvsi] = held  # last stable class, held while excitation is low
@@ -64,6 +76,7 @@ class ClassifierState(Record):
         self.pending: Final[float] = pending  # how long (s) an unstable condition has held, not yet reported
         self.candidate: Final[Cvsi | None] = candidate  # last class before the dwell (the hysteresis reference)
         self.measured: Final[float] = measured  # last measured yaw rate (the recovery guard's rate of change)
+        self.yaw_acceleration: Final[float] = yaw_acceleration  # its rate of change, low-passed (rad/s²)
 
 
 def band(q: float, params: ClassifierParams) -> Cvsi:
@@ -156,6 +169,14 @@ def _decide(
 # a sustained excess confirms only while it is at least this share of its peak: still growing
 # or holding (a divergence), not decaying (a slalom's β̇ at the steering zero crossing)
 SUSTAINED_PEAK_SHARE = 0.8
+# the excess confirms a divergence only while the sideslip estimate is not on the other side by
+# more than this (rad, 1°; within it its sign is the estimate's error): the excess then makes
+# |β| grow.  With β on the other side it makes |β| shrink — the body swinging back onto its path
+# after a reversal (β still from the last curve, ψ̇ already the new one's), a recovery.
+SIDESLIP_SIGN_FLOOR = 0.017
+# time constant (s) of the low-pass on the yaw acceleration of the divergence test: a few ticks,
+# so that one quantisation step of the yaw rate cannot reset its dwell
+YAW_ACCELERATION_TIME = 0.04
 
 
 def kinematic_evidence(
@@ -197,6 +218,8 @@ def kinematic_evidence(
       (:data:`SUSTAINED_PEAK_SHARE`: a slow divergence grows; in a slalom the excess lasts a
       quarter period too, but it is falling where the yaw lag makes q unstable); once an
       unstable class is reported, also while e > 0 (the slide has not been caught yet).
+      Before that, only with d ≥ −:data:`SIDESLIP_SIGN_FLOOR`: an excess against the sideslip
+      shrinks |β| (the body swinging back onto its path after a reversal).
     * NONE otherwise (also below ``excitation_floor`` of |ψ̇|, where the sign of e is
       noise); UNAVAILABLE when β̇ is unknown.
     """
@@ -222,9 +245,13 @@ def kinematic_evidence(
         and excess >= SUSTAINED_PEAK_SHARE * peak
     ):
         return Evidence.STRONG
-    if excess >= params.sideslip_rate_confirm and (
-        (excess >= params.sideslip_rate_share * abs(yaw_rate) and abs(yaw_rate) >= params.yaw_rate_threshold)
-        or (sustained >= params.sideslip_rate_time and excess >= SUSTAINED_PEAK_SHARE * peak)
+    if (
+        excess >= params.sideslip_rate_confirm
+        and drift >= -SIDESLIP_SIGN_FLOOR
+        and (
+            (excess >= params.sideslip_rate_share * abs(yaw_rate) and abs(yaw_rate) >= params.yaw_rate_threshold)
+            or (sustained >= params.sideslip_rate_time and excess >= SUSTAINED_PEAK_SHARE * peak)
+        )
     ):
         return Evidence.CONFIRMS
     if current in _UNSTABLE and excess > 0.0:
@@ -248,6 +275,10 @@ def classify_values(
     settled: bool,
     params: ClassifierParams,
     evidence: Evidence = Evidence.UNAVAILABLE,
+    reference_lagged: float = math.nan,
+    predicted_lagged: float = math.nan,
+    slide: float = math.nan,
+    delta_lagged: float = math.nan,
 ) -> tuple[ClassifierState, Cvsi | None, float | None, float | None, bool, bool, Cvsi | None]:
     """One tick of the decision logic (docs/theory.md §4).  Never raises.
 
@@ -258,6 +289,13 @@ def classify_values(
     rate (what the steering explains; NaN = none).  ``dt``: time since the previous tick.
     ``settled``: False while the dynamic reference is fresh from a (re)start.
     ``evidence``: the kinematic indicator's verdict (:func:`kinematic_evidence`).
+    ``reference_lagged`` / ``predicted_lagged``: the same references from the model driven by
+    a lagged δst (a car that answers its steering later than the linear model; NaN = none):
+    an unstable verdict must hold against both — a yaw one of them explains is no divergence.
+    ``delta_lagged``: that lagged δst; the lagged verdict is a cornering one while it is beyond
+    δst,Lim (a fast reversal through zero is no straight run for a car still answering it).
+    ``slide``: the kinematic excess −sign(ψ̇)·β̇ (rad/s) while it makes |β| grow, else ≤ 0
+    (NaN = none): with it, the divergence test below may raise break-away before q does.
 
     Returns (new state, cvsi or None when not available, q, vch2 = v²/q, transient,
     low_excitation, candidate = the class before the dwell); q and vch2 None when not
@@ -273,6 +311,14 @@ def classify_values(
     if dynamic:
         pred = predicted if _isfinite(predicted) else math.nan
         candidate, q, low_excitation = _decide(cornering, reference, meas, pred, state, params)
+        lagged = _isfinite(reference_lagged)
+        if lagged:
+            # the milder of the two verdicts: the car's own lag lies between the two references
+            pred_lag = predicted_lagged if _isfinite(predicted_lagged) else math.nan
+            cornering_lag = cornering or (_isfinite(delta_lagged) and abs(delta_lagged) >= lim)
+            alt, q_alt, low_alt = _decide(cornering_lag, reference_lagged, meas, pred_lag, state, params)
+            if _SEVERITY[alt] < _SEVERITY[candidate]:
+                candidate, q, low_excitation = alt, q_alt, low_alt
         # what the paper's static formula alone would say: differs = the guard holds the class
         static, q_static, static_low = _decide(cornering, kin, meas, math.nan, state, params)
         transient = static != candidate and not static_low
@@ -281,6 +327,7 @@ def classify_values(
             and static in _UNSTABLE
             and candidate not in _UNSTABLE
             and _unexplained(meas, reference) >= _yaw_threshold(state.candidate, params)
+            and not (lagged and _unexplained(meas, reference_lagged) < _yaw_threshold(state.candidate, params))
         ):
             # the yaw is not the lagging response the reference expects: it exceeds even the
             # dynamic kinematic (neutral-steer) reference by the µ-split threshold — a real
@@ -291,36 +338,75 @@ def classify_values(
         candidate, q, low_excitation = _decide(cornering, kin, meas, math.nan, state, params)
         transient = False
 
-    # recovery guard: a new high-oversteer / break-away verdict is held while |ψ̇| is falling
-    # fast — the car is following the steering, only later than the reference (a saturated
-    # front axle in a steering reversal); a sliding car's yaw does not fall like that.
+    # recovery guard: a new unstable verdict is held while |ψ̇| is falling fast — the yaw moment
+    # on the car is restoring: it is following the steering, only later than the reference (a
+    # saturated front axle in a steering reversal, the yaw of a lane change dying out once the
+    # wheel is straight); the yaw moment of a car that lets go turns it further.
     # Settling guard: a reference fresh from a (re)start assumed a steady state it may not
     # have had (start-up, a long input gap in a slalom): no new unstable verdict from it yet.
     dt = dt if (_isfinite(dt) and dt > 0.0) else 0.0
     current = state.cvsi
     current_unstable = current in _UNSTABLE  # None is not: Cvsi.unstable without the call
     strong = evidence is Evidence.STRONG
-    if candidate in _UNSTABLE and not strong and (evidence is Evidence.NONE or evidence is Evidence.CONTRADICTED):
+    acc = state.yaw_acceleration
+    if dt > 0.0 and _isfinite(state.measured):
+        rate = (meas - state.measured) / dt
+        acc = rate if not _isfinite(acc) else acc + (1.0 - math.exp(-dt / YAW_ACCELERATION_TIME)) * (rate - acc)
+    elif not _isfinite(state.measured):
+        acc = math.nan
+    # Divergence test (the fast path of a spin): the body turns faster than every neutral-steer
+    # reference the steering gives — static ψ̇_kin, dynamic, lagged — by ψ̇_thr, its yaw rate
+    # still grows, and the kinematics see it turn away from its path with |β| growing.  With the
+    # steering held (braking or lifting off in a turn, the rear on ice) that is the unstable
+    # yaw mode itself; q reaches the break-away band only once the yaw has run far ahead.
+    # the yaw moment on the car is restoring (|ψ̇| falling): it is being caught — the envelope
+    # alone does not then raise break-away before q does (the second half of a lane change)
+    yaw_restored = _isfinite(acc) and math.copysign(1.0, meas) * acc <= -params.divergence_yaw_acceleration
+    diverging = False
+    if dynamic and cornering and _isfinite(slide) and _isfinite(acc) and evidence is not Evidence.CONTRADICTED:
+        sign = 1.0 if meas >= 0.0 else -1.0
+        demand = max(sign * kin, sign * reference)
+        if lagged:
+            demand = max(demand, sign * reference_lagged)
+        diverging = (
+            slide >= params.sideslip_rate_confirm
+            and sign * meas - demand >= params.unstable_yaw_rate_margin
+            and sign * acc >= params.divergence_yaw_acceleration
+        )
+    # a slide: the body turns away from its path (|β| growing) at a yaw rate that means something
+    # (ψ̇_thr: below it the direction the excess is measured in is barely defined), and its yaw
+    # is not being caught
+    sliding = (
+        _isfinite(slide)
+        and slide >= params.sideslip_rate_confirm
+        and abs(meas) >= params.yaw_rate_threshold
+        and not yaw_restored
+    )
+    if (
+        candidate in _UNSTABLE
+        and not strong
+        and (evidence is Evidence.CONTRADICTED or (evidence is Evidence.NONE and not sliding))
+    ):
         # the model says unstable, the kinematics say the car follows its path: the yaw lags
-        # the steering (or a sensor lies) — keep the last stable class, flag the transient
+        # the steering (or a sensor lies) — keep the last stable class, flag the transient.
+        # (A slide below the confirmation levels does not veto a q that is already unstable:
+        # the driver counter-steering a car whose yaw holds against it.)
         candidate = state.held
         transient = True
-    elif strong and candidate is Cvsi.OVERSTEER:
+    elif strong and candidate is Cvsi.OVERSTEER and not yaw_restored:
         # q already says the car turns more than its steering asks, and it turns away from its
         # path beyond the envelope: break-away now, before q reaches its band.  (Not against
         # an understeer or neutral verdict: a soft car's hard lane change reaches 9° of
         # sideslip, stably, with the envelope exceeded.)
         candidate = Cvsi.BREAK_AWAY
         transient = False
-    if candidate in _UNSTABLE and not current_unstable and not strong:
-        recovering = (
-            cornering
-            and candidate is not Cvsi.STRAIGHT_UNSTABLE
-            and dt > 0.0
-            and _isfinite(state.measured)
-            and math.copysign(1.0, meas) * (meas - state.measured) <= -params.recovery_yaw_acceleration * dt
-        )
-        if recovering or (dynamic and not settled):
+    if diverging:
+        candidate = Cvsi.BREAK_AWAY
+        transient = False
+    if candidate in _UNSTABLE and not current_unstable:
+        # (on the low-passed yaw acceleration: a single quantisation step cannot end the hold)
+        recovering = _isfinite(acc) and math.copysign(1.0, meas) * acc <= -params.recovery_yaw_acceleration
+        if recovering or (dynamic and not settled and not strong):
             candidate = current if current is not None else state.held
             transient = True
 
@@ -332,7 +418,10 @@ def classify_values(
             reported = candidate
         else:
             pending = state.pending + dt
-            if pending >= params.unstable_dwell - 1e-9:
+            # two independent measurements agree (the model's q and the kinematics): the dwell
+            # that guards against a glitch of one of them can be shorter
+            confirmed = strong or evidence is Evidence.CONFIRMS
+            if pending >= (params.confirmed_dwell if confirmed else params.unstable_dwell) - 1e-9:
                 reported, pending = candidate, 0.0
             else:
                 reported = current if current is not None else state.held
@@ -345,5 +434,5 @@ def classify_values(
             vch2 = v * v / q if q != 0.0 else math.inf
         else:
             q = None
-    new_state = ClassifierState(reported, held, cornering, pending, candidate, meas)
+    new_state = ClassifierState(reported, held, cornering, pending, candidate, meas, acc)
     return new_state, reported, q, vch2, transient, low_excitation, candidate

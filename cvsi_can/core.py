@@ -23,9 +23,10 @@ import collections
 import math
 from typing import Any, Final
 
-from .classifier import ClassifierState, classify_values, kinematic_evidence
+from .classifier import SIDESLIP_SIGN_FLOOR, ClassifierState, classify_values, kinematic_evidence
 from .config import Config
 from .estimator import (
+    REFERENCE_MAX_DT,
     REFERENCE_SETTLE_TIME,
     KinematicState,
     ReferenceState,
@@ -108,6 +109,7 @@ STUCK_FILTER = 1.0  # Hz
 WHEEL_STUCK_TIME = 1.0  # s
 STUCK_SNAPSHOT = 0.2  # s after a quantity last changed: the window its reference motion is taken in
 _MOTION_OF = {"yaw_rate": "yaw", "lateral_accel": "ay"}  # the motion signal a quantity itself gives
+_MOTIONS = ("yaw", "ay", "wheels")  # the order of MonitorCore's motion snapshots (lists of three)
 # An unstable class (−1, 4, 5) is a car whose yaw is changing: a real yaw-rate or lateral-
 # acceleration sensor then moves by at least an LSB every few frames, even at the RAV4's
 # 0.244 °/s.  So on every tick an unstable class rests on a measurement whose held value has
@@ -153,6 +155,8 @@ class StepContext(Record):
         "classifier",
         "inv_track",
         "kinematic",
+        "reference_lag",
+        "relaxation_length",
     )
 
     def __init__(
@@ -170,6 +174,8 @@ class StepContext(Record):
         classifier: ClassifierParams,
         inv_track: float = 0.0,
         kinematic: bool = False,
+        reference_lag: float = 0.0,
+        relaxation_length: float = 0.0,
     ) -> None:
         self.config: Final[Config] = config
         self.reference_vehicle: Final[ReferenceVehicle] = reference_vehicle
@@ -184,6 +190,8 @@ class StepContext(Record):
         self.classifier: Final[ClassifierParams] = classifier
         self.inv_track: Final[float] = inv_track  # 1 / track width (rear-wheel yaw rate)
         self.kinematic: Final[bool] = kinematic  # estimator.kinematic: the second indicator is used
+        self.reference_lag: Final[float] = reference_lag  # s, the reference's input lag (speed-independent part)
+        self.relaxation_length: Final[float] = relaxation_length  # m, … plus this / v
 
     @classmethod
     def from_config(cls, config: Config) -> StepContext:
@@ -202,6 +210,8 @@ class StepContext(Record):
             config.classifier,
             1.0 / p.track_width,
             est.kinematic,
+            est.reference_lag,
+            est.reference_relaxation_length,
         )
 
 
@@ -229,6 +239,8 @@ class StepState(Record):
         "contradicted",
         "excess_time",
         "excess_peak",
+        "reference_steering",
+        "reference_lagged",
     )
 
     def __init__(
@@ -246,6 +258,8 @@ class StepState(Record):
         contradicted: float = 0.0,
         excess_time: float = 0.0,
         excess_peak: float = 0.0,
+        reference_steering: float = _NAN,
+        reference_lagged: ReferenceState = _REFERENCE0,
     ) -> None:
         self.time: Final[float] = time
         self.speed: Final[float] = speed  # low-pass outputs
@@ -260,6 +274,8 @@ class StepState(Record):
         self.contradicted: Final[float] = contradicted  # s the yaw sensor has been contradicted (CONTRADICTION_TIME)
         self.excess_time: Final[float] = excess_time  # s the body has turned faster than its path (classifier)
         self.excess_peak: Final[float] = excess_peak  # the largest excess (rad/s) in that time
+        self.reference_steering: Final[float] = reference_steering  # δst lagged for the lagged reference (rad)
+        self.reference_lagged: Final[ReferenceState] = reference_lagged  # the reference driven by it
 
 
 def step_values(
@@ -299,10 +315,32 @@ def step_values(
     # the reference keeps its state through a short loss of v or δst (frames lost, a stale
     # input) and continues over the gap: restarting it from a steady state in the middle of
     # a slalom would make it wrong exactly where it matters
+    #
+    # Phase compensation: a real car answers the steering later than the linear single-track
+    # model does — its tyres build side force over a rolled distance (relaxation length σ: a lag
+    # σ/v), the column and the assist twist, and the yaw sensor's filter and ECU add their delay
+    # to the yaw rate but not to the steering angle.  Uncompensated, a fast reversal reads as
+    # the yaw "refusing" to follow (−1, then 4/5 while the yaw lags).  How much later a given
+    # car is, the profile does not know (its stiffnesses are off too, which shifts the model's
+    # own phase either way), so the classifier gets two references that bracket it: the linear
+    # model on δst, and the same model on δst through a first-order lag τ = reference_lag + σ/v
+    # (exact for a held input).  A yaw explained by either is no divergence.
+    delta_ref = state.reference_steering
+    ref_lag = state.reference_lagged
     if _isfinite(v) and _isfinite(delta):
         ref_time = state.reference_time
         ref_dt = now - ref_time if _isfinite(ref_time) else _NAN
+        tau = ctx.reference_lag + ctx.relaxation_length / max(v, 1.0)
+        if not (_isfinite(delta_ref) and _isfinite(ref_dt) and ref_dt <= REFERENCE_MAX_DT):
+            delta_ref = delta  # (re)start: the reference restarts from a steady state anyway
+        elif ref_dt <= 0.0:
+            pass  # no time has passed (or the clock went back): the lag holds its state
+        elif tau > 0.0:
+            delta_ref += (1.0 - math.exp(-ref_dt / tau)) * (delta - delta_ref)
+        else:
+            delta_ref = delta
         ref = reference_step(state.reference, ctx.reference_vehicle, v, delta, ref_dt)
+        ref_lag = reference_step(ref_lag, ctx.reference_vehicle, v, delta_ref, ref_dt)
         ref_time = now
     else:
         ref, ref_time = state.reference, state.reference_time
@@ -318,6 +356,7 @@ def step_values(
     # the second indicator: kinematic sideslip rate, cross-checked by the rear wheels
     kstate = state.kinematic
     contradicted = excess_time = excess_peak = 0.0
+    slide = _NAN
     evidence = Evidence.UNAVAILABLE
     if ctx.kinematic:
         wheel_yaw = (wheel_speed_rr - wheel_speed_rl) * ctx.inv_track
@@ -346,6 +385,10 @@ def step_values(
             if excess >= ctx.classifier.sideslip_rate_confirm and _isfinite(dt):
                 excess_time = state.excess_time + dt
                 excess_peak = max(state.excess_peak, excess)
+            # the excess while it makes |β| grow (β not on the other side: a swing back onto the path)
+            beta = kstate.sideslip
+            drift = (-beta if body_yaw >= 0.0 else beta) if _isfinite(beta) else 0.0
+            slide = excess if drift >= -SIDESLIP_SIGN_FLOOR else 0.0
             evidence = kinematic_evidence(
                 body_yaw,
                 ay_f / v,
@@ -375,13 +418,44 @@ def step_values(
     params = ctx.classifier
     if kind is _YAW_RATE:
         result = classify_values(
-            cstate, v, delta, yaw, kin, ref.kinematic_yaw_rate, ref.yaw_rate, dt, settled, params, evidence
+            cstate,
+            v,
+            delta,
+            yaw,
+            kin,
+            ref.kinematic_yaw_rate,
+            ref.yaw_rate,
+            dt,
+            settled,
+            params,
+            evidence,
+            ref_lag.kinematic_yaw_rate,
+            ref_lag.yaw_rate,
+            slide,
+            delta_ref,
         )
     elif kind is _LATERAL_ACCEL and v > 0.0:
         # a_y / v: q = ÿ_kin/ÿ − 1 is unchanged and the yaw-rate floors apply (classifier doc)
         inv_v = 1.0 / v
         ref_ay, pred_ay = ref.kinematic_lateral_accel * inv_v, ref.lateral_accel * inv_v
-        result = classify_values(cstate, v, delta, ay_f * inv_v, kin, ref_ay, pred_ay, dt, settled, params, evidence)
+        lag_ay, lag_pred = ref_lag.kinematic_lateral_accel * inv_v, ref_lag.lateral_accel * inv_v
+        result = classify_values(
+            cstate,
+            v,
+            delta,
+            ay_f * inv_v,
+            kin,
+            ref_ay,
+            pred_ay,
+            dt,
+            settled,
+            params,
+            evidence,
+            lag_ay,
+            lag_pred,
+            _NAN,
+            delta_ref,
+        )
     else:
         result = classify_values(cstate, v, delta, _NAN, kin, _NAN, _NAN, dt, True, params)
     cstate, cvsi, q, vch2, transient, low_excitation, _ = result
@@ -389,7 +463,21 @@ def step_values(
         kind = _NONE
 
     new_state = StepState(
-        now, v, delta, yaw_f, ay_f, offset, ref, cstate, ref_time, kstate, contradicted, excess_time, excess_peak
+        now,
+        v,
+        delta,
+        yaw_f,
+        ay_f,
+        offset,
+        ref,
+        cstate,
+        ref_time,
+        kstate,
+        contradicted,
+        excess_time,
+        excess_peak,
+        delta_ref,
+        ref_lag,
     )
     out = TickOutput(
         now,
@@ -463,11 +551,16 @@ class MonitorCore:
         # independent motion signals, and their range since each checked quantity last changed
         self._changed: dict[str, float] = dict.fromkeys(self._quantities, -math.inf)
         self._stuck_checked = tuple(q for q in STUCK_TIME if q in self._value)
-        self._motion: dict[str, float] = {"yaw": _NAN, "ay": _NAN, "wheels": _NAN}
-        self._motion_range: dict[str, dict[str, float]] = {q: {} for q in self._stuck_checked}
+        # the low-passed motions (yaw, ay, wheels); per checked quantity the raw motions when it
+        # last changed, in that order (NaN: none yet, and always for the motion it gives itself)
+        self._motion_yaw = self._motion_ay = self._motion_wheels = _NAN
+        self._stuck_elapsed = _NAN  # the tick step of the last lowpass_alpha (s), and its result
+        self._stuck_alpha = 1.0
+        self._motion_range: dict[str, list[float]] = {q: [_NAN, _NAN, _NAN] for q in self._stuck_checked}
         # (quantity, the motion it gives itself, its snapshot, STUCK_TIME): one tuple per check
         self._stuck_plan = tuple(
-            (q, _MOTION_OF.get(q), self._motion_range[q], STUCK_TIME[q]) for q in self._stuck_checked
+            (q, _MOTIONS.index(_MOTION_OF[q]) if q in _MOTION_OF else -1, self._motion_range[q], STUCK_TIME[q])
+            for q in self._stuck_checked
         )
         self._stuck_since: dict[str, float] = {}  # q -> its value's change time when found stuck
         self._frozen: dict[str, float] = {}  # q -> its value's change time when an alarm was vetoed
@@ -750,35 +843,41 @@ class MonitorCore:
         raw_yaw = get("yaw_rate", _NAN)
         raw_ay = get("lateral_accel", _NAN) / v if v >= 2.0 else _NAN
         raw_wheels = ((fr - fl) + (rr - rl)) / self._two_track
-        raw = (("yaw", raw_yaw), ("ay", raw_ay), ("wheels", raw_wheels))
-        alpha = lowpass_alpha(elapsed, STUCK_FILTER) if elapsed == elapsed else 1.0
-        motion = self._motion
-        motion["yaw"] = lowpass(motion["yaw"], raw_yaw, alpha)
-        motion["ay"] = lowpass(motion["ay"], raw_ay, alpha)
-        motion["wheels"] = lowpass(motion["wheels"], raw_wheels, alpha)
+        if elapsed == elapsed:
+            if elapsed != self._stuck_elapsed:  # (the ticks' step rarely changes: exp once)
+                self._stuck_elapsed = elapsed
+                self._stuck_alpha = lowpass_alpha(elapsed, STUCK_FILTER)
+            alpha = self._stuck_alpha
+        else:
+            alpha = 1.0
+        m_yaw = self._motion_yaw = lowpass(self._motion_yaw, raw_yaw, alpha)
+        m_ay = self._motion_ay = lowpass(self._motion_ay, raw_ay, alpha)
+        m_wheels = self._motion_wheels = lowpass(self._motion_wheels, raw_wheels, alpha)
+        # x - x == 0.0: finite (math.isfinite is a boxed call in compiled code)
+        yaw_ok, ay_ok, wheels_ok = raw_yaw - raw_yaw == 0.0, raw_ay - raw_ay == 0.0, raw_wheels - raw_wheels == 0.0
         alarm = self._state.classifier.cvsi in _UNSTABLE
         changed, stuck_since = self._changed, self._stuck_since
-        known: list[tuple[str, float]] | None = None  # the finite raw motions, once a tick
         for q, own, snap, stuck_time in self._stuck_plan:
             since = now - changed[q]
             if since < STUCK_SNAPSHOT:
                 # the motion when q last moved, taken over a short window so that a step of
                 # every signal at once (frames of different cycle times) is not a change
-                if known is None:
-                    known = [(m, x) for m, x in raw if _isfinite(x)]
-                for m, x in known:
-                    if m != own:
-                        snap[m] = x
+                if yaw_ok and own != 0:
+                    snap[0] = raw_yaw
+                if ay_ok and own != 1:
+                    snap[1] = raw_ay
+                if wheels_ok and own != 2:
+                    snap[2] = raw_wheels
                 continue
             if stuck_since.get(q) == changed[q]:
                 stuck = True  # once found stuck, stuck until the value moves again
             else:
-                stuck = False
-                for m, x0 in snap.items():
-                    xm = motion[m]
-                    if _isfinite(xm) and abs(xm - x0) >= STUCK_MOTION:
-                        stuck = True
-                        break
+                # a finite motion moved STUCK_MOTION from its snapshot (a NaN snapshot: none yet)
+                stuck = (
+                    (m_yaw - m_yaw == 0.0 and abs(m_yaw - snap[0]) >= STUCK_MOTION)
+                    or (m_ay - m_ay == 0.0 and abs(m_ay - snap[1]) >= STUCK_MOTION)
+                    or (m_wheels - m_wheels == 0.0 and abs(m_wheels - snap[2]) >= STUCK_MOTION)
+                )
             if stuck and q == "steering_wheel_angle" and self._sliding():
                 # a steering wheel held still while the yaw changes is also what a spin or a
                 # µ-split looks like: not while the kinematics see a plain slide
@@ -842,12 +941,14 @@ class MonitorCore:
             self._samples[q] = 0
             self._changed[q] = -math.inf
         for q in self._stuck_checked:
-            self._motion_range[q].clear()
+            self._motion_range[q][:] = [_NAN, _NAN, _NAN]
         self._stuck_since.clear()
         self._frozen.clear()
         self._last = None
         self._slide_since = math.inf
-        self._motion = {"yaw": _NAN, "ay": _NAN, "wheels": _NAN}
+        self._motion_yaw = self._motion_ay = self._motion_wheels = _NAN
+        self._stuck_elapsed = _NAN
+        self._stuck_alpha = 1.0
         self._jumped.clear()
         self._last_tick = math.nan
         self.decoder.reset()

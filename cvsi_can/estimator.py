@@ -27,6 +27,7 @@ from .record import Record
 
 __all__ = [
     "KINEMATIC_MIN_SPEED",
+    "REFERENCE_MAX_DT",
     "REFERENCE_SETTLE_TIME",
     "KinematicState",
     "ReferenceState",

@@ -122,6 +122,25 @@ class EstimatorParams:
             (0.0, 0.5),
         ),
     )
+    reference_lag: float = field(
+        default=0.05,
+        metadata=meta(
+            "phase compensation of the dynamic reference: a second reference gets the steering wheel angle "
+            "through a first-order lag of this time constant plus reference_relaxation_length / v (steering "
+            "column and assist, the yaw sensor's filter and ECU latency beyond the steering sensor's); an "
+            "unstable class must hold against both references",
+            "s",
+            (0.0, 0.5),
+        ),
+    )
+    reference_relaxation_length: float = field(
+        default=0.5,
+        metadata=meta(
+            "tyre relaxation length of that lag: side forces build over this rolled distance (0.3-1 m on road tyres)",
+            "m",
+            (0.0, 3.0),
+        ),
+    )
     kinematic: bool = field(
         default=True,
         metadata=meta(
@@ -266,6 +285,23 @@ class ClassifierParams:
         default=0.05,
         metadata=meta(
             "an unstable class (-1, 4, 5) is reported only after its condition held this long", "s", (0.0, 1.0)
+        ),
+    )
+    confirmed_dwell: float = field(
+        default=0.02,
+        metadata=meta(
+            "... or this long while the kinematic sideslip rate confirms it (two independent measurements agree)",
+            "s",
+            (0.0, 1.0),
+        ),
+    )
+    divergence_yaw_acceleration: float = field(
+        default=0.2,
+        metadata=meta(
+            "divergence test: break-away without waiting for q when the yaw rate exceeds every neutral-steer "
+            "reference by yaw_rate_threshold, grows at least this fast and the body turns away from its path",
+            "rad/s^2",
+            (0.0, 20.0),
         ),
     )
 

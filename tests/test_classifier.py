@@ -300,9 +300,11 @@ def test_spin_flagged_within_200ms() -> None:
 
     inputs = _synthetic(7.0, v, lambda t: d0, yaw)
     outs = run_core(inputs)
+    # never unstable while the car turns no more than a neutral-steer car with this steering
+    neutral = next(t for t, _ in inputs if yaw(t - 0.005) > kin)
+    assert unstable([o for o in outs if o.time < neutral]) == []
     onset = next(t for t, _ in inputs if yaw(t - 0.005) >= 5 * kin)  # q_true ≤ −0.8
-    assert unstable([o for o in outs if o.time < onset]) == []
-    first = _first_after(unstable(outs), onset)
+    first = _first_after(unstable(outs), neutral)
     assert first - onset <= 0.200, (onset, first)
 
 
