@@ -32,6 +32,7 @@ from .config import Config
 from .core import MonitorCore
 from .crc import e2e_crc
 from .io.dbc import Decoder, Encoder, load_dbc
+from .io.diag import DiagDecoder, DiagView, diag_message
 from .params import QUANTITIES
 from .types import INPUT_GROUPS, Cvsi, EstimatorKind, TickOutput
 
@@ -145,6 +146,8 @@ class Snapshot:
     status_rate: float
     classes: dict[str, int] = field(default_factory=dict)  # class text -> ticks/frames
     faults: dict[str, int] = field(default_factory=dict)
+    # what the online learner says (CVSI_Diag): the daemon's last frame (watch) or this core's (core)
+    diag: DiagView | None = None
 
 
 class StatusDecoder:
@@ -264,6 +267,9 @@ class BusMonitor:
         self.decoder = Decoder(config)
         self.core = MonitorCore(config)  # its timeouts define "stale" in both modes
         self.status_decoder = StatusDecoder(config)
+        found = diag_message(config)
+        self.diag_decoder: DiagDecoder | None = DiagDecoder(*found) if found is not None else None
+        self._diag: DiagView | None = None  # the daemon's latest CVSI_Diag
         self.quantities = tuple(q for q in QUANTITIES if q in config.signals.sources)
         self._value = dict.fromkeys(self.quantities, math.nan)
         self._last: dict[str, float | None] = dict.fromkeys(self.quantities)
@@ -316,6 +322,12 @@ class BusMonitor:
                 self._push(self._status_times, timestamp)
                 if self.mode == "watch":
                     self._classes[status.class_name] += 1
+            return
+        diag = self.diag_decoder
+        if diag is not None and arbitration_id == diag.can_id:
+            view = diag.decode(data)
+            if view is not None:
+                self._diag = view
             return
         if arbitration_id not in self.decoder.frame_ids:
             self._counts["unknown IDs"] += 1
@@ -371,6 +383,8 @@ class BusMonitor:
         for (name, reason), n in sorted(self.decoder.rejections.items()):
             f[f"rejected {name}: {reason}"] = n
         f.update(sorted(self.status_decoder.faults.items()))
+        if self.diag_decoder is not None:
+            f.update(sorted(self.diag_decoder.faults.items()))
         if self.mode == "core":
             st = self.core.stats
             f["stale ticks"] = int(st["stale_ticks"])
@@ -411,7 +425,13 @@ class BusMonitor:
             status_rate=self._rate(self._status_times, now),
             classes=dict(self._classes.most_common()),
             faults=self.faults(),
+            diag=self._diag_view(),
         )
+
+    def _diag_view(self) -> DiagView | None:
+        if self.mode == "watch":
+            return self._diag
+        return self.core.diag.view() if self._core_out is not None else None
 
 
 # -------------------------------------------------------------------------------- rendering
@@ -438,6 +458,26 @@ def _status_lines(s: StatusView | None, mode: str, can_id: int) -> list[str]:
     return lines
 
 
+_LEARN_STATE = {0: "no cornering yet", 1: "learning", 2: "converged", 3: "PROFILE SUSPECT"}
+
+
+def diag_lines(snap: Snapshot) -> list[str]:
+    """The online learner's lines (CVSI_Diag; docs/online-learning.md), engineer units."""
+    d = snap.diag
+    if d is None:
+        return []
+    src = "daemon" if snap.mode == "watch" else "core"
+    vch = "n/a" if d.vch is None else f"{d.vch:+.1f} m/s" + ("" if d.vch_sigma is None else f" ± {d.vch_sigma:.1f}")
+    yaw = "n/a" if d.yaw_rate_offset is None else f"{math.degrees(d.yaw_rate_offset):+.2f} deg/s"
+    steer = "n/a" if d.steering_offset is None else f"{math.degrees(d.steering_offset):+.2f} deg"
+    suspects = ", ".join(s.replace("_", " ") for s in d.suspects) or "-"
+    return [
+        f"learnt ({src}): vch {vch} ({_LEARN_STATE.get(d.learn_state, str(d.learn_state))})"
+        f"   yaw-rate offset {yaw}   steering offset {steer}",
+        f"  profile suspects: {suspects}",
+    ]
+
+
 def render_text(snap: Snapshot, status_can_id: int = 0x3E0) -> str:
     """Plain-text screen (no colours): for ``--once``, logs and the README capture."""
     lines = [
@@ -449,6 +489,7 @@ def render_text(snap: Snapshot, status_can_id: int = 0x3E0) -> str:
         lines += [f"  (also on the bus) daemon: {snap.other.class_text}, age {snap.other.age:.3f} s"]
     if snap.status is not None and snap.status.source == "daemon":
         lines.append(f"  CVSI_Status rate {snap.status_rate:.1f} Hz")
+    lines += diag_lines(snap)
     lines.append("")
     lines.append(f"{'input':<22}{'message':<20}{'value':>14}{'rate':>10}{'age':>10}  state")
     for i in snap.inputs:
@@ -496,6 +537,9 @@ def render_rich(snap: Snapshot, status_can_id: int = 0x3E0) -> Any:
             head.append(f"\n  CVSI_Status rate {snap.status_rate:.1f} Hz")
     if snap.other is not None:
         head.append(f"\n  (also on the bus) daemon: {snap.other.class_text}, age {snap.other.age:.3f} s")
+    for row, line in enumerate(diag_lines(snap)):
+        suspect = snap.diag is not None and bool(snap.diag.suspects) and row == 1
+        head.append("\n" + line, style="bold red" if suspect else "")
     table = Table(expand=False, show_edge=False, pad_edge=False)
     for col, justify in (("input", "left"), ("message", "left"), ("value", "right"), ("rate", "right"),
                          ("age", "right"), ("state", "left")):

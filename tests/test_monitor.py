@@ -24,6 +24,7 @@ from cvsi_can.cli import main
 from cvsi_can.config import load_config
 from cvsi_can.crc import e2e_crc
 from cvsi_can.io.dbc import Encoder
+from cvsi_can.io.diag import DiagEncoder, DiagView, diag_message
 from cvsi_can.monitor import BusMonitor, render_rich, render_text, run_monitor
 from cvsi_can.types import Cvsi, EstimatorKind, TickOutput
 
@@ -190,6 +191,55 @@ def test_rate_and_freshness_without_a_clock() -> None:
     mon.feed(102.0, fid, bytes([data[0] ^ 1]) + data[1:])
     assert mon.snapshot(102.0).faults["rejected steering_wheel_angle: crc"] == 1
     assert BusMonitor(CFG, "watch").snapshot(0.0).inputs[0].state == "never"
+
+
+def test_watch_mode_shows_the_daemons_cvsi_diag() -> None:
+    """CVSI_Diag encoded by the daemon's encoder with values of the test's choosing: read back
+    (cantools) and shown in engineer units; a corrupt one is dropped and counted."""
+    found = diag_message(CFG)
+    assert found is not None
+    enc = DiagEncoder(*found)
+    view = DiagView(3, -42.9, 7.2, math.radians(-0.4), math.radians(1.5), ("wheel_order",))
+    mon = BusMonitor(CFG, "watch")
+    assert mon.snapshot(0.0).diag is None and "learnt" not in render_text(mon.snapshot(0.0))
+    mon.feed(1.0, found[1], enc.encode(view))
+    snap = mon.snapshot(1.0)
+    assert snap.diag is not None and snap.diag.suspects == ("wheel_order",)
+    assert snap.diag.vch == pytest.approx(-42.9, abs=0.05)
+    text = render_text(snap)
+    assert "learnt (daemon): vch -42.9 m/s ± 7.2 (PROFILE SUSPECT)" in text
+    assert "yaw-rate offset -0.40 deg/s   steering offset +1.49 deg" in text  # (0.002 rad steps)
+    assert "profile suspects: wheel order" in text
+    bad = bytearray(enc.encode(view))
+    bad[5] ^= 0x01
+    mon.feed(1.1, found[1], bytes(bad))
+    snap = mon.snapshot(1.1)
+    assert snap.faults["diag crc"] == 1 and snap.diag is not None and snap.diag.counter == 0
+    assert snap.faults["unknown IDs"] == 0
+
+
+def test_core_mode_learns_vch_from_a_steady_turn() -> None:
+    """20 s of the Eq. 9 steady turn (vch² = 624.96 m²/s² in the frames): this process's own
+    learner finds vch = 25 m/s; the wheels turn with the car (ψ̇_w = ψ̇), so no suspect."""
+
+    class Turning(Sender):
+        def frame(self, name: str, **signals: float) -> tuple[int, bytes]:
+            if name == "WheelSpeeds":  # the outer (right-hand in a left turn) wheels run faster
+                half = 0.5 * CFG.vehicle.track_width * YAW * 3.6
+                signals = {"WheelSpeedFL": V * 3.6 - half, "WheelSpeedRL": V * 3.6 - half,
+                           "WheelSpeedFR": V * 3.6 + half, "WheelSpeedRR": V * 3.6 + half}
+            return super().frame(name, **signals)
+
+    mon = BusMonitor(CFG, "core")
+    s = Turning()
+    for k in range(2000):
+        for fid, data in s.inputs(k):
+            mon.feed(100.0 + k * 0.01, fid, data)
+    snap = mon.snapshot(100.0 + 20.0)
+    assert snap.diag is not None and snap.diag.suspects == ()
+    assert snap.diag.vch == pytest.approx(25.0, abs=0.25)
+    assert snap.diag.learn_state == 2  # converged
+    assert "learnt (core): vch +25.0 m/s" in render_text(snap)
 
 
 def test_rich_rendering_shows_the_same_content() -> None:
