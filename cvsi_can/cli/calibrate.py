@@ -26,7 +26,7 @@ def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         description=(
             "Decode the drives through the profile and check it: the signs of yaw rate, steering and a_y "
             "against the wheel-speed yaw rate and each other, the units of every sensor, the yaw-rate and "
-            "steering offsets, and the steady-state yaw gain (steering ratio, vch²), each with a 95 %% "
+            "steering offsets, and the steady-state yaw gain (steering ratio, vch²), each with a 95 % "
             "confidence interval and a statement of what the drives could not determine. Exit status: 0 "
             "consistent, 1 inconsistencies (named), 2 bad input."
         ),
