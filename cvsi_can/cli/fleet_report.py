@@ -12,7 +12,7 @@ def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "fleet-report",
         help="per-vehicle table and plots of a fleet job's datasets",
         description=(
-            "Print one row per vehicle of DIR/logs (logs, hours, km, valid %%, time share per class, "
+            "Print one row per vehicle of DIR/logs (logs, hours, km, valid %, time share per class, "
             "unstable episodes, alarms per 1,000 km, learned vch², errors) and write the plots "
             "class_occupancy.png, alarms_per_1000km.png and vch2_learned.png."
         ),
