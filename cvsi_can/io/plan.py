@@ -78,10 +78,11 @@ def plan_key(kind: str, config: Config) -> str | None:
             h.update(src.read_bytes())
         h.update(repr(config.replace(files=())).encode())
         for p in _dbc_paths(config):
-            with open(p, "rb") as fh:  # (a DBC is at most MAX_DBC_BYTES: load_dbc checks it in the build)
-                data = fh.read(64 << 20)
-            h.update(f"\0{os.path.realpath(p)}\0{len(data)}\0".encode())
-            h.update(data)
+            with open(p, "rb") as fh:
+                # hashed as it is read: read(n) allocates n bytes up front, and a 64 MB buffer per
+                # replay showed as the peak of the bounded-memory test (tests/test_faults_io F6)
+                digest = hashlib.file_digest(fh, "sha256").hexdigest()
+            h.update(f"\0{os.path.realpath(p)}\0{digest}\0".encode())
     except OSError:
         return None
     return h.hexdigest()
