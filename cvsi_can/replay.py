@@ -63,6 +63,7 @@ from .io.diag import DiagOutput
 from .io.logs import FOREIGN_FORMATS, foreign_frames, foreign_suffix
 from .io.output_id import OutputIdWatch
 from .io.outputs import STDIO, OutputFile, OutputSet, printable
+from .learner import learned_vch2
 from .types import Cvsi, TickOutput
 
 __all__ = [
@@ -230,6 +231,7 @@ class ReplaySummary:
     rate: float = 0.0
     vectorized: bool = False
     seconds: float = 0.0  # wall time of the run
+    learned: tuple[float, float] | None = None  # the online learner at the end: (K = 1/vch², σ_K), s²/m²
     outputs: tuple[str, ...] = ()
     ids: set[int] = field(default_factory=set)  # data-frame keys seen (ID | 1 << 32 if extended), capped
 
@@ -509,6 +511,7 @@ class _Engine:
         s.classes = collections.Counter(st["classes"])
         s.rejections = collections.Counter(self.core.decoder.rejections)
         s.cycle_times = self.core.decoder.cycle_times()
+        s.learned = learned_vch2(self.core.diag.state)
         tl = self.timeline
         if self.t0 is not None and tl.last is not None:
             s.span_us = tl.last - self.t0
@@ -625,7 +628,7 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
         relevant = np.isin(row_key, keys) & ~special
         s.relevant += int(relevant.sum())
         if len(s.ids) < MAX_IDS_SEEN:
-            s.see_ids(np.unique(row_key[~special]).tolist())
+            s.see_ids(_unique(row_key[~special]).tolist())
         on_out = np.flatnonzero((row_key == out_key) & ~special)
         s.output_frames += int(on_out.size)
         if on_out.size:
@@ -642,7 +645,7 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
         rel = np.flatnonzero(relevant)
         if rel.size:
             key = row_key[rel]
-            for k in np.unique(key).tolist():
+            for k in _unique(key).tolist():
                 rows = rel[key == k]
                 t_f = eff[rows].astype(np.float64) / 1e6
                 res = dec.decode_arrays(
@@ -674,6 +677,13 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
         _feed_special(core, ch, spec_rows, eff, ticks)
     if tl.last is not None:
         eng.run_ticks_through(tl.last, offset)
+
+
+def _unique(a: np.ndarray) -> np.ndarray:
+    """The sorted distinct values of a 1-D array: ``np.unique`` without its import of numpy.ma
+    (10 ms of start-up)."""
+    s = np.sort(a)
+    return s[np.concatenate(([True], s[1:] != s[:-1]))] if s.size else s
 
 
 def _feed_special(core: MonitorCore, ch: FrameChunk, rows: np.ndarray, eff: np.ndarray, ticks: np.ndarray) -> None:
