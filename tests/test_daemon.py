@@ -231,8 +231,12 @@ def test_steady_turns_and_straight_run_give_the_right_classes(
     again = tmp_path / "again.log"
     argv = ["replay", str(record), "--ticks-from-log", "-o", str(again), "--config", str(config_file), "--no-progress"]
     assert cli_main(argv) == 0
-    replayed = [parse_line(line) for line in again.read_text().splitlines()]
-    assert [f.data for f in replayed if f is not None] == [t.payload for t in r.ticks]
+    replayed = [f for f in (parse_line(line) for line in again.read_text().splitlines()) if f is not None]
+    assert [f.data for f in replayed if f.arbitration_id != 0x3E1] == [t.payload for t in r.ticks]
+    # CVSI_Diag (every 10th tick, docs/online-learning.md): the replay's are the ones the daemon sent
+    recorded = [f for f in (parse_line(x) for x in record.read_text().splitlines()) if f is not None]
+    diag = [f.data for f in recorded if f.arbitration_id == 0x3E1]
+    assert len(diag) == (len(r.ticks) + 9) // 10 and [f.data for f in replayed if f.arbitration_id == 0x3E1] == diag
 
 
 def assert_record_replays_byte_for_byte(config: Config, record: Path) -> None:

@@ -253,23 +253,42 @@ def sim_run(default_cfg: Config, sim_drive: object) -> Run:
     return run_drive(default_cfg, sim_drive.frames)  # type: ignore[attr-defined]
 
 
-def test_vch2_converges_within_30_s_of_cornering_and_offsets_match_the_sensors(sim_drive: object, sim_run: Run) -> None:
+# profiles whose vehicle (cR) puts the learner's prior, Eq. 11, 30-40 % off the car's vch²
+PRIOR_OFF = {"vch2_446": 68800.0, "vch2_1041": 53200.0}
+
+
+def prior_off(tmp: Path, name: str) -> Config:
+    path = tmp / f"{name}.toml"
+    path.write_text(f'profile = "default"\n[vehicle]\nrear_cornering_stiffness = {PRIOR_OFF[name]}\n')
+    return load_config(path)
+
+
+@pytest.mark.parametrize("profile", ["shipped", *PRIOR_OFF])
+def test_vch2_converges_within_30_s_of_cornering_and_offsets_match_the_sensors(
+    sim_drive: object, sim_run: Run, tmp_path: Path, profile: str
+) -> None:
     md = sim_drive
     tr = md.truth  # type: ignore[attr-defined]
     k_ref = reference_k(tr, 0.0, math.inf)
-    # the simulated car's own vch² (secant), close to the profile's Eq. 11 at these loads
+    # the simulated car's own vch² (secant), close to the shipped profile's Eq. 11 at these loads
     assert 1.0 / k_ref == pytest.approx(model.vch2(md.scenario.vehicle), rel=0.1)  # type: ignore[attr-defined]
-    ok = np.abs(sim_run.k - k_ref) <= CONVERGED_BAND * abs(k_ref)
-    t_conv = settle_time(sim_run.time, ok)
+    if profile == "shipped":
+        r = sim_run
+    else:
+        cfg = prior_off(tmp_path, profile)
+        assert abs(model.vch2(cfg.vehicle) * k_ref - 1.0) > 0.25  # the prior is far off
+        r = run_drive(cfg, md.frames)  # type: ignore[attr-defined]
+    ok = np.abs(r.k - k_ref) <= CONVERGED_BAND * abs(k_ref)
+    t_conv = settle_time(r.time, ok)
     assert t_conv is not None
     assert cornering_seconds(tr.time, tr.yaw_rate, 0.0, t_conv) <= 30.0
     # the truth inside the learner's own 95 % interval at the end
-    assert abs(sim_run.k[-1] - k_ref) <= 1.96 * sim_run.k_sigma[-1] + 0.02 * abs(k_ref)
-    st = sim_run.core.diag.state
+    assert abs(r.k[-1] - k_ref) <= 1.96 * r.k_sigma[-1] + 0.02 * abs(k_ref)
+    st = r.core.diag.state
     sens = md.sensors  # type: ignore[attr-defined]
     assert st.yaw_offset == pytest.approx(sens.yaw_rate_offset, abs=0.05 * DEG)
     assert st.steer_offset == pytest.approx(sens.steering_wheel_angle_offset, abs=0.2 * DEG)
-    assert sim_run.raised() == set()
+    assert r.raised() == set()
 
 
 def test_vch2_tracks_a_30_percent_rear_grip_drop_within_5_s(default_cfg: Config) -> None:

@@ -131,31 +131,32 @@ class DiagEncoder:
         if self._has_crc and (fields["CRC"].start, fields["CRC"].length) != (0, 8):
             raise ValueError(f"{DIAG_MESSAGE}.CRC must be byte 0 (0|8@1+)")
         self._fields = fields
+        names = ("LearnState", "LearnedCharVelocity", "LearnedCharVelocitySigma", "YawRateOffset", "SteeringOffset")
+        self._value_fields = tuple(fields.get(n) for n in names)
+        self._suspect_fields = tuple((n, fields[s]) for n, s in _SUSPECT_SIGNAL.items() if s in fields)
 
     def encode(self, view: DiagView) -> bytes:
         f = self._fields
         word = 0
-
-        def put(name: str, value: float | None) -> None:
-            nonlocal word
-            field = f.get(name)
-            if field is not None:
-                word |= field.bits(value)
-
         counter = f.get("Counter")
         if counter is not None:
-            word |= (self.counter & counter.mask) << counter.start
+            word = (self.counter & counter.mask) << counter.start
             self.counter = (self.counter + 1) & counter.mask
-        put("LearnState", view.learn_state)
-        put("LearnedCharVelocity", view.vch)
-        put("LearnedCharVelocitySigma", view.vch_sigma)
-        put("YawRateOffset", view.yaw_rate_offset)
-        put("SteeringOffset", view.steering_offset)
-        for name in SUSPECTS:
-            put(_SUSPECT_SIGNAL[name], 1.0 if name in view.suspects else 0.0)
+        for field, value in zip(
+            self._value_fields,
+            (view.learn_state, view.vch, view.vch_sigma, view.yaw_rate_offset, view.steering_offset),
+            strict=True,
+        ):
+            if field is not None:
+                word |= field.bits(value)
+        suspects = view.suspects
+        if suspects:
+            for name, field in self._suspect_fields:
+                if name in suspects:
+                    word |= 1 << field.start
         data = bytearray(word.to_bytes(self.length, "little"))
         if self._has_crc:
-            data[0] = e2e_crc(self.can_id & 0xFFFF, bytes(data))
+            data[0] = e2e_crc(self.can_id & 0xFFFF, data)
         return bytes(data)
 
 
