@@ -30,6 +30,7 @@ UNIT = {"steering_wheel_angle": "deg", "yaw_rate": "deg/s", "lateral_accel": "m/
 def _private_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     monkeypatch.delenv("CVSI_CAN_NO_PLAN_CACHE", raising=False)
+    monkeypatch.setattr(plan, "_store", True)
     plan._memo.clear()
 
 
@@ -214,3 +215,15 @@ def test_candump_replay_imports_neither_python_can_nor_cantools(tmp_path: Path) 
     again = subprocess.run(args, capture_output=True, text=True, env=env, check=True)
     assert again.stdout.strip().splitlines()[-1] == "[]"  # ... the next needs none of them
     assert (tmp_path / "o.log").stat().st_size > 0
+
+
+def test_only_an_offline_command_writes_plans(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The daemon reads plans but writes none (least privilege: it opens no file for writing)."""
+    monkeypatch.setattr(plan, "_store", False)
+    cfg = load_config(None, "toyota-rav4")
+    assert isinstance(plan.decoder(cfg), Decoder)
+    assert not plan.cache_dir().exists()  # type: ignore[union-attr]
+    plan.store_plans()
+    plan._memo.clear()
+    plan.decoder(cfg)
+    assert len(list(plan.cache_dir().glob("*.plan"))) == 1  # type: ignore[union-attr]

@@ -224,6 +224,9 @@ def _check_inputs(inputs: list[str]) -> str | None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from ..io.plan import store_plans
+
+    store_plans()  # this command writes the DBC plans it builds (the next replay starts without cantools)
     config = config_from_args(args)
     if args.jobs < 1:
         print(f"cvsi-can replay: --jobs {args.jobs}: expected at least 1", file=sys.stderr)

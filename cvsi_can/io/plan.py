@@ -17,8 +17,9 @@ names.  A changed DBC is a new key: the plan is rebuilt.  Files are written atom
 (temp file + rename); the least recently used beyond :data:`MAX_ENTRIES` are removed.  Loading goes
 through a restricted unpickler that admits only this package's classes and a few plain
 containers, so a foreign file in the cache cannot run code; anything unreadable, stale or
-refused is rebuilt.  ``CVSI_CAN_NO_PLAN_CACHE=1`` turns the cache off; an unwritable cache
-directory only costs the start-up time.
+refused is rebuilt.  Only the offline commands write plans (:func:`store_plans`: replay);
+every process reads them.  ``CVSI_CAN_NO_PLAN_CACHE=1`` turns the cache off; an unwritable
+cache directory only costs the start-up time.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ if TYPE_CHECKING:
     from ..config import Config
     from .dbc import Decoder, Encoder
 
-__all__ = ["MAX_ENTRIES", "cache_dir", "cached", "check_output_id", "decoder", "encoder", "plan_key"]
+__all__ = ["MAX_ENTRIES", "cache_dir", "cached", "check_output_id", "decoder", "encoder", "plan_key", "store_plans"]
 
 FORMAT = 2  # bump when the file layout changes
 MAX_ENTRIES = 128  # least recently used beyond this are removed (a test suite makes many configs)
@@ -47,7 +48,16 @@ _SOURCES = (_HERE / "dbc.py", Path(__file__).resolve())
 _SAFE_BUILTINS = frozenset(("set", "frozenset", "dict", "list", "tuple", "bytearray", "complex", "slice", "range"))
 _SAFE_COLLECTIONS = frozenset(("Counter", "deque", "OrderedDict", "defaultdict"))
 _memo: dict[str, bytes] = {}  # key -> pickle, for the process (a bench builds many cores)
+_store = False  # whether this process writes plans (store_plans): replay does, the daemon does not
 T = TypeVar("T")
+
+
+def store_plans(on: bool = True) -> None:
+    """Let this process write the plans it builds (``cvsi-can replay`` and :func:`replay_file`
+    do).  Every process reads them; only an offline command writes: the daemon, least
+    privileged, opens no file for writing (tests/test_faults.py), and its start-up is once."""
+    global _store
+    _store = on
 
 
 def cache_dir() -> Path | None:
@@ -167,7 +177,8 @@ def cached(kind: str, config: Config, build: Callable[[], T]) -> T:
     except Exception:
         return obj
     _memo[key] = data
-    _write(directory, path, data)
+    if _store:
+        _write(directory, path, data)
     return obj
 
 
