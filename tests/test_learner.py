@@ -29,7 +29,9 @@ from cvsi_can.crc import e2e_crc
 from cvsi_can.io.candump import iter_frames
 from cvsi_can.io.diag import DIAG_EVERY, DiagDecoder, DiagView, diag_message, diag_view
 from cvsi_can.learner import SUSPECTS, LearnerParams, LearnerState, learned_vch, learned_vch2, learner_step
+from cvsi_can.sim import simulate_drive
 from cvsi_can.sim.grip_drop import grip_drop_drive
+from cvsi_can.sim.scenarios import scenario_names
 
 RAV4_LOG = Path(__file__).parent / "files" / "rav4" / "rav4-comma2k19-seg40.log"
 DEG = math.pi / 180.0
@@ -325,6 +327,22 @@ def test_every_mutation_raises_its_bit_within_10_s_of_cornering(
     # a suspect sign or unit learns nothing: vch² is not reported once the bit is up (the
     # steering gain keeps learning, flagged: a changed car moves it too)
     assert np.isnan(r.k[-1]) == (EXPECTED[mutation] != "steering_scale")
+
+
+@pytest.mark.parametrize("scenario", scenario_names())
+def test_no_suspect_on_the_manoeuvres_with_the_right_profile(default_cfg: Config, scenario: str) -> None:
+    """Slalom, sine-dwell, µ-split, break-away, lane change …: transients and real instability
+    are not a wrong profile (the windows are gated, unstable classes dropped)."""
+    d = simulate_drive(default_cfg, scenario, seed=0)
+    r = run_drive(default_cfg, [(f.timestamp, f.arbitration_id, f.data, f.is_extended_id) for f in d.frames])
+    assert r.raised() == set()
+    if scenario == "oversteer-vehicle":
+        # its car is not the profile's: the learner finds the car's own, oversteering vch² —
+        # its critical speed within 20 % of Eq. 11 of the scenario's vehicle (17.7 m/s; the
+        # drive crosses it, so few windows are steady enough to learn from)
+        got = learned_vch2(r.core.diag.state)
+        assert got is not None and got[0] < 0.0
+        assert (-got[0]) ** -0.5 == pytest.approx(math.sqrt(-model.vch2(d.scenario.vehicle)), rel=0.2)
 
 
 # --------------------------------------------------------------------------- the RAV4 recording
