@@ -28,13 +28,15 @@ import pytest
 
 from cvsi_can.cli import main as cli_main
 from cvsi_can.config import load_config
+from cvsi_can.events import EpisodeBuilder, episodes
 from cvsi_can.fleet.dataset import read_dataset
 from cvsi_can.fleet.demo import generate_fleet
 from cvsi_can.fleet.inputs import LogSpec, content_hash, default_vehicle, expand_inputs
-from cvsi_can.fleet.job import run_fleet
+from cvsi_can.fleet.job import batches, dask_client, run_fleet
 from cvsi_can.fleet.schema import DATASETS, SCHEMA_VERSION
 from cvsi_can.fleet.task import TaskOptions
 from cvsi_can.sim import simulate_drive, write_log
+from cvsi_can.types import Cvsi, TickOutput
 
 pytest.importorskip("distributed")
 
@@ -166,8 +168,9 @@ def _rows(out: Path, name: str) -> list[dict[str, object]]:
 
 def _sequential(
     path: str, profile: str, tmp: Path
-) -> tuple[list[dict[str, object]], list[tuple[str, int, int, int | None]]]:
-    """Per-tick rows and episodes (kind, start µs, end µs, class) of `cvsi-can replay` of one log."""
+) -> tuple[list[dict[str, object]], list[tuple[str, int, int, int | None]], dict[str, float] | None]:
+    """Per-tick rows, episodes (kind, start µs, end µs, class) and the last CVSI_Diag frame's
+    signals (None without one) of `cvsi-can replay` of one log."""
     import cantools
 
     csv_out, log_out = tmp / "seq.csv", tmp / "seq.log"
@@ -192,9 +195,16 @@ def _sequential(
             )
     db = cantools.database.load_file(str(load_config(None, profile).output.dbc))
     msg = db.get_message_by_name("CVSI_Status")
+    diag_msg = next((m for m in db.messages if m.name == "CVSI_Diag"), None)
     stale, implausible = [], []
+    diag: dict[str, float] | None = None
     for line in log_out.read_text().splitlines():
-        data = bytes.fromhex(line.split("#")[1])
+        ident, payload = line.split()[2].split("#")
+        data = bytes.fromhex(payload)
+        if diag_msg is not None and int(ident, 16) == diag_msg.frame_id:
+            diag = dict(diag_msg.decode(data, decode_choices=False, scaling=True))  # type: ignore[arg-type]
+            continue
+        assert int(ident, 16) == msg.frame_id, line
         sig = msg.decode(data, decode_choices=False, scaling=True)
         stale.append(any(sig[k] for k in sig if k.startswith("Stale")))
         implausible.append(any(sig[k] for k in sig if k.startswith("Implausible")))
@@ -220,7 +230,7 @@ def _sequential(
             if kind == "stale" and a == 0 and b + 1 <= 100:  # start-up (docs/fleet.md)
                 continue
             episodes.append((kind, us[a], us[b], None))
-    return ticks, sorted(episodes, key=lambda e: (e[1], e[0]))
+    return ticks, sorted(episodes, key=lambda e: (e[1], e[0])), diag
 
 
 # --------------------------------------------------------------------------- tests
@@ -231,7 +241,12 @@ def test_external_cluster_equals_local_cluster_and_sequential_replay(
 ) -> None:
     paths = _good_paths(fleet)
     ext, loc = tmp_path / "ext", tmp_path / "loc"
-    r1 = run_fleet(_specs(paths), TaskOptions(str(ext), ticks=True), scheduler=cluster.address)
+    # on the cluster several logs share a task (one task per thread: large batches), on the
+    # local cluster one log per task: the same datasets
+    order = sorted(_specs(paths), key=lambda s: -os.path.getsize(s.path))
+    groups = batches(order, [os.path.getsize(s.path) for s in order], 2, tasks_per_thread=1)
+    assert max(len(g) for g in groups) > 1
+    r1 = run_fleet(_specs(paths), TaskOptions(str(ext), ticks=True), scheduler=cluster.address, tasks_per_thread=1)
     r2 = run_fleet(_specs(paths), TaskOptions(str(loc), ticks=True), workers=2)
     assert [r.status for r in r1.results] == ["done"] * len(paths)
     assert [r.status for r in r2.results] == ["done"] * len(paths)
@@ -243,14 +258,14 @@ def test_external_cluster_equals_local_cluster_and_sequential_replay(
     assert len(logs) == len(paths)
     ticks = _rows(ext, "ticks")
     events = _rows(ext, "events")
-    unstable_seen = 0
+    unstable_seen = learned = 0
     for p in paths:
         h = content_hash(p)
         row = logs[h]
         profile = "toyota-rav4" if "rav4" in p else "default"
         assert row["profile"] == profile and row["profile_source"] == "matched"
         assert row["vehicle"] == Path(p).parent.name
-        seq_ticks, seq_eps = _sequential(p, profile, tmp_path)
+        seq_ticks, seq_eps, diag = _sequential(p, profile, tmp_path)
         mine = [
             {k: v for k, v in t.items() if k not in ("log_hash", "vehicle", "date")}
             for t in ticks
@@ -270,12 +285,45 @@ def test_external_cluster_equals_local_cluster_and_sequential_replay(
         if dist >= 1.0:
             assert row["alarms_per_1000km"] == pytest.approx(n_unstable / (dist / 1e6))
         assert str(row["date"]) == time.strftime("%Y-%m-%d", time.gmtime(_us(row["start"]) / 1e6))
+        if diag is not None:
+            _check_learned(row, diag)
+            learned += 1
     assert unstable_seen > 0, "the generated fleet should provoke at least one unstable episode"
+    assert learned > 0, "the default profile's replay writes CVSI_Diag frames"
     # resumed on the cluster: every log is skipped, nothing is rewritten
     mtimes = {f: f.stat().st_mtime_ns for f in ext.rglob("*.parquet")}
     again = run_fleet(_specs(paths), TaskOptions(str(ext), ticks=True), scheduler=cluster.address)
     assert [r.status for r in again.results] == ["skipped"] * len(paths)
     assert {f: f.stat().st_mtime_ns for f in ext.rglob("*.parquet")} == mtimes
+
+
+def _check_learned(row: dict[str, object], diag: dict[str, float]) -> bool:
+    """The logs row's learned vch² against the log's last CVSI_Diag frame, decoded with cantools
+    (vch = sign·√|vch²| at 0.1 m/s, σ_vch = σ_vch² / (2 √|vch²|) at 0.2 m/s: the bus's
+    resolution); the learner closes a window every 0.5 s, so the last frame (10 Hz) already
+    says what it knew at the end.  True when something was learned."""
+    if diag["LearnState"] == 0:  # no data: nothing learned
+        assert row["vch2_learned"] is None and row["vch2_learned_sigma"] is None
+        return False
+    vch2, sigma = float(row["vch2_learned"]), float(row["vch2_learned_sigma"])  # type: ignore[arg-type]
+    vch = math.copysign(math.sqrt(abs(vch2)), vch2)
+    assert min(204.7, max(-204.7, vch)) == pytest.approx(diag["LearnedCharVelocity"], abs=0.05 + 1e-9)
+    sig_vch = sigma / (2 * math.sqrt(abs(vch2)))
+    assert min(102.0, sig_vch) == pytest.approx(diag["LearnedCharVelocitySigma"], abs=0.1 + 1e-9)
+    return True
+
+
+def test_logs_carry_the_online_learners_vch2(tmp_path: Path) -> None:
+    """An 18 s steady circle teaches the learner: the row has its vch² and σ, as CVSI_Diag says."""
+    (path,) = generate_fleet(str(tmp_path / "fleet"), vehicles=1, logs=1, duration=18.0, seed=1)
+    out = tmp_path / "out"
+    res = run_fleet(_specs([path]), TaskOptions(str(out)), sequential=True)
+    assert [r.status for r in res.results] == ["done"]
+    (row,) = _rows(out, "logs")
+    _, _, diag = _sequential(path, "default", tmp_path)
+    assert diag is not None and _check_learned(row, diag)
+    # an understeering car (the default profile): vch² positive, and known better than to 100 %
+    assert 0 < float(row["vch2_learned_sigma"]) < float(row["vch2_learned"])  # type: ignore[arg-type]
 
 
 def _us(ts: object) -> int:
@@ -471,22 +519,24 @@ def test_worker_killed_mid_job_loses_and_duplicates_nothing(fleet: Path, cluster
         pids = client.run(os.getpid)  # worker address -> its process (no nanny: the worker itself)
 
         def killer() -> None:
-            # once a log is done, kill a worker while it is running a task (the long log's, likely)
+            # once every short log is done, the one task left is the long log's (it outlasts
+            # them all, _outlasting_log): kill the worker running it
             end = time.monotonic() + DEADLINE
             while time.monotonic() < end:
-                if _count_logs(out) >= 1:
-                    for addr, keys in client.processing().items():
-                        if keys and addr in pids:
-                            os.kill(pids[addr], signal.SIGKILL)
-                            killed.append(pids[addr])
-                            return
+                if _count_logs(out) >= len(paths) - 1:
+                    busy = [addr for addr, keys in client.processing().items() if keys and addr in pids]
+                    if busy:
+                        os.kill(pids[busy[0]], signal.SIGKILL)
+                        killed.append(pids[busy[0]])
+                        return
                 time.sleep(0.005)
 
         t = threading.Thread(target=killer, daemon=True)
         t.start()
         res = run_fleet(_specs(paths), TaskOptions(str(out)), client=client)
         t.join(DEADLINE)
-    assert killed, "a worker should have been killed mid-job"
+    assert killed, "the worker running the long log should have been killed"
+    assert _count_logs(ref) == len(paths)
     assert [r.status for r in res.results] == ["done"] * len(paths)
     assert _count_logs(out) == len(paths)
     for name in ("logs", "events"):
@@ -511,3 +561,125 @@ def test_sequential_mode_matches_math_of_episode_fields(seq_out: Path) -> None:
             assert e["yaw_rate"] == max(yr, key=abs)  # type: ignore[arg-type]
         checked += 1
     assert checked > 0
+
+
+# --------------------------------------------------------------------------- batches, the local cluster
+
+
+def test_batches_cover_every_log_once_large_first_and_end_in_single_logs() -> None:
+    specs = [LogSpec(f"/logs/{i:03d}.log", "v") for i in range(200)]
+    sizes = [5_000_000, 3_000_000] + [200_000] * 198  # two long logs, then short ones
+    for threads in (1, 2, 8):
+        groups = batches(specs, sizes, threads, tasks_per_thread=4, batch_bytes=2_000_000)
+        assert [s for g in groups for s in g] == specs  # every log once, in the given order
+        assert groups[0] == (specs[0],) and groups[1] == (specs[1],)  # a long log is a task of its own
+        size = {s.path: n for s, n in zip(specs, sizes, strict=True)}
+        left = sum(sizes)
+        for g in groups:
+            b = sum(size[s.path] for s in g)
+            # within the byte cap and within a quarter-per-thread share of what was left
+            assert len(g) == 1 or b <= min(2_000_000, left / (4 * threads))
+            left -= b
+        assert groups[-1] == (specs[-1],) and len(groups[-2]) == 1  # the tail: single logs
+        assert len(groups) < 0.6 * len(specs)  # short logs share tasks
+    assert batches([], [], 2) == []
+
+
+def test_local_cluster_workers_keep_glibcs_malloc_defaults() -> None:
+    """The nanny would export MALLOC_TRIM_THRESHOLD_=65536, which fixes glibc's mmap threshold:
+    every large temporary of a replay becomes fresh zero-filled pages (docs/fleet.md)."""
+    with dask_client(None, 1) as client:
+        env = client.run(lambda: os.environ.get("MALLOC_TRIM_THRESHOLD_"))
+        assert list(env.values()) == [None]
+        assert client.run(lambda dask_worker: dask_worker.state.nthreads) != {}
+    assert "MALLOC_TRIM_THRESHOLD_" not in os.environ or os.environ["MALLOC_TRIM_THRESHOLD_"] != "65536"
+
+
+def test_a_failing_batch_is_rerun_one_log_per_task(
+    fleet: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A task that fails as a whole (here: a bug raising on one log) takes no innocent log with it."""
+    from distributed import Client, LocalCluster
+
+    import cvsi_can.fleet.task as task
+
+    paths = _good_paths(fleet)
+    bad = paths[1]
+    real = task.process_log
+
+    def flaky(spec: LogSpec, options: TaskOptions, done: frozenset[str] = frozenset()) -> task.TaskResult:
+        if spec.path == bad:
+            raise RuntimeError("a bug on this log")
+        return real(spec, options, done)
+
+    monkeypatch.setattr(task, "process_log", flaky)  # the in-process workers run this module
+    out = tmp_path / "out"
+    with (
+        LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as lc,
+        Client(lc) as client,
+    ):
+        order = sorted(_specs(paths), key=lambda s: -os.path.getsize(s.path))
+        assert len(batches(order, [os.path.getsize(s.path) for s in order], 1, tasks_per_thread=1)[0]) > 2
+        res = run_fleet(_specs(paths), TaskOptions(str(out)), client=client, tasks_per_thread=1)
+    status = {r.path: r.status for r in res.results}
+    assert status == {p: "error" if p == bad else "done" for p in paths}
+    errors = _rows(out, "errors")
+    assert [(e["path"], e["kind"]) for e in errors] == [(bad, "task")]
+    assert "a bug on this log" in str(errors[0]["message"])
+    assert sorted(str(r["path"]) for r in _rows(out, "logs")) == sorted(p for p in paths if p != bad)
+
+
+# --------------------------------------------------------------------------- episodes (cvsi_can.events)
+
+
+def _t(k: int, cvsi: Cvsi | None, stale: tuple[str, ...] = (), implausible: tuple[str, ...] = ()) -> TickOutput:
+    return TickOutput(
+        k / 100.0,
+        cvsi is not None,
+        cvsi,
+        None,
+        None,
+        10.0 + k,
+        0.01 * k,
+        stale=frozenset(stale),
+        implausible=frozenset(implausible),
+    )
+
+
+def test_episode_kinds_overlap_and_the_start_up_rule() -> None:
+    ok = Cvsi.UNDERSTEER
+    seq = (
+        [_t(k, None, stale=("yaw_rate",)) for k in range(100)]  # start-up: 100 ticks = 1 s at 100 Hz
+        + [_t(100 + k, ok) for k in range(5)]
+        + [_t(105, Cvsi.HIGH_OVERSTEER), _t(106, Cvsi.BREAK_AWAY, stale=("speed",))]
+        + [_t(107, Cvsi.HIGH_OVERSTEER, stale=("speed", "yaw_rate"))]
+        + [_t(108, ok, implausible=("lateral_accel",)), _t(109, ok)]
+    )
+    eps = episodes(seq, ("unstable", "stale", "implausible"), rate=100.0)
+    got = [(e.kind, e.first, e.last, e.cvsi, e.inputs) for e in eps]
+    assert got == [
+        ("unstable", 105, 107, Cvsi.BREAK_AWAY, ()),
+        ("stale", 106, 107, None, ("speed", "yaw_rate")),
+        ("implausible", 108, 108, None, ("lateral_accel",)),
+    ]
+    u = eps[0]
+    assert u.classes == (Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY) and u.ticks == 3
+    assert (u.start, u.end, u.speed) == (1.05, 1.07, 115.0)  # at the first tick
+    # one tick more of stale at the start is no longer start-up
+    longer = [_t(k, None, stale=("yaw_rate",)) for k in range(101)] + [_t(101, ok)]
+    (e,) = episodes(longer, ("stale",), rate=100.0)
+    assert (e.kind, e.first, e.ticks, e.inputs) == ("stale", 0, 101, ("yaw_rate",))
+    # a stale run open at the end is closed; unstable only by default (the bench's alarms)
+    assert [e.kind for e in episodes([_t(0, ok), _t(1, ok, stale=("speed",))], ("stale",), rate=100.0)] == ["stale"]
+    assert [e.kind for e in episodes(seq)] == ["unstable"]
+    # streaming: done fills as runs end
+    b = EpisodeBuilder(("unstable", "stale"), rate=100.0)
+    for out in seq[:108]:
+        b.add(out)
+    assert [e.kind for e in b.done] == []  # both runs still open at tick 107
+    b.add(seq[108])
+    assert sorted(e.kind for e in b.done) == ["stale", "unstable"]
+    with pytest.raises(ValueError, match="tick rate"):
+        EpisodeBuilder(("stale",))
+    with pytest.raises(ValueError, match="unknown episode kind"):
+        EpisodeBuilder(("alarm",))

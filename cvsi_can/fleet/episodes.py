@@ -1,17 +1,12 @@
-"""Episodes of a replayed log: runs of ticks that are unstable, stale or implausible.
+"""The ticks of a replayed log as columns, and the ``events`` row of an episode.
 
-The ``events`` dataset has one row per episode (docs/fleet.md):
+What an episode is (unstable, stale, implausible runs; the most severe class; the start-up
+rule) is :mod:`cvsi_can.events`, the same definition the bench reports alarms by; the task
+feeds each tick to a :class:`TickLog` and to an :class:`~cvsi_can.events.EpisodeBuilder`,
+and :func:`episode_row` summarises an episode's ticks into the ``events`` columns
+(docs/fleet.md): mean speed, signed peaks, median vch², the evidence in words.
 
-* **unstable** — a maximal run of ticks whose class is one the indicator calls not stable
-  (:attr:`Cvsi.unstable`: −1 µ-split, 4 high oversteer, 5 break-away; paper Table 2).  Its
-  class is the most severe one in the run: 5, then −1, then 4.  These are the alarms.
-* **stale** — a maximal run of ticks on which some input was stale (the monitor saw no
-  fresh sample in time); its inputs are the union over the run.  The run at the very start
-  of a log, before every input has had time to arrive, is start-up and not an episode when
-  it lasts at most one second.
-* **implausible** — likewise for inputs the core's plausibility checks refused.
-
-Pure: a :class:`TickLog` (filled tick by tick from the replay) in, episodes out.
+Pure: a :class:`TickLog` and an episode in, a row out.
 """
 
 from __future__ import annotations
@@ -20,12 +15,12 @@ import math
 import statistics
 from dataclasses import dataclass, field
 
+from ..events import Episode
 from ..types import Cvsi, TickOutput
 
-# severity order of the unstable classes (most severe first)
+# severity order of the unstable classes (most severe first), to list an episode's classes
 _SEVERITY = {int(Cvsi.BREAK_AWAY): 0, int(Cvsi.STRAIGHT_UNSTABLE): 1, int(Cvsi.HIGH_OVERSTEER): 2}
 _LABEL = {int(c): c.label for c in Cvsi}
-STARTUP_S = 1.0  # a stale run from the first tick up to this long is start-up, not an episode
 
 
 @dataclass
@@ -72,53 +67,6 @@ def _f(x: float | None) -> float:
     return math.nan if x is None else float(x)
 
 
-@dataclass(frozen=True)
-class Episode:
-    kind: str  # unstable | stale | implausible
-    first: int  # tick index
-    last: int  # inclusive
-    cvsi: int | None
-    inputs: tuple[str, ...]
-    evidence: str
-
-
-def _runs(flags: list[bool]) -> list[tuple[int, int]]:
-    runs = []
-    start = -1
-    for i, f in enumerate(flags):
-        if f and start < 0:
-            start = i
-        elif not f and start >= 0:
-            runs.append((start, i - 1))
-            start = -1
-    if start >= 0:
-        runs.append((start, len(flags) - 1))
-    return runs
-
-
-def find_episodes(ticks: TickLog, rate: float) -> list[Episode]:
-    """Every unstable, stale and implausible episode of ``ticks``, in time order."""
-    eps: list[Episode] = []
-    unstable = [c is not None and c in _SEVERITY for c in ticks.cvsi]
-    for a, b in _runs(unstable):
-        classes = [c for c in ticks.cvsi[a : b + 1] if c is not None]
-        worst = min(classes, key=_SEVERITY.__getitem__)
-        counts = sorted({c: classes.count(c) for c in set(classes)}.items(), key=lambda kv: _SEVERITY[kv[0]])
-        qs = [q for q in ticks.q[a : b + 1] if math.isfinite(q)]
-        ev = ", ".join(f"class {c} {_LABEL[c]} ×{n}" for c, n in counts)
-        if qs:
-            ev += f"; q from {max(qs):.3g} to {min(qs):.3g}"
-        eps.append(Episode("unstable", a, b, worst, (), ev))
-    for kind, sets in (("stale", ticks.stale), ("implausible", ticks.implausible)):
-        for a, b in _runs([bool(s) for s in sets]):
-            if kind == "stale" and a == 0 and (b + 1) <= STARTUP_S * rate:
-                continue
-            inputs = tuple(sorted(set().union(*sets[a : b + 1])))
-            eps.append(Episode(kind, a, b, None, inputs, f"{kind}: {', '.join(inputs)} for {b - a + 1} ticks"))
-    eps.sort(key=lambda e: (e.first, e.kind))
-    return eps
-
-
 def _peak(values: list[float]) -> float | None:
     """The value of largest magnitude (signed); None when none is finite."""
     best: float | None = None
@@ -128,8 +76,24 @@ def _peak(values: list[float]) -> float | None:
     return best
 
 
+def _evidence(ticks: TickLog, ep: Episode) -> str:
+    """What the episode rests on, in words: its classes with tick counts and the range of q;
+    or the inputs concerned."""
+    a, b = ep.first, ep.last + 1
+    if ep.kind != "unstable":
+        return f"{ep.kind}: {', '.join(ep.inputs)} for {ep.ticks} ticks"
+    classes = [c for c in ticks.cvsi[a:b] if c is not None]
+    counts = sorted({c: classes.count(c) for c in set(classes)}.items(), key=lambda kv: _SEVERITY[kv[0]])
+    text = ", ".join(f"class {c} {_LABEL[c]} ×{n}" for c, n in counts)
+    qs = [q for q in ticks.q[a:b] if math.isfinite(q)]
+    if qs:
+        text += f"; q from {max(qs):.3g} to {min(qs):.3g}"
+    return text
+
+
 def episode_row(ticks: TickLog, ep: Episode, rate: float) -> dict[str, object]:
-    """The ``events`` columns of one episode (without log_hash/seq)."""
+    """The ``events`` columns of one episode (without log_hash/seq); ``ticks`` the ticks it was
+    found in (``ep.first`` indexes them)."""
     a, b = ep.first, ep.last + 1
     speeds = [v for v in ticks.speed[a:b] if math.isfinite(v)]
     vch2 = [v for v in ticks.vch2[a:b] if math.isfinite(v)]
@@ -139,12 +103,12 @@ def episode_row(ticks: TickLog, ep: Episode, rate: float) -> dict[str, object]:
         "end": ticks.time_us[ep.last],
         "duration_s": (b - a) / rate,
         "ticks": b - a,
-        "cvsi": ep.cvsi,
+        "cvsi": int(ep.cvsi) if ep.cvsi is not None else None,
         "speed": statistics.fmean(speeds) if speeds else None,
         "steering_wheel_angle": _peak(ticks.steering_wheel_angle[a:b]),
         "yaw_rate": _peak(ticks.yaw_rate[a:b]),
         "lateral_accel": _peak(ticks.lateral_accel[a:b]),
         "vch2": statistics.median(vch2) if vch2 else None,
         "inputs": ",".join(ep.inputs) if ep.inputs else None,
-        "evidence": ep.evidence,
+        "evidence": _evidence(ticks, ep),
     }

@@ -17,7 +17,9 @@ from dataclasses import dataclass
 
 import pyarrow as pa
 
-SCHEMA_VERSION = 1
+# 2: logs.vch2_learned is filled from the online learner (cvsi_can.learner; null in version 1)
+#    and logs.vch2_learned_sigma is new
+SCHEMA_VERSION = 2
 
 # CVSI classes as column-name parts: -1 → "m1"; "na" = not available (no class)
 CLASS_KEYS: tuple[str, ...] = ("m1", "0", "1", "2", "3", "4", "5", "na")
@@ -86,7 +88,13 @@ LOGS: tuple[Column, ...] = (
     Column("stale_episodes", pa.int64(), "", "events of kind 'stale'"),
     Column("implausible_episodes", pa.int64(), "", "events of kind 'implausible'"),
     Column("alarms_per_1000km", pa.float64(), "1/1000 km", "unstable episodes per 1,000 km; null below 1 m driven"),
-    Column("vch2_learned", pa.float64(), "m²/s²", "the vch² the monitor learned over the log, where it learns one"),
+    Column(
+        "vch2_learned",
+        pa.float64(),
+        "m²/s²",
+        "the online learner's vch² at the end of the log (1/K); null when it learned nothing",
+    ),
+    Column("vch2_learned_sigma", pa.float64(), "m²/s²", "its standard deviation (σ_K / K², first order)"),
     Column("stale_ticks", pa.int64(), "", "ticks with a stale input"),
     Column("invalid_ticks", pa.int64(), "", "ticks without a class"),
     *(

@@ -1,10 +1,12 @@
-"""One log, one task: replay it, summarise it, write its rows (what a Dask worker runs).
+"""One log: replay it, summarise it, write its rows (what a Dask worker runs).
 
-:func:`process_log` is self-contained and picklable by reference, so any Dask worker with
-cvsi-can installed can run it; it reads the log and writes the output files itself (both on a
-file system the workers share).  The replay is :func:`cvsi_can.replay.replay_file` — the
+:func:`process_log` (and :func:`process_logs`, several small logs in one task) is
+self-contained and picklable by reference, so any Dask worker with cvsi-can installed can
+run it; it reads the log and writes the output files itself (both on a file system the
+workers share).  The replay is :func:`cvsi_can.replay.replay_file` — the
 same code and the same per-tick values as ``cvsi-can replay`` — with an ``on_tick`` hook
-that collects the ticks (:class:`~cvsi_can.fleet.episodes.TickLog`).
+that collects the ticks (:class:`~cvsi_can.fleet.episodes.TickLog`) and the episodes
+(:class:`cvsi_can.events.EpisodeBuilder`, every kind).
 
 Every failure becomes an ``errors`` row and a ``status = "error"`` result; the task itself
 never raises for a bad log (a raised exception would be a bug, or a dying worker).
@@ -22,10 +24,12 @@ from dataclasses import dataclass
 import pyarrow as pa
 
 from ..config import Config, ConfigError, load_config
+from ..events import KINDS, Episode, EpisodeBuilder
 from ..io.candump import LogError
 from ..replay import DEFAULT_MAX_GAP, ReplayOptions, ReplaySummary, is_candump, no_usable_data, replay_file
+from ..types import TickOutput
 from .dataset import partition_dir, remove_ids, write_atomic
-from .episodes import Episode, TickLog, episode_row, find_episodes
+from .episodes import TickLog, episode_row
 from .inputs import LogSpec, content_hash, log_format, path_id
 from .matching import NoProfileMatchError, match_profile, sample_ids
 from .schema import CLASS_KEYS, REJECTION_REASONS, class_key, columns_table, table
@@ -122,9 +126,17 @@ def process_log(spec: LogSpec, options: TaskOptions, done: frozenset[str] = froz
             profile = spec.profile
             source = "config" if spec.config is not None and spec.profile is None else "manifest"
         config = _config(spec.config, profile)
+        rate = float(config.loop.rate)
         ticks = TickLog()
+        builder = EpisodeBuilder(KINDS, rate=rate)
+        add_tick, add_episode = ticks.add, builder.add
+
+        def on_tick(log_us: int, out: TickOutput, payload: bytes) -> None:
+            add_tick(log_us, out, payload)
+            add_episode(out)
+
         ropts = ReplayOptions(skip_bad=options.skip_bad, max_gap=options.max_gap)
-        summary = replay_file(path, config, options=ropts, on_tick=ticks.add)
+        summary = replay_file(path, config, options=ropts, on_tick=on_tick)
     except NoProfileMatchError as exc:
         return ctx.error("profile", f"{path}: {exc}")
     except ConfigError as exc:
@@ -139,8 +151,8 @@ def process_log(spec: LogSpec, options: TaskOptions, done: frozenset[str] = froz
     why = no_usable_data(summary, ropts, config)  # the replay's own verdict (e.g. no frame of the profile)
     if why is not None:
         return ctx.error("profile" if summary.frames else "read", f"{path}: {why}")
-    rate = float(config.loop.rate)
-    episodes = find_episodes(ticks, rate)
+    builder.finish()
+    episodes = builder.done
     first_us = summary.first_us if summary.first_us is not None else 0
     date = _date(first_us)
     ev_rows = []
@@ -157,6 +169,14 @@ def process_log(spec: LogSpec, options: TaskOptions, done: frozenset[str] = froz
     write_atomic(table("logs", [row]), _where(options.out, "logs", spec.vehicle, date, h))
     remove_ids(options.out, "errors", h)
     return TaskResult(path, "done", h, spec.vehicle, size, len(ev_rows), seconds=time.perf_counter() - started)
+
+
+def process_logs(
+    specs: tuple[LogSpec, ...], options: TaskOptions, done: frozenset[str] = frozenset()
+) -> list[TaskResult]:
+    """:func:`process_log` on each of ``specs`` in turn: one Dask task for several small logs
+    (:func:`cvsi_can.fleet.job.batches`), so that the scheduling round trip is paid once."""
+    return [process_log(s, options, done) for s in specs]
 
 
 def _where(out: str, name: str, vehicle: str, date: str, h: str) -> str:
@@ -183,6 +203,19 @@ def _ticks_table(h: str, t: TickLog) -> pa.Table:
         "evidence": t.evidence,
     }
     return columns_table("ticks", data, n)
+
+
+def _learned_vch2(learned: tuple[float, float] | None) -> tuple[float | None, float | None]:
+    """The online learner's (K = 1/vch², σ_K) at the end of the log as (vch², σ) in m²/s²;
+    (None, None) when it learned nothing (no quasi-steady cornering in the log) or K is 0
+    (neutral steer: vch² infinite)."""
+    if learned is None:
+        return None, None
+    k, sigma_k = learned
+    if not (math.isfinite(k) and k != 0.0):
+        return None, None
+    sigma = sigma_k / (k * k)  # vch² = 1/K: σ = σ_K / K² (first order)
+    return 1.0 / k, sigma if math.isfinite(sigma) else None
 
 
 def _log_row(
@@ -215,7 +248,7 @@ def _log_row(
             other += cnt
     kinds = [e.kind for e in episodes]
     unstable = kinds.count("unstable")
-    learned = getattr(s, "vch2_learned", None)
+    vch2_learned, vch2_sigma = _learned_vch2(s.learned)
     row: dict[str, object] = {
         "log_hash": h,
         "path": spec.path,
@@ -236,7 +269,8 @@ def _log_row(
         "stale_episodes": kinds.count("stale"),
         "implausible_episodes": kinds.count("implausible"),
         "alarms_per_1000km": unstable / (distance / 1e6) if distance >= 1.0 else None,
-        "vch2_learned": float(learned) if learned is not None and math.isfinite(float(learned)) else None,
+        "vch2_learned": vch2_learned,
+        "vch2_learned_sigma": vch2_sigma,
         "stale_ticks": s.stale_ticks,
         "invalid_ticks": s.invalid_ticks,
         "rejected_other": other,
