@@ -333,35 +333,35 @@ def _status_lines(stamps: list[str], middle: str, payloads: list[bytes]) -> str:
 
 
 _CVSI_TEXT = {int(c): str(int(c)) for c in Cvsi}
+_NAN = math.nan
 
 
-def _floats(xs: list[float | None]) -> list[str]:
-    """:func:`_fmt_float` of each (``repr`` per float, empty for NaN and None)."""
-    return ["" if x is None or x != x else repr(float(x)) for x in xs]
+_CSV_ROW = "%s,%r,%r,%r,%r,%r,%s,%s,%r,%s\n"  # the float columns by repr (%r), as _fmt_float
 
 
 def _csv_rows(stamps: list[str], outs: list[TickOutput]) -> str:
-    """The CSV rows of a block of ticks, column by column (byte for byte :meth:`_Outputs.tick`'s)."""
+    """The CSV rows of a block of ticks (byte for byte :meth:`_Outputs.tick`'s): the columns
+    gathered per block, each row one %-format (``repr`` per float, in C), then every ``nan``
+    field emptied at once (a NaN's repr is ``nan``; no other field after a comma starts so)."""
     valid = [bool(o.valid) and o.cvsi is not None for o in outs]
     cvsi = [
         _CVSI_TEXT.get(int(o.cvsi), str(int(o.cvsi))) if v and o.cvsi is not None else ""
         for o, v in zip(outs, valid, strict=True)
     ]
-    cols = (
+    rows = zip(
         stamps,
-        _floats([o.speed for o in outs]),
-        _floats([o.steering_wheel_angle for o in outs]),
-        _floats([o.yaw_rate for o in outs]),
-        _floats([o.lateral_accel for o in outs]),
-        _floats([o.vch2 for o in outs]),
+        map(float, [o.speed for o in outs]),
+        map(float, [o.steering_wheel_angle for o in outs]),
+        map(float, [o.yaw_rate for o in outs]),
+        map(float, [o.lateral_accel for o in outs]),
+        map(float, [_NAN if o.vch2 is None else o.vch2 for o in outs]),
         cvsi,
         ["1" if v else "0" for v in valid],
-        _floats([o.sideslip_rate for o in outs]),
+        map(float, [o.sideslip_rate for o in outs]),
         [str(int(o.evidence)) for o in outs],
+        strict=True,
     )
-    return "".join(
-        f"{a},{b},{c},{d},{e},{f},{g},{h},{i},{j}\n" for a, b, c, d, e, f, g, h, i, j in zip(*cols, strict=True)
-    )
+    return "".join([_CSV_ROW % row for row in rows]).replace(",nan", ",")
 
 
 class _Outputs:

@@ -596,3 +596,46 @@ def test_replaying_a_replay_notes_the_output_frames(default: Config, tmp_path: P
     s = replay_file(merged, default, options=ReplayOptions(ticks_from_log=True), log_out=o)
     assert s.log_ticks == first.ticks and s.output_frames == 0
     assert o.read_text().splitlines() == [x for x in merged.read_text().splitlines() if " 3E0#" in x or " 3E1#" in x]
+
+
+def test_block_csv_rows_equal_the_per_tick_rows_on_edge_values(tmp_path: Path) -> None:
+    """The block formatter (_csv_rows: %r per float, 'nan' emptied per block) writes what the
+    per-tick one (_Outputs.tick: _fmt_float per field) writes, on the values where float
+    formatting differs: NaN, None, ±inf, -0.0, exponents, an int that must print as a float."""
+    import numpy as np
+
+    from cvsi_can import replay as r
+    from cvsi_can.types import Cvsi, EstimatorKind, Evidence, TickOutput
+
+    edge: list[Any] = [math.nan, math.inf, -math.inf, -0.0, 0.0, 1e16, 1.5e-5, 1e-4, 123456789.125, 3, -2.5]
+    rng = random.Random(3)
+    outs = []
+    for i in range(300):
+        pick = [rng.choice(edge) if rng.random() < 0.5 else rng.uniform(-50, 50) for _ in range(6)]
+        cvsi = rng.choice([None, *Cvsi])
+        outs.append(
+            TickOutput(
+                float(i),
+                cvsi is not None and rng.random() < 0.8,
+                cvsi,
+                None if rng.random() < 0.2 else pick[0],
+                None,
+                pick[1],
+                pick[2],
+                pick[3],
+                pick[4],
+                EstimatorKind.YAW_RATE,
+                sideslip_rate=pick[5],
+                evidence=rng.choice(list(Evidence)),
+            )
+        )
+    log_us = np.arange(300, dtype=np.int64) * 10_000 + 1_700_000_000_000_000
+    per_tick = r._Outputs(None, str(tmp_path / "a.csv"), False, 0x3E0, False)
+    for t, o in zip(log_us.tolist(), outs, strict=True):
+        per_tick.tick(t, o, b"\0" * 8)
+    per_tick.commit()
+    block = r._Outputs(None, str(tmp_path / "b.csv"), False, 0x3E0, False)
+    block.ticks(log_us, outs, [b"\0" * 8] * 300)
+    block.commit()
+    assert (tmp_path / "b.csv").read_bytes() == (tmp_path / "a.csv").read_bytes()
+    assert b",," in (tmp_path / "a.csv").read_bytes() and b"inf" in (tmp_path / "a.csv").read_bytes()
