@@ -131,17 +131,18 @@ class DiagEncoder:
         if self._has_crc and (fields["CRC"].start, fields["CRC"].length) != (0, 8):
             raise ValueError(f"{DIAG_MESSAGE}.CRC must be byte 0 (0|8@1+)")
         self._fields = fields
+        self._counter = fields.get("Counter")
         names = ("LearnState", "LearnedCharVelocity", "LearnedCharVelocitySigma", "YawRateOffset", "SteeringOffset")
         self._value_fields = tuple(fields.get(n) for n in names)
         self._suspect_fields = tuple((n, fields[s]) for n, s in _SUSPECT_SIGNAL.items() if s in fields)
 
     def encode(self, view: DiagView) -> bytes:
-        f = self._fields
+        return self.frame(self.body(view))
+
+    def body(self, view: DiagView) -> int:
+        """The payload's value fields as an integer (no counter, no CRC): cacheable while the
+        learner's state stands still (it changes once a window, every 50 ticks)."""
         word = 0
-        counter = f.get("Counter")
-        if counter is not None:
-            word = (self.counter & counter.mask) << counter.start
-            self.counter = (self.counter + 1) & counter.mask
         for field, value in zip(
             self._value_fields,
             (view.learn_state, view.vch, view.vch_sigma, view.yaw_rate_offset, view.steering_offset),
@@ -154,7 +155,15 @@ class DiagEncoder:
             for name, field in self._suspect_fields:
                 if name in suspects:
                     word |= 1 << field.start
-        data = bytearray(word.to_bytes(self.length, "little"))
+        return word
+
+    def frame(self, body: int) -> bytes:
+        """The payload: ``body`` with the next alive counter and the CRC."""
+        counter = self._counter
+        if counter is not None:
+            body |= (self.counter & counter.mask) << counter.start
+            self.counter = (self.counter + 1) & counter.mask
+        data = bytearray(body.to_bytes(self.length, "little"))
         if self._has_crc:
             data[0] = e2e_crc(self.can_id & 0xFFFF, data)
         return bytes(data)
@@ -238,6 +247,7 @@ class DiagOutput:
         # a batch consumer (replay's block path) sets ``collect`` and drains (tick ordinal, payload)
         self.collect = False
         self._pending: list[tuple[int, bytes]] = []
+        self._body: int | None = None  # the encoded view, until the next window closes
         self._since = 0
         from ..core import PLAUSIBLE_LIMITS  # (core imports this module)
 
@@ -253,7 +263,7 @@ class DiagOutput:
         d = held.get("steering_wheel_angle", 0.0)
         y = held.get("yaw_rate", 0.0)
         ylo, yhi = self._yaw_limits
-        learner_step(
+        changed = learner_step(
             self.state,
             self.params,
             now,
@@ -270,7 +280,15 @@ class DiagOutput:
         k = self._k
         self._k = k + 1 if k + 1 < DIAG_EVERY else 0
         enc = self.encoder
-        self.payload = enc.encode(diag_view(self.state)) if k == 0 and enc is not None else None
+        if changed:
+            self._body = None  # a window closed: the view may have changed
+        if k == 0 and enc is not None:
+            body = self._body
+            if body is None:
+                body = self._body = enc.body(diag_view(self.state))
+            self.payload = enc.frame(body)
+        else:
+            self.payload = None
         if self.collect:
             if self.payload is not None:
                 self._pending.append((self._since, self.payload))
