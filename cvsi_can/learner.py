@@ -24,15 +24,17 @@ window, ``ψ̇ = ψ̇_kin / (1 + v² K)`` with ``ψ̇_kin = v (δst − b_δ) / 
 with ψ̇ the yaw rate less its learned offset b_ψ.  K is a random walk (:data:`K_RATE`,
 per √s) so that a change of the car (a rear-grip drop) is followed; the prior is the
 profile's Eq. 11.  Learned only in cornering windows (|ψ̇| ≥ :data:`CORNER_YAW`, v ≥
-:data:`VCH_SPEED_MIN`, |a_y| ≤ :data:`AY_MAX`: the tyres' linear range) and never while a
-profile suspect is raised (a wrong profile must not be learned; raising one restarts K
-from the prior).
+:data:`VCH_SPEED_MIN`, |a_y| ≤ :data:`AY_MAX`: near enough the tyres' linear range) that
+are settled over two windows, and never while a sign or unit suspect is raised (a wrong
+profile must not be learned; raising one restarts K from the prior).
 
 **Offsets.**  On straight windows (|ψ̇_w| < :data:`STRAIGHT_YAW`) the wheel-speed yaw rate is
-the reference: the yaw-rate offset is ``ψ̇ − ψ̇_w`` (standing still: ψ̇ itself), the steering
-offset ``δst − i_st l (1 + v² K₀) ψ̇_w / v`` (Eq. 9 solved for δst).  Each is a scalar Kalman
-filter with a slow random walk.  A −10° steering offset turns an understeering car into an
-"oversteering" one in Eq. 12; here it is learned and taken out of ψ̇_kin.
+the reference: ``ψ̇ − ψ̇_w = b_ψ − c v`` gives the yaw-rate offset b_ψ and, jointly, the
+wheel-speed yaw rate's own bias c per m/s (a rolling-radius mismatch of the rear tyres;
+standing still, ψ̇ is b_ψ itself); the steering offset is ``δst − i_st l (1 + v² K₀)
+(ψ̇_w − c v) / v`` (Eq. 9 solved for δst).  Kalman filters with slow random walks.  A −10°
+steering offset turns an understeering car into an "oversteering" one in Eq. 12; here it is
+learned and taken out of ψ̇_kin.
 
 **Profile suspects.**  Four measurements of the car's turning, each with its own sign and
 unit in the profile (as ``cvsi-can calibrate`` uses them): ``W`` the rear-wheel yaw rate
@@ -45,7 +47,8 @@ pair slopes give the units: k_WY = ψ̇_w/ψ̇ and k_AY = a_y/(v ψ̇) are 1 on 
 wheel-speed scale f gives (f, 1/f), a yaw-rate scale (1/f, 1/f), an a_y scale (1, f).  The
 steering gain g = ψ̇ / S is 1 when ratio and unit are right (deg read as rad: 1/57; i_st
 twice too large: 2).  A condition must hold on :data:`RAISE_WINDOWS` evaluations in a row
-to raise its bit and be absent :data:`CLEAR_WINDOWS` in a row to clear it; a pair counts
+to raise its bit, and the check must pass :data:`CLEAR_WINDOWS` in a row to clear it (no
+evidence clears nothing); a pair counts
 only with enough excitation (:data:`EXCITATION`, :data:`MIN_WINDOWS`), so neither a single
 spike nor a straight road can raise anything.
 
