@@ -18,8 +18,9 @@ On each log, side by side:
 2. **replay**: ``cvsi-can replay LOG -o OUT.log`` in a child process, and again with
    ``--csv OUT.csv``.
 
-Every figure is the child's CPU time (user + system, from ``wait4``: on a shared machine
-other jobs inflate wall time, not CPU time). **End to end** is the whole child, start-up
+Every figure is the child's CPU time (user + system, from the reaped children's rusage: on
+a shared machine other jobs inflate wall time more than CPU time); children import from byte
+code, as an installed package does (``ENV``). **End to end** is the whole child, start-up
 included; **in-loop** is the time inside the loop (the baseline's ``for msg in LogReader``,
 the replay's ``replay_file``). The ratio columns are baseline / replay of the same run.
 ``us/tick`` is the replay's in-loop CPU per output tick (parse, decode, core, output: all of
@@ -37,6 +38,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -269,6 +271,13 @@ with open(sys.argv[1], "w") as fh:
 """
 
 
+# children import as an installed package does: from byte code (pip writes it at install; a
+# PYTHONDONTWRITEBYTECODE=1 shell would recompile every module on every start), kept out of
+# the source tree
+ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+ENV["PYTHONPYCACHEPREFIX"] = os.path.join(tempfile.gettempdir(), "cvsi-replay-bench-pycache")
+
+
 def run_child(argv: list[str]) -> tuple[str, float]:
     """Run a child python; (its stdout, its CPU seconds: user + system, from the rusage of the
     reaped children before and after)."""
@@ -279,7 +288,7 @@ def run_child(argv: list[str]) -> tuple[str, float]:
         return ru.ru_utime + ru.ru_stime
 
     before = cpu()
-    p = subprocess.Popen([sys.executable, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT)
+    p = subprocess.Popen([sys.executable, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT, env=ENV)
     out, err = p.communicate()
     if p.returncode:
         raise RuntimeError(f"{argv[:3]} failed ({p.returncode}): {err.decode()[-2000:]}")
@@ -320,10 +329,7 @@ def startup(work: Path) -> None:
     print(f"          modules of python-can/cantools imported by it: {out.strip()}")
     args = ["replay", str(tiny), "--profile", "toyota-rav4", "-o", str(work / "t.out")]
     r = subprocess.run(
-        [sys.executable, "-X", "importtime", "-m", "cvsi_can", *args],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
+        [sys.executable, "-X", "importtime", "-m", "cvsi_can", *args], capture_output=True, text=True, cwd=ROOT, env=ENV
     )
     top = []
     for line in r.stderr.splitlines():
