@@ -24,8 +24,15 @@ Guards (why each exists, details in docs/theory.md):
 * **dwell** — an unstable class is reported only once its condition held ``unstable_dwell``;
 * **release / recovery** — the static verdict stands when the yaw exceeds even the dynamic
   reference by ψ̇_thr (a real divergence is not delayed by the reference's lag); a new
-  4 / 5 is held while |ψ̇| falls faster than ``recovery_yaw_acceleration`` (the car is
-  following the steering, later than the linear reference predicts).
+  unstable verdict is held while |ψ̇| falls faster than ``recovery_yaw_acceleration`` (a
+  restoring yaw moment: the car is following the steering, later than the references);
+* **lag bracket** — a second reference, driven by δst through the lag a real car adds
+  (``estimator.reference_lag`` + σ/v), and the milder of the two verdicts stands;
+* **kinematic confirmation** (:func:`kinematic_evidence`) — an unstable q needs the body to
+  turn away from its path with |β| growing, or it is the yaw lag of a manoeuvre;
+* **divergence test** — the fast path of a spin with the steering held: the yaw beyond every
+  neutral-steer reference, still growing, the body sliding: break-away before q gets there;
+* **µ-split fast path** — −1 confirmed by the kinematics needs only ``confirmed_dwell``.
 """
 
 from __future__ import annotations
@@ -306,6 +313,14 @@ def classify_values(
     if state.cornering:
         lim -= params.steering_wheel_angle_hysteresis
     cornering = abs(delta) >= lim
+    dt = dt if (_isfinite(dt) and dt > 0.0) else 0.0
+    # the yaw acceleration, low-passed (the recovery guard, the divergence test)
+    acc = state.yaw_acceleration
+    if dt > 0.0 and _isfinite(state.measured):
+        rate = (meas - state.measured) / dt
+        acc = rate if not _isfinite(acc) else acc + (1.0 - math.exp(-dt / YAW_ACCELERATION_TIME)) * (rate - acc)
+    elif not _isfinite(state.measured):
+        acc = math.nan
 
     dynamic = params.reference == "dynamic" and _isfinite(reference)
     if dynamic:
@@ -338,30 +353,24 @@ def classify_values(
         candidate, q, low_excitation = _decide(cornering, kin, meas, math.nan, state, params)
         transient = False
 
-    # recovery guard: a new unstable verdict is held while |ψ̇| is falling fast — the yaw moment
-    # on the car is restoring: it is following the steering, only later than the reference (a
+    # recovery guard: a new unstable verdict is held while |ψ̇| is falling — the yaw moment on
+    # the car is restoring: it is following the steering, only later than both references (a
     # saturated front axle in a steering reversal, the yaw of a lane change dying out once the
-    # wheel is straight); the yaw moment of a car that lets go turns it further.
+    # wheel is straight: the last manoeuvre's yaw, not a µ-split's); the yaw moment of a car
+    # that lets go turns it further, or holds it against the counter-steer.
     # Settling guard: a reference fresh from a (re)start assumed a steady state it may not
     # have had (start-up, a long input gap in a slalom): no new unstable verdict from it yet.
-    dt = dt if (_isfinite(dt) and dt > 0.0) else 0.0
     current = state.cvsi
     current_unstable = current in _UNSTABLE  # None is not: Cvsi.unstable without the call
     strong = evidence is Evidence.STRONG
-    acc = state.yaw_acceleration
-    if dt > 0.0 and _isfinite(state.measured):
-        rate = (meas - state.measured) / dt
-        acc = rate if not _isfinite(acc) else acc + (1.0 - math.exp(-dt / YAW_ACCELERATION_TIME)) * (rate - acc)
-    elif not _isfinite(state.measured):
-        acc = math.nan
     # Divergence test (the fast path of a spin): the body turns faster than every neutral-steer
-    # reference the steering gives — static ψ̇_kin, dynamic, lagged — by ψ̇_thr, its yaw rate
+    # reference the steering gives — static ψ̇_kin, dynamic, lagged — by the unstable margin, its yaw rate
     # still grows, and the kinematics see it turn away from its path with |β| growing.  With the
     # steering held (braking or lifting off in a turn, the rear on ice) that is the unstable
     # yaw mode itself; q reaches the break-away band only once the yaw has run far ahead.
     # the yaw moment on the car is restoring (|ψ̇| falling): it is being caught — the envelope
     # alone does not then raise break-away before q does (the second half of a lane change)
-    yaw_restored = _isfinite(acc) and math.copysign(1.0, meas) * acc <= -params.divergence_yaw_acceleration
+    yaw_restored = _isfinite(acc) and math.copysign(1.0, meas) * acc <= -params.recovery_yaw_acceleration
     diverging = False
     if dynamic and cornering and _isfinite(slide) and _isfinite(acc) and evidence is not Evidence.CONTRADICTED:
         sign = 1.0 if meas >= 0.0 else -1.0
@@ -405,7 +414,7 @@ def classify_values(
         transient = False
     if candidate in _UNSTABLE and not current_unstable:
         # (on the low-passed yaw acceleration: a single quantisation step cannot end the hold)
-        recovering = _isfinite(acc) and math.copysign(1.0, meas) * acc <= -params.recovery_yaw_acceleration
+        recovering = yaw_restored
         if recovering or (dynamic and not settled and not strong):
             candidate = current if current is not None else state.held
             transient = True
@@ -418,9 +427,10 @@ def classify_values(
             reported = candidate
         else:
             pending = state.pending + dt
-            # two independent measurements agree (the model's q and the kinematics): the dwell
-            # that guards against a glitch of one of them can be shorter
-            confirmed = strong or evidence is Evidence.CONFIRMS
+            # the µ-split fast path: a yaw the (straight) steering does not explain, and the
+            # kinematics confirm the body turns faster than its path — two independent
+            # measurements agree, so the dwell that guards against a glitch of one can be shorter
+            confirmed = candidate is Cvsi.STRAIGHT_UNSTABLE and (strong or evidence is Evidence.CONFIRMS)
             if pending >= (params.confirmed_dwell if confirmed else params.unstable_dwell) - 1e-9:
                 reported, pending = candidate, 0.0
             else:

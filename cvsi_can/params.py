@@ -223,10 +223,11 @@ class ClassifierParams:
         default=0.02, metadata=meta("hysteresis on ψ̇_thr (straight run stable <-> µ-split)", "rad/s", (0.0, 1.0))
     )
     recovery_yaw_acceleration: float = field(
-        default=1.0,
+        default=0.2,
         metadata=meta(
-            "a new high-oversteer / break-away verdict is held while |yaw rate| falls faster than this: "
-            "the car is following the steering, only later than the reference (steering reversal at the limit)",
+            "a new unstable verdict is held while |yaw rate| falls faster than this (a restoring yaw moment: "
+            "the car follows the steering, later than the references; a straight-run yaw dying out), and the "
+            "sideslip envelope or a slide then raise nothing before q does",
             "rad/s^2",
             (0.0, 100.0),
         ),
@@ -290,7 +291,8 @@ class ClassifierParams:
     confirmed_dwell: float = field(
         default=0.02,
         metadata=meta(
-            "... or this long while the kinematic sideslip rate confirms it (two independent measurements agree)",
+            "... or, for -1 (mu-split), this long while the kinematic sideslip rate confirms it "
+            "(two independent measurements agree)",
             "s",
             (0.0, 1.0),
         ),
@@ -299,7 +301,7 @@ class ClassifierParams:
         default=0.2,
         metadata=meta(
             "divergence test: break-away without waiting for q when the yaw rate exceeds every neutral-steer "
-            "reference by yaw_rate_threshold, grows at least this fast and the body turns away from its path",
+            "reference by unstable_yaw_rate_margin, grows at least this fast and the body turns away from its path",
             "rad/s^2",
             (0.0, 20.0),
         ),

@@ -12,13 +12,17 @@ import pytest
 from cvsi_can.bench import (
     Criterion,
     Outputs,
+    ProfileSpread,
+    Score,
     beta_reference_times,
     criteria,
     eq12_reference,
     events,
     run_eq12_raw,
+    run_offline,
     run_profile,
     score,
+    score_drive,
 )
 from cvsi_can.cli import main
 from cvsi_can.config import load_config
@@ -188,3 +192,36 @@ def test_bench_events_are_the_cores_episodes_with_the_truth_beside_them() -> Non
     assert [e.classes for e in s.events] == [tuple(int(c) for c in ep.classes) for ep in out.episodes]
     # the break-away itself: the truth was unstable there
     assert any(e.true_unstable and e.cvsi in (4, 5) for e in s.events)
+
+
+# --------------------------------------------------------------------------- the monitor on the real car
+
+
+def _bench(scenario: str, seed: int, **estimator: float) -> Score:
+    drive = simulate_drive(CFG, scenario, seed=seed)
+    monitor = run_profile(CFG, scenario, seed, ProfileSpread())
+    if estimator:
+        monitor = monitor.replace(estimator=dataclasses.replace(monitor.estimator, **estimator))
+    return score_drive(drive, run_offline(drive, monitor), monitor, raw_reference=False)
+
+
+@pytest.mark.parametrize("seed", [4, 9])
+def test_a_hard_lane_change_on_the_real_car_raises_no_false_unstable_tick(seed: int) -> None:
+    """ISO 3888-2 at its top level (8 m/s², seed mod 5 = 4) on the real car (tyre relaxation,
+    column lag, sensor latency), the monitor's profile off it: the car stays stable (its truth)
+    and the monitor says so.  The core of commit dfd8e5f raised 21 and 36 false unstable ticks
+    on these two drives (the yaw lagging the steering read as −1, then 4 and 5; the sideslip
+    swinging back read as a divergence); what each guard does on its own is in
+    tests/test_classifier.py (a car later than its linear model, the swing back, a dying yaw)."""
+    s = _bench("lane-change", seed)
+    assert s.onset is None  # the truth: stable
+    assert s.false_alarm_ticks == 0
+
+
+def test_a_brake_in_turn_spin_is_flagged_within_150ms_of_5_degrees_sideslip() -> None:
+    """Braking hard in a steady turn until the rear lets go (seed 0), on the real car with the
+    profile off it: the monitor flags it within 150 ms after |β| passed 5° and before 10°."""
+    s = _bench("brake-in-turn", 0)
+    assert s.onset is not None and s.beta_delay is not None
+    assert s.beta_delay <= 0.150
+    assert s.flagged_before_spin

@@ -36,6 +36,7 @@ RAW = dataclasses.replace(
     steering_wheel_angle_hysteresis=0.0,
     yaw_rate_threshold_hysteresis=0.0,
     unstable_dwell=0.0,
+    recovery_yaw_acceleration=100.0,
 )
 
 
@@ -228,8 +229,9 @@ def test_faster_slalom_needs_the_dynamic_reference(v: float, freq: float) -> Non
     reference raises none."""
     sim = simulate_linear(P, v, lambda t: 60 * DEG * min(1.0, t) * math.sin(2 * math.pi * freq * t), 12.0, h=0.002)
     inputs = sensors(sim, v, seed=4)
-    # (the recovery guard off: it is itself a transient guard, built for the limit handling
-    # where the linear reference is wrong; here the point is the reference)
+    # (the recovery guard off — a falling |ψ̇|, the restoring yaw moment: it is itself a
+    # transient guard, built for the limit handling where the linear reference is wrong; here
+    # the point is the reference)
     static = dataclasses.replace(CP, reference="static", recovery_yaw_acceleration=100.0)
     assert len(unstable(run_core(inputs, static, kinematic=False))) > 0.03 * len(inputs)
     assert unstable(run_core(inputs, dataclasses.replace(CP, recovery_yaw_acceleration=100.0), kinematic=False)) == []
@@ -578,6 +580,87 @@ def test_settling_guard_is_what_holds_a_restarted_reference(
     inputs = sensors(slalom_sim, 15.0, seed=6)
     nan = StepInputs(math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
     cut = [(t, nan if 5.0 <= t < 6.0 else inp) for t, inp in inputs]
-    assert unstable(run_core(cut, kinematic=False)) == []
+    # (the recovery guard off: the restarted reference's false verdict comes as the yaw falls)
+    cp = dataclasses.replace(CP, recovery_yaw_acceleration=100.0)
+    assert unstable(run_core(cut, cp, kinematic=False)) == []
     monkeypatch.setattr(core_module, "REFERENCE_SETTLE_TIME", 0.0)
-    assert unstable(run_core(cut, kinematic=False)) != []
+    assert unstable(run_core(cut, cp, kinematic=False)) != []
+
+
+# --------------------------------------------------------------------------- a car later than its model
+
+
+def _reversal(amp: float, freq: float) -> Callable[[float], float]:
+    """One full period of a fast steering reversal (left, right, back to straight) after 1 s straight."""
+    return lambda t: amp * DEG * math.sin(2 * math.pi * freq * (t - 1.0)) if 1.0 <= t <= 1.0 + 1.0 / freq else 0.0
+
+
+@pytest.mark.parametrize(("v", "freq", "amp", "delay"), [(15.0, 1.2, 90.0, 0.12), (20.0, 1.0, 60.0, 0.15)])
+def test_a_car_answering_later_than_its_linear_model_is_not_unstable(
+    v: float, freq: float, amp: float, delay: float
+) -> None:
+    """The profile's own linear model, but the car answers the steering a pure delay later
+    (tyre relaxation, column, sensor latency of a real car: the race-track laps lagged the
+    linear reference by up to ~100 ms more).  With the lagged second reference the fast reversal is
+    no divergence; with the compensation switched off the same drive raises unstable ticks —
+    the yaw "refusing" to follow the steering (−1 at the zero crossing, then 4/5)."""
+    steer = _reversal(amp, freq)
+    sim = simulate_linear(P, v, lambda t: steer(t - delay), 5.0, h=0.002)
+    sim["delta"] = np.array([steer(t) for t in sim["time"]])  # the monitor sees the wheel on time
+    inputs = sensors(sim, v, seed=3)
+    assert unstable(run_core(inputs)) == []
+    assert len(unstable(run_core(inputs, reference_lag=0.0, reference_relaxation_length=0.0))) > 5
+
+
+def test_excess_against_the_sideslip_is_a_swing_back_not_a_divergence() -> None:
+    """The body turns faster than its path (ψ̇ 0.3 rad/s, a_y/v 0.05 rad/s: an excess of 0.25,
+    most of ψ̇).  With β on the side that excess drives it to (negative for a left yaw), |β|
+    grows: a divergence, confirmed.  With β still on the other side (left over from the last
+    curve), the same excess shrinks |β|: the car swings back onto its path."""
+    from cvsi_can.classifier import kinematic_evidence
+    from cvsi_can.types import Evidence
+
+    yaw, path = 0.3, 0.05
+    rate = path - yaw
+
+    def ev(beta: float) -> Evidence:
+        return kinematic_evidence(yaw, path, math.nan, rate, beta, 0.0, 0.0, Cvsi.UNDERSTEER, CP)
+
+    assert ev(-0.05) is Evidence.CONFIRMS
+    assert ev(0.0) is Evidence.CONFIRMS  # within the sign floor: no reason to doubt
+    assert ev(+0.05) is Evidence.NONE
+    # mirrored (a right yaw): the same verdicts
+    assert kinematic_evidence(-yaw, -path, math.nan, -rate, 0.05, 0.0, 0.0, None, CP) is Evidence.CONFIRMS
+    assert kinematic_evidence(-yaw, -path, math.nan, -rate, -0.05, 0.0, 0.0, None, CP) is Evidence.NONE
+
+
+def test_a_yaw_dying_out_on_a_straight_wheel_is_not_mu_split() -> None:
+    """The end of a lane change: a steady turn at 0.5 rad/s (20 m/s), the wheel back to 0 in
+    0.1 s, and the yaw dies out with a time constant of 0.6 s — far slower than the linear
+    model's (a rear axle at its limit) — while the body swings further than its path (a_y/v
+    falls to 0.7 ψ̇ within 50 ms).  The yaw exceeds ψ̇_thr and the steering soon explains
+    none of it — the µ-split condition, with the kinematics seeing the body turn away from
+    its path — but the yaw moment is restoring (|ψ̇| falls at 0.3–0.8 rad/s²): no −1.  A
+    µ-split yaw growing from 0 on a straight wheel with the same kinematics is flagged."""
+    v = 20.0
+    gain = v / (P.steering_ratio * P.wheelbase) / (1.0 + v * v / model.vch2(P))  # ψ̇/δst, Eq. 9
+
+    def swing(t: float) -> float:  # share of ψ̇ the path does not follow
+        return 0.3 * (1.0 - math.exp(-max(0.0, t - 1.0) / 0.05))
+
+    def dying(t: float) -> float:
+        return 0.5 * math.exp(-max(0.0, t - 1.0) / 0.6)
+
+    def back(t: float) -> float:
+        return 0.5 / gain * min(1.0, max(0.0, 1.1 - t) / 0.1)
+
+    def growing(t: float) -> float:
+        return min(0.5, 0.5 * max(0.0, t - 1.0) / 0.5)
+
+    for steer, yaw, flagged in ((back, dying, False), (lambda t: 0.0, growing, True)):
+        inputs = _synthetic(3.0, v, steer, yaw, lateral_accel=lambda t, y=yaw: v * y(t) * (1.0 - swing(t)))  # type: ignore[misc]
+        assert bool(unstable(run_core(inputs))) is flagged, steer
+    # what holds the dying yaw: its restoring yaw moment (without that test it reads −1)
+    blind = dataclasses.replace(CP, recovery_yaw_acceleration=100.0)
+    inputs = _synthetic(3.0, v, back, dying, lateral_accel=lambda t: v * dying(t) * (1.0 - swing(t)))
+    assert unstable(run_core(inputs, blind))

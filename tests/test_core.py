@@ -476,3 +476,30 @@ def test_a_frozen_sensor_reads_implausible_never_an_alarm(
                 flagged = [o.time - t0 for o in outs if set(checked) & o.implausible]
                 assert flagged, where
                 assert flagged[0] <= t_freeze + limit + 0.05, (where, flagged[0])
+
+
+@pytest.mark.parametrize("v", [10.0, 20.0, 40.0])
+def test_the_lagged_reference_sees_the_steering_through_tau_50ms_plus_sigma_over_v(v: float) -> None:
+    """A steering step of 0.1 rad: the second reference's steering angle follows it as a
+    first-order lag of τ = reference_lag + σ/v (75 ms at 20 m/s, 100 ms at 10 m/s) — the input
+    low-pass set to 50 Hz so that it adds only ~3 ms.  Checked at the ticks nearest τ and 3τ
+    against 1 − e^(−t/τ) (the lag is exact for a held input and takes the step from the tick
+    it arrives on, one tick early), and in steady state the lagged reference is the reference."""
+    cfg = load_config(None, "default")
+    est = dataclasses.replace(cfg.estimator, filter_cutoff=50.0)
+    ctx = StepContext.from_config(cfg.replace(estimator=est))
+    tau = est.reference_lag + est.reference_relaxation_length / v
+    state = StepState()
+    seen: dict[float, float] = {}
+    step_at = 1.0
+    for k in range(500):
+        t = k * 0.001 * 10  # 100 Hz
+        delta = 0.1 if t >= step_at else 0.0
+        state, _ = step_values(state, t, delta, v, v, v, v, 0.0, 0.0, frozenset(), frozenset(), ctx)
+        seen[round(t - step_at, 2)] = state.reference_steering
+    for n in (1, 3):
+        ts = round(n * tau, 2)
+        # (the 3 ms of the input filter: well under a per cent of the step)
+        assert seen[ts] == pytest.approx(0.1 * (1.0 - math.exp(-(ts + 0.01) / tau)), abs=0.001), n
+    assert seen[3.99] == pytest.approx(0.1, rel=1e-6)
+    assert state.reference_lagged.yaw_rate == pytest.approx(state.reference.yaw_rate, rel=1e-3)
