@@ -316,6 +316,10 @@ def startup(work: Path) -> None:
     """CPU of ``cvsi-can replay`` on a 200-line log, and whether python-can / cantools were imported."""
     tiny = work / "tiny.log"
     tiny.write_bytes(b"".join(RAV4_LOG.read_bytes().splitlines(keepends=True)[:200]))
+    # the default profile's plans too (the table's replays then all start from a warm cache)
+    run_child(
+        ["-m", "cvsi_can", "replay", str(tiny), "--profile", "default", "--allow-empty", "-o", str(work / "t.out")]
+    )
     for label in ("first run (builds the plan cache)", "next run"):
         _, cpu = run_child(
             ["-m", "cvsi_can", "replay", str(tiny), "--profile", "toyota-rav4", "-o", str(work / "t.out")]
