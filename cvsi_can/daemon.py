@@ -64,6 +64,7 @@ from .core import MonitorCore
 from .io.candump import format_line
 from .io.diag import DIAG_EVERY
 from .io.output_id import OutputIdWatch
+from .learner import suspect_names
 from .notify import Notifier
 from .recorder import Recorder
 from .reload import RELOAD_TIMEOUT, Reloader, ReloadResult, carry_over
@@ -110,6 +111,7 @@ class DaemonStatus:
     output_id: str = ""  # another sender on the output ID (io/output_id.py): why nothing is sent
     quality: str = ""  # inputs whose quality signal says "not usable", with its raw value
     cycles: str = ""  # measured vs DBC cycle time per needed message (Decoder.cycle_times)
+    suspects: tuple[str, ...] = ()  # the online learner's profile-suspect bits (docs/online-learning.md)
 
     @property
     def inputs(self) -> dict[str, str]:
@@ -131,6 +133,7 @@ class DaemonStatus:
             + (f"; {self.output_id}" if self.output_id else "")
             + (f"; quality {self.quality}" if self.quality else "")
             + (f"; cycle {self.cycles}" if self.cycles else "")
+            + (f"; PROFILE SUSPECT {', '.join(self.suspects)}" if self.suspects else "")
         )
 
 
@@ -205,6 +208,7 @@ class Daemon:
         self.tx_sent = 0
         self.tx_dropped = 0
         self.diag_sent = 0  # CVSI_Diag frames (io/diag.py), best effort: a full queue drops one
+        self._suspects = 0  # the learner's suspect bits last reported
         self.diag_dropped = 0
         self.reloads = 0
         self.reload_failures = 0
@@ -277,6 +281,7 @@ class Daemon:
                 if q in self.config.signals.sources
             ),
             cycles=", ".join(c.describe() for c in self.core.decoder.cycle_times()),
+            suspects=tuple(suspect_names(self.core.diag.state.suspects)),
         )
 
     def _output_id_state(self) -> str:
@@ -426,6 +431,19 @@ class Daemon:
             return
         self.tx_sent += 1
         self.out_watch.sent(payload)
+
+    def _suspects_changed(self, bits: int) -> None:
+        raised = suspect_names(bits & ~self._suspects)
+        cleared = suspect_names(self._suspects & ~bits)
+        self._suspects = bits
+        if raised:
+            log.warning(
+                "profile suspect: %s (the inputs disagree as a wrong sign, unit or wheel order would make them;"
+                " docs/online-learning.md, `cvsi-can calibrate` on a recording names the fix)",
+                ", ".join(raised),
+            )
+        if cleared:
+            log.info("profile suspect cleared: %s", ", ".join(cleared))
 
     def _send_diag(self, payload: bytes) -> None:
         """CVSI_Diag (every 10th tick): best effort — dropped and counted when the bus cannot
@@ -624,6 +642,9 @@ class Daemon:
                     )
             if self._on_tick is not None:
                 self._on_tick(out, payload)
+            suspects = core.diag.state.suspects
+            if suspects != self._suspects:  # a profile-suspect bit rose or cleared: tell the operator
+                self._suspects_changed(suspects)
             k += 1
             # systemd: READY after the first tick that went out on an open bus; the watchdog is
             # fed from here so that a loop that stops ticking is killed and restarted

@@ -452,3 +452,32 @@ def test_replay_writes_the_diag_frames_the_core_sends(default_cfg: Config, sim_d
     frames = [(ts, cid, data, ext) for ts, cid, data, ext in sim_drive.frames[:6000]]  # type: ignore[attr-defined]
     expect = [p.hex().upper() for _, p in run_drive(default_cfg, frames).diag]
     assert diag == expect and len(diag) > 10
+
+
+def test_daemon_warns_when_a_suspect_rises_and_its_status_names_it(
+    default_cfg: Config, caplog: pytest.LogCaptureFixture
+) -> None:
+    import logging
+    import uuid
+
+    import can
+
+    from cvsi_can.daemon import Daemon
+
+    bus = can.Bus(interface="virtual", channel=f"learner-{uuid.uuid4().hex[:8]}")
+    try:
+        d = Daemon(default_cfg, bus)
+        assert "PROFILE SUSPECT" not in d.status.summary()
+        bits = 1 << SUSPECTS.index("yaw_sign") | 1 << SUSPECTS.index("wheel_order")
+        d.core.diag.state.suspects = bits
+        with caplog.at_level(logging.INFO, logger="cvsi_can.daemon"):
+            d._suspects_changed(bits)
+            d._suspects_changed(1 << SUSPECTS.index("wheel_order"))
+        assert d.status.suspects == ("yaw_sign", "wheel_order")
+        assert "PROFILE SUSPECT yaw_sign, wheel_order" in d.status.summary()
+        msgs = [r.getMessage() for r in caplog.records]
+        assert msgs[0].startswith("profile suspect: yaw_sign, wheel_order (")
+        assert msgs[1] == "profile suspect cleared: yaw_sign"
+        assert [r.levelno for r in caplog.records] == [logging.WARNING, logging.INFO]
+    finally:
+        bus.shutdown()
