@@ -158,15 +158,17 @@ def _decide(
     pred: float,
     state: ClassifierState,
     params: ClassifierParams,
+    lead: float = 0.0,
 ) -> tuple[Cvsi, float | None, bool]:
-    """(candidate class, q, low excitation) for one reference, before the dwell."""
+    """(candidate class, q, low excitation) for one reference, before the dwell; the straight-run
+    (µ-split) test is on meas + ``lead`` (see ``filter_lag`` of :func:`classify_values`)."""
     # hysteresis is relative to the last candidate, so a q wobbling on an edge cannot keep
     # resetting the dwell of an unstable class
     current = state.candidate
     floor = params.excitation_floor
     if not cornering:
         q = _cornering_q(ref, meas, floor) if abs(ref) >= floor else None
-        return _straight_class(meas, pred, current, params), q, False
+        return _straight_class(meas + lead, pred, current, params), q, False
     if abs(ref) < floor and abs(meas) < floor:
         return state.held, None, True
     cls, q = _cornering_class(ref, meas, current, params)
@@ -196,6 +198,7 @@ def kinematic_evidence(
     peak: float,
     current: Cvsi | None,
     params: ClassifierParams,
+    yaw_lead: float = 0.0,
 ) -> Evidence:
     """What the kinematic indicator says this tick (docs/theory.md §4).
 
@@ -256,7 +259,10 @@ def kinematic_evidence(
         excess >= params.sideslip_rate_confirm
         and drift >= -SIDESLIP_SIGN_FLOOR
         and (
-            (excess >= params.sideslip_rate_share * abs(yaw_rate) and abs(yaw_rate) >= params.yaw_rate_threshold)
+            (
+                excess >= params.sideslip_rate_share * abs(yaw_rate)
+                and abs(yaw_rate + yaw_lead) >= params.yaw_rate_threshold
+            )
             or (sustained >= params.sideslip_rate_time and excess >= SUSTAINED_PEAK_SHARE * peak)
         )
     ):
@@ -286,6 +292,8 @@ def classify_values(
     predicted_lagged: float = math.nan,
     slide: float = math.nan,
     delta_lagged: float = math.nan,
+    filter_lag: float = 0.0,
+    longitudinal_accel: float = math.nan,
 ) -> tuple[ClassifierState, Cvsi | None, float | None, float | None, bool, bool, Cvsi | None]:
     """One tick of the decision logic (docs/theory.md §4).  Never raises.
 
@@ -301,6 +309,14 @@ def classify_values(
     an unstable verdict must hold against both — a yaw one of them explains is no divergence.
     ``delta_lagged``: that lagged δst; the lagged verdict is a cornering one while it is beyond
     δst,Lim (a fast reversal through zero is no straight run for a car still answering it).
+    ``filter_lag``: the time constant τ_f (s) of the first-order low-pass ``meas`` came through.
+    The µ-split threshold ψ̇_thr is a level crossing, where that filter's delay adds straight
+    to the detection delay; it is tested on meas + τ_f·ψ̈ — the exact inverse of a first-order
+    filter (x = y + τ_f ẏ), with ψ̈ itself low-passed.  ``longitudinal_accel`` (m/s², the
+    wheel speeds' rate; NaN = unknown): that lead and the shorter dwell of the µ-split fast
+    path only while the car brakes or accelerates by ``mu_split_acceleration`` — the paper's
+    −1 is "braking or accelerating on µ-split"; a yaw on a straight wheel at constant speed
+    (a sensor, a steering angle frozen at a turn-in) gets the normal dwell.
     ``slide``: the kinematic excess −sign(ψ̇)·β̇ (rad/s) while it makes |β| grow, else ≤ 0
     (NaN = none): with it, the divergence test below may raise break-away before q does.
 
@@ -321,21 +337,23 @@ def classify_values(
         acc = rate if not _isfinite(acc) else acc + (1.0 - math.exp(-dt / YAW_ACCELERATION_TIME)) * (rate - acc)
     elif not _isfinite(state.measured):
         acc = math.nan
+    braking = _isfinite(longitudinal_accel) and abs(longitudinal_accel) >= params.mu_split_acceleration
+    lead = filter_lag * acc if (braking and _isfinite(acc) and _isfinite(filter_lag)) else 0.0
 
     dynamic = params.reference == "dynamic" and _isfinite(reference)
     if dynamic:
         pred = predicted if _isfinite(predicted) else math.nan
-        candidate, q, low_excitation = _decide(cornering, reference, meas, pred, state, params)
+        candidate, q, low_excitation = _decide(cornering, reference, meas, pred, state, params, lead)
         lagged = _isfinite(reference_lagged)
         if lagged:
             # the milder of the two verdicts: the car's own lag lies between the two references
             pred_lag = predicted_lagged if _isfinite(predicted_lagged) else math.nan
             cornering_lag = cornering or (_isfinite(delta_lagged) and abs(delta_lagged) >= lim)
-            alt, q_alt, low_alt = _decide(cornering_lag, reference_lagged, meas, pred_lag, state, params)
+            alt, q_alt, low_alt = _decide(cornering_lag, reference_lagged, meas, pred_lag, state, params, lead)
             if _SEVERITY[alt] < _SEVERITY[candidate]:
                 candidate, q, low_excitation = alt, q_alt, low_alt
         # what the paper's static formula alone would say: differs = the guard holds the class
-        static, q_static, static_low = _decide(cornering, kin, meas, math.nan, state, params)
+        static, q_static, static_low = _decide(cornering, kin, meas, math.nan, state, params, lead)
         transient = static != candidate and not static_low
         if (
             cornering
@@ -350,7 +368,7 @@ def classify_values(
             # stands, without the reference's lag.
             candidate, q, low_excitation, transient = static, q_static, static_low, False
     else:
-        candidate, q, low_excitation = _decide(cornering, kin, meas, math.nan, state, params)
+        candidate, q, low_excitation = _decide(cornering, kin, meas, math.nan, state, params, lead)
         transient = False
 
     # recovery guard: a new unstable verdict is held while |ψ̇| is falling — the yaw moment on
@@ -388,7 +406,7 @@ def classify_values(
     sliding = (
         _isfinite(slide)
         and slide >= params.sideslip_rate_confirm
-        and abs(meas) >= params.yaw_rate_threshold
+        and abs(meas + lead) >= params.yaw_rate_threshold
         and not yaw_restored
     )
     if (
@@ -430,7 +448,7 @@ def classify_values(
             # the µ-split fast path: a yaw the (straight) steering does not explain, and the
             # kinematics confirm the body turns faster than its path — two independent
             # measurements agree, so the dwell that guards against a glitch of one can be shorter
-            confirmed = candidate is Cvsi.STRAIGHT_UNSTABLE and (strong or evidence is Evidence.CONFIRMS)
+            confirmed = candidate is Cvsi.STRAIGHT_UNSTABLE and braking and (strong or evidence is Evidence.CONFIRMS)
             if pending >= (params.confirmed_dwell if confirmed else params.unstable_dwell) - 1e-9:
                 reported, pending = candidate, 0.0
             else:

@@ -157,6 +157,7 @@ class StepContext(Record):
         "kinematic",
         "reference_lag",
         "relaxation_length",
+        "filter_lag",
     )
 
     def __init__(
@@ -176,6 +177,7 @@ class StepContext(Record):
         kinematic: bool = False,
         reference_lag: float = 0.0,
         relaxation_length: float = 0.0,
+        filter_lag: float = 0.0,
     ) -> None:
         self.config: Final[Config] = config
         self.reference_vehicle: Final[ReferenceVehicle] = reference_vehicle
@@ -192,6 +194,7 @@ class StepContext(Record):
         self.kinematic: Final[bool] = kinematic  # estimator.kinematic: the second indicator is used
         self.reference_lag: Final[float] = reference_lag  # s, the reference's input lag (speed-independent part)
         self.relaxation_length: Final[float] = relaxation_length  # m, … plus this / v
+        self.filter_lag: Final[float] = filter_lag  # s, time constant 1/(2π f_c) of the input low-pass
 
     @classmethod
     def from_config(cls, config: Config) -> StepContext:
@@ -212,6 +215,7 @@ class StepContext(Record):
             est.kinematic,
             est.reference_lag,
             est.reference_relaxation_length,
+            1.0 / (2.0 * math.pi * est.filter_cutoff),
         )
 
 
@@ -355,13 +359,13 @@ def step_values(
 
     # the second indicator: kinematic sideslip rate, cross-checked by the rear wheels
     kstate = state.kinematic
+    v_dot = (v - state.speed) / dt if dt > 0.0 else 0.0  # (NaN while either speed is unknown)
     contradicted = excess_time = excess_peak = 0.0
     slide = _NAN
     evidence = Evidence.UNAVAILABLE
     if ctx.kinematic:
         wheel_yaw = (wheel_speed_rr - wheel_speed_rl) * ctx.inv_track
         beta_ref = ref.lateral_velocity / v if v > 0.0 else _NAN
-        v_dot = (v - state.speed) / dt if dt > 0.0 else 0.0  # (NaN while either speed is unknown)
         kstate = kinematic_step(
             kstate,
             v,
@@ -399,6 +403,9 @@ def step_values(
                 excess_peak,
                 cstate.cvsi,
                 ctx.classifier,
+                ctx.filter_lag * cstate.yaw_acceleration
+                if _isfinite(cstate.yaw_acceleration) and abs(v_dot) >= ctx.classifier.mu_split_acceleration
+                else 0.0,
             )
             if evidence is Evidence.CONTRADICTED and _isfinite(dt):
                 contradicted = state.contradicted + dt
@@ -433,6 +440,8 @@ def step_values(
             ref_lag.yaw_rate,
             slide,
             delta_ref,
+            ctx.filter_lag,
+            v_dot,
         )
     elif kind is _LATERAL_ACCEL and v > 0.0:
         # a_y / v: q = ÿ_kin/ÿ − 1 is unchanged and the yaw-rate floors apply (classifier doc)
@@ -455,6 +464,8 @@ def step_values(
             lag_pred,
             _NAN,
             delta_ref,
+            ctx.filter_lag,
+            v_dot,
         )
     else:
         result = classify_values(cstate, v, delta, _NAN, kin, _NAN, _NAN, dt, True, params)

@@ -297,6 +297,16 @@ class ClassifierParams:
             (0.0, 1.0),
         ),
     )
+    mu_split_acceleration: float = field(
+        default=1.5,
+        metadata=meta(
+            "the mu-split fast path (confirmed_dwell, the input filter's delay taken back from the yaw rate) "
+            "only while the car brakes or accelerates at least this (the paper's -1: braking or accelerating "
+            "on mu-split)",
+            "m/s^2",
+            (0.0, 20.0),
+        ),
+    )
     divergence_yaw_acceleration: float = field(
         default=0.2,
         metadata=meta(

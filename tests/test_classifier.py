@@ -664,3 +664,33 @@ def test_a_yaw_dying_out_on_a_straight_wheel_is_not_mu_split() -> None:
     blind = dataclasses.replace(CP, recovery_yaw_acceleration=100.0)
     inputs = _synthetic(3.0, v, back, dying, lateral_accel=lambda t: v * dying(t) * (1.0 - swing(t)))
     assert unstable(run_core(inputs, blind))
+
+
+@pytest.mark.parametrize("rate", [0.3, 1.0])
+def test_mu_split_is_flagged_as_the_true_yaw_crosses_the_threshold_not_the_filtered_one(rate: float) -> None:
+    """Braking at 4 m/s² on µ-split: a yaw growing at 0.3 or 1 rad/s² on a straight wheel, the
+    path not following it (a_y/v = 0.2 ψ̇).  The monitor's 5 Hz low-pass delays a ramp by
+    exactly its time constant (1/(2π·5 Hz) = 32 ms); tested on ψ̇_f + τ_f·ψ̈ (the filter's
+    inverse), −1 comes within the kinematically confirmed dwell (20 ms) and a tick of the
+    moment the *sensor's* yaw rate passes ψ̇_thr.  The same yaw at constant speed (no µ-split
+    braking: a sensor, a steering angle frozen at a turn-in) waits the filter's delay and the
+    normal 50 ms dwell."""
+    v0, decel = 20.0, 4.0
+
+    def yaw(t: float) -> float:
+        return rate * max(0.0, t - 1.0)
+
+    crossing = 1.0 + (CP.yaw_rate_threshold - 0.4 * DEG) / rate  # the sensor's yaw (with its offset) at ψ̇_thr
+    tau_f = 1.0 / (2 * math.pi * 5.0)
+    for braking in (True, False):
+        inputs = []
+        for t, inp in _synthetic(2.0, v0, lambda t: 0.0, yaw, lateral_accel=lambda t: 0.2 * v0 * yaw(t)):
+            dv = -decel * max(0.0, t - 0.8) if braking else 0.0  # the brakes go on 0.2 s before the yaw
+            inputs.append((t, inp._replace(**{f: getattr(inp, f) + dv for f in StepInputs._fields[1:5]})))
+        outs = run_core(inputs, yaw_rate_offset_learning=False)
+        delay = _first_after(unstable(outs), 0.0) - crossing
+        if braking:
+            assert -TICK <= delay <= CP.confirmed_dwell + 1.5 * TICK, delay
+        else:
+            assert delay >= tau_f + CP.unstable_dwell - 1.5 * TICK, delay
+        assert all(o.cvsi is Cvsi.STRAIGHT_UNSTABLE for o in outs if o.cvsi is not None and o.cvsi.unstable)
