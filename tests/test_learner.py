@@ -28,7 +28,15 @@ from cvsi_can.core import MonitorCore
 from cvsi_can.crc import e2e_crc
 from cvsi_can.io.candump import iter_frames
 from cvsi_can.io.diag import DIAG_EVERY, DiagDecoder, DiagView, diag_message, diag_view
-from cvsi_can.learner import SUSPECTS, LearnerParams, LearnerState, learned_vch, learned_vch2, learner_step
+from cvsi_can.learner import (
+    SUSPECTS,
+    LearnerParams,
+    LearnerState,
+    learned_vch,
+    learned_vch2,
+    learner_step,
+    suspect_names,
+)
 from cvsi_can.sim import simulate_drive
 from cvsi_can.sim.grip_drop import grip_drop_drive
 from cvsi_can.sim.scenarios import scenario_names
@@ -327,6 +335,39 @@ def test_every_mutation_raises_its_bit_within_10_s_of_cornering(
     # a suspect sign or unit learns nothing: vch² is not reported once the bit is up (the
     # steering gain keeps learning, flagged: a changed car moves it too)
     assert np.isnan(r.k[-1]) == (EXPECTED[mutation] != "steering_scale")
+
+
+def _curves(
+    s: LearnerState, p: LearnerParams, t: float, windows: int, i_l: float, track: float, yaw_sign: float
+) -> float:
+    """Windows of steady states of alternating curves (10 s period) at 20 m/s, the profile's car."""
+    for _ in range(windows):
+        yaw = 0.1 * math.sin(2 * math.pi * (t / 0.51) / 20.0)
+        delta = yaw * i_l * (1.0 + 400.0 * p.k_profile) / 20.0  # Eq. 9 solved for δst
+        rl, rr = 20.0 - 0.5 * track * yaw, 20.0 + 0.5 * track * yaw
+        for _k in range(51):
+            learner_step(s, p, t, 20.0, delta, yaw_sign * yaw, 20.0 * yaw, rl, rr, False)
+            t += 0.01
+    return t
+
+
+def test_a_burst_of_disagreement_is_not_sustained_disagreement() -> None:
+    """8 s of the yaw rate with the wrong sign (a glitching sensor, not a wrong profile) after a
+    minute of agreement raise nothing; the same from the start raises yaw_sign."""
+    cfg = load_config(None, "default")
+    veh = cfg.vehicle
+    p = LearnerParams.from_config(cfg)
+    i_l = veh.steering_ratio * veh.wheelbase
+    s = LearnerState()
+    t = _curves(s, p, 0.0, 120, i_l, veh.track_width, 1.0)
+    for _ in range(16):  # the burst, window by window: no bit at any point
+        t = _curves(s, p, t, 1, i_l, veh.track_width, -1.0)
+        assert s.suspects == 0
+    _curves(s, p, t, 40, i_l, veh.track_width, 1.0)
+    assert s.suspects == 0
+    flipped = LearnerState()
+    _curves(flipped, p, 0.0, 40, i_l, veh.track_width, -1.0)
+    assert suspect_names(flipped.suspects) == ["yaw_sign"]
 
 
 @pytest.mark.parametrize("scenario", scenario_names())
