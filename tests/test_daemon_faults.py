@@ -36,6 +36,7 @@ from pathlib import Path
 import can
 import pytest
 from test_daemon import (
+    DB,
     STATUS,
     Car,
     Running,
@@ -52,6 +53,8 @@ from cvsi_can.daemon import Daemon
 from cvsi_can.io.candump import parse_line
 from cvsi_can.recorder import Recorder, RecordError, rotated_name
 from cvsi_can.types import TickOutput
+
+DIAG = DB.get_message_by_name("CVSI_Diag")
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -403,8 +406,9 @@ def test_f21_the_process_keeps_broadcasting_when_its_recording_cannot_grow(
     assert code == 0, err
     assert ticks_later > ticks_then  # still ticking (and sending) after the recording stopped
     assert "File too large" in m and "File too large" in err and "still broadcasting" in err
-    # what was recorded is whole lines, each a CVSI_Status frame the daemon produced
+    # what was recorded is whole lines, each a CVSI_Status or CVSI_Diag frame the daemon produced
     text = record.read_text()
     assert text.endswith("\n") and 0 < len(text) <= 8192
     frames = [parse_line(line) for line in text.splitlines()]
-    assert all(f is not None and f.arbitration_id == STATUS.frame_id for f in frames)
+    assert all(f is not None and f.arbitration_id in (STATUS.frame_id, DIAG.frame_id) for f in frames)
+    assert sum(f.arbitration_id == STATUS.frame_id for f in frames if f is not None) > 0

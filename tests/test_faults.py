@@ -33,6 +33,7 @@ import pytest
 from cvsi_can.config import load_config
 from cvsi_can.core import MonitorCore
 from cvsi_can.crc import e2e_crc
+from cvsi_can.io.diag import DIAG_EVERY
 from cvsi_can.types import Cvsi, TickOutput
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -904,15 +905,17 @@ def test_replay_output_is_complete(tmp_path: Path, capsys: pytest.CaptureFixture
     code, err = cli(["replay", str(log), "-o", str(out_log), "--csv", str(out_csv), "--no-progress"], capsys)
     assert code == 0, err
     rows = _csv_rows(out_csv)
-    status_lines = [ln for ln in out_log.read_text().splitlines() if ln]
-    assert len(rows) == len(status_lines) and abs(len(rows) - CITY_DURATION * RATE) <= 2
-    counters = []
-    for ln in status_lines:
+    frames_by_id: dict[int, list[bytes]] = {0x3E0: [], 0x3E1: []}  # CVSI_Status, CVSI_Diag
+    for ln in out_log.read_text().splitlines():
         ident, data = ln.split()[2].split("#")
-        payload = bytes.fromhex(data)
-        assert int(ident, 16) == 0x3E0 and payload[0] == e2e_crc(0x3E0, payload)
-        counters.append(payload[1] & 0x0F)
-    assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(counters))
+        frames_by_id[int(ident, 16)].append(bytes.fromhex(data))  # KeyError: a frame of another ID
+    status, diag = frames_by_id[0x3E0], frames_by_id[0x3E1]
+    assert len(rows) == len(status) and abs(len(rows) - CITY_DURATION * RATE) <= 2
+    assert len(diag) == -(-len(status) // DIAG_EVERY)  # the first tick's, then every DIAG_EVERY-th
+    for can_id, payloads in frames_by_id.items():
+        assert all(p[0] == e2e_crc(can_id, p) for p in payloads), hex(can_id)
+        counters = [p[1] & 0x0F for p in payloads]
+        assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(counters)), hex(can_id)
     times = [float(r["time"]) for r in rows]
     assert all(b > a for a, b in itertools.pairwise(times))
 

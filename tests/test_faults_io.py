@@ -27,6 +27,7 @@ from cvsi_can.cli import main
 from cvsi_can.config import MAX_DBC_BYTES, ConfigError, load_config
 from cvsi_can.io import candump
 from cvsi_can.io.dbc import load_dbc
+from cvsi_can.io.diag import DIAG_EVERY
 from cvsi_can.replay import ReplayOptions, replay_file
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -146,7 +147,9 @@ def test_f1_stdin_to_stdout_pipeline_decodes_with_cantools(rav4_head: Path, refe
     dec = subprocess.run(
         [sys.executable, "-m", "cantools", "decode", str(CVSI_DBC)], input=r.stdout, capture_output=True, check=False
     )
-    assert dec.stdout.count(b"CVSI_Status(") == r.stdout.count(b"\n") > 0
+    # every line decodes: one CVSI_Status per tick, a CVSI_Diag every DIAG_EVERY-th
+    status, diag = dec.stdout.count(b"CVSI_Status("), dec.stdout.count(b"CVSI_Diag(")
+    assert status + diag == r.stdout.count(b"\n") and status > 0 and diag == -(-status // DIAG_EVERY)
 
 
 def test_f1_gzip_on_stdin_is_decompressed(rav4_head: Path, reference: tuple[bytes, bytes]) -> None:
