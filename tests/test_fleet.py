@@ -588,11 +588,13 @@ def test_batches_cover_every_log_once_large_first_and_end_in_single_logs() -> No
 def test_local_cluster_workers_keep_glibcs_malloc_defaults() -> None:
     """The nanny would export MALLOC_TRIM_THRESHOLD_=65536, which fixes glibc's mmap threshold:
     every large temporary of a replay becomes fresh zero-filled pages (docs/fleet.md)."""
+    if "MALLOC_TRIM_THRESHOLD_" in os.environ:  # the workers inherit this process's environment
+        pytest.skip("MALLOC_TRIM_THRESHOLD_ is set in the test's own environment")
     with dask_client(None, 1) as client:
         env = client.run(lambda: os.environ.get("MALLOC_TRIM_THRESHOLD_"))
         assert list(env.values()) == [None]
-        assert client.run(lambda dask_worker: dask_worker.state.nthreads) != {}
-    assert "MALLOC_TRIM_THRESHOLD_" not in os.environ or os.environ["MALLOC_TRIM_THRESHOLD_"] != "65536"
+    # nor leaked into this process (a nanny puts its pre-spawn variables into os.environ)
+    assert "MALLOC_TRIM_THRESHOLD_" not in os.environ
 
 
 def test_a_failing_batch_is_rerun_one_log_per_task(
