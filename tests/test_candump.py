@@ -10,7 +10,7 @@ from pathlib import Path
 
 import can
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from cvsi_can.io.candump import (
@@ -404,6 +404,8 @@ def uniform_log(draw: st.DrawFn) -> bytes:
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(text=uniform_log())
+# the first line's '#' replaced: taken for an extended ID with no room for its '#' (crashed the fast path)
+@example(text=b"(0000000.000000) vcan12 0000\n" + b"(0000000.000000) vcan12 000#\n" * 15)
 def test_vectorized_reader_equals_exact_reader_on_uniform_blocks(tmp_path: Path, text: bytes) -> None:
     p = tmp_path / "u.log"
     p.write_bytes(text)

@@ -643,6 +643,8 @@ def _uniform_block(
         return False
     c1, c2 = prefix
     ext = not (c2 + 4 < width and buf[c2 + 4] == 35)  # '#' after 3 ID digits: a standard frame
+    if c2 + (9 if ext else 4) >= width:  # no room for the '#' (the data rows would run past the block)
+        return False
     rt = np.empty((width + 16, n), dtype=np.uint8)
     rt[:width] = a[: n * (width + 1)].reshape(n, width + 1)[:, :width].T
     rt[width:] = _U48  # past the line: '0' (short data read as zero-padded)
