@@ -14,11 +14,12 @@ def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "fleet",
         help="replay many logs on Dask into Parquet datasets (logs, events, ticks, errors)",
         description=(
-            "Replay every log (files, directories, globs, or a manifest) as one Dask task each, on a local "
-            "cluster of this machine's cores or on --scheduler ADDRESS, and write hive-partitioned Parquet "
-            "datasets DIR/logs, DIR/events, DIR/ticks (--ticks) and DIR/errors (by vehicle and date). Logs "
-            "already in DIR/logs (same content hash) are skipped, so an interrupted job resumes. Without a "
-            "manifest a log's vehicle is its directory's name and its profile is found by its CAN IDs."
+            "Replay every log (files, directories, globs, or a manifest) as Dask tasks (small logs several to "
+            "a task), on a local cluster of this machine's cores or on --scheduler ADDRESS, and write "
+            "hive-partitioned Parquet datasets DIR/logs, DIR/events, DIR/ticks (--ticks) and DIR/errors "
+            "(by vehicle and date). Logs already in DIR/logs (same content hash) are skipped, so an "
+            "interrupted job resumes. Without a manifest a log's vehicle is its directory's name and its "
+            "profile is found by its CAN IDs."
         ),
     )
     p.add_argument("inputs", nargs="*", metavar="INPUT", help="log files, directories (searched recursively), globs")
