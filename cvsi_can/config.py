@@ -430,9 +430,9 @@ def _validate(cfg: Config) -> None:
             raise ConfigError("missing; expected the DBC message name", key=f"signals.{q}.message")
         if not src.signal:
             raise ConfigError("missing; expected the DBC signal name(s)", key=f"signals.{q}.signal")
-        from .params import UNITS
+        from .params import UNITS, group_of
 
-        family = "wheel_speed" if q.startswith("wheel_speed") else q
+        family = group_of(q)
         if src.unit not in UNITS[family]:
             raise ConfigError(f"got {src.unit!r}; expected one of {', '.join(UNITS[family])}", key=f"signals.{q}.unit")
     for q, src in cfg.signals.sources.items():

@@ -66,6 +66,7 @@ from .io.diag import DIAG_EVERY
 from .io.output_id import OutputIdWatch
 from .learner import suspect_names
 from .notify import Notifier
+from .params import group_of
 from .recorder import Recorder
 from .reload import RELOAD_TIMEOUT, Reloader, ReloadResult, carry_over
 from .supervisor import BusFactory, BusSupervisor, RateLimitedLog, bus_kwargs, channel_name
@@ -116,8 +117,8 @@ class DaemonStatus:
     @property
     def inputs(self) -> dict[str, str]:
         """Health per input group (the four wheel speeds are one): ok, stale or implausible."""
-        stale = {_group(q) for q in self.stale}
-        implausible = {_group(q) for q in self.implausible}
+        stale = {group_of(q) for q in self.stale}
+        implausible = {group_of(q) for q in self.implausible}
         return {g: ("stale" if g in stale else "implausible" if g in implausible else "ok") for g in INPUT_GROUPS}
 
     def summary(self) -> str:
@@ -135,10 +136,6 @@ class DaemonStatus:
             + (f"; cycle {self.cycles}" if self.cycles else "")
             + (f"; PROFILE SUSPECT {', '.join(self.suspects)}" if self.suspects else "")
         )
-
-
-def _group(quantity: str) -> str:
-    return "wheel_speed" if quantity.startswith("wheel_speed") else quantity
 
 
 class Daemon:

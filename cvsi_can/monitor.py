@@ -33,7 +33,7 @@ from .core import MonitorCore
 from .crc import e2e_crc
 from .io.dbc import Decoder, Encoder, load_dbc
 from .io.diag import DiagDecoder, DiagView, diag_message
-from .params import QUANTITIES
+from .params import QUANTITIES, STATUS_BIT_SUFFIX, group_of
 from .types import INPUT_GROUPS, Cvsi, EstimatorKind, TickOutput
 
 __all__ = [
@@ -55,13 +55,6 @@ DISPLAY_UNITS: dict[str, tuple[str, float]] = {
     "yaw_rate": ("deg/s", 180.0 / math.pi),
     "lateral_accel": ("m/s²", 1.0),
 }
-# CVSI_Status status-bit suffix per input group (dbc/cvsi.dbc).
-_GROUP_SIGNAL = {
-    "steering_wheel_angle": "SteeringWheelAngle",
-    "wheel_speed": "WheelSpeed",
-    "yaw_rate": "YawRate",
-    "lateral_accel": "LateralAccel",
-}
 RATE_WINDOW = 1.0  # s over which input and status rates are measured
 MAX_CATCH_UP = 2.0  # s of ticks replayed at most after a gap; beyond, the tick grid jumps ahead
 CLOCK_MISMATCH = 5.0  # s: a first frame this far from the receive clock is on a device clock
@@ -69,10 +62,6 @@ CLOCK_MISMATCH = 5.0  # s: a first frame this far from the receive clock is on a
 
 class MissingDependencyError(ImportError):
     """The ``[monitor]`` extra (rich) is not installed."""
-
-
-def _family(quantity: str) -> str:
-    return "wheel_speed" if quantity.startswith("wheel_speed") else quantity
 
 
 @dataclass(frozen=True)
@@ -97,7 +86,7 @@ class InputView:
     def display(self) -> str:
         if math.isnan(self.value):
             return "-"
-        family = _family(self.quantity)
+        family = group_of(self.quantity)
         unit, k = DISPLAY_UNITS[family]
         # ISO 8855 signs matter for the angle and rates; a speed is shown as a magnitude
         return f"{self.value * k:.2f} {unit}" if family == "wheel_speed" else f"{self.value * k:+.2f} {unit}"
@@ -219,8 +208,8 @@ class StatusDecoder:
                 self.faults["status class out of range"] += 1
                 valid = False
         est = raw.get("Estimator", 0)
-        stale = frozenset(g for g in INPUT_GROUPS if raw.get(f"Stale{_GROUP_SIGNAL[g]}", 0))
-        implausible = frozenset(g for g in INPUT_GROUPS if raw.get(f"Implausible{_GROUP_SIGNAL[g]}", 0))
+        stale = frozenset(g for g in INPUT_GROUPS if raw.get(f"Stale{STATUS_BIT_SUFFIX[g]}", 0))
+        implausible = frozenset(g for g in INPUT_GROUPS if raw.get(f"Implausible{STATUS_BIT_SUFFIX[g]}", 0))
         return StatusView(
             source="daemon",
             valid=valid,
@@ -247,8 +236,8 @@ def _core_status(out: TickOutput, age: float) -> StatusView:
         vch=vch,
         speed=out.speed if math.isfinite(out.speed) else None,
         estimator=out.estimator,
-        stale=frozenset(_family(q) for q in out.stale),
-        implausible=frozenset(_family(q) for q in out.implausible),
+        stale=frozenset(group_of(q) for q in out.stale),
+        implausible=frozenset(group_of(q) for q in out.implausible),
         transient=out.transient,
         low_excitation=out.low_excitation,
         age=age,

@@ -360,22 +360,47 @@ class OutputParams:
     data_id: int = field(default=-1, metadata=meta("CRC data ID; -1 = the frame's CAN ID", "", (-1, 0xFFFF)))
 
 
+# The input vocabulary, defined here once (core, decoder, encoder, daemon, monitor and config
+# import it).  A *quantity* is one input signal of the profile; its *group* is what CVSI_Status
+# has one status bit for and what units (UNITS) and plausibility limits are given for: the four
+# wheel speeds share the group ``wheel_speed``, every other quantity is its own group.
+QUANTITY_GROUP: dict[str, str] = {
+    "steering_wheel_angle": "steering_wheel_angle",
+    "wheel_speed_fl": "wheel_speed",
+    "wheel_speed_fr": "wheel_speed",
+    "wheel_speed_rl": "wheel_speed",
+    "wheel_speed_rr": "wheel_speed",
+    "yaw_rate": "yaw_rate",
+    "lateral_accel": "lateral_accel",
+}
+
+QUANTITIES: tuple[str, ...] = tuple(QUANTITY_GROUP)
+
+# CVSI_Status status-bit signal suffix per group (Stale<suffix>, Implausible<suffix> in dbc/cvsi.dbc)
+STATUS_BIT_SUFFIX: dict[str, str] = {
+    "steering_wheel_angle": "SteeringWheelAngle",
+    "wheel_speed": "WheelSpeed",
+    "yaw_rate": "YawRate",
+    "lateral_accel": "LateralAccel",
+}
+
+_GROUP_OF = {**QUANTITY_GROUP, **{g: g for g in QUANTITY_GROUP.values()}}
+
+
+def group_of(name: str) -> str:
+    """The group of an input quantity (``wheel_speed_fl`` -> ``wheel_speed``); a group is its own."""
+    try:
+        return _GROUP_OF[name]
+    except KeyError:
+        raise ValueError(f"unknown input quantity {name!r}; expected one of {', '.join(QUANTITIES)}") from None
+
+
 UNITS: dict[str, tuple[str, ...]] = {
     "steering_wheel_angle": ("deg", "rad"),
     "wheel_speed": ("km/h", "m/s", "mph", "rad/s", "rpm"),
     "yaw_rate": ("deg/s", "rad/s"),
     "lateral_accel": ("m/s^2", "g"),
 }
-
-QUANTITIES: tuple[str, ...] = (
-    "steering_wheel_angle",
-    "wheel_speed_fl",
-    "wheel_speed_fr",
-    "wheel_speed_rl",
-    "wheel_speed_rr",
-    "yaw_rate",
-    "lateral_accel",
-)
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "cvsi_can"
 ARCHITECTURE = ROOT / "docs" / "ARCHITECTURE.md"
@@ -78,3 +80,36 @@ def test_the_check_finds_a_missing_module() -> None:
     # a stem inside another word or path does not count ("drive" is not in "grip_drive_x"); its path does
     assert unmapped({"sim/": " grip_drive_x plot/drive"}, ["sim/drive.py"]) == ["sim/drive.py"]
     assert unmapped({"sim/": " (see sim/drive.py)"}, ["sim/drive.py"]) == []
+
+
+def test_one_quantity_to_group_map() -> None:
+    """params.QUANTITY_GROUP is the one map; the status-bit groups and the Encoder's bits agree with it."""
+    from cvsi_can.io.dbc import Encoder
+    from cvsi_can.params import QUANTITIES, QUANTITY_GROUP, STATUS_BIT_SUFFIX, UNITS, group_of
+    from cvsi_can.types import INPUT_GROUPS
+
+    assert tuple(dict.fromkeys(QUANTITY_GROUP.values())) == INPUT_GROUPS
+    assert set(UNITS) == set(INPUT_GROUPS) == set(STATUS_BIT_SUFFIX)
+    # the Encoder's copy (kept in its class, owned by the kernel work) must not drift
+    assert Encoder._GROUP_SIGNAL == STATUS_BIT_SUFFIX
+    assert [group_of(q) for q in QUANTITIES] == [
+        "steering_wheel_angle",
+        *["wheel_speed"] * 4,
+        "yaw_rate",
+        "lateral_accel",
+    ]
+    assert group_of("wheel_speed") == "wheel_speed"
+    with pytest.raises(ValueError, match="unknown input quantity 'wheel_speed_front'"):
+        group_of("wheel_speed_front")
+
+
+def test_no_module_spells_the_grouping_again() -> None:
+    """The wheel-speed grouping written out anywhere but params.py is a second definition."""
+    copies = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if path.name == "params.py":
+            continue
+        text = path.read_text(encoding="utf-8")
+        if re.search(r"startswith\(\s*[\"']wheel_speed", text):
+            copies.append(path.relative_to(ROOT).as_posix())
+    assert not copies, f"quantity -> group written again (use params.group_of): {', '.join(copies)}"

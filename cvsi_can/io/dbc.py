@@ -72,6 +72,7 @@ import numpy as np
 
 from ..config import MAX_DBC_BYTES, Config, ConfigError, check_dbc_path, dbc_problem, read_regular_file
 from ..crc import TABLE as _CRC_TABLE
+from ..params import group_of
 from ..types import INPUT_GROUPS, Cvsi, EstimatorKind, Sample, TickOutput
 from .outputs import printable
 
@@ -167,8 +168,7 @@ UNIT_FACTORS: dict[str, dict[str, float | None]] = {
 
 def unit_factor(quantity: str, unit: str, tyre_radius: float) -> float:
     """Factor turning a bus value in ``unit`` into SI for ``quantity`` (m/s for wheel speeds)."""
-    family = "wheel_speed" if quantity.startswith("wheel_speed") else quantity
-    table = UNIT_FACTORS[family]
+    table = UNIT_FACTORS[group_of(quantity)]
     if unit not in table:
         raise ConfigError(f"got {unit!r}; expected one of {', '.join(table)}", key=f"signals.{quantity}.unit")
     factor = table[unit]
@@ -1319,8 +1319,7 @@ class Encoder:
         return self._place("Valid", 1) ^ self._place("CVSI", self._codecs["CVSI"].raw_from_physical(float(number)))
 
 
-def _group(quantity: str) -> str:
-    return "wheel_speed" if quantity.startswith("wheel_speed") else quantity
+_group = group_of  # the one quantity -> group map: params.QUANTITY_GROUP
 
 
 def _crc_term(tables: tuple[bytes, bytes, bytes, bytes], word: int) -> int:
