@@ -21,7 +21,7 @@ __all__ = ["MODULES", "RECORD", "compiled", "describe", "source_digests", "stale
 # the per-tick path; setup.py compiles exactly these (in dependency order).  ``learner`` runs
 # every tick too (MonitorCore.tick -> io/diag.DiagOutput.tick -> learner_step): ~4 us of
 # interpreted code per tick, ~3 compiled (benchmarks/replay_throughput.py, RAV4 log)
-MODULES: tuple[str, ...] = ("record", "types", "estimator", "classifier", "learner", "core")
+MODULES: tuple[str, ...] = ("record", "types", "estimator", "classifier", "learner", "step", "core")
 
 _HERE = Path(__file__).resolve().parent
 RECORD = "_compiled.json"  # the build record, beside the modules

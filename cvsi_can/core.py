@@ -3,15 +3,15 @@
 ``decode -> sample & hold -> staleness / plausibility -> conditioning -> estimator ->
 classifier -> encode``.
 
-Two layers:
+Two layers, two modules:
 
-* :func:`step_values` — the pure functional core: (state, one tick's held inputs) ->
-  (state, :class:`~cvsi_can.types.TickOutput`).  Plain floats only: replay calls it ~100k
-  times (the speed-ups are commented where they are; ``tests/test_core_golden.py`` pins
-  the outputs).
-* :class:`MonitorCore` — the thin imperative wrapper: owns the :class:`Decoder` /
-  :class:`Encoder`, holds the latest sample per quantity with its timestamp, decides
-  staleness and plausibility at each tick and counts what happened (:attr:`stats`).
+* :func:`~cvsi_can.step.step_values` (``cvsi_can/step.py``) — the pure functional core:
+  (state, one tick's held inputs) -> (state, :class:`~cvsi_can.types.TickOutput`); its
+  names are importable from here too.
+* :class:`MonitorCore` (here) — the imperative shell around it: owns the :class:`Decoder` /
+  :class:`Encoder`, holds the latest sample per quantity with its timestamp, supervises the
+  inputs at each tick (staleness, plausibility, babbling, stuck and frozen sensors) and
+  counts what happened (:attr:`stats`).
 
 Deterministic: no clock and no randomness; the same frames and tick instants give the same
 output bytes.
@@ -21,30 +21,16 @@ from __future__ import annotations
 
 import collections
 import math
-from typing import Any, Final
+from typing import Any
 
-from .classifier import SIDESLIP_SIGN_FLOOR, ClassifierState, classify_values, kinematic_evidence
 from .config import Config
-from .estimator import (
-    REFERENCE_MAX_DT,
-    REFERENCE_SETTLE_TIME,
-    KinematicState,
-    ReferenceState,
-    ReferenceVehicle,
-    YawOffsetState,
-    kinematic_step,
-    lowpass,
-    lowpass_alpha,
-    reference_step,
-    vehicle_speed,
-    yaw_rate_offset_step,
-)
+from .estimator import lowpass, lowpass_alpha
 from .io import plan
 from .io.dbc import Decoder, Encoder
 from .io.diag import DiagOutput
-from .params import QUANTITIES, ClassifierParams, EstimatorParams
-from .record import Record
-from .types import Cvsi, EstimatorKind, Evidence, Sample, TickOutput
+from .params import QUANTITIES
+from .step import StepContext, StepState, step_values
+from .types import Cvsi, Sample, TickOutput
 
 __all__ = [
     "BABBLE_FACTOR",
@@ -61,11 +47,9 @@ __all__ = [
 ]
 
 _NAN = math.nan
-_isfinite = math.isfinite
 _WHEELS = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
 _EMPTY: frozenset[str] = frozenset()
 _UNSTABLE = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))  # Cvsi.unstable
-_NONE, _YAW_RATE, _LATERAL_ACCEL = EstimatorKind.NONE, EstimatorKind.YAW_RATE, EstimatorKind.LATERAL_ACCEL
 _CLASS_KEY = {c: str(int(c)) for c in Cvsi}  # stats()["classes"] keys
 
 # staleness timeout (s) of a quantity whose DBC message gives no cycle time
@@ -120,396 +104,12 @@ _MOTIONS = ("yaw", "ay", "wheels")  # the order of MonitorCore's motion snapshot
 # above needs STUCK_TIME; the dwell raises a class after 50 ms.
 FROZEN_TIME = 0.3  # s (steering wheel)
 FROZEN_TIME_MOTION = 0.15  # s (yaw rate, lateral acceleration: they move fastest in an unstable car)
-# a yaw-rate sensor that the wheel-speed yaw rate and a_y/v contradict together (Evidence.
-# CONTRADICTED) this long is implausible: longer than the 50 ms dwell is not needed, since
-# the contradiction already withholds the unstable class, but long enough that a single
-# wheel-speed frame (20 ms cycle) cannot do it
-CONTRADICTION_TIME = 0.1  # s
-_YAW_IMPLAUSIBLE = frozenset(("yaw_rate",))
 # a frozen steering wheel does not veto an unstable class while the body turns this much
 # faster than its path (share of ψ̇): a µ-split yaw (~1), a spin
 SLIDE_SHARE = 0.8
 # ... held this long: the reversal of a fast S-bend also turns the body ahead of its path
 # (share ≥ 0.8 for up to 0.4 s at 7 m/s² and 44 m/s on the simulator)
 SLIDE_TIME = 0.5  # s
-
-
-# --------------------------------------------------------------------------- pure core
-
-
-class StepContext(Record):
-    """Everything the step needs from the configuration, precomputed once (the per-tick
-    path reads these instead of walking ``config.estimator.…`` every tick)."""
-
-    _fields = (
-        "config",
-        "reference_vehicle",
-        "kin_gain",
-        "filter_cutoff",
-        "speed_method",
-        "driven_axle",
-        "wheel_speed_tolerance",
-        "use_yaw_rate",
-        "use_lateral_accel",
-        "estimator",
-        "classifier",
-        "inv_track",
-        "kinematic",
-        "reference_lag",
-        "relaxation_length",
-        "filter_lag",
-    )
-
-    def __init__(
-        self,
-        config: Config,
-        reference_vehicle: ReferenceVehicle,
-        kin_gain: float,
-        filter_cutoff: float,
-        speed_method: str,
-        driven_axle: str,
-        wheel_speed_tolerance: float,
-        use_yaw_rate: bool,
-        use_lateral_accel: bool,
-        estimator: EstimatorParams,
-        classifier: ClassifierParams,
-        inv_track: float = 0.0,
-        kinematic: bool = False,
-        reference_lag: float = 0.0,
-        relaxation_length: float = 0.0,
-        filter_lag: float = 0.0,
-    ) -> None:
-        self.config: Final[Config] = config
-        self.reference_vehicle: Final[ReferenceVehicle] = reference_vehicle
-        self.kin_gain: Final[float] = kin_gain  # 1 / (i_st l)
-        self.filter_cutoff: Final[float] = filter_cutoff
-        self.speed_method: Final[str] = speed_method
-        self.driven_axle: Final[str] = driven_axle
-        self.wheel_speed_tolerance: Final[float] = wheel_speed_tolerance
-        self.use_yaw_rate: Final[bool] = use_yaw_rate  # estimator.source admits the yaw rate (Eq. 12)
-        self.use_lateral_accel: Final[bool] = use_lateral_accel  # … or the lateral acceleration (Eq. 13)
-        self.estimator: Final[EstimatorParams] = estimator
-        self.classifier: Final[ClassifierParams] = classifier
-        self.inv_track: Final[float] = inv_track  # 1 / track width (rear-wheel yaw rate)
-        self.kinematic: Final[bool] = kinematic  # estimator.kinematic: the second indicator is used
-        self.reference_lag: Final[float] = reference_lag  # s, the reference's input lag (speed-independent part)
-        self.relaxation_length: Final[float] = relaxation_length  # m, … plus this / v
-        self.filter_lag: Final[float] = filter_lag  # s, time constant 1/(2π f_c) of the input low-pass
-
-    @classmethod
-    def from_config(cls, config: Config) -> StepContext:
-        p, est = config.vehicle, config.estimator
-        return cls(
-            config,
-            ReferenceVehicle.from_params(p),
-            1.0 / (p.steering_ratio * p.wheelbase),
-            est.filter_cutoff,
-            est.speed_method,
-            p.driven_axle,
-            est.wheel_speed_tolerance,
-            est.source in ("yaw_rate", "auto"),
-            est.source in ("lateral_accel", "auto"),
-            est,
-            config.classifier,
-            1.0 / p.track_width,
-            est.kinematic,
-            est.reference_lag,
-            est.reference_relaxation_length,
-            1.0 / (2.0 * math.pi * est.filter_cutoff),
-        )
-
-
-# the (immutable) initial states
-_OFFSET0 = YawOffsetState()
-_REFERENCE0 = ReferenceState()
-_CLASSIFIER0 = ClassifierState()
-_KINEMATIC0 = KinematicState()
-
-
-class StepState(Record):
-    """Filter states of the conditioning and the estimator/classifier states (immutable)."""
-
-    _fields = (
-        "time",
-        "speed",
-        "steering_wheel_angle",
-        "yaw_rate",
-        "lateral_accel",
-        "offset",
-        "reference",
-        "classifier",
-        "reference_time",
-        "kinematic",
-        "contradicted",
-        "excess_time",
-        "excess_peak",
-        "reference_steering",
-        "reference_lagged",
-    )
-
-    def __init__(
-        self,
-        time: float = _NAN,
-        speed: float = _NAN,
-        steering_wheel_angle: float = _NAN,
-        yaw_rate: float = _NAN,
-        lateral_accel: float = _NAN,
-        offset: YawOffsetState = _OFFSET0,
-        reference: ReferenceState = _REFERENCE0,
-        classifier: ClassifierState = _CLASSIFIER0,
-        reference_time: float = _NAN,
-        kinematic: KinematicState = _KINEMATIC0,
-        contradicted: float = 0.0,
-        excess_time: float = 0.0,
-        excess_peak: float = 0.0,
-        reference_steering: float = _NAN,
-        reference_lagged: ReferenceState = _REFERENCE0,
-    ) -> None:
-        self.time: Final[float] = time
-        self.speed: Final[float] = speed  # low-pass outputs
-        self.steering_wheel_angle: Final[float] = steering_wheel_angle
-        self.yaw_rate: Final[float] = yaw_rate  # raw (offset not removed)
-        self.lateral_accel: Final[float] = lateral_accel
-        self.offset: Final[YawOffsetState] = offset
-        self.reference: Final[ReferenceState] = reference
-        self.classifier: Final[ClassifierState] = classifier
-        self.reference_time: Final[float] = reference_time  # when the reference was last advanced
-        self.kinematic: Final[KinematicState] = kinematic
-        self.contradicted: Final[float] = contradicted  # s the yaw sensor has been contradicted (CONTRADICTION_TIME)
-        self.excess_time: Final[float] = excess_time  # s the body has turned faster than its path (classifier)
-        self.excess_peak: Final[float] = excess_peak  # the largest excess (rad/s) in that time
-        self.reference_steering: Final[float] = reference_steering  # δst lagged for the lagged reference (rad)
-        self.reference_lagged: Final[ReferenceState] = reference_lagged  # the reference driven by it
-
-
-def step_values(
-    state: StepState,
-    now: float,
-    steering_wheel_angle: float,
-    wheel_speed_fl: float,
-    wheel_speed_fr: float,
-    wheel_speed_rl: float,
-    wheel_speed_rr: float,
-    yaw_rate: float,
-    lateral_accel: float,
-    stale: frozenset[str],
-    implausible: frozenset[str],
-    ctx: StepContext,
-) -> tuple[StepState, TickOutput]:
-    """One tick of the functional core on one tick's held inputs (SI, ISO 8855; NaN =
-    unavailable: stale or implausible, which ``stale`` / ``implausible`` name for the
-    output).  Plain floats, no input record: :meth:`MonitorCore.tick` calls it every tick.
-    Never raises on any float input."""
-    t_prev = state.time
-    dt = now - t_prev if _isfinite(t_prev) else _NAN
-    alpha = lowpass_alpha(dt, ctx.filter_cutoff) if _isfinite(dt) else 1.0
-    v_raw = vehicle_speed(
-        wheel_speed_fl,
-        wheel_speed_fr,
-        wheel_speed_rl,
-        wheel_speed_rr,
-        ctx.speed_method,
-        ctx.driven_axle,
-        ctx.wheel_speed_tolerance,
-    )
-    v = lowpass(state.speed, v_raw, alpha)
-    delta = lowpass(state.steering_wheel_angle, steering_wheel_angle, alpha)
-    yaw_f = lowpass(state.yaw_rate, yaw_rate, alpha)
-    ay_f = lowpass(state.lateral_accel, lateral_accel, alpha)
-    # the reference keeps its state through a short loss of v or δst (frames lost, a stale
-    # input) and continues over the gap: restarting it from a steady state in the middle of
-    # a slalom would make it wrong exactly where it matters
-    #
-    # Phase compensation: a real car answers the steering later than the linear single-track
-    # model does — its tyres build side force over a rolled distance (relaxation length σ: a lag
-    # σ/v), the column and the assist twist, and the yaw sensor's filter and ECU add their delay
-    # to the yaw rate but not to the steering angle.  Uncompensated, a fast reversal reads as
-    # the yaw "refusing" to follow (−1, then 4/5 while the yaw lags).  How much later a given
-    # car is, the profile does not know (its stiffnesses are off too, which shifts the model's
-    # own phase either way), so the classifier gets two references that bracket it: the linear
-    # model on δst, and the same model on δst through a first-order lag τ = reference_lag + σ/v
-    # (exact for a held input).  A yaw explained by either is no divergence.
-    delta_ref = state.reference_steering
-    ref_lag = state.reference_lagged
-    if _isfinite(v) and _isfinite(delta):
-        ref_time = state.reference_time
-        ref_dt = now - ref_time if _isfinite(ref_time) else _NAN
-        tau = ctx.reference_lag + ctx.relaxation_length / max(v, 1.0)
-        if not (_isfinite(delta_ref) and _isfinite(ref_dt) and ref_dt <= REFERENCE_MAX_DT):
-            delta_ref = delta  # (re)start: the reference restarts from a steady state anyway
-        elif ref_dt <= 0.0:
-            pass  # no time has passed (or the clock went back): the lag holds its state
-        elif tau > 0.0:
-            delta_ref += (1.0 - math.exp(-ref_dt / tau)) * (delta - delta_ref)
-        else:
-            delta_ref = delta
-        ref = reference_step(state.reference, ctx.reference_vehicle, v, delta, ref_dt)
-        ref_lag = reference_step(ref_lag, ctx.reference_vehicle, v, delta_ref, ref_dt)
-        ref_time = now
-    else:
-        ref, ref_time = state.reference, state.reference_time
-
-    # offset learner on the residual the reference model does not explain; frozen while an
-    # unstable class is reported (a real yaw must never be learned away)
-    offset = state.offset
-    cstate = state.classifier
-    if _isfinite(yaw_f) and cstate.cvsi not in _UNSTABLE:
-        offset = yaw_rate_offset_step(offset, yaw_f, v, delta, dt, ctx.estimator, ref.yaw_rate)
-    yaw = yaw_f - offset.offset
-
-    # the second indicator: kinematic sideslip rate, cross-checked by the rear wheels
-    kstate = state.kinematic
-    v_dot = (v - state.speed) / dt if dt > 0.0 else 0.0  # (NaN while either speed is unknown)
-    contradicted = excess_time = excess_peak = 0.0
-    slide = _NAN
-    evidence = Evidence.UNAVAILABLE
-    if ctx.kinematic:
-        wheel_yaw = (wheel_speed_rr - wheel_speed_rl) * ctx.inv_track
-        beta_ref = ref.lateral_velocity / v if v > 0.0 else _NAN
-        kstate = kinematic_step(
-            kstate,
-            v,
-            yaw,
-            ay_f,
-            wheel_yaw,
-            delta,
-            dt,
-            alpha,
-            ctx.estimator,
-            cstate.cvsi not in _UNSTABLE,
-            beta_ref,
-            v_dot,
-        )
-        rate = kstate.sideslip_rate
-        # the body's yaw rate the kinematics used: the sensor's, else the rear wheels'
-        body_yaw = yaw if _isfinite(yaw) else kstate.wheel_yaw_rate
-        if _isfinite(rate):
-            # how long the body has turned faster than its path, in the direction of its yaw
-            excess = -rate if body_yaw >= 0.0 else rate
-            if excess >= ctx.classifier.sideslip_rate_confirm and _isfinite(dt):
-                excess_time = state.excess_time + dt
-                excess_peak = max(state.excess_peak, excess)
-            # the excess while it makes |β| grow (β not on the other side: a swing back onto the path)
-            beta = kstate.sideslip
-            drift = (-beta if body_yaw >= 0.0 else beta) if _isfinite(beta) else 0.0
-            slide = excess if drift >= -SIDESLIP_SIGN_FLOOR else 0.0
-            evidence = kinematic_evidence(
-                body_yaw,
-                ay_f / v,
-                kstate.wheel_yaw_rate,
-                rate,
-                kstate.sideslip,
-                excess_time,
-                excess_peak,
-                cstate.cvsi,
-                ctx.classifier,
-                ctx.filter_lag * cstate.yaw_acceleration
-                if _isfinite(cstate.yaw_acceleration) and abs(v_dot) >= ctx.classifier.mu_split_acceleration
-                else 0.0,
-            )
-            if evidence is Evidence.CONTRADICTED and _isfinite(dt):
-                contradicted = state.contradicted + dt
-    if contradicted >= CONTRADICTION_TIME - 1e-9:
-        # ψ̇ is contradicted by a_y/v and the wheels together: the yaw sensor is wrong (D10)
-        yaw = _NAN
-        implausible = implausible | _YAW_IMPLAUSIBLE
-
-    kind = _NONE
-    if ctx.use_yaw_rate and _isfinite(yaw):
-        kind = _YAW_RATE
-    elif ctx.use_lateral_accel and _isfinite(ay_f):
-        kind = _LATERAL_ACCEL
-
-    kin = v * delta * ctx.kin_gain
-    settled = ref.age >= REFERENCE_SETTLE_TIME
-    params = ctx.classifier
-    if kind is _YAW_RATE:
-        result = classify_values(
-            cstate,
-            v,
-            delta,
-            yaw,
-            kin,
-            ref.kinematic_yaw_rate,
-            ref.yaw_rate,
-            dt,
-            settled,
-            params,
-            evidence,
-            ref_lag.kinematic_yaw_rate,
-            ref_lag.yaw_rate,
-            slide,
-            delta_ref,
-            ctx.filter_lag,
-            v_dot,
-        )
-    elif kind is _LATERAL_ACCEL and v > 0.0:
-        # a_y / v: q = ÿ_kin/ÿ − 1 is unchanged and the yaw-rate floors apply (classifier doc)
-        inv_v = 1.0 / v
-        ref_ay, pred_ay = ref.kinematic_lateral_accel * inv_v, ref.lateral_accel * inv_v
-        lag_ay, lag_pred = ref_lag.kinematic_lateral_accel * inv_v, ref_lag.lateral_accel * inv_v
-        result = classify_values(
-            cstate,
-            v,
-            delta,
-            ay_f * inv_v,
-            kin,
-            ref_ay,
-            pred_ay,
-            dt,
-            settled,
-            params,
-            evidence,
-            lag_ay,
-            lag_pred,
-            _NAN,
-            delta_ref,
-            ctx.filter_lag,
-            v_dot,
-        )
-    else:
-        result = classify_values(cstate, v, delta, _NAN, kin, _NAN, _NAN, dt, True, params)
-    cstate, cvsi, q, vch2, transient, low_excitation, _ = result
-    if cvsi is None:
-        kind = _NONE
-
-    new_state = StepState(
-        now,
-        v,
-        delta,
-        yaw_f,
-        ay_f,
-        offset,
-        ref,
-        cstate,
-        ref_time,
-        kstate,
-        contradicted,
-        excess_time,
-        excess_peak,
-        delta_ref,
-        ref_lag,
-    )
-    out = TickOutput(
-        now,
-        cvsi is not None,
-        cvsi,
-        vch2,
-        q,
-        v,
-        delta,
-        yaw,
-        ay_f,
-        kind,
-        stale,
-        implausible,
-        transient,
-        low_excitation,
-        kstate.sideslip_rate,
-        kstate.sideslip,
-        evidence,
-    )
-    return new_state, out
 
 
 # --------------------------------------------------------------------------- imperative shell

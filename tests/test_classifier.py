@@ -575,7 +575,7 @@ def test_settling_guard_is_what_holds_a_restarted_reference(
 ) -> None:
     """A 1 s gap ending at a steering reversal restarts the reference from a steady state the
     car is not in; without the settling guard that raises a false alarm."""
-    import cvsi_can.core as core_module
+    import cvsi_can.step as core_module  # (step_values reads REFERENCE_SETTLE_TIME there)
 
     inputs = sensors(slalom_sim, 15.0, seed=6)
     nan = StepInputs(math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
