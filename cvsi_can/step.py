@@ -37,7 +37,14 @@ from .types import Cvsi, EstimatorKind, Evidence, TickOutput
 __all__ = ["CONTRADICTION_TIME", "StepContext", "StepState", "step_values"]
 
 _NAN = math.nan
-_isfinite = math.isfinite
+
+
+def _isfinite(x: float) -> bool:
+    """``math.isfinite`` as a native comparison (``x - x`` is NaN for NaN and ±inf, 0.0 for
+    every finite x): compiled, ``math.isfinite`` is a boxed call, and this runs ~16 times a tick."""
+    return x - x == 0.0
+
+
 _UNSTABLE = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))  # Cvsi.unstable
 _NONE, _YAW_RATE, _LATERAL_ACCEL = EstimatorKind.NONE, EstimatorKind.YAW_RATE, EstimatorKind.LATERAL_ACCEL
 
