@@ -46,14 +46,12 @@ recording, never the broadcast; the status says so.
 
 from __future__ import annotations
 
-import errno
 import gc
 import logging
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -61,81 +59,26 @@ import can
 
 from .config import Config
 from .core import MonitorCore
+from .daemon_status import DaemonStatus, describe, log_suspects, snapshot
 from .io.candump import format_line
-from .io.diag import DIAG_EVERY
 from .io.output_id import OutputIdWatch
-from .learner import suspect_names
 from .notify import Notifier
-from .params import group_of
 from .recorder import Recorder
 from .reload import RELOAD_TIMEOUT, Reloader, ReloadResult, carry_over
 from .supervisor import BusFactory, BusSupervisor, RateLimitedLog, bus_kwargs, channel_name
-from .types import INPUT_GROUPS, TickOutput
+from .transmit import SEND_TIMEOUT, Transmitter
+from .types import TickOutput
 
-__all__ = ["Daemon", "DaemonStatus", "bus_kwargs"]
+__all__ = ["SEND_TIMEOUT", "Daemon", "DaemonStatus", "bus_kwargs"]
 
 _RateLimitedLog = RateLimitedLog  # the name tests and older callers import
 
 log = logging.getLogger(__name__)
 status_log = logging.getLogger(f"{__name__}.status")  # start, periodic and stop lines for the operator
 
-SEND_TIMEOUT = 0.001  # s: a full TX queue must cost the loop at most this, never a blocked tick
 STATUS_INTERVAL = 1.0  # s between STATUS= updates to systemd
 STATUS_LOG_INTERVAL = 60.0  # s between status lines in the log (stderr / journal) by default
 TickCallback = Callable[[TickOutput, bytes], None]
-
-
-@dataclass(frozen=True)
-class DaemonStatus:
-    """A snapshot of the running monitor (``Daemon.status``); ``summary()`` is systemd's STATUS=."""
-
-    state: str  # starting | running | bus down | stopping | stopped
-    bus_state: str  # up | down | error-warning | error-passive | bus-off
-    valid: bool
-    cvsi: str  # class label, or "n/a"
-    stale: frozenset[str]
-    implausible: frozenset[str]
-    ticks: int
-    missed_ticks: int
-    frames: int
-    error_frames: int
-    bus_errors: int
-    tx_sent: int
-    tx_dropped: int
-    reconnects: int
-    reloads: int
-    reload_failures: int
-    rate: float
-    core_stats: dict[str, Any] = field(default_factory=dict)
-    record: str = ""  # "" (not recording), "recording PATH", or why recording stopped
-    reloading: bool = False
-    output_id: str = ""  # another sender on the output ID (io/output_id.py): why nothing is sent
-    quality: str = ""  # inputs whose quality signal says "not usable", with its raw value
-    cycles: str = ""  # measured vs DBC cycle time per needed message (Decoder.cycle_times)
-    suspects: tuple[str, ...] = ()  # the online learner's profile-suspect bits (docs/online-learning.md)
-
-    @property
-    def inputs(self) -> dict[str, str]:
-        """Health per input group (the four wheel speeds are one): ok, stale or implausible."""
-        stale = {group_of(q) for q in self.stale}
-        implausible = {group_of(q) for q in self.implausible}
-        return {g: ("stale" if g in stale else "implausible" if g in implausible else "ok") for g in INPUT_GROUPS}
-
-    def summary(self) -> str:
-        bad = [f"{g} {h}" for g, h in self.inputs.items() if h != "ok"]
-        return (
-            f"{self.state}; CVSI {self.cvsi if self.valid else 'n/a'}; inputs {', '.join(bad) if bad else 'ok'}; "
-            f"bus {self.bus_state}; ticks {self.ticks} (missed {self.missed_ticks}); frames {self.frames}; "
-            f"rejected {self.core_stats.get('rejections', 0)}; "
-            f"errors {self.error_frames} frames/{self.bus_errors} bus; "
-            f"reconnects {self.reconnects}; tx dropped {self.tx_dropped}"
-            + ("; reload in progress" if self.reloading else "")
-            + (f"; {self.record}" if self.record else "")
-            + (f"; {self.output_id}" if self.output_id else "")
-            + (f"; quality {self.quality}" if self.quality else "")
-            + (f"; cycle {self.cycles}" if self.cycles else "")
-            + (f"; PROFILE SUSPECT {', '.join(self.suspects)}" if self.suspects else "")
-        )
 
 
 class Daemon:
@@ -202,11 +145,8 @@ class Daemon:
         self.ticks = 0
         self.missed_ticks = 0
         self.frames = 0
-        self.tx_sent = 0
-        self.tx_dropped = 0
-        self.diag_sent = 0  # CVSI_Diag frames (io/diag.py), best effort: a full queue drops one
+        self.tx = Transmitter(self.link, self._rl)  # CVSI_Status and CVSI_Diag out, counted
         self._suspects = 0  # the learner's suspect bits last reported
-        self.diag_dropped = 0
         self.reloads = 0
         self.reload_failures = 0
         self.last_output: TickOutput | None = None
@@ -248,59 +188,24 @@ class Daemon:
         return self.link.reconnects
 
     @property
+    def tx_sent(self) -> int:
+        return self.tx.sent
+
+    @property
+    def tx_dropped(self) -> int:
+        return self.tx.dropped
+
+    @property
+    def diag_sent(self) -> int:
+        return self.tx.diag_sent
+
+    @property
+    def diag_dropped(self) -> int:
+        return self.tx.diag_dropped
+
+    @property
     def status(self) -> DaemonStatus:
-        out = self.last_output
-        return DaemonStatus(
-            state=self.state,
-            bus_state=self.bus_state,
-            valid=bool(out and out.valid),
-            cvsi=out.cvsi.label if out is not None and out.cvsi is not None else "n/a",
-            stale=out.stale if out is not None else frozenset(INPUT_GROUPS),
-            implausible=out.implausible if out is not None else frozenset(),
-            ticks=self.ticks,
-            missed_ticks=self.missed_ticks,
-            frames=self.frames,
-            error_frames=self.link.error_frames,
-            bus_errors=self.link.errors,
-            tx_sent=self.tx_sent,
-            tx_dropped=self.tx_dropped,
-            reconnects=self.reconnects,
-            reloads=self.reloads,
-            reload_failures=self.reload_failures,
-            rate=self.rate,
-            core_stats=self._core_stats(),
-            record=self._record_state(),
-            reloading=self.reloader.pending is not None,
-            output_id=self._output_id_state(),
-            quality=", ".join(
-                f"{q} ({self.config.signals.sources[q].quality.signal}={raw})"
-                for q, raw in sorted(self.core.decoder.quality_bad.items())
-                if q in self.config.signals.sources
-            ),
-            cycles=", ".join(c.describe() for c in self.core.decoder.cycle_times()),
-            suspects=tuple(suspect_names(self.core.diag.state.suspects)),
-        )
-
-    def _output_id_state(self) -> str:
-        w = self.out_watch
-        if w.blocking(self._now):
-            return f"NOT SENDING ({w.withheld} ticks withheld): {w.describe(self._now)}"
-        return f"sending again; earlier {w.describe(self._now)}" if w.foreign else ""
-
-    def _record_state(self) -> str:
-        if self.record_error:
-            return f"recording stopped: {self.record_error}"
-        rec = self.recorder
-        return f"recording {rec.path}" if rec is not None else ""
-
-    def _core_stats(self) -> dict[str, Any]:
-        # read from other threads (bench, monitor) while the loop updates the counters
-        for _ in range(3):
-            try:
-                return dict(self.core.stats)
-            except RuntimeError:  # "dictionary changed size during iteration"
-                continue
-        return {}
+        return snapshot(self)
 
     # ------------------------------------------------------------------ bus handling
     def _filters(self) -> Any:  # python-can's CanFilter typed dicts
@@ -397,68 +302,10 @@ class Daemon:
         return True
 
     # ------------------------------------------------------------------ the loop
-    def _send(self, payload: bytes) -> None:
-        bus = self.link.bus
-        if bus is None:
-            self.tx_dropped += 1
-            return
-        msg = can.Message(
-            arbitration_id=self.core.encoder.can_id,
-            is_extended_id=self.core.encoder.is_extended_id,
-            data=payload,
-        )
-        try:
-            bus.send(msg, timeout=SEND_TIMEOUT)
-        except (can.CanOperationError, can.CanTimeoutError, OSError) as exc:
-            code = getattr(exc, "error_code", None) or getattr(exc, "errno", None)
-            if (
-                code in (errno.ENOBUFS, errno.EAGAIN)
-                or "buffer full" in str(exc).lower()
-                or isinstance(exc, can.CanTimeoutError | TimeoutError)
-            ):
-                self.tx_dropped += 1
-                self._rl("tx-full", logging.WARNING, "TX queue full, CVSI_Status dropped (%d so far)", self.tx_dropped)
-                return
-            self.tx_dropped += 1
-            self.link.fault("send", exc)
-            return
-        except can.CanError as exc:
-            self.tx_dropped += 1
-            self.link.fault("send", exc)
-            return
-        self.tx_sent += 1
-        self.out_watch.sent(payload)
-
     def _suspects_changed(self, bits: int) -> None:
-        raised = suspect_names(bits & ~self._suspects)
-        cleared = suspect_names(self._suspects & ~bits)
+        """A profile-suspect bit rose or cleared: tell the operator (daemon_status.log_suspects)."""
+        log_suspects(self._suspects, bits)
         self._suspects = bits
-        if raised:
-            log.warning(
-                "profile suspect: %s (the inputs disagree as a wrong sign, unit or wheel order would make them;"
-                " docs/online-learning.md, `cvsi-can calibrate` on a recording names the fix)",
-                ", ".join(raised),
-            )
-        if cleared:
-            log.info("profile suspect cleared: %s", ", ".join(cleared))
-
-    def _send_diag(self, payload: bytes) -> None:
-        """CVSI_Diag (every 10th tick): best effort — dropped and counted when the bus cannot
-        take it; the bus faults are CVSI_Status's to detect, one tick later at most."""
-        bus = self.link.bus
-        if bus is None:
-            self.diag_dropped += 1
-            return
-        diag = self.core.diag
-        try:
-            bus.send(
-                can.Message(arbitration_id=diag.can_id, is_extended_id=diag.is_extended_id, data=payload),
-                timeout=SEND_TIMEOUT,
-            )
-        except (can.CanError, OSError):
-            self.diag_dropped += 1
-            return
-        self.diag_sent += 1
 
     def _receive_until(self, deadline_ns: int) -> None:
         mono = time.monotonic_ns
@@ -517,44 +364,7 @@ class Daemon:
 
     def describe(self) -> list[str]:
         """What the monitor listens to and what it sends, as the start-up log lines say it."""
-        bus = self.link.bus
-        where = (
-            self.link.channel
-            or self.config.bus.channel
-            or channel_name(bus)
-            or (bus.channel_info if bus is not None else "")
-        )
-        iface = self.link.interface or self.config.bus.interface or (type(bus).__name__ if bus is not None else "")
-        ids = ", ".join(
-            f"0x{f['can_id']:08X}" if f.get("extended") else f"0x{f['can_id']:03X}"
-            for f in self.core.decoder.can_filters()  # the inputs (_filters adds the output ID: other senders)
-        )
-        messages = sorted({src.message for src in self.config.signals.sources.values()})
-        enc = self.core.encoder
-        out_id = f"0x{enc.can_id:08X}" if enc.is_extended_id else f"0x{enc.can_id:03X}"
-        lines = [
-            f"listening on {iface or 'python-can default'} {where or '(python-can default channel)'}"
-            f" for {ids} ({', '.join(messages)}); profile {self.config.profile}"
-            f" ({', '.join(self.config.files) or 'defaults'})",
-            f"sending CVSI_Status {out_id} every {1000.0 / self.rate:g} ms ({self.rate:g} Hz)"
-            if self.config.output.enabled
-            else f"not sending (output.enabled = false); ticking at {self.rate:g} Hz",
-        ]
-        diag = self.core.diag
-        if self.config.output.enabled:
-            every = 1000.0 * DIAG_EVERY / self.rate
-            lines.append(
-                f"sending CVSI_Diag 0x{diag.can_id:03X} every {every:g} ms (learnt vch, offsets, profile suspects)"
-                if diag.enabled
-                else f"not sending CVSI_Diag: {self.config.output.dbc} has no such message (learning all the same)"
-            )
-        rec = self.recorder
-        if rec is not None:
-            kept = f" ({rec.kept} exists and is kept)" if rec.kept is not None else ""
-            lines.append(f"recording to {rec.path}{kept}")
-        if self._status_interval > 0:
-            lines.append(f"a status line every {self._status_interval:g} s; SIGHUP reloads the config")
-        return lines
+        return describe(self)
 
     def _close_recorder(self) -> None:
         rec, self.recorder = self.recorder, None
@@ -611,9 +421,9 @@ class Daemon:
             if self.config.output.enabled and not self.out_watch.allow(self._now):
                 pass  # another node sends on the output ID: not one frame more there (status says so)
             elif self.config.output.enabled:
-                self._send(payload)
+                self.tx.send(payload, core.encoder, self.out_watch)
                 if core.diag.payload is not None:
-                    self._send_diag(core.diag.payload)
+                    self.tx.send_diag(core.diag.payload, core.diag)
             rec = self.recorder
             if rec is not None:
                 rec.write(
