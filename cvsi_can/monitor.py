@@ -16,7 +16,8 @@ rejections by signal and reason, error frames, status CRC/counter faults, stale 
 :class:`BusMonitor` is clock-free (every time is passed in) so tests and captures are
 deterministic; :func:`run_monitor` is the loop on a python-can bus.  :func:`render_text` is
 plain text (no dependency; ``--once`` and captures); :func:`render_rich` needs the
-``[monitor]`` extra (rich), imported lazily.
+``[monitor]`` extra (rich), imported lazily.  The screens live in :mod:`cvsi_can.monitor_render`
+and the CVSI_Status reader in :mod:`cvsi_can.io.status`; both are re-exported here.
 """
 
 from __future__ import annotations
@@ -30,11 +31,12 @@ from typing import Any
 
 from .config import Config
 from .core import MonitorCore
-from .crc import e2e_crc
-from .io.dbc import Decoder, Encoder, load_dbc
+from .io.dbc import Decoder
 from .io.diag import DiagDecoder, DiagView, diag_message
-from .params import QUANTITIES, STATUS_BIT_SUFFIX, group_of
-from .types import INPUT_GROUPS, Cvsi, EstimatorKind, TickOutput
+from .io.status import StatusDecoder, StatusView, core_status
+from .monitor_render import MissingDependencyError, diag_lines, render_rich, render_text
+from .params import QUANTITIES, group_of
+from .types import TickOutput
 
 __all__ = [
     "DISPLAY_UNITS",
@@ -42,7 +44,9 @@ __all__ = [
     "InputView",
     "MissingDependencyError",
     "Snapshot",
+    "StatusDecoder",
     "StatusView",
+    "diag_lines",
     "render_rich",
     "render_text",
     "run_monitor",
@@ -58,10 +62,6 @@ DISPLAY_UNITS: dict[str, tuple[str, float]] = {
 RATE_WINDOW = 1.0  # s over which input and status rates are measured
 MAX_CATCH_UP = 2.0  # s of ticks replayed at most after a gap; beyond, the tick grid jumps ahead
 CLOCK_MISMATCH = 5.0  # s: a first frame this far from the receive clock is on a device clock
-
-
-class MissingDependencyError(ImportError):
-    """The ``[monitor]`` extra (rich) is not installed."""
 
 
 @dataclass(frozen=True)
@@ -93,34 +93,6 @@ class InputView:
 
 
 @dataclass(frozen=True)
-class StatusView:
-    """The indicator: a daemon's decoded CVSI_Status, or this process's core output."""
-
-    source: str  # "daemon" or "core"
-    valid: bool
-    cvsi: Cvsi | None
-    vch: float | None  # m/s, sign(vch²)·√|vch²|; None = SNA / undefined
-    speed: float | None  # m/s
-    estimator: EstimatorKind
-    stale: frozenset[str]
-    implausible: frozenset[str]
-    transient: bool
-    low_excitation: bool
-    age: float  # s since this status
-    counter: int | None = None
-
-    @property
-    def class_name(self) -> str:
-        if not self.valid or self.cvsi is None:
-            return "n/a (not available)"
-        return f"{int(self.cvsi)} {self.cvsi.label}"
-
-    @property
-    def class_text(self) -> str:
-        return self.class_name + ("  UNSTABLE" if self.valid and self.cvsi is not None and self.cvsi.unstable else "")
-
-
-@dataclass(frozen=True)
 class Snapshot:
     """Everything one screen shows, at ``now``."""
 
@@ -137,111 +109,6 @@ class Snapshot:
     faults: dict[str, int] = field(default_factory=dict)
     # what the online learner says (CVSI_Diag): the daemon's last frame (watch) or this core's (core)
     diag: DiagView | None = None
-
-
-class StatusDecoder:
-    """CVSI_Status frames of the profile's output message, via cantools: the one reader of the
-    product's own output (monitor and bench).  A frame of the wrong length, with a bad CRC or an
-    undecodable payload is dropped (``decode`` gives None) and counted in ``faults``; a counter
-    that does not advance by one (modulo the DBC's Counter length) is counted and the frame kept."""
-
-    def __init__(self, config: Config) -> None:
-        out = config.output
-        db = load_dbc(out.dbc, key="output.dbc")
-        self.message = db.get_message_by_name(out.message)
-        self.can_id = out.can_id if out.can_id >= 0 else int(self.message.frame_id)
-        self.data_id = out.data_id if out.data_id >= 0 else self.can_id & 0xFFFF
-        self.signals = {s.name: s for s in self.message.signals}
-        self.has_crc = "CRC" in self.signals
-        counter = self.signals.get("Counter")
-        self.counter_modulo = 1 << int(counter.length) if counter is not None else 16
-        self.last_counter: int | None = None
-        self.faults: collections.Counter[str] = collections.Counter()
-
-    @property
-    def crc_errors(self) -> int:
-        return self.faults["status crc"]
-
-    @property
-    def counter_errors(self) -> int:
-        return self.faults["status counter"]
-
-    def _sna(self, name: str, raw: int) -> bool:
-        s = self.signals.get(name)
-        if s is None or not s.choices:
-            return False
-        return any(str(v) == "SNA" and int(k) == raw for k, v in s.choices.items())
-
-    def _phys(self, name: str, raw: dict[str, int]) -> float | None:
-        s = self.signals.get(name)
-        if s is None or name not in raw or self._sna(name, raw[name]):
-            return None
-        return float(raw[name] * s.scale + s.offset)
-
-    def decode(self, data: bytes) -> StatusView | None:
-        if len(data) != self.message.length:
-            self.faults["status dlc"] += 1
-            return None
-        if self.has_crc and data[0] != e2e_crc(self.data_id, data):
-            self.faults["status crc"] += 1
-            return None
-        try:
-            raw = self.message.decode(bytes(data), decode_choices=False, scaling=False)
-        except Exception:  # cantools raises several types on a malformed payload
-            self.faults["status decode"] += 1
-            return None
-        raw = {k: int(v) for k, v in raw.items()}
-        counter = raw.get("Counter")
-        if counter is not None:
-            if self.last_counter is not None and (counter - self.last_counter) % self.counter_modulo != 1:
-                self.faults["status counter"] += 1
-            self.last_counter = counter
-        valid = bool(raw.get("Valid", 0))
-        cvsi: Cvsi | None = None
-        if valid:
-            value = self._phys("CVSI", raw)
-            try:
-                cvsi = Cvsi(round(value)) if value is not None else None
-            except ValueError:
-                cvsi = None
-            if cvsi is None:
-                self.faults["status class out of range"] += 1
-                valid = False
-        est = raw.get("Estimator", 0)
-        stale = frozenset(g for g in INPUT_GROUPS if raw.get(f"Stale{STATUS_BIT_SUFFIX[g]}", 0))
-        implausible = frozenset(g for g in INPUT_GROUPS if raw.get(f"Implausible{STATUS_BIT_SUFFIX[g]}", 0))
-        return StatusView(
-            source="daemon",
-            valid=valid,
-            cvsi=cvsi,
-            vch=self._phys("CharVelocity", raw),
-            speed=self._phys("VehicleSpeed", raw),
-            estimator=EstimatorKind(est) if est in (0, 1, 2) else EstimatorKind.NONE,
-            stale=stale,
-            implausible=implausible,
-            transient=bool(raw.get("Transient", 0)),
-            low_excitation=bool(raw.get("LowExcitation", 0)),
-            age=0.0,
-            counter=counter,
-        )
-
-
-def _core_status(out: TickOutput, age: float) -> StatusView:
-    # saturated as on the bus, so neutral steer (vch² = ±inf) reads ±300 m/s in both modes
-    vch = Encoder.char_velocity(out.vch2)
-    return StatusView(
-        source="core",
-        valid=out.valid,
-        cvsi=out.cvsi if out.valid else None,
-        vch=vch,
-        speed=out.speed if math.isfinite(out.speed) else None,
-        estimator=out.estimator,
-        stale=frozenset(group_of(q) for q in out.stale),
-        implausible=frozenset(group_of(q) for q in out.implausible),
-        transient=out.transient,
-        low_excitation=out.low_excitation,
-        age=age,
-    )
 
 
 class BusMonitor:
@@ -356,7 +223,7 @@ class BusMonitor:
                 break
             out, _ = self.core.tick(tick)
             self._core_out = out
-            self._classes[_core_status(out, 0.0).class_name] += 1
+            self._classes[core_status(out, 0.0).class_name] += 1
             self._k += 1
 
     # -- output ---------------------------------------------------------------------------
@@ -400,7 +267,7 @@ class BusMonitor:
             daemon = replace(daemon, age=max(0.0, now - self._daemon_time))
         core: StatusView | None = None
         if self._core_out is not None:
-            core = _core_status(self._core_out, max(0.0, now - self._core_out.time))
+            core = core_status(self._core_out, max(0.0, now - self._core_out.time))
         status, other = (daemon, None) if self.mode == "watch" else (core, daemon)
         return Snapshot(
             mode=self.mode,
@@ -421,129 +288,6 @@ class BusMonitor:
         if self.mode == "watch":
             return self._diag
         return self.core.diag.view() if self._core_out is not None else None
-
-
-# -------------------------------------------------------------------------------- rendering
-
-
-def _status_lines(s: StatusView | None, mode: str, can_id: int) -> list[str]:
-    if s is None:
-        if mode == "watch":
-            return [f"CVSI (daemon): no CVSI_Status frames (ID 0x{can_id:X}) seen -- is `cvsi-can run` up? "
-                    "(or use --core)"]
-        return ["CVSI (core): no tick yet (waiting for input frames)"]
-    vch = "n/a" if s.vch is None else f"{s.vch:+.1f} m/s"
-    v = "n/a" if s.speed is None else f"{s.speed:.1f} m/s ({s.speed * 3.6:.0f} km/h)"
-    est = s.estimator.name.lower()
-    head = f"CVSI ({s.source}): {s.class_text}"
-    lines = [
-        head,
-        f"  vch {vch}   v {v}   estimator {est}   age {s.age:.3f} s"
-        + ("" if s.counter is None else f"   counter {s.counter}"),
-        "  stale: " + (", ".join(sorted(s.stale)) or "-")
-        + "   implausible: " + (", ".join(sorted(s.implausible)) or "-")
-        + f"   transient {int(s.transient)}   low excitation {int(s.low_excitation)}",
-    ]
-    return lines
-
-
-_LEARN_STATE = {0: "no cornering yet", 1: "learning", 2: "converged", 3: "PROFILE SUSPECT"}
-
-
-def diag_lines(snap: Snapshot) -> list[str]:
-    """The online learner's lines (CVSI_Diag; docs/online-learning.md), engineer units."""
-    d = snap.diag
-    if d is None:
-        return []
-    src = "daemon" if snap.mode == "watch" else "core"
-    vch = "n/a" if d.vch is None else f"{d.vch:+.1f} m/s" + ("" if d.vch_sigma is None else f" ± {d.vch_sigma:.1f}")
-    yaw = "n/a" if d.yaw_rate_offset is None else f"{math.degrees(d.yaw_rate_offset):+.2f} deg/s"
-    steer = "n/a" if d.steering_offset is None else f"{math.degrees(d.steering_offset):+.2f} deg"
-    suspects = ", ".join(s.replace("_", " ") for s in d.suspects) or "-"
-    return [
-        f"learnt ({src}): vch {vch} ({_LEARN_STATE.get(d.learn_state, str(d.learn_state))})"
-        f"   yaw-rate offset {yaw}   steering offset {steer}",
-        f"  profile suspects: {suspects}",
-    ]
-
-
-def render_text(snap: Snapshot, status_can_id: int = 0x3E0) -> str:
-    """Plain-text screen (no colours): for ``--once``, logs and the README capture."""
-    lines = [
-        f"cvsi-can monitor -- {snap.bus or 'bus'} -- profile {snap.profile} -- mode {snap.mode} "
-        f"-- {snap.elapsed:.1f} s",
-        *_status_lines(snap.status, snap.mode, status_can_id),
-    ]
-    if snap.other is not None:
-        lines += [f"  (also on the bus) daemon: {snap.other.class_text}, age {snap.other.age:.3f} s"]
-    if snap.status is not None and snap.status.source == "daemon":
-        lines.append(f"  CVSI_Status rate {snap.status_rate:.1f} Hz")
-    lines += diag_lines(snap)
-    lines.append("")
-    lines.append(f"{'input':<22}{'message':<20}{'value':>14}{'rate':>10}{'age':>10}  state")
-    for i in snap.inputs:
-        age = "-" if i.age is None else f"{i.age:.3f} s"
-        lines.append(
-            f"{i.quantity:<22}{i.message[:19]:<20}{i.display:>14}{i.rate:>7.1f} Hz{age:>10}  {i.state}"
-            f" (timeout {i.timeout * 1000:.0f} ms)"
-        )
-    lines.append("")
-    classes = ", ".join(f"{k}: {n}" for k, n in snap.classes.items()) or "-"
-    lines.append(f"classes seen ({'ticks' if snap.mode == 'core' else 'frames'}): {classes}")
-    lines.append("faults: " + ", ".join(f"{k} {n}" for k, n in snap.faults.items()))
-    return "\n".join(lines) + "\n"
-
-
-def _require_rich() -> None:
-    try:
-        import rich.console  # noqa: F401
-    except ImportError as exc:  # pragma: no cover - exercised only without the extra
-        raise MissingDependencyError(
-            "the live view needs rich: pip install 'cvsi-can[monitor]' (or use --once / --plain)"
-        ) from exc
-
-
-def render_rich(snap: Snapshot, status_can_id: int = 0x3E0) -> Any:
-    """A rich renderable of the screen (needs the ``[monitor]`` extra)."""
-    _require_rich()
-    from rich.console import Group
-    from rich.panel import Panel
-    from rich.table import Table
-    from rich.text import Text
-
-    s = snap.status
-    head = Text()
-    if s is None:
-        head.append(_status_lines(None, snap.mode, status_can_id)[0], style="yellow")
-    else:
-        style = "bold white on red" if s.valid and s.cvsi is not None and s.cvsi.unstable else (
-            "bold green" if s.valid else "bold yellow")
-        head.append(f"CVSI ({s.source}) ", style="bold")
-        head.append(f" {s.class_text} ", style=style)
-        for line in _status_lines(s, snap.mode, status_can_id)[1:]:
-            head.append("\n" + line)
-        if s.source == "daemon":
-            head.append(f"\n  CVSI_Status rate {snap.status_rate:.1f} Hz")
-    if snap.other is not None:
-        head.append(f"\n  (also on the bus) daemon: {snap.other.class_text}, age {snap.other.age:.3f} s")
-    for row, line in enumerate(diag_lines(snap)):
-        suspect = snap.diag is not None and bool(snap.diag.suspects) and row == 1
-        head.append("\n" + line, style="bold red" if suspect else "")
-    table = Table(expand=False, show_edge=False, pad_edge=False)
-    for col, justify in (("input", "left"), ("message", "left"), ("value", "right"), ("rate", "right"),
-                         ("age", "right"), ("state", "left")):
-        table.add_column(col, justify=justify)  # type: ignore[arg-type]
-    for i in snap.inputs:
-        state_style = {"fresh": "green", "STALE": "bold red", "never": "yellow"}[i.state]
-        table.add_row(i.quantity, i.message, i.display, f"{i.rate:.1f} Hz",
-                      "-" if i.age is None else f"{i.age:.3f} s", Text(i.state, style=state_style))
-    classes = ", ".join(f"{k}: {n}" for k, n in snap.classes.items()) or "-"
-    faults = Text()
-    for k, n in snap.faults.items():
-        faults.append(f"{k} {n}  ", style="red" if n and k not in ("unknown IDs",) else "")
-    body = Group(head, Text(""), table, Text(""), Text(f"classes seen: {classes}"), Text("faults: ") + faults)
-    return Panel(body, title=f"cvsi-can monitor — {snap.bus} — profile {snap.profile} — mode {snap.mode}",
-                 subtitle=f"{snap.elapsed:.1f} s")
 
 
 # -------------------------------------------------------------------------------- the loop
