@@ -99,6 +99,10 @@ def test_one_quantity_to_group_map() -> None:
         "lateral_accel",
     ]
     assert group_of("wheel_speed") == "wheel_speed"
+    # the config check's unit names (params.UNITS) are the decoder's (io.dbc.UNIT_FACTORS), in order
+    from cvsi_can.io.dbc import UNIT_FACTORS
+
+    assert {g: tuple(f) for g, f in UNIT_FACTORS.items()} == UNITS
     with pytest.raises(ValueError, match="unknown input quantity 'wheel_speed_front'"):
         group_of("wheel_speed_front")
 

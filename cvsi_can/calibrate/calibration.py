@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -24,9 +23,6 @@ import numpy as np
 from .. import model
 from ..config import Config
 from .checks import (
-    SENSOR_NAMES,
-    pairwise,
-    sign_assignment,
     slope,
     slope_bracket,
     unit_factor_candidates,
@@ -34,8 +30,10 @@ from .checks import (
 )
 from .drive import DriveSignals
 from .fit import fit_gain, fit_ratio_and_vch2, fit_vch2, fit_yaw_offset
+from .result import Calibration, Finding, Quantity
+from .signs import MIN_TURNING, check_signs
 from .stats import Estimate
-from .windows import WINDOW, Thresholds, Windows, cut_windows
+from .windows import WINDOW, Thresholds, Windows, cut_windows, scaled
 
 __all__ = ["Calibration", "Finding", "Quantity", "calibrate"]
 
@@ -47,52 +45,12 @@ MIN_CORNERING_EACH_SPEED = 10.0  # s below and above the cornering speeds' media
 MIN_SPEED_SPREAD = 1.5  # ratio of the upper to the lower half's mean v² the i_st fit needs
 MIN_STEADY = 20.0  # s of quasi-steady windows for the offsets
 MIN_STANDSTILL = 3.0  # s standing still that pin the yaw-rate offset
-MIN_TURNING = 10.0  # s above 5 m/s with |ψ̇_w| > 2 °/s for the signs
 MAX_REL_WIDTH = 0.10  # a ratio or vch² is "determined" when its 95 % interval is within ±10 %
 TOL_GAIN = 1.25  # yaw gain against the profile's prediction: beyond ×/÷ this it is inconsistent
 TOL_VCH2 = 0.20  # relative difference of vch² from the profile's Eq. 11 that is inconsistent
 TOL_RATIO = 0.10  # relative difference of the steering ratio that is inconsistent
 TOL_TRACK = 0.10  # relative difference of the track width (wheel-speed yaw rate scale)
 VCH2_PLAUSIBLE = (15.0**2, 40.0**2)  # m²/s²: vch of real cars (the paper: 15–35 m/s in modern vehicles)
-
-
-@dataclass(frozen=True)
-class Finding:
-    """One check: ``status`` is ok, inconsistent or undetermined; ``fix`` maps config keys to values."""
-
-    check: str
-    status: str
-    message: str
-    evidence: str = ""
-    fix: dict[str, Any] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class Quantity:
-    """An estimated value (SI) with its 95 % interval, what the profile says, and how sure."""
-
-    name: str
-    unit: str  # SI unit of value/lo/hi
-    estimate: Estimate | None
-    profile: float | None
-    determined: bool
-    note: str = ""
-    display: tuple[str, float] = ("", 1.0)  # (unit, factor) for text output
-
-
-@dataclass(frozen=True)
-class Calibration:
-    profile: str
-    drives: list[dict[str, Any]]
-    findings: list[Finding]
-    quantities: dict[str, Quantity]
-    excitation: dict[str, float]
-    notes: list[str]
-    used_windows: list[tuple[int, float]]  # (drive, t0) of the quasi-steady windows of the fits
-
-    @property
-    def inconsistencies(self) -> list[Finding]:
-        return [f for f in self.findings if f.status == "inconsistent"]
 
 
 def _track_width(config: Config, notes: list[str]) -> float:
@@ -113,31 +71,10 @@ def _track_width(config: Config, notes: list[str]) -> float:
     return DEFAULT_TRACK_WIDTH
 
 
-def _scaled(w: Windows, **factors: float) -> Windows:
-    """Windows with some fields multiplied (a sign or unit corrected)."""
-    return dataclasses.replace(w, **{k: getattr(w, k) * f for k, f in factors.items()})
-
-
 def _fmt(e: Estimate | None, k: float = 1.0, digits: int = 3) -> str:
     if e is None:
         return "n/a"
     return f"{e.value * k:.{digits}g} [{e.lo * k:.{digits}g}, {e.hi * k:.{digits}g}]"
-
-
-def _sign_key(q: str, config: Config) -> dict[str, Any]:
-    src = config.signals.sources.get(q)
-    return {f"signals.{q}.sign": -(src.sign if src else 1)}
-
-
-def _swap_wheels(config: Config) -> dict[str, Any]:
-    fix: dict[str, Any] = {}
-    for a, b in (("fl", "fr"), ("rl", "rr")):
-        sa, sb = config.signals.sources.get(f"wheel_speed_{a}"), config.signals.sources.get(f"wheel_speed_{b}")
-        if sa is None or sb is None:
-            continue
-        fix[f"signals.wheel_speed_{a}"] = sb
-        fix[f"signals.wheel_speed_{b}"] = sa
-    return fix
 
 
 def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None = None) -> Calibration:
@@ -164,74 +101,8 @@ def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None 
         for d in drives
     ]
 
-    # ---- 1. signs ------------------------------------------------------------------------
-    with np.errstate(invalid="ignore", divide="ignore"):
-        moving = (w.speed > th.sign_min_speed) & np.isfinite(w.wheel_yaw_rate) & (np.abs(w.accel) < 3.0)
-        turning = moving & (np.abs(w.wheel_yaw_rate) > 2.0 * _DEG)
-        series = {
-            "W": w.wheel_yaw_rate[moving],
-            "Y": w.yaw_rate[moving],
-            "S": (w.speed * w.steering_wheel_angle / il)[moving],
-        }
-        if has_ay:
-            series["A"] = (w.lateral_accel / w.speed)[moving]
-    present: list[str] = [s for s in ("W", "Y", "S", "A") if s in series and np.isfinite(series[s]).sum() >= 8]
-    pairs = pairwise({s: series[s] for s in present})
-    signs = sign_assignment(pairs, present)
-    turning_s = float(turning.sum()) * WINDOW
-    evid = "; ".join(f"{p_.a}~{p_.b} r={p_.corr:+.2f} (z={p_.z:+.0f}, {p_.n} windows)" for p_ in pairs)
-    quantity_of = {"Y": "yaw_rate", "S": "steering_wheel_angle", "A": "lateral_accel"}
-    for s in present:
-        check = "wheel_order" if s == "W" else f"{quantity_of[s]}.sign"
-        if s in signs.undetermined:
-            findings.append(
-                Finding(
-                    check,
-                    "undetermined",
-                    f"{SENSOR_NAMES[s]}: sign not determined (needs ≥ {MIN_TURNING:g} s of turns above "
-                    f"{th.sign_min_speed:g} m/s with a wheel-speed yaw rate > 2 °/s; the drives have {turning_s:g} s)",
-                    evid,
-                )
-            )
-        elif s in signs.flipped:
-            if s == "W":
-                msg = (
-                    "wheel order: the wheel-speed yaw rate (v_RR − v_RL)/track turns the other way than the yaw rate, "
-                    "the steering and a_y, which agree with each other: left and right wheel speeds are swapped"
-                )
-                fix = _swap_wheels(config)
-            else:
-                msg = f"{SENSOR_NAMES[s]}: wrong sign (it disagrees with the wheel-speed yaw rate and the others)"
-                if s == "A":
-                    msg += "; a_y is the weakest reference (a banked road adds g·sin(bank))"
-                fix = _sign_key(quantity_of[s], config)
-            if signs.tie:
-                msg += "; NOTE: another sign assignment explains the drives equally well (two sensors against two)"
-            findings.append(Finding(check, "inconsistent", msg, evid, fix))
-        else:
-            findings.append(Finding(check, "ok", f"{SENSOR_NAMES[s]}: sign consistent", evid))
-    for s in ("W", "Y", "S", "A"):
-        if s not in present and (s != "A" or has_ay):
-            findings.append(
-                Finding(
-                    "wheel_order" if s == "W" else f"{quantity_of[s]}.sign",
-                    "undetermined",
-                    f"{SENSOR_NAMES[s]}: sign not determined (needs ≥ 8 s above {th.sign_min_speed:g} m/s with it "
-                    "and the wheel speeds known, and turns)",
-                )
-            )
-    if has_ay and "A" in present:
-        notes.append("a_y ≈ v·ψ̇ holds on a level road; on a banked one a_y also carries g·sin(bank): weaker evidence")
-    flip = {s: (-1.0 if s in signs.flipped else 1.0) for s in ("W", "Y", "S", "A")}
-    w = _scaled(
-        w,
-        wheel_yaw_rate=flip["W"],
-        yaw_rate=flip["Y"],
-        yaw_accel=flip["Y"],
-        steering_wheel_angle=flip["S"],
-        steering_rate=flip["S"],
-        lateral_accel=flip["A"],
-    )
+    # ---- 1. signs (signs.py) ----------------------------------------------------------------
+    w, moving, turning_s = check_signs(w, config, th, il, has_ay, findings, notes)
 
     # ---- 2. units: wheel speeds, yaw rate, a_y ---------------------------------------------
     # both sides are noisy: bracket the slope by the two regressions (a calm drive gives a wide
@@ -276,7 +147,7 @@ def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None 
         if match_unit is not None:
             msg = f"{label} look {f:.3g}× too {big}: the bus sends {match_unit} where the profile says {unit}"
             if sensor == "W":
-                fix = {f"signals.wheel_speed_{c}.unit": match_unit for c in ("fl", "fr", "rl", "rr")}
+                fix: dict[str, Any] = {f"signals.wheel_speed_{c}.unit": match_unit for c in ("fl", "fr", "rl", "rr")}
             else:
                 fix = {f"signals.{fam[sensor]}.unit": match_unit}
         elif sensor == "W" and unit in ("rad/s", "rpm"):
@@ -288,11 +159,11 @@ def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None 
             fix = {}
         findings.append(Finding(f"{fam[sensor]}.unit", "inconsistent", msg, unit_evidence + plaus, fix))
         if sensor == "W":
-            w = _scaled(w, speed=1 / f, wheel_yaw_rate=1 / f, accel=1 / f)
+            w = scaled(w, speed=1 / f, wheel_yaw_rate=1 / f, accel=1 / f)
         elif sensor == "Y":
-            w = _scaled(w, yaw_rate=1 / f, yaw_accel=1 / f)
+            w = scaled(w, yaw_rate=1 / f, yaw_accel=1 / f)
         else:
-            w = _scaled(w, lateral_accel=1 / f)
+            w = scaled(w, lateral_accel=1 / f)
     elif units.sensor == "T":
         pass  # only the wheel-speed yaw rate is off: the track width check below says by how much
     elif units.sensor is not None:
@@ -417,7 +288,7 @@ def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None 
                 )
             )
             steer_factor = f
-            w = _scaled(w, steering_wheel_angle=1 / f, steering_rate=1 / f)
+            w = scaled(w, steering_wheel_angle=1 / f, steering_rate=1 / f)
             calm = w.calm(th)
         else:
             findings.append(

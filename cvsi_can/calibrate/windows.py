@@ -17,6 +17,7 @@ sensor's convention: the reference the signs of the other sensors are checked ag
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -155,3 +156,8 @@ def cut_windows(d: DriveSignals, drive: int, track_width: float, method: str, dr
         steering_rate=slope(d.steering_wheel_angle),
         accel=slope(v),
     )
+
+
+def scaled(w: Windows, **factors: float) -> Windows:
+    """Windows with some fields multiplied (a sign or unit corrected)."""
+    return dataclasses.replace(w, **{k: getattr(w, k) * f for k, f in factors.items()})
