@@ -23,16 +23,14 @@ import numpy as np
 from .. import model
 from ..config import Config
 from .checks import (
-    slope,
-    slope_bracket,
     unit_factor_candidates,
-    unit_pattern,
 )
 from .drive import DriveSignals
 from .fit import fit_gain, fit_ratio_and_vch2, fit_vch2, fit_yaw_offset
-from .result import Calibration, Finding, Quantity
-from .signs import MIN_TURNING, check_signs
+from .result import MAX_REL_WIDTH, Calibration, Finding, Quantity, fmt_interval
+from .signs import check_signs
 from .stats import Estimate
+from .units import check_units
 from .windows import WINDOW, Thresholds, Windows, cut_windows, scaled
 
 __all__ = ["Calibration", "Finding", "Quantity", "calibrate"]
@@ -45,11 +43,9 @@ MIN_CORNERING_EACH_SPEED = 10.0  # s below and above the cornering speeds' media
 MIN_SPEED_SPREAD = 1.5  # ratio of the upper to the lower half's mean v² the i_st fit needs
 MIN_STEADY = 20.0  # s of quasi-steady windows for the offsets
 MIN_STANDSTILL = 3.0  # s standing still that pin the yaw-rate offset
-MAX_REL_WIDTH = 0.10  # a ratio or vch² is "determined" when its 95 % interval is within ±10 %
 TOL_GAIN = 1.25  # yaw gain against the profile's prediction: beyond ×/÷ this it is inconsistent
 TOL_VCH2 = 0.20  # relative difference of vch² from the profile's Eq. 11 that is inconsistent
 TOL_RATIO = 0.10  # relative difference of the steering ratio that is inconsistent
-TOL_TRACK = 0.10  # relative difference of the track width (wheel-speed yaw rate scale)
 VCH2_PLAUSIBLE = (15.0**2, 40.0**2)  # m²/s²: vch of real cars (the paper: 15–35 m/s in modern vehicles)
 
 
@@ -69,12 +65,6 @@ def _track_width(config: Config, notes: list[str]) -> float:
         "yaw rate scales with 1/track (its sign does not), and the track-width estimate below says how far off it is"
     )
     return DEFAULT_TRACK_WIDTH
-
-
-def _fmt(e: Estimate | None, k: float = 1.0, digits: int = 3) -> str:
-    if e is None:
-        return "n/a"
-    return f"{e.value * k:.{digits}g} [{e.lo * k:.{digits}g}, {e.hi * k:.{digits}g}]"
 
 
 def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None = None) -> Calibration:
@@ -104,110 +94,8 @@ def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None 
     # ---- 1. signs (signs.py) ----------------------------------------------------------------
     w, moving, turning_s = check_signs(w, config, th, il, has_ay, findings, notes)
 
-    # ---- 2. units: wheel speeds, yaw rate, a_y ---------------------------------------------
-    # both sides are noisy: bracket the slope by the two regressions (a calm drive gives a wide
-    # interval, not an attenuated slope that looks like a unit error)
-    k_wy = slope_bracket(w.yaw_rate[moving], w.wheel_yaw_rate[moving], clusters[moving])
-    k_ay = slope_bracket((w.speed * w.yaw_rate)[moving], w.lateral_accel[moving], clusters[moving]) if has_ay else None
-    units = unit_pattern(k_wy, k_ay)
-    unit_evidence = f"slope of ψ̇_w on ψ̇: {_fmt(k_wy)}; slope of a_y on v·ψ̇: {_fmt(k_ay)}"
-    fam = {"W": "wheel_speed", "Y": "yaw_rate", "A": "lateral_accel"}
-    vmax = float(np.nanmax(w.speed)) if np.isfinite(w.speed).any() else math.nan
-    plaus = f"; max speed {vmax:.1f} m/s" if math.isfinite(vmax) else ""
-    # the best hypothesis whose factor is a unit mix-up of that sensor (χ² within 3σ), else the
-    # best one as it is (the track width, or a scale no unit explains)
-    chosen: tuple[str, float, str | None] | None = None
-    for name, f, chi2 in units.ranked:
-        if chi2 > 9.0 or name not in fam:
-            continue
-        qn = "wheel_speed_fl" if name == "W" else fam[name]
-        src = config.signals.sources.get(qn)
-        cands = unit_factor_candidates(fam[name], src.unit, p.tyre_radius) if src else {}
-        hit = [u for u, fu in cands.items() if abs(math.log(fu / f)) < math.log(1.15)]
-        if hit:
-            chosen = (name, f, hit[0])
-            break
-    if chosen is None and units.sensor is not None and units.ranked:
-        name, f, chi2 = units.ranked[0]
-        if chi2 > 9.0:
-            units = dataclasses.replace(units, sensor="?")
-        elif name == "T":
-            units = dataclasses.replace(units, sensor="T")
-        else:
-            chosen = (name, f, None)
-    if chosen is not None:
-        units = dataclasses.replace(units, sensor=chosen[0], factor=chosen[1])
-    if chosen is not None and units.sensor in fam:
-        sensor, f, match_unit = chosen
-        qname = "wheel_speed_fl" if sensor == "W" else fam[sensor]
-        src = config.signals.sources.get(qname)
-        unit = src.unit if src else ""
-        label = {"W": "the wheel speeds", "Y": "the yaw rate", "A": "the lateral acceleration"}[sensor]
-        big = "large" if f > 1 else "small"
-        if match_unit is not None:
-            msg = f"{label} look {f:.3g}× too {big}: the bus sends {match_unit} where the profile says {unit}"
-            if sensor == "W":
-                fix: dict[str, Any] = {f"signals.wheel_speed_{c}.unit": match_unit for c in ("fl", "fr", "rl", "rr")}
-            else:
-                fix = {f"signals.{fam[sensor]}.unit": match_unit}
-        elif sensor == "W" and unit in ("rad/s", "rpm"):
-            radius = p.tyre_radius / f
-            msg = f"the wheel speeds look {f:.3g}× off: the dynamic tyre radius is ≈ {radius:.3f} m"
-            fix = {"vehicle.tyre_radius": round(radius, 4)}
-        else:
-            msg = f"{label} look {f:.3g}× too {big} (no unit explains it)"
-            fix = {}
-        findings.append(Finding(f"{fam[sensor]}.unit", "inconsistent", msg, unit_evidence + plaus, fix))
-        if sensor == "W":
-            w = scaled(w, speed=1 / f, wheel_yaw_rate=1 / f, accel=1 / f)
-        elif sensor == "Y":
-            w = scaled(w, yaw_rate=1 / f, yaw_accel=1 / f)
-        else:
-            w = scaled(w, lateral_accel=1 / f)
-    elif units.sensor == "T":
-        pass  # only the wheel-speed yaw rate is off: the track width check below says by how much
-    elif units.sensor is not None:
-        findings.append(
-            Finding("units", "inconsistent", "; ".join(units.notes) or "sensor scales disagree", unit_evidence + plaus)
-        )
-    elif k_wy is None:
-        findings.append(Finding("units", "undetermined", "; ".join(units.notes), unit_evidence))
-    else:
-        findings.append(Finding("units", "ok", "wheel speeds, yaw rate and a_y agree in scale", unit_evidence + plaus))
-
-    # track width (and tyre radius) from the same slopes, now that the units are right
-    k_wy2 = slope(w.yaw_rate[moving], w.wheel_yaw_rate[moving], clusters[moving])
-    if k_wy2 is not None:
-        tw = k_wy2.scaled(track)
-        det = tw.half_width <= MAX_REL_WIDTH * abs(tw.value) and turning_s >= MIN_TURNING
-        q["track_width"] = Quantity("track_width", "m", tw, p.track_width, det, "from ψ̇_w against ψ̇", ("m", 1.0))
-        if det and not tw.contains(p.track_width) and abs(tw.value / p.track_width - 1) > TOL_TRACK:
-            findings.append(
-                Finding(
-                    "vehicle.track_width",
-                    "inconsistent",
-                    f"track width: the wheel speeds say {tw.value:.3f} m, the profile {p.track_width} m",
-                    f"95 % interval {_fmt(tw)} m",
-                    {"vehicle.track_width": round(tw.value, 3)},
-                )
-            )
-    wheel_unit = config.signals.sources.get("wheel_speed_fl")
-    if has_ay and wheel_unit is not None and wheel_unit.unit in ("rad/s", "rpm"):
-        k_ay2 = slope((w.speed * w.yaw_rate)[moving], w.lateral_accel[moving], clusters[moving])
-        if k_ay2 is not None:
-            rad = k_ay2.scaled(p.tyre_radius)
-            q["tyre_radius"] = Quantity(
-                "tyre_radius",
-                "m",
-                rad,
-                p.tyre_radius,
-                rad.half_width <= 0.05 * rad.value,
-                "from a_y against v·ψ̇",
-                ("m", 1.0),
-            )
-    notes.append(
-        "no vehicle-speed signal is read: the wheel speeds' scale is checked against the yaw rate and a_y only"
-    )
+    # ---- 2. units and scales (units.py) ------------------------------------------------------
+    w = check_units(w, config, clusters, moving, turning_s, track, has_ay, findings, q, notes)
 
     # ---- 3. offsets and the yaw-gain fits --------------------------------------------------
     vch2_p = model.vch2(p)
@@ -273,7 +161,8 @@ def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None 
         # decoded δ too large by f makes k = 1/f (the understeer the profile assumes can be off by ×/÷ 2)
         unit_hit = [(u, f) for u, f in cands.items() if abs(math.log(f * k)) < math.log(2.5)]
         gain_ev = (
-            f"measured / predicted yaw rate k = {_fmt(gain_all.k)} over {gain_all.n} windows above {th.min_speed:g} m/s"
+            f"measured / predicted yaw rate k = {fmt_interval(gain_all.k)} over {gain_all.n} windows"
+            f" above {th.min_speed:g} m/s"
         )
         if unit_hit:
             u, f = unit_hit[0]
@@ -370,7 +259,7 @@ def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None 
                 "vehicle.steering_ratio",
                 "inconsistent",
                 why,
-                f"k = {_fmt(gain.k)} on {gain.n} steady windows",
+                f"k = {fmt_interval(gain.k)} on {gain.n} steady windows",
                 {"vehicle.steering_ratio": round(p.steering_ratio / k, 3)},
             )
     else:
@@ -416,7 +305,8 @@ def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None 
                 f"vch²: the drives say {vfit.vch2.value:.0f} m²/s² "
                 f"(vch {math.sqrt(max(vfit.vch2.value, 0)):.1f} m/s), "
                 f"the profile's Eq. 11 {vch2_p:.0f} m²/s² (vch {math.sqrt(max(vch2_p, 0)):.1f} m/s)",
-                f"95 % interval {_fmt(vfit.vch2)} m²/s² on {vfit.n} steady windows, {cornering_s:g} s cornering",
+                f"95 % interval {fmt_interval(vfit.vch2)} m²/s² on {vfit.n} steady windows,"
+                f" {cornering_s:g} s cornering",
                 cr_fix,
             )
     else:
@@ -452,7 +342,7 @@ def calibrate(config: Config, drives: list[DriveSignals], th: Thresholds | None 
                     "vehicle.steering_ratio",
                     "inconsistent",
                     f"steering ratio: the drives say {rfit.steering_ratio.value:.2f}, the profile {p.steering_ratio:g}",
-                    f"95 % interval {_fmt(rfit.steering_ratio)}",
+                    f"95 % interval {fmt_interval(rfit.steering_ratio)}",
                     {"vehicle.steering_ratio": round(rfit.steering_ratio.value, 3)},
                 )
     else:

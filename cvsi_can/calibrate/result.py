@@ -12,7 +12,9 @@ from typing import Any
 
 from .stats import Estimate
 
-__all__ = ["Calibration", "Finding", "Quantity"]
+__all__ = ["MAX_REL_WIDTH", "Calibration", "Finding", "Quantity", "fmt_interval"]
+
+MAX_REL_WIDTH = 0.10  # a ratio or vch² is "determined" when its 95 % interval is within ±10 %
 
 
 @dataclass(frozen=True)
@@ -52,3 +54,10 @@ class Calibration:
     @property
     def inconsistencies(self) -> list[Finding]:
         return [f for f in self.findings if f.status == "inconsistent"]
+
+
+def fmt_interval(e: Estimate | None, k: float = 1.0, digits: int = 3) -> str:
+    """``value [lo, hi]`` of an estimate times ``k``, or n/a."""
+    if e is None:
+        return "n/a"
+    return f"{e.value * k:.{digits}g} [{e.lo * k:.{digits}g}, {e.hi * k:.{digits}g}]"
