@@ -27,25 +27,14 @@ __all__ = ["decode_arrays"]
 
 
 def decode_arrays(
-    dec: Decoder,
-    arbitration_id: int,
-    timestamps: np.ndarray,
-    payloads: np.ndarray,
-    is_extended_id: bool = False,
-    lengths: np.ndarray | None = None,
+    dec: Decoder, arbitration_id: int, t: np.ndarray, p: np.ndarray, is_extended_id: bool, lengths: np.ndarray | None
 ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Vectorized :meth:`Decoder.decode` of N frames of one CAN ID, in time order.
-
-    ``payloads`` is (N, L) uint8 with L <= 8 (shorter frames zero-padded), ``lengths``
-    their DLCs (default: all L).  Returns ``{quantity: (timestamps, values)}`` of the
-    accepted samples; rejections, and the counter history, are exactly as N calls of
-    :meth:`Decoder.decode` would leave them.  Unknown IDs give ``{}``.
-    """
+    """:meth:`Decoder.decode_arrays <cvsi_can.io.dbc.Decoder.decode_arrays>` (the contract is there)."""
     plan = dec._plans.get(arbitration_id | _EXT if is_extended_id else arbitration_id)
     if plan is None:
         return {}
-    t = np.asarray(timestamps, dtype=np.float64)
-    p = np.asarray(payloads, dtype=np.uint8)
+    t = np.asarray(t, dtype=np.float64)
+    p = np.asarray(p, dtype=np.uint8)
     n = t.shape[0]
     if n:
         arrivals = t if plan.seen_last == -math.inf else np.concatenate(([plan.seen_last], t))
