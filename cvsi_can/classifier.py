@@ -46,7 +46,13 @@ from .types import Cvsi, Evidence
 
 __all__ = ["SIDESLIP_SIGN_FLOOR", "ClassifierState", "band", "classify_values", "kinematic_evidence"]
 
-_isfinite = math.isfinite
+
+def _isfinite(x: float) -> bool:
+    """``math.isfinite`` as a native comparison (``x - x`` is NaN for NaN and ±inf, 0.0 for
+    every finite x): compiled, ``math.isfinite`` is a boxed call (issue 15)."""
+    return x - x == 0.0
+
+
 _UNSTABLE = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))
 _CORNERING = (Cvsi.UNDERSTEER, Cvsi.NEUTRAL, Cvsi.OVERSTEER, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY)
 # how far a class is from a car that follows its steering (the order in which two verdicts

@@ -44,7 +44,12 @@ __all__ = [
 ]
 
 _NAN = math.nan
-_isfinite = math.isfinite
+
+
+def _isfinite(x: float) -> bool:
+    """``math.isfinite`` as a native comparison (``x - x`` is NaN for NaN and ±inf, 0.0 for
+    every finite x): compiled, ``math.isfinite`` is a boxed call (issue 15)."""
+    return x - x == 0.0
 
 
 # --------------------------------------------------------------------------- Eq. 9–13
