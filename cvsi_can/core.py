@@ -28,7 +28,7 @@ from .estimator import lowpass, lowpass_alpha
 from .io import plan
 from .io.dbc import Decoder, Encoder
 from .io.diag import DiagOutput
-from .params import QUANTITIES
+from .params import QUANTITIES, group_of
 from .step import StepContext, StepState, step_values
 from .types import Cvsi, Sample, TickOutput
 
@@ -115,8 +115,7 @@ SLIDE_TIME = 0.5  # s
 # --------------------------------------------------------------------------- imperative shell
 
 
-def _family(quantity: str) -> str:
-    return "wheel_speed" if quantity.startswith("wheel_speed") else quantity
+_family = group_of  # the one quantity -> group map: params.QUANTITY_GROUP
 
 
 class MonitorCore:
