@@ -61,7 +61,7 @@ from .config import Config
 from .core import MonitorCore
 from .daemon_status import DaemonStatus, describe, log_suspects, snapshot
 from .io.candump import format_line
-from .io.output_id import OutputIdWatch
+from .io.output_id import OutputIdWatch, watches
 from .notify import Notifier
 from .recorder import Recorder
 from .reload import RELOAD_TIMEOUT, Reloader, ReloadResult, carry_over
@@ -150,8 +150,8 @@ class Daemon:
         self.reloads = 0
         self.reload_failures = 0
         self.last_output: TickOutput | None = None
-        # frames of other nodes on our output ID: no transmission while they send (io/output_id.py)
-        self.out_watch = OutputIdWatch.for_encoder(self.core.encoder)
+        # frames of other nodes on our output IDs: that frame not sent while they send (io/output_id.py)
+        self.out_watch, self.diag_watch = self._watches()
         self._now = 0.0  # tick clock of the latest tick, s
         # lateness of each tick behind its (first) deadline, ns, missed ones included (benchmarks read it)
         self.lateness_ns: deque[int] = deque(maxlen=200_000)
@@ -207,11 +207,23 @@ class Daemon:
     def status(self) -> DaemonStatus:
         return snapshot(self)
 
+    @property
+    def watches(self) -> list[OutputIdWatch]:
+        """The foreign-sender watch of every frame sent: CVSI_Status, then CVSI_Diag if sent."""
+        return [self.out_watch] if self.diag_watch is None else [self.out_watch, self.diag_watch]
+
+    def _watches(self) -> tuple[OutputIdWatch, OutputIdWatch | None]:
+        found = watches(self.core)
+        return found[0], (found[1] if len(found) > 1 else None)
+
     # ------------------------------------------------------------------ bus handling
     def _filters(self) -> Any:  # python-can's CanFilter typed dicts
-        enc = self.core.encoder  # and the output ID: another sender there stops the transmission
-        own = {"can_id": enc.can_id, "can_mask": 0x1FFFFFFF if enc.is_extended_id else 0x7FF}
-        return [*self.core.decoder.can_filters(), {**own, "extended": enc.is_extended_id}]
+        # and the output IDs: another sender on one stops the transmission of that frame
+        own = [
+            {"can_id": w.can_id, "can_mask": 0x1FFFFFFF if w.extended else 0x7FF, "extended": w.extended}
+            for w in watches(self.core)
+        ]
+        return [*self.core.decoder.can_filters(), *own]
 
     # ------------------------------------------------------------------ frames
     def _ingest(self, msg: can.Message, us: int) -> None:
@@ -219,14 +231,10 @@ class Daemon:
         data = bytes(msg.data)
         if msg.is_error_frame:
             self.link.error_frame(msg.arbitration_id, data)
-        w = self.out_watch
-        if (
-            msg.arbitration_id == w.can_id
-            and msg.is_extended_id == w.extended
-            and not msg.is_error_frame
-            and not w.heard(ts, data)
-        ):
-            return  # our own frame echoed (receive_own_messages): recorded once, at its tick
+        if not msg.is_error_frame:
+            for w in self.watches:
+                if w.matches(msg.arbitration_id, msg.is_extended_id) and not w.heard(ts, data):
+                    return  # our own frame echoed (receive_own_messages): recorded once, at its tick
         self.frames += 1
         self._latest[msg.arbitration_id, msg.is_extended_id] = (us, msg)
         self.core.feed(
@@ -286,7 +294,7 @@ class Daemon:
                 core.feed(us / 1e6, msg.arbitration_id, bytes(msg.data), is_extended_id=msg.is_extended_id)
         kept = carry_over(self.core, core)
         self.config, self.core = new, core
-        self.out_watch = OutputIdWatch.for_encoder(core.encoder)
+        self.out_watch, self.diag_watch = self._watches()
         self.link.refilter()
         self.reloads += 1
         files = ", ".join(new.files) or "defaults"
@@ -418,12 +426,19 @@ class Daemon:
             link = self.link
             was_up = link.bus is not None
             self._now = us / 1e6
-            if self.config.output.enabled and not self.out_watch.allow(self._now):
-                pass  # another node sends on the output ID: not one frame more there (status says so)
-            elif self.config.output.enabled:
-                self.tx.send(payload, core.encoder, self.out_watch)
-                if core.diag.payload is not None:
-                    self.tx.send_diag(core.diag.payload, core.diag)
+            if self.config.output.enabled:
+                # another node sends on an output ID: not one frame more there (status says so);
+                # each frame on its own, the other one goes on
+                if self.out_watch.allow(self._now):
+                    self.tx.send(payload, core.encoder, self.out_watch)
+                diag_payload = core.diag.payload
+                if diag_payload is not None:
+                    dw = self.diag_watch
+                    if dw is None:
+                        self.tx.send_diag(diag_payload, core.diag)
+                    elif dw.allow(self._now):
+                        dw.sent(diag_payload)  # (before the send: its echo comes back after it)
+                        self.tx.send_diag(diag_payload, core.diag)
             rec = self.recorder
             if rec is not None:
                 rec.write(

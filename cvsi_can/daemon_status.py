@@ -116,10 +116,15 @@ def snapshot(d: Daemon) -> DaemonStatus:
 
 
 def _output_id_state(d: Daemon) -> str:
-    w = d.out_watch
-    if w.blocking(d._now):
-        return f"NOT SENDING ({w.withheld} ticks withheld): {w.describe(d._now)}"
-    return f"sending again; earlier {w.describe(d._now)}" if w.foreign else ""
+    """Per output frame with another sender on its ID: NOT SENDING it (now), or sending again."""
+    parts = []
+    for w in d.watches:
+        if w.blocking(d._now):
+            unit = "ticks" if w.message == "CVSI_Status" else "frames"
+            parts.append(f"NOT SENDING {w.message} ({w.withheld} {unit} withheld): {w.describe(d._now)}")
+        elif w.foreign:
+            parts.append(f"sending {w.message} again; earlier {w.describe(d._now)}")
+    return "; ".join(parts)
 
 
 def _record_state(d: Daemon) -> str:

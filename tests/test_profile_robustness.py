@@ -31,7 +31,7 @@ from cvsi_can.crc import e2e_crc
 from cvsi_can.daemon import Daemon
 from cvsi_can.io.candump import format_line
 from cvsi_can.io.dbc import INVALID_VALUE_NAMES, NO_CYCLE_TIME_TIMEOUT, Decoder, is_invalid_label
-from cvsi_can.io.output_id import OutputIdWatch
+from cvsi_can.io.output_id import OutputIdWatch, watches
 from cvsi_can.replay import ReplayOptions, replay_file
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -403,7 +403,8 @@ def test_output_id_watch_hold_and_own_echo() -> None:
     assert w.heard(2.0, _foreign_frame())  # 1 Hz: hold = 3 periods
     assert w.hold() == pytest.approx(3.0)
     assert not w.allow(4.9) and w.allow(5.01) and w.resumed == 1
-    assert w.describe(5.01).startswith("2 frames on the output ID 0x3E0 from another sender (first at 1.000000")
+    text = w.describe(5.01)
+    assert text.startswith("2 frames on the output ID 0x3E0 (CVSI_Status) from another sender (first at 1.000000")
 
 
 def test_daemon_stops_sending_while_another_node_uses_its_id_and_resumes(channel: str, config: Config) -> None:
@@ -452,6 +453,120 @@ def test_daemon_stops_sending_while_another_node_uses_its_id_and_resumes(channel
     assert d.out_watch.withheld > 0 and d.out_watch.resumed == 1
     assert d.tx_sent > sent_when_quiet  # it sends again
     assert "own" in seen[foreign_at[-1] :]
+
+
+# ---------------------------------------------------------------- CVSI_Diag's ID (0x3E1) too
+
+
+def test_input_dbc_with_the_diag_id_is_a_config_error_and_the_suggested_id_loads(tmp_path: Path) -> None:
+    """A park-aid message on 0x3E1, where the monitor sends CVSI_Diag: named with the file, a free
+    ID suggested; the output DBC with CVSI_Diag moved there loads, and the daemon would send it there."""
+    path = write_profile(tmp_path, "park_on_3e1.dbc")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    text = str(info.value)
+    assert info.value.key == "output.dbc"
+    for part in ("CVSI_Diag", "ParkAid_Data_FD1", str(OEM / "park_on_3e1.dbc"), "0x3e1"):
+        assert part in text, (part, text)
+    m = re.search(r"CVSI_Diag on (0x[0-9a-f]+), free in the input and output DBCs", text)
+    assert m, text
+    free = int(m.group(1), 16)
+    out_path = ROOT / "cvsi_can" / "dbc" / "cvsi.dbc"
+    used = {msg.frame_id for msg in db_of("park_on_3e1.dbc").messages}
+    out_db: Any = cantools.database.load_file(str(out_path))
+    used |= {msg.frame_id for msg in out_db.messages}
+    assert free > 0x3E1 and free not in used
+    # the user's copy of the output DBC with CVSI_Diag on the free ID (BO_ and every per-message line)
+    copy = tmp_path / "my_cvsi.dbc"
+    copy.write_text(re.sub(r"\b993\b", str(free), out_path.read_text(encoding="utf-8")), encoding="utf-8")
+    fixed = write_profile(tmp_path, "park_on_3e1.dbc", tail=f'\n[output]\ndbc = "{copy}"\n')
+    core = MonitorCore(load_config(fixed))
+    assert core.diag.can_id == free
+    assert [w.can_id for w in watches(core)] == [0x3E0, free]
+
+
+def test_output_can_id_on_the_diag_id_is_a_config_error(tmp_path: Path) -> None:
+    path = write_profile(tmp_path, "quality.dbc", tail="\n[output]\ncan_id = 0x3e1\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert info.value.key == "output.can_id"
+    assert "CVSI_Status and CVSI_Diag would share one ID" in str(info.value)
+
+
+def test_diag_watch_knows_its_own_frames_from_a_foreign_one(tmp_path: Path) -> None:
+    cfg = load_config(write_profile(tmp_path, "quality.dbc"))
+    core = MonitorCore(cfg)
+    status_w, diag_w = watches(core)
+    assert (status_w.message, status_w.can_id, diag_w.message, diag_w.can_id) == (
+        "CVSI_Status",
+        0x3E0,
+        "CVSI_Diag",
+        0x3E1,
+    )
+    core.tick(1.0)
+    payload = core.diag.payload  # the first tick carries a CVSI_Diag
+    assert payload is not None and payload[0] == e2e_crc(0x3E1, payload)
+    assert diag_w.is_status(payload) and not status_w.is_status(payload)  # each ID its own data ID
+    assert not diag_w.is_status(_foreign_frame())
+    rows = np.frombuffer(payload + _foreign_frame(), dtype=np.uint8).reshape(2, 8)
+    assert diag_w.status_rows(rows, np.array([8, 8])).tolist() == [True, False]
+    assert diag_w.heard(2.0, _foreign_frame()) and "0x3E1 (CVSI_Diag)" in diag_w.describe(2.5)
+    assert "output.dbc" in diag_w.describe(2.5)
+
+
+def test_daemon_withholds_only_cvsi_diag_while_another_node_uses_its_id(channel: str, config: Config) -> None:
+    """python-can virtual bus: a foreign 20 Hz sender on 0x3E1: no CVSI_Diag from the monitor while
+    it sends, CVSI_Status goes on all along; the status names CVSI_Diag; it resumes after."""
+    foreign_payload = bytes([0x55] * 8)
+    daemon_bus = can.Bus(interface="virtual", channel=channel)
+    other = can.Bus(interface="virtual", channel=channel)
+    listener = can.Bus(interface="virtual", channel=channel)
+    d = Daemon(config, bus=daemon_bus, status_interval=0)
+    assert d.diag_watch is not None and d.diag_watch.can_id == 0x3E1
+    d.diag_watch.hold_min = 0.5
+    th = threading.Thread(target=d.run, daemon=True)
+    seen: list[str] = []  # "diag" / "foreign" / "status" in the listener's order
+    statuses: list[str] = []
+
+    def listen(until: float) -> None:
+        while time.monotonic() < until:
+            msg = listener.recv(timeout=0.05)
+            if msg is None:
+                continue
+            if msg.arbitration_id == 0x3E1:
+                seen.append("foreign" if bytes(msg.data) == foreign_payload else "diag")
+            elif msg.arbitration_id == 0x3E0:
+                seen.append("status")
+
+    try:
+        th.start()
+        deadline = time.monotonic() + 20.0
+        while seen.count("diag") < 5 and time.monotonic() < deadline:
+            listen(time.monotonic() + 0.1)
+        assert seen.count("diag") >= 5
+        for _ in range(20):  # 1 s of a foreign sender at 20 Hz
+            other.send(can.Message(arbitration_id=0x3E1, data=foreign_payload, is_extended_id=False))
+            listen(time.monotonic() + 0.05)
+            statuses.append(d.status.summary())
+        deadline = time.monotonic() + 20.0
+        while d.diag_watch.resumed == 0 and time.monotonic() < deadline:
+            listen(time.monotonic() + 0.1)
+        listen(time.monotonic() + 0.5)
+    finally:
+        d.stop()
+        th.join(10)
+        for b in (daemon_bus, other, listener):
+            b.shutdown()
+    foreign_at = [i for i, kind in enumerate(seen) if kind == "foreign"]
+    assert len(foreign_at) == 20
+    during = seen[foreign_at[4] : foreign_at[-1]]
+    assert "diag" not in during  # not one CVSI_Diag on the taken ID ...
+    assert during.count("status") >= 10  # ... while CVSI_Status goes on
+    assert any("NOT SENDING CVSI_Diag" in s and "0x3E1" in s for s in statuses), statuses[-1]
+    assert not any("NOT SENDING CVSI_Status" in s for s in statuses)
+    assert d.out_watch.foreign == 0 and d.out_watch.withheld == 0
+    assert d.diag_watch.withheld > 0 and d.diag_watch.resumed == 1
+    assert "diag" in seen[foreign_at[-1] :]  # it sends CVSI_Diag again
 
 
 # ====================================================================== 4. cycle times

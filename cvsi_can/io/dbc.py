@@ -426,45 +426,79 @@ def load_dbc(path: str | Path, *, key: str = "signals.dbc") -> Any:
 
 
 def check_output_id(config: Config) -> None:
-    """``output.can_id`` (or, when it is -1, the output message's own ID) must not be the ID of
-    any message of an input DBC: the monitor would decode its own output as an input (with
-    ``receive_own_messages`` the daemon ate 1,244 of 1,252 of its own ticks).  ConfigError
-    naming ``output.can_id``."""
+    """Every frame the monitor sends must be on an ID no message of an input DBC uses:
+    ``output.can_id`` (or, when it is -1, the output message's own ID) for CVSI_Status, and
+    the output DBC's CVSI_Diag ID (io/diag.py; only when that DBC has the message).  The
+    monitor would decode its own output as an input (with ``receive_own_messages`` the daemon
+    ate 1,244 of 1,252 of its own ticks), or share an ID with another ECU's frame.  ConfigError
+    naming both messages and the file, with a free ID to use instead; the key is
+    ``output.can_id`` for CVSI_Status, ``output.dbc`` for CVSI_Diag (its ID is the DBC's)."""
+    from .diag import DIAG_MESSAGE  # (io/diag.py imports this module)
+
     out = config.output
     out_db = load_dbc(out.dbc, key="output.dbc")
     out_msg = _get_message(out_db, out.message, key="output.message", dbc_path=out.dbc)
     can_id = out.can_id if out.can_id >= 0 else int(out_msg.frame_id)
     ext = bool(out_msg.is_extended_frame) or can_id > 0x7FF
     origin = f"{can_id:#x}" if out.can_id >= 0 else f"{can_id:#x} (the ID of {out_msg.name}; can_id = -1)"
-    sig = config.signals
-    input_dbcs = [
-        load_dbc(path, key="signals.dbc") for path in sorted({s.dbc or sig.dbc for s in sig.sources.values()})
-    ]
-    # a free ID to suggest: none of the input DBCs' nor the output DBC's (the monitor's other frames)
-    used = {(int(m.frame_id), bool(m.is_extended_frame)) for db in (*input_dbcs, out_db) for m in db.messages}
-    free = next((i for i in range(can_id + 1, 0x800 if not ext else 1 << 29) if (i, ext) not in used), None)
-    hint = f" (e.g. output.can_id = {free:#x}, free in the input and output DBCs)" if free is not None else ""
-    for q, src in sig.sources.items():  # the profile's own input messages: always a conflict
-        path = src.dbc or sig.dbc
-        msg = _get_message(load_dbc(path, key="signals.dbc"), src.message, key=f"signals.{q}.message", dbc_path=path)
-        if int(msg.frame_id) == can_id and bool(msg.is_extended_frame) == ext:
+    # (name, ID, extended, how the ID was chosen, config key, how to move it) of every frame sent
+    sent = [(out_msg.name, can_id, ext, origin, "output.can_id", "output.can_id = ")]
+    try:
+        diag_msg = out_db.get_message_by_name(DIAG_MESSAGE)
+    except KeyError:
+        diag_msg = None  # not sent (io/diag.py)
+    if diag_msg is not None and diag_msg.name != out_msg.name:
+        diag_id = int(diag_msg.frame_id)
+        diag_ext = bool(diag_msg.is_extended_frame) or diag_id > 0x7FF
+        where = f"{diag_id:#x} (the ID of {DIAG_MESSAGE} in output DBC {printable(out.dbc)})"
+        if (diag_id, diag_ext) == (can_id, ext):
             raise ConfigError(
-                f"{origin} is the ID of message {msg.name}, the input signals.{q} is read from; the monitor "
-                f"would read its own output as an input: choose an ID no input message uses{hint}",
+                f"output.can_id {can_id:#x} is the ID of {DIAG_MESSAGE} in output DBC {printable(out.dbc)}; "
+                f"the monitor's {out_msg.name} and {DIAG_MESSAGE} would share one ID: choose another output.can_id",
                 key="output.can_id",
             )
-    for path in sorted({src.dbc or sig.dbc for src in sig.sources.values()}):
-        for msg in load_dbc(path, key="signals.dbc").messages:
-            # any other message of an input DBC on that ID is another ECU's frame on the same bus;
-            # the output message itself, defined beside the inputs (dbc/cvsi.dbc), is not
-            if msg.name != out_msg.name and int(msg.frame_id) == can_id and bool(msg.is_extended_frame) == ext:
+        sent.append((DIAG_MESSAGE, diag_id, diag_ext, where, "output.dbc", f"{DIAG_MESSAGE} on "))
+    sig = config.signals
+    input_paths = sorted({s.dbc or sig.dbc for s in sig.sources.values()})
+    input_dbcs = [load_dbc(path, key="signals.dbc") for path in input_paths]
+    # a free ID to suggest: none of the input DBCs' nor the output DBC's (the monitor's other frames)
+    used = {(int(m.frame_id), bool(m.is_extended_frame)) for db in (*input_dbcs, out_db) for m in db.messages}
+    used |= {(i, x) for _, i, x, *_ in sent}
+    own = {name for name, *_ in sent}
+    for name, fid, fext, where, key, move in sent:
+        free = next((i for i in range(fid + 1, 0x800 if not fext else 1 << 29) if (i, fext) not in used), None)
+        if free is None:
+            hint = ""
+        elif key == "output.can_id":
+            hint = f" (e.g. {move}{free:#x}, free in the input and output DBCs)"
+        else:
+            hint = (
+                f" (e.g. {move}{free:#x}, free in the input and output DBCs: a copy of {printable(out.dbc)} "
+                f"with {DIAG_MESSAGE} there, named in output.dbc)"
+            )
+        for q, src in sig.sources.items():  # the profile's own input messages: always a conflict
+            path = src.dbc or sig.dbc
+            msg = _get_message(
+                load_dbc(path, key="signals.dbc"), src.message, key=f"signals.{q}.message", dbc_path=path
+            )
+            if int(msg.frame_id) == fid and bool(msg.is_extended_frame) == fext:
                 raise ConfigError(
-                    f"{origin} is the ID of message {msg.name} in input DBC {printable(path)}; the monitor's "
-                    f"{out_msg.name} and that ECU's {msg.name} would share one ID (a daemon --record replayed "
-                    f"with --ticks-from-log could not tell them apart): choose an ID no message of the input "
-                    f"DBC uses{hint}",
-                    key="output.can_id",
+                    f"{where} is the ID of message {msg.name}, the input signals.{q} is read from; the monitor "
+                    f"would read its own {name} as an input: choose an ID no input message uses{hint}",
+                    key=key,
                 )
+        for path, db in zip(input_paths, input_dbcs, strict=True):
+            for msg in db.messages:
+                # any other message of an input DBC on that ID is another ECU's frame on the same bus;
+                # the monitor's own messages, defined beside the inputs (dbc/cvsi.dbc), are not
+                if msg.name not in own and int(msg.frame_id) == fid and bool(msg.is_extended_frame) == fext:
+                    raise ConfigError(
+                        f"{where} is the ID of message {msg.name} in input DBC {printable(path)}; the monitor's "
+                        f"{name} and that ECU's {msg.name} would share one ID (a daemon --record replayed "
+                        f"with --ticks-from-log could not tell them apart): choose an ID no message of the input "
+                        f"DBC uses{hint}",
+                        key=key,
+                    )
 
 
 def _get_message(db: Any, name: str, *, key: str, dbc_path: str) -> Any:

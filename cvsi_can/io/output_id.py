@@ -1,17 +1,18 @@
-"""Other senders on the monitor's own output ID (docs/configuration.md, "The output ID").
+"""Other senders on the monitor's own output IDs (docs/configuration.md, "The output ID").
 
-The output frame (CVSI_Status, 0x3E0 by default) must be an ID nobody else uses on the bus.
-The config check (:func:`~cvsi_can.io.dbc.check_output_id`) catches an input DBC that
-defines it; this module catches the bus that uses it anyway (a body message the DBC at hand
-does not list):
+Every frame the monitor sends — CVSI_Status (0x3E0 by default) and CVSI_Diag (0x3E1, the
+output DBC's ID, io/diag.py) — must be on an ID nobody else uses on the bus.  The config
+check (:func:`~cvsi_can.io.dbc.check_output_id`) catches an input DBC that defines one; this
+module catches the bus that uses one anyway (a body message the DBC at hand does not list).
+One :class:`OutputIdWatch` per frame sent (:func:`watches`):
 
 * replay counts the log's frames on the output ID that are *not* a CVSI_Status the monitor
   could have sent (wrong length, or a CRC of docs/method.md §7 that does not match; a daemon
   ``--record`` carries valid ones) and reports their number and the first one's timestamp;
-* the daemon listens on its output ID too: while another node sends there it does not
-  transmit (two senders on one ID corrupt each other's frames and mislead every reader),
-  says so in its status, and resumes when the other sender has been quiet for
-  :meth:`OutputIdWatch.hold` seconds.
+* the daemon listens on its output IDs too: while another node sends on one it does not
+  transmit *that* frame (two senders on one ID corrupt each other's frames and mislead every
+  reader; the other frame goes on), says which in its status, and resumes when the other
+  sender has been quiet for :meth:`OutputIdWatch.hold` seconds.
 
 Pure bookkeeping on timestamps given by the caller: no clock, no I/O.
 """
@@ -26,7 +27,7 @@ import numpy as np
 
 from ..crc import TABLE as _CRC_TABLE
 
-__all__ = ["FOREIGN_HOLD_MAX", "FOREIGN_HOLD_MIN", "FOREIGN_HOLD_PERIODS", "OutputIdWatch"]
+__all__ = ["FOREIGN_HOLD_MAX", "FOREIGN_HOLD_MIN", "FOREIGN_HOLD_PERIODS", "OutputIdWatch", "watches"]
 
 # After the last foreign frame, transmission stays off for FOREIGN_HOLD_PERIODS of that
 # sender's measured period, at least FOREIGN_HOLD_MIN (a 1 Hz body message must not let the
@@ -40,9 +41,22 @@ log = logging.getLogger("cvsi_can.daemon")
 
 
 class OutputIdWatch:
-    """Frames seen on the output ID that this monitor did not send."""
+    """Frames seen on one of the monitor's output IDs that this monitor did not send.
 
-    def __init__(self, can_id: int, extended: bool, length: int, data_id: int, has_crc: bool) -> None:
+    ``message``: the frame sent there (``CVSI_Status``, ``CVSI_Diag``); ``advice``: how to move it."""
+
+    def __init__(
+        self,
+        can_id: int,
+        extended: bool,
+        length: int,
+        data_id: int,
+        has_crc: bool,
+        message: str = "CVSI_Status",
+        advice: str = "choose a free output.can_id",
+    ) -> None:
+        self.message = message
+        self.advice = advice
         self.can_id = can_id
         self.extended = extended
         self.length = length
@@ -53,7 +67,7 @@ class OutputIdWatch:
         self.first_foreign: float | None = None  # s, on the caller's clock
         self.last_foreign: float | None = None
         self.period: float | None = None  # the latest interval between two foreign frames
-        self.withheld = 0  # daemon: ticks not transmitted because of them
+        self.withheld = 0  # daemon: frames not transmitted because of them (CVSI_Status: one a tick)
         self.resumed = 0  # daemon: times transmission started again after them
         self._blocked = False
         self._sent: deque[bytes] = deque(maxlen=_RECENT_SENT)
@@ -64,13 +78,26 @@ class OutputIdWatch:
         has_crc = "CRC" in getattr(encoder, "_codecs", {})
         return cls(encoder.can_id, encoder.is_extended_id, encoder.length, encoder.data_id, has_crc)
 
+    @classmethod
+    def for_diag(cls, diag: Any) -> OutputIdWatch | None:
+        """The watch of a :class:`~cvsi_can.io.diag.DiagOutput`'s CVSI_Diag frame (None: not sent).
+        Its CRC data ID is the frame's CAN ID (docs/method.md §7)."""
+        enc = getattr(diag, "encoder", None)
+        if enc is None:
+            return None
+        advice = "give CVSI_Diag a free ID (a copy of the output DBC, named in output.dbc)"
+        return cls(enc.can_id, enc.is_extended_id, enc.length, enc.can_id & 0xFFFF, enc._has_crc, "CVSI_Diag", advice)
+
+    def matches(self, can_id: int, extended: bool) -> bool:
+        return can_id == self.can_id and extended == self.extended
+
     @property
     def label(self) -> str:
         return f"0x{self.can_id:08X}" if self.extended else f"0x{self.can_id:03X}"
 
     # -- replay: is a logged frame on the output ID one of ours? ------------------------
     def is_status(self, data: bytes) -> bool:
-        """``data`` could be a CVSI_Status this monitor sent (length, and CRC where it has one)."""
+        """``data`` could be a frame this monitor sent on this ID (length, and CRC where it has one)."""
         if len(data) != self.length:
             return False
         if not self.has_crc:
@@ -140,21 +167,36 @@ class OutputIdWatch:
         if self.blocking(now):
             if not self._blocked:
                 self._blocked = True
-                log.error("%s: not transmitting while it sends", self.describe(now))
+                log.error("%s: not transmitting %s while it sends", self.describe(now), self.message)
             self.withheld += 1
             return False
         if self._blocked:
             self._blocked = False
             self.resumed += 1
-            log.warning("no other sender on the output ID %s for %.1f s: transmitting again", self.label, self.hold())
+            log.warning(
+                "no other sender on the output ID %s for %.1f s: transmitting %s again",
+                self.label,
+                self.hold(),
+                self.message,
+            )
         return True
 
     def describe(self, now: float | None = None) -> str:
         """One line about the foreign frames seen ('' when none)."""
         if not self.foreign or self.first_foreign is None:
             return ""
-        text = f"{self.foreign} frames on the output ID {self.label} from another sender"
+        text = f"{self.foreign} frames on the output ID {self.label} ({self.message}) from another sender"
         text += f" (first at {self.first_foreign:.6f}"
         if now is not None and self.last_foreign is not None:
             text += f", last {now - self.last_foreign:.1f} s ago"
-        return text + "): choose a free output.can_id"
+        return f"{text}): {self.advice}"
+
+
+def watches(core: Any) -> list[OutputIdWatch]:
+    """One watch per frame a :class:`~cvsi_can.core.MonitorCore` sends: CVSI_Status, then
+    CVSI_Diag when its output DBC has it."""
+    found = [OutputIdWatch.for_encoder(core.encoder)]
+    diag = OutputIdWatch.for_diag(core.diag)
+    if diag is not None:
+        found.append(diag)
+    return found
