@@ -423,7 +423,11 @@ def main() -> int:
             print(line + f" {max(r['hwm_mb'], c['hwm_mb'] if c else 0):>6.1f}")
         print("e2e x = baseline end to end / replay end to end (start-up included); loop x = in-loop ratio;")
         print("us/tick = replay in-loop CPU per output tick (everything: parse, decode, core, output)")
-        for size in [int(x) for x in args.memory.split(",") if x.strip()]:
+        sizes = [int(x) for x in args.memory.split(",") if x.strip()]
+        if sizes:  # the 10 Hz config's plans first (a cold cache imports cantools: +90 MB)
+            rate10 = ["--config", str(_rate10(work)), "--allow-empty", "-o", str(work / "t.out")]
+            run_child(["-m", "cvsi_can", "replay", str(work / "tiny.log"), *rate10])
+        for size in sizes:
             p = work / f"mem{size}.log"
             if not p.exists():
                 generate(p, size, seed=2)
