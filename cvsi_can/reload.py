@@ -24,6 +24,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from .config import Config
 from .core import MonitorCore, StepState
@@ -160,23 +161,88 @@ class Reloader:
         return result
 
 
+def _decoding(core: MonitorCore) -> dict[str, tuple[Any, ...]]:
+    """Per input, what its held values mean: the message (name, DBC, ID, length) and how the
+    quantity is read from it (signal codecs, unit factor, sign, invalid values, quality)."""
+    found: dict[str, tuple[Any, ...]] = {}
+    for q, plan in core.decoder._by_quantity.items():
+        qplan = next(p for p in plan.quantities if p.quantity == q)
+        found[q] = (plan.name, plan.dbc, plan.frame_id, plan.extended, plan.length, qplan)
+    return found
+
+
+def _carry_supervision(old: MonitorCore, new: MonitorCore, full: bool) -> None:
+    """The per-input supervision of ``old`` into ``new`` (same inputs, same vehicle): the held
+    values and their times (staleness), when each last changed (the frozen and stuck timers),
+    the inputs found stuck or frozen, the motion filters and snapshots the stuck check compares
+    with, the tick clock (the babble check's interval); ``full`` (the step state is carried
+    too): the last output and the slide timer the steering checks read.  The dicts and lists
+    are filled in place: the core's check plans hold references to them."""
+    for name in ("_value", "_time", "_changed", "_samples", "_stuck_since", "_frozen"):
+        mine: dict[str, Any] = getattr(new, name)
+        mine.clear()
+        mine.update(getattr(old, name))
+    new._jumped.clear()
+    new._jumped.update(old._jumped)
+    for q, snap in new._motion_range.items():
+        snap[:] = old._motion_range[q]
+    new._motion_yaw, new._motion_ay, new._motion_wheels = old._motion_yaw, old._motion_ay, old._motion_wheels
+    new._stuck_elapsed, new._stuck_alpha = old._stuck_elapsed, old._stuck_alpha
+    new._last_tick = old._last_tick
+    if full:
+        new._last, new._slide_since = old._last, old._slide_since
+    # the measured cycle times (Decoder.cycle_times) go on too
+    theirs_by_key = {(p.name, p.dbc): p for p in old.decoder._plans.values()}
+    for p in new.decoder._plans.values():
+        o = theirs_by_key.get((p.name, p.dbc))
+        if o is not None:
+            p.intervals.clear()
+            p.intervals.extend(o.intervals)
+            p.seen_last = o.seen_last
+
+
 def carry_over(old: MonitorCore, new: MonitorCore) -> str:
     """Hand what the running core has learnt to the core that replaces it; returns what was kept.
 
-    - the CVSI_Status alive counter always continues (receivers check it frame by frame);
-    - vehicle, estimator and classifier parameters unchanged: the whole per-tick state
+    *The inputs unchanged* means: the same quantities, each decoded from the same message in the
+    same way (DBC definition, signal, unit, sign, invalid values, quality) — the reloaded DBCs
+    are compared as parsed, so an edited DBC counts as a change.
+
+    - always: the CVSI_Status and CVSI_Diag alive counters and the CVSI_Diag 10 Hz phase
+      (receivers check them frame by frame);
+    - vehicle and inputs unchanged: the per-input supervision (held values and their age, so
+      staleness goes on; when each value last changed, so an input frozen for 3 s stays frozen
+      for 3 s; the inputs found stuck or frozen; the stuck check's motion filters; the measured
+      cycle times) and the online learner's state (vch² with its σ, the yaw-rate, steering and
+      wheel offsets, the suspect bits and their debounce);
+    - ... and estimator and classifier parameters unchanged: the whole per-tick state
       (conditioning filters, the learnt yaw-rate offset, the reference model, the class and
       its dwell), so the output goes on as if nothing had happened;
-    - only the vehicle unchanged: the learnt yaw-rate offset (a property of the sensor and
-      its mounting, learnt over minutes), the filters start again;
-    - the vehicle changed: nothing but the counter; the offset is learnt anew.
+    - the vehicle and the yaw-rate input unchanged: the learnt yaw-rate offset (a property of
+      the sensor and its mounting, learnt over minutes), the filters start again;
+    - otherwise reset: a changed vehicle invalidates the model, the learner's prior and its
+      learnt vch², the stuck check's wheel motion (track width); a changed input invalidates
+      what was held and learnt from it (values decoded another way; a sign fix must clear the
+      suspect bit it raised).  The daemon primes the new core with the latest frame of each
+      input (so nothing starts stale); change times, stuck/frozen findings and learning start
+      again from there.
     """
     new.encoder.counter = old.encoder.counter & getattr(new.encoder, "_counter_mask", 0xF)
     oc, nc = old.config, new.config
-    if oc.vehicle != nc.vehicle:
-        return "counter"
-    if oc.estimator == nc.estimator and oc.classifier == nc.classifier:
+    kept = ["counter"]
+    same_vehicle = oc.vehicle == nc.vehicle
+    before, after = _decoding(old), _decoding(new)
+    same_inputs = same_vehicle and before == after
+    full = same_inputs and oc.estimator == nc.estimator and oc.classifier == nc.classifier
+    if new.diag.adopt(old.diag, learnt=same_inputs):
+        kept.append("learnt vch2 and offsets")
+    if same_inputs:
+        _carry_supervision(old, new, full)
+        kept.append("input supervision (staleness, frozen/stuck timers, cycle times)")
+    if full:
         new.state = old.state
-        return "counter, filters, yaw-rate offset, class"
-    new.state = StepState(offset=old.state.offset)
-    return "counter, yaw-rate offset"
+        kept.append("filters, yaw-rate offset, class")
+    elif same_vehicle and "yaw_rate" in before and before["yaw_rate"] == after.get("yaw_rate"):
+        new.state = StepState(offset=old.state.offset)
+        kept.append("yaw-rate offset")
+    return ", ".join(kept)

@@ -20,6 +20,7 @@ import contextlib
 import dataclasses
 import itertools
 import logging
+import math
 import os
 import re
 import resource
@@ -32,6 +33,7 @@ import time
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
@@ -412,3 +414,125 @@ def test_f21_the_process_keeps_broadcasting_when_its_recording_cannot_grow(
     frames = [parse_line(line) for line in text.splitlines()]
     assert all(f is not None and f.arbitration_id in (STATUS.frame_id, DIAG.frame_id) for f in frames)
     assert sum(f.arbitration_id == STATUS.frame_id for f in frames if f is not None) > 0
+
+
+# ------------------------------------------- supervision and learner state across SIGHUP (offline)
+def _reload_drive(end: float, freeze_at: float) -> list[tuple[float, can.Message]]:
+    """(t, frame) of 2 s straight then a steady turn at 20 m/s (Table 1 car), the DBC's cycle
+    times, an LSB of noise on every sensor but the steering wheel; WheelSpeedRL frozen from
+    ``freeze_at`` (its ECU goes on sending the last value)."""
+    car = Car.__new__(Car)  # only its frame builder: no bus, no thread
+    car.counters = {}
+    frames: list[tuple[float, can.Message]] = []
+    rl_frozen: float | None = None
+    for k in range(round(end / 0.01)):
+        t = k * 0.01
+        s = steady_turn(20.0, 0.0 if t < 2.0 else 30.0)
+        wobble = ((k * 7) % 5 - 2) / 2.0  # -1 .. 1, deterministic
+        kmh = s["v"] * 3.6 + 0.1 * wobble
+        dv = math.radians(s["yaw"]) * 1.5 / 2 * 3.6
+        frames.append((t, car.frame("SteeringWheel", SteeringWheelAngle=s["swa"], SteeringWheelSpeed=0.0)))
+        esp = {"YawRate": s["yaw"] + 0.01 * wobble, "LateralAccel": s["ay"] + 0.002 * wobble}
+        frames.append((t + 0.001, car.frame("ESP_Sensors", **esp, LongitudinalAccel=0.0)))
+        if k % 2 == 0:
+            rl = kmh - dv
+            if t >= freeze_at:
+                rl_frozen = rl if rl_frozen is None else rl_frozen
+                rl = rl_frozen
+            wheels = {"WheelSpeedFL": kmh - dv, "WheelSpeedFR": kmh + dv, "WheelSpeedRL": rl, "WheelSpeedRR": kmh + dv}
+            frames.append((t + 0.002, car.frame("WheelSpeeds", **wheels)))
+    return frames
+
+
+def _drive_daemon(
+    config: Config, channel: str, frames: list[tuple[float, can.Message]], end: float, reload_at: float, new: Config
+) -> tuple[Daemon, list[TickOutput], list[TickOutput], str]:
+    """The daemon's ingest/tick/reload path without its thread (deterministic): the frames fed
+    at their times, a tick every 10 ms, at ``reload_at`` the swap to ``new``; beside it a core
+    that never reloads. Returns the daemon, its outputs and the reference's after the swap."""
+    from cvsi_can.core import MonitorCore
+    from cvsi_can.reload import ReloadResult
+
+    bus = can.Bus(interface="virtual", channel=channel)
+    d = Daemon(config, bus=bus, status_interval=0)
+    ref = MonitorCore(config)
+    t0 = 1_797_300_000.0
+    outs: list[TickOutput] = []
+    refs: list[TickOutput] = []
+    i = 0
+    try:
+        for k in range(1, round(end / 0.01)):
+            now = k * 0.01
+            while i < len(frames) and frames[i][0] < now - 0.0005:
+                t, msg = frames[i]
+                us = round((t0 + t) * 1e6)
+                d._ingest(msg, us)
+                ref.feed(us / 1e6, msg.arbitration_id, bytes(msg.data))
+                i += 1
+            out, _ = d.core.tick(t0 + now)
+            r, _ = ref.tick(t0 + now)
+            if now > reload_at:
+                outs.append(out)
+                refs.append(r)
+            if abs(now - reload_at) < 0.004:
+                assert d._finish_reload(ReloadResult(new, MonitorCore(new)))
+    finally:
+        bus.shutdown()
+    return d, outs, refs, ref.diag.view().__repr__()
+
+
+def _health(out: TickOutput) -> tuple[Any, ...]:
+    return (out.valid, out.cvsi, sorted(out.stale), sorted(out.implausible))
+
+
+def test_a_reload_that_changes_no_input_keeps_the_frozen_timers_and_what_was_learnt(
+    config: Config, channel: str
+) -> None:
+    """A wheel-speed sensor frozen for 3 s (flagged implausible after 1 s) and a learner that has
+    learnt vch²: a reload that only changes stale_factor and an input's timeout (no decoding
+    changes) goes on as if there had been none — the wheel stays flagged from the first tick,
+    every tick's health equals a core that never reloaded, the learner goes on from its state."""
+    sources = dict(config.signals.sources)
+    sources["yaw_rate"] = dataclasses.replace(sources["yaw_rate"], timeout=0.2)
+    new = config.replace(
+        loop=dataclasses.replace(config.loop, stale_factor=12.0),
+        signals=dataclasses.replace(config.signals, sources=sources),
+    )
+    frames = _reload_drive(11.0, freeze_at=6.0)
+    d, outs, refs, ref_view = _drive_daemon(config, channel, frames, 11.0, 9.0, new)
+    assert d.reloads == 1 and d.config.loop.stale_factor == 12.0
+    assert all("wheel_speed_rl" in o.implausible and not o.valid for o in outs), [_health(o) for o in outs[:3]]
+    assert [_health(o) for o in outs] == [_health(r) for r in refs]
+    state = d.core.diag.state
+    assert state.k_updates > 0 and state.steer_offset_updates > 0  # it had learnt, and goes on
+    assert repr(d.core.diag.view()) == ref_view
+
+
+@pytest.mark.parametrize("change", ["vehicle", "signal"])
+def test_a_reload_that_changes_the_vehicle_or_an_input_starts_supervision_and_learning_again(
+    config: Config, channel: str, change: str
+) -> None:
+    """The documented reset (reload.carry_over): a changed vehicle (mass) or signal map (the
+    wheel speed's invalid raw values) starts the frozen-wheel timer at the swap — flagged again
+    WHEEL_STUCK_TIME after the primed frame — and the learner from its prior."""
+    from cvsi_can.core import WHEEL_STUCK_TIME
+    from cvsi_can.io.diag import NO_DATA
+
+    if change == "vehicle":
+        new = config.replace(vehicle=dataclasses.replace(config.vehicle, mass=config.vehicle.mass * 1.01))
+    else:
+        sources = dict(config.signals.sources)
+        sources["wheel_speed_rl"] = dataclasses.replace(sources["wheel_speed_rl"], invalid=(7999,))
+        new = config.replace(signals=dataclasses.replace(config.signals, sources=sources))
+    frames = _reload_drive(11.0, freeze_at=6.0)
+    d, outs, refs, _ = _drive_daemon(config, channel, frames, 11.0, 9.0, new)
+    assert d.reloads == 1
+    assert all("wheel_speed_rl" in r.implausible for r in refs)  # without the reload: flagged all along
+    flagged = [o.time for o in outs if "wheel_speed_rl" in o.implausible]
+    primed = max(t for t, m in frames if m.arbitration_id == 0x1A0 and t < 9.0)
+    first = flagged[0] - 1_797_300_000.0
+    assert abs(first - (primed + WHEEL_STUCK_TIME)) < 0.025, (first, primed)
+    assert flagged[-1] == outs[-1].time and len(flagged) == sum(1 for o in outs if o.time >= flagged[0])
+    view = d.core.diag.view()
+    assert d.core.diag.state.k_updates == 0 or view.learn_state == NO_DATA
+    assert d.core.diag.state.steer_offset_updates < 10

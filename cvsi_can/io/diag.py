@@ -302,3 +302,17 @@ class DiagOutput:
 
     def view(self) -> DiagView:
         return diag_view(self.state)
+
+    def adopt(self, old: DiagOutput, *, learnt: bool) -> bool:
+        """Go on from ``old`` (a SIGHUP reload, :func:`cvsi_can.reload.carry_over`): the CVSI_Diag
+        alive counter and the 10 Hz phase always; the learner's state (vch², offsets, suspects)
+        when ``learnt`` — the caller's judgement that the vehicle and the inputs are the same —
+        and the learner's parameters are equal.  True when the learner's state was taken."""
+        if self.encoder is not None and old.encoder is not None:
+            self.encoder.counter = old.encoder.counter
+        self._k = old._k
+        if not (learnt and self.params == old.params):
+            return False
+        self.state = old.state  # (old is dropped: the state object changes hands)
+        self._body = None
+        return True
