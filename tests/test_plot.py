@@ -377,7 +377,10 @@ def test_simulated_slalom_vch_never_jumps_across_the_break_away_band(tmp_path: P
     assert main(["simulate", "--scenario", "slalom", "--seed", "1", "--duration", "5", "-o", str(log)]) == 0
     cfg = load_config()
     tl = plot.load_ticks(log, cfg)
-    assert np.isin(tl.cvsi, [0.0]).any() and np.isin(tl.cvsi, [2.0]).any()  # it does cross zero and neutral
+    # it crosses straight running, and vch² changes sign (q through 0: vch out through infinity) — the
+    # classes need not show neutral there, since the lagged reference keeps the verdict at 1
+    vch2 = tl.vch2[np.isfinite(tl.vch2)]
+    assert np.isin(tl.cvsi, [0.0]).any() and (vch2 > 0).any() and (vch2 < 0).any()
     fig = plot.drive_figure(tl, cfg.vehicle, steering_limit=cfg.classifier.steering_wheel_angle_limit)
     y = np.asarray(fig.axes[4].lines[0].get_ydata(), dtype=float)
     v = float(np.nanmedian(tl.speed))
