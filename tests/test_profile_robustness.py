@@ -721,5 +721,9 @@ def test_own_frames_echoed_back_are_neither_foreign_nor_recorded_twice(
         bus.shutdown()
     assert d.tx_sent >= 30
     assert (d.out_watch.foreign, d.out_watch.withheld) == (0, 0)
+    assert d.diag_watch is not None and (d.diag_watch.foreign, d.diag_watch.withheld) == (0, 0)  # CVSI_Diag's echo
+    assert d.diag_sent >= 3
     status_lines = [line for line in record.read_text().splitlines() if " 3E0#" in line]
     assert len(status_lines) == d.ticks  # one per tick, no echo
+    diag_lines = [line for line in record.read_text().splitlines() if " 3E1#" in line]
+    assert len(diag_lines) == d.diag_sent + d.diag_dropped  # one per CVSI_Diag tick, no echo
