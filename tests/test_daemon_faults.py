@@ -127,6 +127,9 @@ def test_f18_a_slow_reload_keeps_the_broadcast_going(config: Config, channel: st
             on_bus0, missed0 = len(received), r.daemon.missed_ticks
             r.phase = "reloading"
             r.wait_ticks(100)  # the reload is still blocked: these ticks must happen anyway
+            # ... and reach the bus: the listener thread may trail the tick callback on a loaded
+            # machine, so wait for it (a loop blocked by the reload would send nothing at all)
+            wait_until(lambda: len(received) - on_bus0 >= 100, "100 CVSI_Status frames during the reload")
             during = r.daemon.status
             on_bus = len(received) - on_bus0
             missed = r.daemon.missed_ticks - missed0
