@@ -294,7 +294,9 @@ class Daemon:
                 core.feed(us / 1e6, msg.arbitration_id, bytes(msg.data), is_extended_id=msg.is_extended_id)
         kept = carry_over(self.core, core)
         self.config, self.core = new, core
-        self.out_watch, self.diag_watch = self._watches()
+        status_w, diag_w = self._watches()  # the foreign senders seen so far still count
+        self.out_watch = status_w.adopt(self.out_watch)
+        self.diag_watch = diag_w.adopt(self.diag_watch) if diag_w is not None else None
         self.link.refilter()
         self.reloads += 1
         files = ", ".join(new.files) or "defaults"

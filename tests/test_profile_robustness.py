@@ -569,6 +569,25 @@ def test_daemon_withholds_only_cvsi_diag_while_another_node_uses_its_id(channel:
     assert "diag" in seen[foreign_at[-1] :]  # it sends CVSI_Diag again
 
 
+def test_a_reload_keeps_the_foreign_senders_seen_on_the_output_ids(channel: str, config: Config) -> None:
+    """A SIGHUP reload while another node sends on 0x3E1 must not let CVSI_Diag back onto it."""
+    from cvsi_can.reload import ReloadResult
+
+    bus = can.Bus(interface="virtual", channel=channel)
+    try:
+        d = Daemon(config, bus=bus, status_interval=0)
+        t0 = 1_797_300_000.0
+        for k in range(3):  # 10 Hz on CVSI_Diag's ID
+            msg = can.Message(arbitration_id=0x3E1, data=_foreign_frame(), is_extended_id=False)
+            d._ingest(msg, round((t0 + 0.1 * k) * 1e6))
+        assert d.diag_watch is not None and d.diag_watch.blocking(t0 + 0.5)
+        assert d._finish_reload(ReloadResult(config, MonitorCore(config)))
+        assert d.diag_watch is not None and d.diag_watch.blocking(t0 + 0.5) and d.diag_watch.foreign == 3
+        assert not d.diag_watch.allow(t0 + 0.5) and d.out_watch.allow(t0 + 0.5)
+    finally:
+        bus.shutdown()
+
+
 # ====================================================================== 4. cycle times
 
 

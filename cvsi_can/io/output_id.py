@@ -91,6 +91,17 @@ class OutputIdWatch:
     def matches(self, can_id: int, extended: bool) -> bool:
         return can_id == self.can_id and extended == self.extended
 
+    def adopt(self, old: OutputIdWatch | None) -> OutputIdWatch:
+        """Go on with ``old``'s foreign sender when it watched the same ID (a reload must not
+        let the daemon back onto an ID another node still uses); returns self."""
+        if old is not None and old.matches(self.can_id, self.extended):
+            self.hold_min = old.hold_min
+            self.foreign, self.first_foreign, self.last_foreign = old.foreign, old.first_foreign, old.last_foreign
+            self.period, self.withheld, self.resumed = old.period, old.withheld, old.resumed
+            self._blocked = old._blocked
+            self._sent.extend(old._sent)
+        return self
+
     @property
     def label(self) -> str:
         return f"0x{self.can_id:08X}" if self.extended else f"0x{self.can_id:03X}"
