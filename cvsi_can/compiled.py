@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import hashlib
 import importlib.machinery
-import json
 from pathlib import Path
 
 __all__ = ["MODULES", "RECORD", "compiled", "describe", "source_digests", "stale"]
@@ -58,6 +57,8 @@ def stale() -> list[str]:
     names = compiled()
     if not names:
         return []
+    import json  # here: only a compiled build has a record to read (the package imports this module)
+
     try:
         recorded = json.loads((_HERE / RECORD).read_text(encoding="utf-8"))
     except (OSError, ValueError):

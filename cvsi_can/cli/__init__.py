@@ -5,8 +5,16 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
+
+# One BLAS thread unless the user asked for more. numpy's OpenBLAS otherwise starts a thread
+# per core when numpy is imported, and they spin: ~0.1 s of CPU at every start, for a tool
+# whose arrays are far below the sizes OpenBLAS would split among threads. Set before numpy
+# is first imported (the subcommand modules below import it); tests/test_startup.py checks.
+if not any(v in os.environ for v in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")):
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
 
 from .. import __version__
 from ..compiled import describe

@@ -5,13 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import add_config_options, config_from_args
+from .common import SCENARIO_NAMES, add_config_options, config_from_args
 from .simulate import add_sensor_options, sensors_from_args
 
 
 def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from ..sim.scenarios import SCENARIOS
-
     p = sub.add_parser(
         "bench",
         help="bench test: simulated car + the daemon on a virtual bus, scored against the truth",
@@ -26,7 +24,7 @@ def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "--scenario",
         default="all",
         metavar="NAME|all",
-        help="a scenario (" + ", ".join(SCENARIOS) + ") or 'all' (default)",
+        help="a scenario (" + ", ".join(SCENARIO_NAMES) + ") or 'all' (default)",
     )
     p.add_argument("-i", "--interface", default="virtual", help="python-can interface (default virtual)")
     p.add_argument("-c", "--channel", help="channel (default: a private virtual channel; e.g. vcan0 for socketcan)")

@@ -8,7 +8,6 @@ profile's frames in it, a config error, an output that cannot be written).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from ..config import Config
@@ -39,6 +38,8 @@ def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
 
 
 def _run(args: argparse.Namespace) -> int:
+    import json  # here: the other commands' start-up need not import it
+
     from ..calibrate import calibrate, read_drive
     from ..calibrate.report import profile_toml, to_json, to_text
 

@@ -8,6 +8,15 @@ import sys
 from ..config import Config, ConfigError, load_config, profile_names
 from ..io.outputs import printable
 
+# The simulator's scenario names (``sim.scenarios.SCENARIOS``, in its order), for the help of
+# ``simulate`` and ``bench``: importing the simulator costs 15-30 ms (numpy.random, the driver
+# and vehicle models), which every other command would pay at start-up just to build its
+# parser. tests/test_startup.py checks that this list is the simulator's.
+SCENARIO_NAMES: tuple[str, ...] = (
+    "straight", "circle", "ramp-steer", "slalom", "sine-dwell", "mu-split", "breakaway", "oversteer-vehicle",
+    "s-bend", "lane-change", "step-steer", "brake-in-turn", "lift-off", "iso4138",
+)  # fmt: skip
+
 
 def add_config_options(parser: argparse.ArgumentParser) -> None:
     """``--profile NAME`` and ``--config F`` (docs/method.md §7), on every command that needs a vehicle."""

@@ -7,7 +7,6 @@ Eq. 14 and the static gains of Eq. 9 / Eq. 10 — a readable table, or one JSON 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -153,6 +152,8 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     s = summary(p, [x * KMH for x in kmh])
     if args.json:
+        import json  # here: the other commands' start-up need not import it
+
         print(json.dumps(s, indent=2))
     else:
         print(render_table(s, cfg.profile))

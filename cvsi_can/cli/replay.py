@@ -10,7 +10,6 @@ frames, none of the profile's, no output frames with ``--ticks-from-log``), unle
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 import os
 import signal
 import sys
@@ -264,6 +263,8 @@ def _run(args: argparse.Namespace) -> int:
                 outcomes.append(_report(inp, status, result))
         else:
             files_bar = ProgressBar("files") if not args.no_progress else None
+            import multiprocessing  # here: only -j N needs it (~4 ms of start-up otherwise)
+
             # multiprocessing.Pool, not concurrent.futures: terminate() stops the workers at
             # once on ^C / SIGTERM (their SIGTERM handler removes their partial outputs)
             pool = multiprocessing.Pool(min(args.jobs, len(jobs)), initializer=_worker_init)

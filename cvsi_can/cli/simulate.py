@@ -6,15 +6,13 @@ import argparse
 import sys
 from typing import TYPE_CHECKING
 
-from .common import add_config_options, config_from_args
+from .common import SCENARIO_NAMES, add_config_options, config_from_args
 
 if TYPE_CHECKING:
     from ..sim import SensorParams
 
 
 def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from ..sim.scenarios import SCENARIOS
-
     p = sub.add_parser(
         "simulate",
         help="simulate a drive: candump log of the car's input frames (+ truth CSV)",
@@ -24,7 +22,11 @@ def add_subparser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "optionally the ground truth per tick (docs/method.md §7).",
     )
     p.add_argument(
-        "--scenario", required=True, choices=list(SCENARIOS), metavar="NAME", help="one of: " + ", ".join(SCENARIOS)
+        "--scenario",
+        required=True,
+        choices=list(SCENARIO_NAMES),
+        metavar="NAME",
+        help="one of: " + ", ".join(SCENARIO_NAMES),
     )
     p.add_argument("--duration", type=float, metavar="S", help="seconds (default: the scenario's own)")
     p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed: same seed, same drive (default 0)")

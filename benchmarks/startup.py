@@ -1,0 +1,110 @@
+"""Start-up of ``cvsi-can replay`` on a 200-line candump log: CPU seconds and the top importers.
+
+    python benchmarks/startup.py [-n 10] [--against DIR]
+
+Writes the first 200 lines of the RAV4 recording to a temp dir, replays it once (so the DBC
+plans are cached, as on any run after the first), then runs ``python -X importtime -m
+cvsi_can replay tiny.log --profile toyota-rav4 -o out.log`` ``-n`` times and prints the
+median CPU (user + system of the child, from ``getrusage(RUSAGE_CHILDREN)``) and, from the
+last run's ``-X importtime``, the largest imports and who imports them. ``--against DIR``
+runs a second source tree (a directory holding a ``cvsi_can`` package, e.g. a ``git
+archive`` of an older commit, put first on ``PYTHONPATH``) interleaved with this one, so
+both see the same machine load. Children import from byte code, as an installed package
+does (``PYTHONDONTWRITEBYTECODE`` is dropped, the cache goes to a temp ``PYTHONPYCACHEPREFIX``).
+``-X importtime`` itself costs some CPU: the figures are comparable with each other, and
+a little above a plain start.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+RAV4_LOG = ROOT / "tests" / "files" / "rav4" / "rav4-comma2k19-seg40.log"
+
+
+def _env(tree: Path | None) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = os.path.join(tempfile.gettempdir(), "cvsi-startup-bench-pycache")
+    if tree is not None:
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(tree), env.get("PYTHONPATH", "")) if p)
+    return env
+
+
+def run(argv: list[str], env: dict[str, str], cwd: str) -> tuple[float, str]:
+    """(CPU seconds of the child, its stderr). ``cwd`` is not the checkout: ``-m`` puts the
+    working directory first on sys.path, which would shadow ``--against``."""
+
+    def cpu() -> float:
+        ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return ru.ru_utime + ru.ru_stime
+
+    before = cpu()
+    p = subprocess.run([sys.executable, *argv], capture_output=True, text=True, env=env, cwd=cwd)
+    if p.returncode:
+        raise RuntimeError(f"{argv} failed ({p.returncode}): {p.stderr[-2000:]}")
+    return cpu() - before, p.stderr
+
+
+def importers(importtime: str, top: int = 8) -> list[tuple[int, str, str]]:
+    """The ``top`` largest imports by cumulative µs that are not inside a larger one listed:
+    (µs, module, the module importing it, or '-' for the command itself)."""
+    rows = []
+    for line in importtime.splitlines():
+        parts = line.removeprefix("import time:").split("|")
+        if len(parts) == 3 and parts[1].strip().isdigit():
+            name = parts[2].rstrip()
+            rows.append((len(name) - len(name.lstrip()), int(parts[1]), name.strip()))
+    # -X importtime prints a module after the ones it imported: the parent is the next row up a level
+    out = []
+    for i, (depth, cum, name) in enumerate(rows):
+        if depth > 4:  # two levels: the command's imports and theirs
+            continue
+        parent = next((n for d, _, n in rows[i + 1 :] if d < depth), "-")
+        out.append((cum, name, parent))
+    out.sort(reverse=True)
+    return out[:top]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("-n", type=int, default=10, help="repetitions (default 10)")
+    ap.add_argument("--against", type=Path, help="a second source tree to measure interleaved")
+    a = ap.parse_args()
+    trees: list[tuple[str, Path | None]] = [("this tree", None)]
+    if a.against is not None:
+        trees.insert(0, (str(a.against), a.against))
+    with tempfile.TemporaryDirectory() as tmp:
+        tiny = Path(tmp) / "tiny.log"
+        tiny.write_bytes(b"".join(RAV4_LOG.read_bytes().splitlines(keepends=True)[:200]))
+        cmd = ["-X", "importtime", "-m", "cvsi_can", "replay", str(tiny), "--profile", "toyota-rav4"]
+        cpu: dict[str, list[float]] = {label: [] for label, _ in trees}
+        last: dict[str, str] = {}
+        for _label, tree in trees:  # warm: the plan cache and the byte code
+            run([*cmd, "-o", str(Path(tmp) / "warm.log")], _env(tree), tmp)
+        for _ in range(a.n):
+            for label, tree in trees:
+                t, err = run([*cmd, "-o", str(Path(tmp) / "out.log")], _env(tree), tmp)
+                cpu[label].append(t)
+                last[label] = err
+        print(
+            f"start-up, {a.n} runs: python -X importtime -m cvsi_can replay TINY.log --profile toyota-rav4 -o OUT.log"
+        )
+        for label, _ in trees:
+            xs = cpu[label]
+            print(f"  {label}: median {statistics.median(xs):.3f} s CPU (min {min(xs):.3f}, max {max(xs):.3f})")
+            print("    largest imports (ms cumulative, imported by):")
+            for us, name, parent in importers(last[label]):
+                print(f"      {us / 1000:6.1f}  {name}  <- {parent}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,73 @@
+"""What a candump replay imports at start-up (docs/performance.md, start-up): checked by the
+modules a child process imports, never by timing."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+RAV4_LOG = ROOT / "tests" / "files" / "rav4" / "rav4-comma2k19-seg40.log"
+
+# packages a candump replay has no use for: python-can and cantools (the DBC plans are
+# cached), the analysis/plot stacks they or the fleet report pull in, and the simulator
+NOT_ON_THE_REPLAY_PATH = ("can", "cantools", "pandas", "matplotlib", "dask", "pyarrow", "asammdf", "cvsi_can.sim")
+
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
+
+
+def _imported(importtime_stderr: str) -> set[str]:
+    """The modules named by ``-X importtime`` (one line per module the process imported)."""
+    out = set()
+    for line in importtime_stderr.splitlines():
+        parts = line.split("|")
+        if line.startswith("import time:") and len(parts) == 3 and parts[1].strip().isdigit():
+            out.add(parts[2].strip())
+    return out
+
+
+def test_candump_replay_imports_no_can_stack_and_no_simulator(tmp_path: Path) -> None:
+    log = tmp_path / "tiny.log"
+    log.write_bytes(b"".join(RAV4_LOG.read_bytes().splitlines(keepends=True)[:200]))
+    out = tmp_path / "out.log"
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    env.pop("CVSI_CAN_NO_PLAN_CACHE", None)
+    args = [sys.executable, "-X", "importtime", "-m", "cvsi_can", "replay", str(log), "--profile", "toyota-rav4"]
+    args += ["-o", str(out)]
+    # tmp_path as the working directory: -m puts it first on sys.path, the package comes from the install
+    first = subprocess.run(args, capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr[-2000:]
+    assert "cantools" in _imported(first.stderr)  # the probe sees imports: the first run builds the plans with it
+    built = out.read_bytes()
+    assert built
+    again = subprocess.run(args, capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert again.returncode == 0, again.stderr[-2000:]
+    imported = _imported(again.stderr)
+    assert "cvsi_can.replay" in imported and "numpy" in imported
+    unwanted = sorted(m for m in imported for top in NOT_ON_THE_REPLAY_PATH if m == top or m.startswith(top + "."))
+    assert unwanted == []
+    assert out.read_bytes() == built  # the lean start writes what the first run wrote
+
+
+def test_scenario_names_of_the_cli_are_the_simulators() -> None:
+    """``simulate --scenario`` and ``bench --scenario`` offer the names without importing the simulator."""
+    from cvsi_can.cli.common import SCENARIO_NAMES
+    from cvsi_can.sim.scenarios import SCENARIOS
+
+    assert tuple(SCENARIOS) == SCENARIO_NAMES
+
+
+@pytest.mark.parametrize(
+    ("preset", "expected"),
+    [({}, "1"), ({"OPENBLAS_NUM_THREADS": "2"}, "2"), ({"OMP_NUM_THREADS": "3"}, None)],
+)
+def test_one_blas_thread_unless_asked_and_set_before_numpy(preset: dict[str, str], expected: str | None) -> None:
+    env = {k: v for k, v in os.environ.items() if k not in BLAS_THREAD_VARS} | preset
+    probe = "import os, sys; import cvsi_can.cli; print('numpy' in sys.modules, os.environ.get('OPENBLAS_NUM_THREADS'))"
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, check=True)
+    # numpy not yet imported: OpenBLAS reads the variable when numpy loads it, later would be too late
+    assert r.stdout.split() == ["False", str(expected)]
