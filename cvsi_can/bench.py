@@ -725,6 +725,8 @@ def run_realtime(
     mono = time.monotonic
     rx_t: list[float] = []
     rx_c: list[int | None] = []
+    rx_beta_rate: list[float] = []  # the daemon's SideslipRate (NaN = SNA)
+    rx_evidence: list[str] = []  # "KINEMATIC" while its KinematicEvidence bit is set
 
     def receive(until: float) -> None:
         while True:
@@ -740,6 +742,9 @@ def run_realtime(
             rx_t.append(now)
             view = dec.decode(bytes(msg.data))
             rx_c.append(int(view.cvsi) if view is not None and view.valid and view.cvsi is not None else None)
+            beta_rate = view.sideslip_rate if view is not None else None
+            rx_beta_rate.append(math.nan if beta_rate is None else beta_rate)
+            rx_evidence.append("KINEMATIC" if view is not None and view.kinematic_evidence else "")
 
     try:
         # wait until the daemon ticks on the bus, then start the car a little later
@@ -751,6 +756,8 @@ def run_realtime(
             raise RuntimeError(f"no CVSI_Status from the daemon on {interface}:{channel} within 5 s{why}")
         rx_t.clear()
         rx_c.clear()
+        rx_beta_rate.clear()
+        rx_evidence.clear()
         t_start = mono() + lead_in
         sent: list[float] = []
         frames: list[Frame] = drive.frames
@@ -786,7 +793,9 @@ def run_realtime(
         lateness=np.asarray(list(daemon.lateness_ns), dtype=float) / 1e9,
     )
     # an output received at t reflects the car up to t: put it on the drive clock
-    outputs = Outputs.from_lists((rx - t_start).tolist(), rx_c)
+    base = Outputs.from_lists((rx - t_start).tolist(), rx_c)
+    beta_rate = np.asarray(rx_beta_rate, dtype=float)
+    outputs = Outputs(base.time, base.cvsi, sideslip_rate=beta_rate, evidence=tuple(rx_evidence))
     return outputs, stats
 
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from ..config import Config
 from ..crc import e2e_crc
 from ..params import STATUS_BIT_SUFFIX, group_of
-from ..types import INPUT_GROUPS, Cvsi, EstimatorKind, TickOutput
+from ..types import INPUT_GROUPS, Cvsi, EstimatorKind, Evidence, TickOutput
 from .dbc import Encoder, load_dbc
 
 __all__ = ["StatusDecoder", "StatusView", "core_status"]
@@ -36,6 +36,8 @@ class StatusView:
     low_excitation: bool
     age: float  # s since this status
     counter: int | None = None
+    sideslip_rate: float | None = None  # rad/s, the kinematic β̇ = a_y/v − ψ̇; None = SNA / not sent
+    kinematic_evidence: bool = False  # the kinematic sideslip rate confirms a divergence
 
     @property
     def class_name(self) -> str:
@@ -132,6 +134,8 @@ class StatusDecoder:
             low_excitation=bool(raw.get("LowExcitation", 0)),
             age=0.0,
             counter=counter,
+            sideslip_rate=self._phys("SideslipRate", raw),
+            kinematic_evidence=bool(raw.get("KinematicEvidence", 0)),
         )
 
 
@@ -151,4 +155,6 @@ def core_status(out: TickOutput, age: float) -> StatusView:
         transient=out.transient,
         low_excitation=out.low_excitation,
         age=age,
+        sideslip_rate=out.sideslip_rate if math.isfinite(out.sideslip_rate) else None,
+        kinematic_evidence=out.evidence in (Evidence.CONFIRMS, Evidence.STRONG),
     )
