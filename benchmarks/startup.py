@@ -3,9 +3,9 @@
     python benchmarks/startup.py [-n 10] [--against DIR]
 
 Writes the first 200 lines of the RAV4 recording to a temp dir, replays it once (so the DBC
-plans are cached, as on any run after the first), then runs ``python -X importtime -m
-cvsi_can replay tiny.log --profile toyota-rav4 -o out.log`` ``-n`` times and prints the
-median CPU (user + system of the child, from ``getrusage(RUSAGE_CHILDREN)``) and, from the
+plans are cached, in a private cache, as on any run after the first), then runs ``python -X importtime -m
+cvsi_can replay tiny.log --profile toyota-rav4 -o out.log`` and the same without ``-X
+importtime`` ``-n`` times each and prints the median CPU (user + system of the child, from ``getrusage(RUSAGE_CHILDREN)``) and, from the
 last run's ``-X importtime``, the largest imports and who imports them. ``--against DIR``
 runs a second source tree (a directory holding a ``cvsi_can`` package, e.g. a ``git
 archive`` of an older commit, put first on ``PYTHONPATH``) interleaved with this one, so
@@ -30,8 +30,9 @@ ROOT = Path(__file__).resolve().parent.parent
 RAV4_LOG = ROOT / "tests" / "files" / "rav4" / "rav4-comma2k19-seg40.log"
 
 
-def _env(tree: Path | None) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+def _env(tree: Path | None, cache: Path) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONDONTWRITEBYTECODE", "CVSI_CAN_NO_PLAN_CACHE")}
+    env["XDG_CACHE_HOME"] = str(cache)  # the DBC plans: a private cache, warmed by the first run
     env["PYTHONPYCACHEPREFIX"] = os.path.join(tempfile.gettempdir(), "cvsi-startup-bench-pycache")
     if tree is not None:
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(tree), env.get("PYTHONPATH", "")) if p)
@@ -84,22 +85,26 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         tiny = Path(tmp) / "tiny.log"
         tiny.write_bytes(b"".join(RAV4_LOG.read_bytes().splitlines(keepends=True)[:200]))
-        cmd = ["-X", "importtime", "-m", "cvsi_can", "replay", str(tiny), "--profile", "toyota-rav4"]
+        cmd = ["-m", "cvsi_can", "replay", str(tiny), "--profile", "toyota-rav4", "-o", str(Path(tmp) / "out.log")]
+        cache = Path(tmp) / "cache"
         cpu: dict[str, list[float]] = {label: [] for label, _ in trees}
+        plain: dict[str, list[float]] = {label: [] for label, _ in trees}
         last: dict[str, str] = {}
         for _label, tree in trees:  # warm: the plan cache and the byte code
-            run([*cmd, "-o", str(Path(tmp) / "warm.log")], _env(tree), tmp)
+            run(cmd, _env(tree, cache), tmp)
         for _ in range(a.n):
             for label, tree in trees:
-                t, err = run([*cmd, "-o", str(Path(tmp) / "out.log")], _env(tree), tmp)
+                t, err = run(["-X", "importtime", *cmd], _env(tree, cache), tmp)
                 cpu[label].append(t)
                 last[label] = err
-        print(
-            f"start-up, {a.n} runs: python -X importtime -m cvsi_can replay TINY.log --profile toyota-rav4 -o OUT.log"
-        )
+                plain[label].append(run(cmd, _env(tree, cache), tmp)[0])
+        print(f"start-up, {a.n} runs: python [-X importtime] -m cvsi_can replay TINY.log --profile toyota-rav4 -o OUT")
         for label, _ in trees:
-            xs = cpu[label]
-            print(f"  {label}: median {statistics.median(xs):.3f} s CPU (min {min(xs):.3f}, max {max(xs):.3f})")
+            xs, ys = cpu[label], plain[label]
+            print(
+                f"  {label}: median {statistics.median(xs):.3f} s CPU with -X importtime (min {min(xs):.3f},"
+                f" max {max(xs):.3f}), {statistics.median(ys):.3f} s without (min {min(ys):.3f}, max {max(ys):.3f})"
+            )
             print("    largest imports (ms cumulative, imported by):")
             for us, name, parent in importers(last[label]):
                 print(f"      {us / 1000:6.1f}  {name}  <- {parent}")

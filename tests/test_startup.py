@@ -3,12 +3,15 @@ modules a child process imports, never by timing."""
 
 from __future__ import annotations
 
+import argparse
 import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from cvsi_can.cli import COMMAND_MODULES, _command_of, build_parser
 
 ROOT = Path(__file__).resolve().parent.parent
 RAV4_LOG = ROOT / "tests" / "files" / "rav4" / "rav4-comma2k19-seg40.log"
@@ -48,6 +51,7 @@ def test_candump_replay_imports_no_can_stack_and_no_simulator(tmp_path: Path) ->
     assert again.returncode == 0, again.stderr[-2000:]
     imported = _imported(again.stderr)
     assert "cvsi_can.replay" in imported and "numpy" in imported
+    assert not any(m.startswith("cvsi_can.cli.") for m in imported - {"cvsi_can.cli.replay", "cvsi_can.cli.common"})
     unwanted = sorted(m for m in imported for top in NOT_ON_THE_REPLAY_PATH if m == top or m.startswith(top + "."))
     assert unwanted == []
     assert out.read_bytes() == built  # the lean start writes what the first run wrote
@@ -71,3 +75,37 @@ def test_one_blas_thread_unless_asked_and_set_before_numpy(preset: dict[str, str
     r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, check=True)
     # numpy not yet imported: OpenBLAS reads the variable when numpy loads it, later would be too late
     assert r.stdout.split() == ["False", str(expected)]
+
+
+def _subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    actions = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    assert len(actions) == 1
+    return dict(actions[0].choices)
+
+
+def test_a_command_line_naming_a_command_builds_the_same_parser_of_it_alone() -> None:
+    whole = _subparsers(build_parser())
+    assert sorted(whole) == sorted(COMMAND_MODULES)
+    for name in COMMAND_MODULES:
+        alone = build_parser(name)
+        assert list(_subparsers(alone)) == [name]
+        assert _subparsers(alone)[name].format_help() == whole[name].format_help()
+        assert alone.format_usage() == build_parser().format_usage()  # what a top-level error prints
+
+
+@pytest.mark.parametrize(
+    ("argv", "command"),
+    [
+        (["replay", "x.log"], "replay"),
+        (["-v", "--verbose", "-vv", "fleet-report", "-h"], "fleet-report"),
+        (["fleet_report"], None),  # a module's name is not a command: the whole parser reports it
+        (["--help", "replay"], None),
+        (["--version"], None),
+        (["--verb", "replay"], None),  # an abbreviation: argparse's business
+        (["-x", "replay"], None),
+        (["--", "replay"], None),
+        ([], None),
+    ],
+)
+def test_only_a_plain_command_line_takes_the_short_way(argv: list[str], command: str | None) -> None:
+    assert _command_of(argv) == command
