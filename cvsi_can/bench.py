@@ -52,7 +52,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -537,6 +537,26 @@ def _trim(
 # --------------------------------------------------------------------------- runners (shell)
 
 
+def _ticks_with_frames(
+    frames: Sequence[Frame], us: Sequence[int], rate: float
+) -> Iterator[tuple[int, list[tuple[int, Frame]]]]:
+    """The replay's tick grid (``cvsi_can.replay``: tick k at t0 + round(k·1e6/rate) µs, t0 = the
+    first frame, up to the last) with the frames at or before each tick not yet given: the
+    offline bench runs exactly the timeline ``cvsi-can replay`` does."""
+    t0, end = us[0], us[-1]
+    i, k, n = 0, 0, len(frames)
+    while True:
+        tick = t0 + round(k * 1e6 / rate)
+        if tick > end:
+            return
+        batch = []
+        while i < n and us[i] <= tick:
+            batch.append((us[i], frames[i]))
+            i += 1
+        yield tick, batch
+        k += 1
+
+
 def run_offline(drive: Drive, config: Config) -> Outputs:
     """MonitorCore on the drive's clock, replay timeline rule (integer µs); the core's own
     episodes (:mod:`cvsi_can.events`) collected alongside."""
@@ -548,24 +568,16 @@ def run_offline(drive: Drive, config: Config) -> Outputs:
     if not frames:
         return Outputs(np.zeros(0), np.zeros(0, dtype=np.int64))
     us = [round(f.timestamp * 1e6) for f in frames]
-    t0 = us[0]
-    end = us[-1]
     times: list[float] = []
     classes: list[int | None] = []
     speeds: list[float] = []
     beta_rates: list[float] = []
     evidence: list[str] = []
     builder = EpisodeBuilder()
-    i, k, n = 0, 0, len(frames)
     feed = core.feed
-    while True:
-        tick = t0 + round(k * 1e6 / config.loop.rate)
-        if tick > end:
-            break
-        while i < n and us[i] <= tick:
-            f = frames[i]
-            feed(us[i] / 1e6, f.arbitration_id, f.data, is_extended_id=f.is_extended_id)
-            i += 1
+    for tick, batch in _ticks_with_frames(frames, us, config.loop.rate):
+        for t, f in batch:
+            feed(t / 1e6, f.arbitration_id, f.data, is_extended_id=f.is_extended_id)
         out, _ = core.tick(tick / 1e6)
         times.append(tick / 1e6)
         classes.append(int(out.cvsi) if out.valid and out.cvsi is not None else None)
@@ -575,7 +587,6 @@ def run_offline(drive: Drive, config: Config) -> Outputs:
         ev = getattr(out, "evidence", None)
         evidence.append(_evidence_name(ev))
         builder.add(out)
-        k += 1
     builder.finish()
     o = Outputs.from_lists(times, classes)
     return Outputs(
@@ -613,23 +624,15 @@ def run_eq12_raw(drive: Drive, config: Config) -> Outputs:
     if not frames:
         return Outputs(np.zeros(0), np.zeros(0, dtype=np.int64))
     us = [round(f.timestamp * 1e6) for f in frames]
-    t0, end = us[0], us[-1]
     held: dict[str, float] = {}
     wheels = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
     times: list[float] = []
     classes: list[int | None] = []
-    i, k, n = 0, 0, len(frames)
-    while True:
-        tick = t0 + round(k * 1e6 / config.loop.rate)
-        if tick > end:
-            break
-        while i < n and us[i] <= tick:
-            f = frames[i]
-            for smp in dec.decode(us[i] / 1e6, f.arbitration_id, f.data, f.is_extended_id):
+    for tick, batch in _ticks_with_frames(frames, us, config.loop.rate):
+        for t, f in batch:
+            for smp in dec.decode(t / 1e6, f.arbitration_id, f.data, f.is_extended_id):
                 held[smp.quantity] = smp.value
-            i += 1
         times.append(tick / 1e6)
-        k += 1
         if not all(w in held for w in wheels) or "steering_wheel_angle" not in held or "yaw_rate" not in held:
             classes.append(None)
             continue
