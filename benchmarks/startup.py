@@ -3,16 +3,16 @@
     python benchmarks/startup.py [-n 10] [--against DIR]
 
 Writes the first 200 lines of the RAV4 recording to a temp dir, replays it once (so the DBC
-plans are cached, in a private cache, as on any run after the first), then runs ``python -X importtime -m
-cvsi_can replay tiny.log --profile toyota-rav4 -o out.log`` and the same without ``-X
-importtime`` ``-n`` times each and prints the median CPU (user + system of the child, from ``getrusage(RUSAGE_CHILDREN)``) and, from the
-last run's ``-X importtime``, the largest imports and who imports them. ``--against DIR``
-runs a second source tree (a directory holding a ``cvsi_can`` package, e.g. a ``git
-archive`` of an older commit, put first on ``PYTHONPATH``) interleaved with this one, so
-both see the same machine load. Children import from byte code, as an installed package
-does (``PYTHONDONTWRITEBYTECODE`` is dropped, the cache goes to a temp ``PYTHONPYCACHEPREFIX``).
-``-X importtime`` itself costs some CPU: the figures are comparable with each other, and
-a little above a plain start.
+plans are cached, in a private cache, as on any run after the first), then runs ``python -X
+importtime -m cvsi_can replay tiny.log --profile toyota-rav4 -o out.log`` and the same
+without ``-X importtime``, ``-n`` times each, and prints the median CPU (user + system of
+the child, from ``getrusage(RUSAGE_CHILDREN)``) and, from the last run's ``-X importtime``,
+the largest imports and who imports them. ``--against DIR`` runs a second source tree (a
+directory holding a ``cvsi_can`` package, e.g. a ``git archive`` of an older commit, put
+first on ``PYTHONPATH``; the children run in the temp dir, so the checkout does not shadow
+it) interleaved with this one, so both see the same machine load. Children import from
+byte code, as an installed package does (``PYTHONDONTWRITEBYTECODE`` is dropped, the cache
+goes to a temp ``PYTHONPYCACHEPREFIX``).
 """
 
 from __future__ import annotations
