@@ -21,12 +21,13 @@ from __future__ import annotations
 
 import collections
 import math
+import statistics
 from typing import Any
 
 from .config import Config
 from .estimator import lowpass, lowpass_alpha
 from .io import plan
-from .io.dbc import Decoder, Encoder
+from .io.dbc import CYCLE_WINDOW, Decoder, Encoder
 from .io.diag import DiagOutput
 from .params import QUANTITIES, group_of
 from .step import StepContext, StepState, step_values
@@ -36,8 +37,10 @@ __all__ = [
     "BABBLE_FACTOR",
     "BABBLE_MARGIN",
     "DEFAULT_TIMEOUT",
+    "MEASURED_MIN_INTERVALS",
     "PLAUSIBLE_LIMITS",
     "PLAUSIBLE_RATES",
+    "REMEASURE_TICKS",
     "STUCK_MOTION",
     "STUCK_TIME",
     "MonitorCore",
@@ -52,8 +55,12 @@ _EMPTY: frozenset[str] = frozenset()
 _UNSTABLE = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))  # Cvsi.unstable
 _CLASS_KEY = {c: str(int(c)) for c in Cvsi}  # stats()["classes"] keys
 
-# staleness timeout (s) of a quantity whose DBC message gives no cycle time
+# staleness timeout (s) of a quantity whose DBC message gives no cycle time, until its cycle
+# is measured: then loop.stale_factor × the median of its last CYCLE_WINDOW sample intervals
+# (at least MEASURED_MIN_INTERVALS of them), re-read every REMEASURE_TICKS ticks
 DEFAULT_TIMEOUT = 0.5
+MEASURED_MIN_INTERVALS = 8  # as Decoder.cycle_times
+REMEASURE_TICKS = 100
 
 # |value| beyond which a decoded input is physically implausible for a road car (SI).  The
 # DBC ranges catch a corrupt raw value; these catch a wrong profile (unit, scale, sign bit)
@@ -124,7 +131,8 @@ class MonitorCore:
     Frames fed between two ticks are applied in arrival order (the latest value per
     quantity wins, with its timestamp).  At :meth:`tick`, a quantity whose latest sample is
     older than its timeout (``signals.<q>.timeout``, else ``loop.stale_factor`` × its DBC
-    cycle time, else :data:`DEFAULT_TIMEOUT`) is stale.  A stale or implausible input the
+    cycle time, else :data:`DEFAULT_TIMEOUT` until its cycle is measured from its samples,
+    then ``loop.stale_factor`` × the measured cycle) is stale.  A stale or implausible input the
     estimator needs makes the output not available (Valid = 0); ``estimator.source = auto``
     uses the lateral acceleration while the yaw rate is stale or implausible.
     """
@@ -138,6 +146,11 @@ class MonitorCore:
         self._state = StepState()
         self._quantities: tuple[str, ...] = tuple(q for q in QUANTITIES if q in config.signals.sources)
         self.timeouts: dict[str, float] = {}
+        # the inputs whose timeout waits for their measured cycle: q -> [its last sample's
+        # arrival, the intervals since]; measured here, in sample order, not by the decoder
+        # (the vectorized replay decodes a whole block before its ticks: the same frames would
+        # be measured earlier there than in the daemon or the per-frame replay)
+        self._measuring: dict[str, list[Any]] = {}
         for q in self._quantities:
             src = config.signals.sources[q]
             cycle = self.decoder.cycle_time(q)
@@ -147,6 +160,7 @@ class MonitorCore:
                 self.timeouts[q] = config.loop.stale_factor * cycle
             else:
                 self.timeouts[q] = DEFAULT_TIMEOUT
+                self._measuring[q] = [-math.inf, collections.deque(maxlen=CYCLE_WINDOW)]
         self._value: dict[str, float] = dict.fromkeys(self._quantities, _NAN)
         self._time: dict[str, float] = dict.fromkeys(self._quantities, -math.inf)
         self._limits = {q: PLAUSIBLE_LIMITS[_family(q)] for q in self._quantities}
@@ -243,6 +257,10 @@ class MonitorCore:
         if q not in samples or stop <= start:
             return
         samples[q] += stop - start
+        measuring = self._measuring
+        if measuring and q in measuring:
+            for i in range(start, stop):
+                self._arrived(measuring[q], times[i])
         rate, tol = self._rates[q]
         last = self._value[q]
         last_t = self._time[q]
@@ -290,6 +308,9 @@ class MonitorCore:
         if q not in samples:
             return
         samples[q] += 1
+        measuring = self._measuring
+        if measuring and q in measuring:
+            self._arrived(measuring[q], t)
         value = self._value
         last = value[q]
         if last == last:  # not NaN: something held to compare with
@@ -303,9 +324,33 @@ class MonitorCore:
         value[q] = x
         self._time[q] = t
 
+    @staticmethod
+    def _arrived(arrivals: list[Any], t: float) -> None:
+        """One sample of a measured input at ``t`` (every one, a rejected jump too: it arrived)."""
+        dt = t - arrivals[0]
+        arrivals[0] = t
+        if dt > 0.0 and dt != math.inf:  # (a repeated stamp, or the first sample: no interval)
+            arrivals[1].append(dt)
+
+    def _remeasure(self) -> None:
+        """``loop.stale_factor`` × the measured cycle as the timeout of each input measured so far.
+        The babble check keeps no cycle for them: a second sender shortens the measured cycle."""
+        factor = self.config.loop.stale_factor
+        changed = False
+        for q, (_, intervals) in self._measuring.items():
+            if len(intervals) >= MEASURED_MIN_INTERVALS:
+                timeout = factor * statistics.median(intervals)
+                if timeout != self.timeouts[q]:
+                    self.timeouts[q] = timeout
+                    changed = True
+        if changed:
+            self._checks = tuple((q, self.timeouts[q], *self._limits[q], self._cycles[q]) for q in self._quantities)
+
     # -- output ---------------------------------------------------------------------------
     def tick(self, now: float) -> tuple[TickOutput, bytes]:
         """Evaluate the held inputs at ``now``; returns the output and the CVSI_Status payload."""
+        if self._measuring and not self._ticks % REMEASURE_TICKS:
+            self._remeasure()
         value, time, samples, jumped = self._value, self._time, self._samples, self._jumped
         fresh: dict[str, float] = {}
         stale: list[str] = []
@@ -550,6 +595,8 @@ class MonitorCore:
             self._time[q] = -math.inf
             self._samples[q] = 0
             self._changed[q] = -math.inf
+        for arrivals in self._measuring.values():
+            arrivals[0] = -math.inf  # the next file's first sample is no interval (the measured ones stay)
         for q in self._stuck_checked:
             self._motion_range[q][:] = [_NAN, _NAN, _NAN]
         self._stuck_since.clear()

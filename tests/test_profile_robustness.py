@@ -604,7 +604,8 @@ def test_missing_cycle_time_warns_at_load_naming_message_and_fallback(
         "SteeringPinion_Data",
         "0x76",
         "steering_wheel_angle",
-        "0.5 s",
+        "0.5 s until its cycle is measured",
+        "loop.stale_factor x the measured cycle",
         "signals.steering_wheel_angle.timeout",
     ):
         assert part in text, (part, text)
@@ -746,3 +747,77 @@ def test_own_frames_echoed_back_are_neither_foreign_nor_recorded_twice(
     assert len(status_lines) == d.ticks  # one per tick, no echo
     diag_lines = [line for line in record.read_text().splitlines() if " 3E1#" in line]
     assert len(diag_lines) == d.diag_sent + d.diag_dropped  # one per CVSI_Diag tick, no echo
+
+
+# ------------------------------------------- staleness from the measured cycle (no DBC cycle time)
+
+
+def _steering_stops(db: Any, seconds: float, stop: float, steer_period: float = 0.01) -> list[tuple[float, int, bytes]]:
+    """drive(), the steering message (0x76) no longer sent from ``stop`` s on."""
+    frames = drive(db, seconds, steer_period=steer_period)
+    t0 = frames[0][0]
+    return [f for f in frames if f[1] != 0x76 or f[0] < t0 + stop]
+
+
+def _first_stale_after(outs: list[Any], t: float) -> float:
+    return next(o.time for o in outs if o.time > t and "steering_wheel_angle" in o.stale)
+
+
+def test_an_input_without_a_dbc_cycle_goes_stale_after_stale_factor_times_its_measured_cycle(
+    tmp_path: Path,
+) -> None:
+    """SteeringPinion_Data has no GenMsgCycleTime and is sent every 10 ms: once measured (the
+    core re-reads it every 100 ticks), it is stale 3 × 10 ms after it stops, not after 0.5 s."""
+    db = db_of("no_cycle_time.dbc")
+    cfg = load_config(write_profile(tmp_path, "no_cycle_time.dbc"))
+    assert cfg.loop.stale_factor == 3.0
+    frames = _steering_stops(db, 2.5, 1.5)
+    last_steer = max(t for t, i, _ in frames if i == 0x76)
+    core = MonitorCore(cfg)
+    assert core.timeouts["steering_wheel_angle"] == core_module.DEFAULT_TIMEOUT
+    outs = tick_through(core, frames)
+    assert core.timeouts["steering_wheel_angle"] == pytest.approx(0.03, abs=1e-6)
+    delay = _first_stale_after(outs, last_steer) - last_steer
+    assert 0.03 < delay <= 0.03 + 0.01 + 1e-6  # the first 100 Hz tick past the timeout
+    assert all(not o.valid for o in outs if o.time >= last_steer + delay)
+    # the yaw message keeps its DBC cycle (10 ms): untouched by the measurement
+    assert core.timeouts["yaw_rate"] == pytest.approx(0.03)
+
+
+def test_before_its_cycle_is_measured_the_fallback_timeout_holds(tmp_path: Path) -> None:
+    """Five steering frames (four intervals, fewer than the eight measured from): 0.5 s."""
+    db = db_of("no_cycle_time.dbc")
+    cfg = load_config(write_profile(tmp_path, "no_cycle_time.dbc"))
+    frames = _steering_stops(db, 1.5, 0.05)
+    last_steer = max(t for t, i, _ in frames if i == 0x76)
+    core = MonitorCore(cfg)
+    outs = tick_through(core, frames)
+    assert core.timeouts["steering_wheel_angle"] == NO_CYCLE_TIME_TIMEOUT
+    delay = _first_stale_after(outs, last_steer) - last_steer
+    assert NO_CYCLE_TIME_TIMEOUT < delay <= NO_CYCLE_TIME_TIMEOUT + 0.01 + 1e-6
+    # and a measured one is not used before the next re-reading: the first 100 ticks keep 0.5 s
+    core = MonitorCore(cfg)
+    frames = _steering_stops(db, 0.9, 0.5)  # 50 intervals, but the run ends before tick 100
+    t_stop = max(t for t, i, _ in frames if i == 0x76)
+    early = tick_through(core, frames)
+    assert early[-1].time > t_stop + 0.3 and core.timeouts["steering_wheel_angle"] == NO_CYCLE_TIME_TIMEOUT
+    assert not any("steering_wheel_angle" in o.stale for o in early if o.time > t_stop)
+
+
+def test_measured_staleness_is_the_same_in_both_replay_paths(tmp_path: Path) -> None:
+    """The vectorized replay decodes a whole block before its ticks; the cycle is measured in
+    sample order by the core, so it switches at the same tick as the per-frame path (one block,
+    and many small ones)."""
+    db = db_of("no_cycle_time.dbc")
+    cfg = load_config(write_profile(tmp_path, "no_cycle_time.dbc"))
+    log = write_log(tmp_path / "stop.log", _steering_stops(db, 2.5, 1.5))
+    results = []
+    for vectorized, chunk in ((False, 1 << 20), (True, 1 << 20), (True, 4096)):
+        csv = tmp_path / f"out-{vectorized}-{chunk}.csv"
+        s = replay_file(log, cfg, options=ReplayOptions(vectorized=vectorized, chunk_bytes=chunk), csv_out=csv)
+        assert s.vectorized == vectorized
+        results.append((csv.read_bytes(), s.stale_by_quantity))
+    assert results[1] == results[0] and results[2] == results[0]
+    # stale from 1.53 s to the end (2.49 s; and at the first tick, before any frame), not
+    # only from 1.99 s (the 0.5 s fallback)
+    assert results[0][1]["steering_wheel_angle"] == 1 + 97

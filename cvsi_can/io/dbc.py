@@ -47,10 +47,11 @@ arithmetic on arrays, in :meth:`Decoder.decode_arrays`.
 
 Cycle times: each message's ``GenMsgCycleTime`` is read at load; a needed message without one
 is named in :attr:`Decoder.warnings` (and logged once) with the fallback used (staleness
-after :data:`NO_CYCLE_TIME_TIMEOUT` s unless ``signals.<quantity>.timeout`` is set; the counter
-resynchronises after 1 s).  The interval between frames of each message is measured from
-traffic (median of the last :data:`CYCLE_WINDOW` intervals): :meth:`Decoder.cycle_times`
-reports it beside the DBC's, flagging a disagreement of more than 50 %.
+after :data:`NO_CYCLE_TIME_TIMEOUT` s, then after ``loop.stale_factor`` × the cycle the core
+measures, unless ``signals.<quantity>.timeout`` is set; the counter resynchronises after
+1 s).  The interval between frames of each message is measured from traffic (median of the
+last :data:`CYCLE_WINDOW` intervals): :meth:`Decoder.cycle_times` reports it beside the
+DBC's, flagging a disagreement of more than 50 %.
 """
 
 from __future__ import annotations
@@ -730,8 +731,9 @@ class Decoder:
             text = (
                 f"message {plan.name} (0x{plan.frame_id:X}, {', '.join(plan.names)}) has no cycle time "
                 f"(GenMsgCycleTime) in {printable(plan.dbc)}: its inputs go stale after the fallback "
-                f"{NO_CYCLE_TIME_TIMEOUT:g} s, whatever its real cycle; set {keys} "
-                f"(loop.stale_factor x its cycle time), or add the cycle time to the DBC"
+                f"{NO_CYCLE_TIME_TIMEOUT:g} s until its cycle is measured from the traffic, then after "
+                f"loop.stale_factor x the measured cycle (and no second sender on its ID is detected); "
+                f"set {keys} (loop.stale_factor x its cycle time), or add the cycle time to the DBC"
             )
             self.warnings.append(text)
         self.log_warnings()
