@@ -25,7 +25,9 @@ before the last frame.  Timestamps are made monotonic first:
 
 ``--ticks-from-log`` (a daemon's ``--record``): the frames with the output message's ID are
 not fed; each is a tick instant, and all lines before it in the file are fed before it, which
-reproduces the live output byte for byte.
+reproduces the live output byte for byte.  Frames on the output IDs that the monitor cannot
+have sent (io/output_id.py: another ECU on CVSI_Status's or CVSI_Diag's ID) are counted per ID
+in the summary, and are never ticks.
 """
 
 from __future__ import annotations
@@ -218,6 +220,11 @@ class ReplaySummary:
     foreign_output: int = 0  # ... of which no CVSI_Status (length/CRC): another ECU on the output ID
     first_foreign_us: int | None = None  # log clock of the first of them
     output_label: str = ""  # the output ID as text
+    diag_frames: int = 0  # frames on CVSI_Diag's ID (io/diag.py; 0x3E1 by default) fed as inputs
+    foreign_diag: int = 0  # ... of which no CVSI_Diag (length/CRC): another ECU on that ID
+    first_foreign_diag_us: int | None = None  # log clock of the first of them
+    diag_label: str = ""  # CVSI_Diag's ID as text ("" when the output DBC has no CVSI_Diag)
+    diag_advice: str = ""  # how to move CVSI_Diag (OutputIdWatch.advice)
     cycle_times: list[Any] = field(default_factory=list)  # Decoder.cycle_times(): measured vs DBC
     jump_rejections: dict[str, int] = field(default_factory=dict)  # the core's rate-of-change check
     classes: collections.Counter[str] = field(default_factory=collections.Counter)
@@ -281,6 +288,12 @@ class ReplaySummary:
             lines.append(
                 f"  WARNING: {self.foreign_output} frames on the output ID {self.output_label} are no CVSI_Status"
                 f" (first at {first}): another ECU sends on this ID; choose a free output.can_id"
+            )
+        if self.foreign_diag and self.first_foreign_diag_us is not None:
+            first = f"{self.first_foreign_diag_us // 1_000_000}.{self.first_foreign_diag_us % 1_000_000:06d}"
+            lines.append(
+                f"  WARNING: {self.foreign_diag} frames on the output ID {self.diag_label} are no CVSI_Diag"
+                f" (first at {first}): another ECU sends on this ID; {self.diag_advice}"
             )
         if self.output_frames > self.foreign_output:
             lines.append(
@@ -464,6 +477,11 @@ class _Engine:
         self.out_ext = self.core.encoder.is_extended_id
         self.watch = OutputIdWatch.for_encoder(self.core.encoder)  # other ECUs on the output ID
         summary.output_label = self.watch.label
+        # ... and on CVSI_Diag's ID: counted, never a --ticks-from-log tick (None: no CVSI_Diag)
+        self.diag_watch = OutputIdWatch.for_diag(self.core.diag)
+        if self.diag_watch is not None:
+            summary.diag_label = self.diag_watch.label
+            summary.diag_advice = self.diag_watch.advice
         self.frame_ids = self.core.decoder.frame_ids
         # (ID, extended) of the profile's messages: what counts as "relevant"
         self.relevant_keys = frozenset(
@@ -534,6 +552,7 @@ def _run_per_frame(eng: _Engine, frames: Iterable[tuple[bytes | None, Frame]]) -
     outputs = eng.outputs
     from_log = eng.options.ticks_from_log
     relevant_keys = eng.relevant_keys
+    diag_watch = eng.diag_watch
     offset = 0
     for raw, fr in frames:
         if s.first_us is None:
@@ -574,6 +593,12 @@ def _run_per_frame(eng: _Engine, frames: Iterable[tuple[bytes | None, Frame]]) -
                 if not eng.watch.is_status(fr.data):
                     s.first_foreign_us = fr.timestamp_us if s.first_foreign_us is None else s.first_foreign_us
                     s.foreign_output += 1
+            elif diag_watch is not None and diag_watch.matches(fr.arbitration_id, fr.is_extended_id):
+                s.diag_frames += 1
+                if not diag_watch.is_status(fr.data):
+                    if s.first_foreign_diag_us is None:
+                        s.first_foreign_diag_us = fr.timestamp_us
+                    s.foreign_diag += 1
         core.feed(
             eff / 1_000_000,
             fr.arbitration_id,
@@ -606,6 +631,8 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
     outputs = eng.outputs
     keys = np.fromiter(sorted(eng.relevant_keys), dtype=np.int64, count=len(eng.relevant_keys))
     out_key = eng.out_id | (1 << 32 if eng.out_ext else 0)
+    diag_watch = eng.diag_watch
+    diag_key = -1 if diag_watch is None else diag_watch.can_id | (1 << 32 if diag_watch.extended else 0)
     offset = 0
     for ch in chunks:
         s.blank_lines += ch.blank_lines
@@ -637,6 +664,15 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
                 s.foreign_output += int(foreign.size)
                 if s.first_foreign_us is None:
                     s.first_foreign_us = int(ch.ts_us[foreign[0]])
+        if diag_watch is not None:
+            on_diag = np.flatnonzero((row_key == diag_key) & ~special)
+            s.diag_frames += int(on_diag.size)
+            if on_diag.size:
+                foreign = on_diag[~diag_watch.status_rows(ch.payload[on_diag], ch.length[on_diag])]
+                if foreign.size:
+                    s.foreign_diag += int(foreign.size)
+                    if s.first_foreign_diag_us is None:
+                        s.first_foreign_diag_us = int(ch.ts_us[foreign[0]])
         s.error_frames += int(((flags & F_ERR) != 0).sum())
         s.remote_frames += int(((flags & F_RTR) != 0).sum())
 

@@ -514,6 +514,60 @@ def test_diag_watch_knows_its_own_frames_from_a_foreign_one(tmp_path: Path) -> N
     assert "output.dbc" in diag_w.describe(2.5)
 
 
+def _park_aid_frame() -> tuple[int, bytes]:
+    """The car's park-aid message on 0x3E1 (tests/files/oem/park_on_3e1.dbc), which the
+    user's DBC does not list: another sender on CVSI_Diag's ID."""
+    db = db_of("park_on_3e1.dbc")
+    m = db.get_message_by_name("ParkAid_Data_FD1")
+    frame_id, data = raw_frame(db, "ParkAid_Data_FD1", **{m.signals[0].name: 1})
+    assert frame_id == 0x3E1 and len(data) == 8
+    return frame_id, data
+
+
+def test_replay_reports_foreign_frames_on_the_diag_id_in_both_paths(tmp_path: Path) -> None:
+    """A 10 Hz park-aid message on 0x3E1: counted with the first one's timestamp beside the
+    CVSI_Diag frames a daemon --record carries (not counted); neither kind is fed as a tick."""
+    db = db_of("quality.dbc")
+    cfg = load_config(write_profile(tmp_path, "quality.dbc"))
+    frames = drive(db, 2.0)
+    t0 = frames[0][0]
+    fid, data = _park_aid_frame()
+    park = [(t0 + 0.3 + 0.1 * k, fid, data) for k in range(12)]
+    core = MonitorCore(cfg)
+    core.tick(t0 + 0.205)
+    own_payload = core.diag.payload  # a CVSI_Diag as the daemon sends it (the first tick carries one)
+    assert own_payload is not None
+    own = [(t0 + 0.205, 0x3E1, own_payload)]
+    log = write_log(tmp_path / "park.log", sorted(frames + park + own))
+    plain = replay_file(write_log(tmp_path / "plain.log", frames), cfg)
+    results = []
+    for vectorized in (True, False):
+        csv = tmp_path / f"park-{vectorized}.csv"
+        s = replay_file(log, cfg, options=ReplayOptions(vectorized=vectorized), csv_out=csv)
+        assert s.vectorized == vectorized
+        assert (s.diag_frames, s.foreign_diag) == (13, 12)
+        assert s.first_foreign_diag_us == round((t0 + 0.3) * 1e6)
+        assert (s.output_frames, s.foreign_output) == (0, 0)  # CVSI_Status's ID: nothing
+        text = s.format()
+        assert f"12 frames on the output ID 0x3E1 are no CVSI_Diag (first at {t0 + 0.3:.6f})" in text
+        assert "give CVSI_Diag a free ID" in text and "0x3E0 are no CVSI_Status" not in text
+        assert s.ticks == plain.ticks and s.classes == plain.classes
+        results.append(csv.read_bytes())
+    assert results[0] == results[1]
+    # --ticks-from-log: the CVSI_Status frames are the ticks, the frames on 0x3E1 never are
+    status = []
+    rec = MonitorCore(cfg)
+    for k in range(10):
+        t = t0 + 0.1 * k + 0.005
+        status.append((t, 0x3E0, rec.tick(t)[1]))
+    s = replay_file(
+        write_log(tmp_path / "rec.log", sorted(frames + park + own + status)),
+        cfg,
+        options=ReplayOptions(ticks_from_log=True),
+    )
+    assert (s.log_ticks, s.ticks, s.diag_frames, s.foreign_diag) == (10, 10, 13, 12)
+
+
 def test_daemon_withholds_only_cvsi_diag_while_another_node_uses_its_id(channel: str, config: Config) -> None:
     """python-can virtual bus: a foreign 20 Hz sender on 0x3E1: no CVSI_Diag from the monitor while
     it sends, CVSI_Status goes on all along; the status names CVSI_Diag; it resumes after."""

@@ -6,9 +6,10 @@ check (:func:`~cvsi_can.io.dbc.check_output_id`) catches an input DBC that defin
 module catches the bus that uses one anyway (a body message the DBC at hand does not list).
 One :class:`OutputIdWatch` per frame sent (:func:`watches`):
 
-* replay counts the log's frames on the output ID that are *not* a CVSI_Status the monitor
-  could have sent (wrong length, or a CRC of docs/method.md §7 that does not match; a daemon
-  ``--record`` carries valid ones) and reports their number and the first one's timestamp;
+* replay counts the log's frames on each output ID that are *not* the frame the monitor could
+  have sent there (CVSI_Status, CVSI_Diag: wrong length, or a CRC of docs/method.md §7 that
+  does not match; a daemon ``--record`` carries valid ones) and reports their number and the
+  first one's timestamp, per ID;
 * the daemon listens on its output IDs too: while another node sends on one it does not
   transmit *that* frame (two senders on one ID corrupt each other's frames and mislead every
   reader; the other frame goes on), says which in its status, and resumes when the other
