@@ -199,6 +199,11 @@ def _carry_supervision(old: MonitorCore, new: MonitorCore, full: bool) -> None:
             p.intervals.clear()
             p.intervals.extend(o.intervals)
             p.seen_last = o.seen_last
+    # ... and those the core measures for the inputs without one in the DBC (MonitorCore._remeasure)
+    for q, arrivals in new._measuring.items():
+        if q in old._measuring:
+            arrivals[0] = old._measuring[q][0]
+            arrivals[1].extend(old._measuring[q][1])
 
 
 def carry_over(old: MonitorCore, new: MonitorCore) -> str:

@@ -875,3 +875,22 @@ def test_measured_staleness_is_the_same_in_both_replay_paths(tmp_path: Path) -> 
     # stale from 1.53 s to the end (2.49 s; and at the first tick, before any frame), not
     # only from 1.99 s (the 0.5 s fallback)
     assert results[0][1]["steering_wheel_angle"] == 1 + 97
+
+
+def test_a_reload_keeps_the_cycle_the_core_measured(tmp_path: Path) -> None:
+    """SIGHUP with the inputs unchanged: the new core uses the measured 10 ms from its first
+    tick (not 0.5 s again until it has measured anew)."""
+    from cvsi_can.reload import carry_over
+
+    db = db_of("no_cycle_time.dbc")
+    cfg = load_config(write_profile(tmp_path, "no_cycle_time.dbc"))
+    old = MonitorCore(cfg)
+    frames = drive(db, 1.2)
+    tick_through(old, frames)
+    assert old.timeouts["steering_wheel_angle"] == pytest.approx(0.03, abs=1e-6)
+    new = MonitorCore(cfg)
+    carry_over(old, new)
+    last_steer = max(t for t, i, _ in frames if i == 0x76)
+    out, _ = new.tick(last_steer + 0.045)
+    assert new.timeouts["steering_wheel_angle"] == pytest.approx(0.03, abs=1e-6)
+    assert "steering_wheel_angle" in out.stale
