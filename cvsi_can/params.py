@@ -459,7 +459,10 @@ class SignalSource:
     timeout: float = field(
         default=0.0,
         metadata=meta(
-            "staleness timeout; 0 = stale_factor x the DBC cycle time (0.5 s when the DBC gives none)", "s", (0.0, 60.0)
+            "staleness timeout; 0 = stale_factor x the DBC cycle time (none in the DBC: 0.5 s until "
+            "measured, then stale_factor x the measured cycle)",
+            "s",
+            (0.0, 60.0),
         ),
     )
     invalid: tuple[int, ...] = field(
