@@ -20,6 +20,7 @@ from typing import Any
 import cantools
 import numpy as np
 import pytest
+from profile_mistakes import profile_mistakes
 
 from cvsi_can import model
 from cvsi_can.calibrate.mixed import mixed_drive
@@ -62,23 +63,9 @@ EXPECTED = {
 
 
 def mutations(cfg: Config) -> dict[str, str]:
-    """TOML bodies of the issue's profile mistakes, on top of ``cfg``'s profile."""
-    src = cfg.signals.sources
-    swapped = []
-    for a, b in (("fl", "fr"), ("rl", "rr")):
-        sa, sb = src[f"wheel_speed_{a}"].signal[0], src[f"wheel_speed_{b}"].signal[0]
-        swapped.append(f'[signals.wheel_speed_{a}]\nsignal = "{sb}"\n[signals.wheel_speed_{b}]\nsignal = "{sa}"\n')
-    i_st = cfg.vehicle.steering_ratio
-    return {
-        "yaw_sign": f"[signals.yaw_rate]\nsign = {-src['yaw_rate'].sign}\n",
-        "steering_sign": f"[signals.steering_wheel_angle]\nsign = {-src['steering_wheel_angle'].sign}\n",
-        "ay_sign": f"[signals.lateral_accel]\nsign = {-src['lateral_accel'].sign}\n",
-        "steering_rad": '[signals.steering_wheel_angle]\nunit = "rad"\n',
-        "wheel_m_s": "".join(f'[signals.wheel_speed_{c}]\nunit = "m/s"\n' for c in ("fl", "fr", "rl", "rr")),
-        "ratio_x2": f"[vehicle]\nsteering_ratio = {2 * i_st}\n",
-        "ratio_half": f"[vehicle]\nsteering_ratio = {0.5 * i_st}\n",
-        "wheel_order": "".join(swapped),
-    }
+    """The issue's eight profile mistakes (calibrate also checks km/h read as rad/s, which the
+    online unit check does not separate from a tyre-radius error)."""
+    return {k: v for k, v in profile_mistakes(cfg).items() if k != "wheel_rad_s"}
 
 
 def mutated(tmp: Path, cfg: Config, name: str) -> Config:
