@@ -45,6 +45,7 @@ pytestmark = pytest.mark.socketcan
 
 CVSI_DBC = REPO / "cvsi_can" / "dbc" / "cvsi.dbc"
 STATUS_ID = 0x3E0  # CVSI_Status in dbc/cvsi.dbc (both shipped profiles broadcast it)
+DIAG_ID = 0x3E1  # CVSI_Diag, the online learner's frame, every 10th tick
 RAV4_LOG = RAV4_DATA / "rav4-comma2k19-seg40.log"  # comma2k19 (comma.ai), MIT licence
 RAV4_IDS = (0x024, 0x025, 0x0AA)  # KINEMATICS, STEER_ANGLE_SENSOR, WHEEL_SPEEDS
 DEFAULT_IDS = (0x0C2, 0x130, 0x1A0)  # SteeringWheel, ESP_Sensors, WheelSpeeds
@@ -82,10 +83,19 @@ def decode_status(frames: list[Frame], *, counter_gaps: int = 0) -> list[dict[st
     return decoded
 
 
-def recorded(record: Path) -> tuple[list[Frame], list[Frame]]:
-    """(frames the daemon fed to its core, CVSI_Status frames it produced), from --record."""
+def recorded(record: Path) -> tuple[list[Frame], list[Frame], list[Frame]]:
+    """(frames the daemon fed to its core, CVSI_Status and CVSI_Diag frames it produced), from --record."""
     frames = vcan_tools.parse_candump_l(record.read_text())
-    return [f for f in frames if f.arbitration_id != STATUS_ID], [f for f in frames if f.arbitration_id == STATUS_ID]
+    ours = (STATUS_ID, DIAG_ID)
+    return (
+        [f for f in frames if f.arbitration_id not in ours],
+        [f for f in frames if f.arbitration_id == STATUS_ID],
+        [f for f in frames if f.arbitration_id == DIAG_ID],
+    )
+
+
+def by_id(frames: list[Frame], can_id: int) -> list[bytes]:
+    return [f.data for f in frames if f.arbitration_id == can_id]
 
 
 def lost_frames(fed: list[Frame], played: list[Frame]) -> int:
@@ -98,12 +108,12 @@ def lost_frames(fed: list[Frame], played: list[Frame]) -> int:
 
 
 def run_daemon_on(log: Path, profile: str, ids: tuple[int, ...], work: Path) -> tuple[list[Frame], Path, int, str]:
-    """Daemon on vcan0 while canplayer plays ``log``: (candump's CVSI_Status, --record, input
-    frames played, the daemon's closing summary line)."""
+    """Daemon on vcan0 while canplayer plays ``log``: (candump's CVSI_Status and CVSI_Diag,
+    --record, input frames played, the daemon's closing summary line)."""
     record = work / "record.log"
     played = sum(1 for f in vcan_tools.parse_candump_l(log.read_text()) if f.arbitration_id in ids)
     t = [time.monotonic()]
-    dump = Candump(work / "candump.log", ids=[STATUS_ID])
+    dump = Candump(work / "candump.log", ids=[STATUS_ID, DIAG_ID])
     try:
         with DaemonProc(work, "--profile", profile, "--record", str(record)) as daemon:
             t.append(time.monotonic())
@@ -155,7 +165,7 @@ def check_live_against_replay(
     """The whole chain on one drive; returns (live, replay) class histograms over valid ticks."""
     on_wire, record, played, summary = run_daemon_on(drive, profile, ids, work)
 
-    fed, produced = recorded(record)
+    fed, produced, produced_diag = recorded(record)
     # kernel filters at work: only the profile's frames reach the core, in order, none invented
     lost = lost_frames(fed, [f for f in vcan_tools.parse_candump_l(drive.read_text()) if f.arbitration_id in ids])
     # the daemon lost none of the frames it received: every one is in its record
@@ -165,9 +175,11 @@ def check_live_against_replay(
         f"{drive.name}: {played} input frames played, {len(fed)} fed to the core, {lost} dropped by the kernel "
         f"before the daemon read them; {missed} missed ticks; {tick_jitter(produced)}"
     )
-    # on the wire (candump) = what the daemon says it produced, frame for frame
-    assert [f.data for f in on_wire] == [f.data for f in produced]
-    status = decode_status(on_wire)
+    # on the wire (candump) = what the daemon says it produced, frame for frame, for both frames
+    assert by_id(on_wire, STATUS_ID) == [f.data for f in produced]
+    assert by_id(on_wire, DIAG_ID) == [f.data for f in produced_diag] and produced_diag
+    assert abs(len(produced_diag) - len(produced) / 10) <= 1  # one CVSI_Diag every 10th tick
+    status = decode_status([f for f in on_wire if f.arbitration_id == STATUS_ID])
     # Mid-drive ticks that are not valid: inputs went stale because the daemon's loop stalled
     # longer than the staleness timeout (3 cycle times, 30 ms). Natively that is ~0; under
     # emulation it reaches tens of percent, so it is printed, not asserted.
@@ -181,7 +193,9 @@ def check_live_against_replay(
     vcan_tools.run_cli(
         ["replay", str(record), "--profile", profile, "--ticks-from-log", "-o", str(again)], work / "replay-ticks.out"
     )
-    assert [f.data for f in vcan_tools.parse_candump_l(again.read_text())] == [f.data for f in on_wire]
+    replayed = vcan_tools.parse_candump_l(again.read_text())
+    for can_id in (STATUS_ID, DIAG_ID):
+        assert by_id(replayed, can_id) == by_id(on_wire, can_id), hex(can_id)
 
     # tick phase only: a user's replay of the daemon's record, ticking at t0 + k/rate on the
     # record's clock, against what candump saw
