@@ -275,6 +275,12 @@ def test_vectorized_reader_equals_exact_reader(tmp_path: Path, log: tuple[bytes,
     text, _ = log
     p = tmp_path / "x.log"
     p.write_bytes(text)
+    _assert_readers_agree(p, chunk)
+
+
+def _assert_readers_agree(p: Path, chunk: int) -> None:
+    """The vectorized reader (``chunk``-byte blocks) gives the exact reader's frames, or its error,
+    and with skip_bad the same frames and the same bad-line record."""
     exact_err = vec_err = None
     try:
         exact = list(iter_frames(p))
@@ -409,18 +415,4 @@ def uniform_log(draw: st.DrawFn) -> bytes:
 def test_vectorized_reader_equals_exact_reader_on_uniform_blocks(tmp_path: Path, text: bytes) -> None:
     p = tmp_path / "u.log"
     p.write_bytes(text)
-    exact_err = vec_err = None
-    try:
-        exact = list(iter_frames(p))
-    except CandumpError as e:
-        exact_err = str(e)
-    try:
-        vec = _vectorized(p, 1 << 20, False, None)
-    except CandumpError as e:
-        vec_err = str(e)
-    assert exact_err == vec_err
-    if exact_err is None:
-        assert vec == exact
-    b1, b2 = BadLines(), BadLines()
-    assert _vectorized(p, 1 << 20, True, b2) == list(iter_frames(p, skip_bad=True, bad=b1))
-    assert b1 == b2
+    _assert_readers_agree(p, 1 << 20)
