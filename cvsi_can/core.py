@@ -22,7 +22,7 @@ from __future__ import annotations
 import collections
 import math
 import statistics
-from typing import Any
+from typing import Any, TypeVar
 
 from .config import Config
 from .estimator import lowpass, lowpass_alpha
@@ -50,6 +50,7 @@ __all__ = [
 ]
 
 _NAN = math.nan
+_V = TypeVar("_V")
 _WHEELS = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
 _EMPTY: frozenset[str] = frozenset()
 _UNSTABLE = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))  # Cvsi.unstable
@@ -123,6 +124,12 @@ SLIDE_TIME = 0.5  # s
 
 
 _family = group_of  # the one quantity -> group map: params.QUANTITY_GROUP
+
+
+def _refill(mine: dict[str, _V], theirs: dict[str, _V]) -> None:
+    """``mine`` gets ``theirs``'s items in place (the check plans hold references to ``mine``)."""
+    mine.clear()
+    mine.update(theirs)
 
 
 class MonitorCore:
@@ -609,6 +616,36 @@ class MonitorCore:
         self._jumped.clear()
         self._last_tick = math.nan
         self.decoder.reset()
+
+    def adopt_supervision(self, old: MonitorCore, full: bool) -> None:
+        """The per-input supervision of ``old`` into this core (same inputs, same vehicle: a
+        reload, ``reload.carry_over``): the held values and their times (staleness), when each
+        last changed (the frozen and stuck timers), the inputs found stuck or frozen, the motion
+        filters and snapshots the stuck check compares with, the tick clock (the babble check's
+        interval), the measured cycle times; ``full`` (the step state is carried too): the last
+        output and the slide timer the steering checks read.  The dicts and lists are filled in
+        place: the check plans hold references to them."""
+        _refill(self._value, old._value)
+        _refill(self._time, old._time)
+        _refill(self._changed, old._changed)
+        _refill(self._samples, old._samples)
+        _refill(self._stuck_since, old._stuck_since)
+        _refill(self._frozen, old._frozen)
+        self._jumped.clear()
+        self._jumped.update(old._jumped)
+        for q, snap in self._motion_range.items():
+            snap[:] = old._motion_range[q]
+        self._motion_yaw, self._motion_ay, self._motion_wheels = old._motion_yaw, old._motion_ay, old._motion_wheels
+        self._stuck_elapsed, self._stuck_alpha = old._stuck_elapsed, old._stuck_alpha
+        self._last_tick = old._last_tick
+        if full:
+            self._last, self._slide_since = old._last, old._slide_since
+        self.decoder.adopt_cycle_times(old.decoder)
+        # ... and those this core measures for the inputs without one in the DBC (_remeasure)
+        for q, arrivals in self._measuring.items():
+            if q in old._measuring:
+                arrivals[0] = old._measuring[q][0]
+                arrivals[1].extend(old._measuring[q][1])
 
     @property
     def state(self) -> StepState:

@@ -24,7 +24,6 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 from .config import Config
 from .core import MonitorCore, StepState
@@ -161,51 +160,6 @@ class Reloader:
         return result
 
 
-def _decoding(core: MonitorCore) -> dict[str, tuple[Any, ...]]:
-    """Per input, what its held values mean: the message (name, DBC, ID, length) and how the
-    quantity is read from it (signal codecs, unit factor, sign, invalid values, quality)."""
-    found: dict[str, tuple[Any, ...]] = {}
-    for q, plan in core.decoder._by_quantity.items():
-        qplan = next(p for p in plan.quantities if p.quantity == q)
-        found[q] = (plan.name, plan.dbc, plan.frame_id, plan.extended, plan.length, qplan)
-    return found
-
-
-def _carry_supervision(old: MonitorCore, new: MonitorCore, full: bool) -> None:
-    """The per-input supervision of ``old`` into ``new`` (same inputs, same vehicle): the held
-    values and their times (staleness), when each last changed (the frozen and stuck timers),
-    the inputs found stuck or frozen, the motion filters and snapshots the stuck check compares
-    with, the tick clock (the babble check's interval); ``full`` (the step state is carried
-    too): the last output and the slide timer the steering checks read.  The dicts and lists
-    are filled in place: the core's check plans hold references to them."""
-    for name in ("_value", "_time", "_changed", "_samples", "_stuck_since", "_frozen"):
-        mine: dict[str, Any] = getattr(new, name)
-        mine.clear()
-        mine.update(getattr(old, name))
-    new._jumped.clear()
-    new._jumped.update(old._jumped)
-    for q, snap in new._motion_range.items():
-        snap[:] = old._motion_range[q]
-    new._motion_yaw, new._motion_ay, new._motion_wheels = old._motion_yaw, old._motion_ay, old._motion_wheels
-    new._stuck_elapsed, new._stuck_alpha = old._stuck_elapsed, old._stuck_alpha
-    new._last_tick = old._last_tick
-    if full:
-        new._last, new._slide_since = old._last, old._slide_since
-    # the measured cycle times (Decoder.cycle_times) go on too
-    theirs_by_key = {(p.name, p.dbc): p for p in old.decoder._plans.values()}
-    for p in new.decoder._plans.values():
-        o = theirs_by_key.get((p.name, p.dbc))
-        if o is not None:
-            p.intervals.clear()
-            p.intervals.extend(o.intervals)
-            p.seen_last = o.seen_last
-    # ... and those the core measures for the inputs without one in the DBC (MonitorCore._remeasure)
-    for q, arrivals in new._measuring.items():
-        if q in old._measuring:
-            arrivals[0] = old._measuring[q][0]
-            arrivals[1].extend(old._measuring[q][1])
-
-
 def carry_over(old: MonitorCore, new: MonitorCore) -> str:
     """Hand what the running core has learnt to the core that replaces it; returns what was kept.
 
@@ -236,13 +190,13 @@ def carry_over(old: MonitorCore, new: MonitorCore) -> str:
     oc, nc = old.config, new.config
     kept = ["counter"]
     same_vehicle = oc.vehicle == nc.vehicle
-    before, after = _decoding(old), _decoding(new)
+    before, after = old.decoder.input_decoding(), new.decoder.input_decoding()
     same_inputs = same_vehicle and before == after
     full = same_inputs and oc.estimator == nc.estimator and oc.classifier == nc.classifier
     if new.diag.adopt(old.diag, learnt=same_inputs):
         kept.append("learnt vch2 and offsets")
     if same_inputs:
-        _carry_supervision(old, new, full)
+        new.adopt_supervision(old, full)
         kept.append("input supervision (staleness, frozen/stuck timers, cycle times)")
     if full:
         new.state = old.state

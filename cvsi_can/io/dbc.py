@@ -815,6 +815,26 @@ class Decoder:
             out.append(CycleTime(p.name, p.dbc, p.names, p.cycle_time, measured))
         return out
 
+    def input_decoding(self) -> dict[str, tuple[Any, ...]]:
+        """Per input, what its held values mean: the message (name, DBC, ID, length) and how the
+        quantity is read from it (signal codecs, unit factor, sign, invalid values, quality).
+        Equal for two decoders = a value held by one means the same in the other (a reload)."""
+        found: dict[str, tuple[Any, ...]] = {}
+        for q, plan in self._by_quantity.items():
+            qplan = next(p for p in plan.quantities if p.quantity == q)
+            found[q] = (plan.name, plan.dbc, plan.frame_id, plan.extended, plan.length, qplan)
+        return found
+
+    def adopt_cycle_times(self, old: Decoder) -> None:
+        """The intervals ``old`` measured for each message this decoder reads too (a reload)."""
+        theirs_by_key = {(p.name, p.dbc): p for p in old._plans.values()}
+        for p in self._plans.values():
+            o = theirs_by_key.get((p.name, p.dbc))
+            if o is not None:
+                p.intervals.clear()
+                p.intervals.extend(o.intervals)
+                p.seen_last = o.seen_last
+
     def message_of(self, quantity: str) -> str | None:
         plan = self._by_quantity.get(quantity)
         return None if plan is None else plan.name
