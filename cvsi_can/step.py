@@ -34,7 +34,7 @@ from .params import ClassifierParams, EstimatorParams
 from .record import Record
 from .types import Cvsi, EstimatorKind, Evidence, TickOutput
 
-__all__ = ["CONTRADICTION_TIME", "StepContext", "StepState", "step_values"]
+__all__ = ["CONTRADICTION_TIME", "StepContext", "StepKernel", "StepState", "step_values"]
 
 _NAN = math.nan
 
@@ -429,3 +429,95 @@ def step_values(
         evidence,
     )
     return new_state, out
+
+
+class StepKernel:
+    """The step as one object on its own state: what :func:`step_values` does, without handing
+    the state in and out each tick (issue 15, build step 1).  The shell keeps one per core.
+
+    ``step`` advances the state by one tick and returns its output; ``save`` remembers the
+    state, ``restore`` goes back to what ``save`` remembered (the shell re-steps a tick from the
+    previous state when a frozen input vetoes an unstable class); ``state`` is a
+    :class:`StepState` snapshot and ``load`` replaces the state by one (reload carry-over,
+    the tests).  ``speed`` .. ``lateral_accel`` (the conditioned inputs) and ``cvsi`` (the
+    reported class) are the state's values the shell reads every tick.
+    """
+
+    def __init__(self, ctx: StepContext, state: StepState | None = None) -> None:
+        self.ctx: Final[StepContext] = ctx
+        self._state: StepState = state if state is not None else StepState()
+        self._saved: StepState = self._state
+
+    def step(
+        self,
+        now: float,
+        steering_wheel_angle: float,
+        wheel_speed_fl: float,
+        wheel_speed_fr: float,
+        wheel_speed_rl: float,
+        wheel_speed_rr: float,
+        yaw_rate: float,
+        lateral_accel: float,
+        stale: frozenset[str],
+        implausible: frozenset[str],
+    ) -> TickOutput:
+        """One tick (the arguments of :func:`step_values` after its state)."""
+        self._state, out = step_values(
+            self._state,
+            now,
+            steering_wheel_angle,
+            wheel_speed_fl,
+            wheel_speed_fr,
+            wheel_speed_rl,
+            wheel_speed_rr,
+            yaw_rate,
+            lateral_accel,
+            stale,
+            implausible,
+            self.ctx,
+        )
+        return out
+
+    def save(self) -> None:
+        """Remember the current state (one slot: the next ``save`` replaces it)."""
+        self._saved = self._state
+
+    def restore(self) -> None:
+        """Go back to the state the last ``save`` remembered."""
+        self._state = self._saved
+
+    @property
+    def state(self) -> StepState:
+        """The current state as an immutable :class:`StepState`."""
+        return self._state
+
+    def load(self, state: StepState) -> None:
+        """Continue from ``state`` (the saved slot is left as it was)."""
+        self._state = state
+
+    # the state's values the shell reads every tick (io/diag.DiagOutput.tick, the stuck check)
+    @property
+    def speed(self) -> float:
+        return self._state.speed
+
+    @property
+    def steering_wheel_angle(self) -> float:
+        return self._state.steering_wheel_angle
+
+    @property
+    def yaw_rate(self) -> float:
+        return self._state.yaw_rate
+
+    @property
+    def lateral_accel(self) -> float:
+        return self._state.lateral_accel
+
+    @property
+    def cvsi(self) -> Cvsi | None:
+        """The class reported last tick (None: not available)."""
+        return self._state.classifier.cvsi
+
+    @property
+    def unstable(self) -> bool:
+        """The class reported last tick is unstable (−1, 4, 5)."""
+        return self._state.classifier.cvsi in _UNSTABLE
