@@ -61,11 +61,11 @@ from .io.candump import (
     iter_frames,
     timestamp_to_us,
 )
-from .io.diag import DiagOutput
 from .io.logs import FOREIGN_FORMATS, foreign_frames, foreign_suffix
 from .io.output_id import OutputIdWatch
-from .io.outputs import STDIO, OutputFile, OutputSet, printable
+from .io.outputs import STDIO, printable
 from .learner import learned_vch2
+from .replay_outputs import CSV_EXTRA, CSV_HEADER, ReplayOutputs
 from .types import Cvsi, TickOutput
 
 __all__ = [
@@ -80,11 +80,6 @@ __all__ = [
     "replay_frames",
 ]
 
-CSV_HEADER = "time,speed,steering_wheel_angle,yaw_rate,lateral_accel,vch2,cvsi,valid"
-# appended after the contract's columns: the kinematic sideslip rate β̇ (rad/s, empty when
-# unavailable) and the kinematic evidence (types.Evidence: 0 unavailable, 1 none, 2 confirms,
-# 3 strong, 4 yaw sensor contradicted)
-CSV_EXTRA = "sideslip_rate,evidence"
 CANDUMP_SUFFIXES = (".log", ".candump", ".txt")
 DEFAULT_MAX_GAP = 2.0  # s
 MAX_MAX_GAP = 3600.0  # s: a larger "gap" would tick through hours of a paused logger one by one
@@ -321,146 +316,13 @@ class ReplaySummary:
         return "\n".join(lines)
 
 
-# --------------------------------------------------------------------------- outputs
-
-
-def _fmt_float(x: float | None) -> str:
-    if x is None or math.isnan(x):
-        return ""
-    return repr(float(x))
-
-
-def _stamps(log_us: np.ndarray) -> list[str]:
-    """``SECONDS.MICROSECONDS`` of each tick (as :meth:`_Outputs.tick` writes it)."""
-    sec, frac = np.divmod(log_us, 1_000_000)
-    return [f"{s}.{f:06d}" for s, f in zip(sec.tolist(), frac.tolist(), strict=True)]
-
-
-def _status_lines(stamps: list[str], middle: str, payloads: list[bytes]) -> str:
-    """``(STAMP) CHANNEL ID#HEX`` lines, the hex of the whole block in one call."""
-    n = 2 * len(payloads[0])
-    if any(2 * len(p) != n for p in payloads):  # (the encoder's length is fixed; kept general)
-        return "".join(f"({t}{middle}{p.hex().upper()}\n" for t, p in zip(stamps, payloads, strict=True))
-    hexed = b"".join(payloads).hex().upper()
-    return "".join(f"({t}{middle}{hexed[i * n : (i + 1) * n]}\n" for i, t in enumerate(stamps))
-
-
-_CVSI_TEXT = {int(c): str(int(c)) for c in Cvsi}
-_NAN = math.nan
-
-
-_CSV_ROW = "%s,%r,%r,%r,%r,%r,%s,%s,%r,%s\n"  # the float columns by repr (%r), as _fmt_float
-
-
-def _csv_rows(stamps: list[str], outs: list[TickOutput]) -> str:
-    """The CSV rows of a block of ticks (byte for byte :meth:`_Outputs.tick`'s): the columns
-    gathered per block, each row one %-format (``repr`` per float, in C), then every ``nan``
-    field emptied at once (a NaN's repr is ``nan``; no other field after a comma starts so)."""
-    valid = [bool(o.valid) and o.cvsi is not None for o in outs]
-    cvsi = [
-        _CVSI_TEXT.get(int(o.cvsi), str(int(o.cvsi))) if v and o.cvsi is not None else ""
-        for o, v in zip(outs, valid, strict=True)
-    ]
-    rows = zip(
-        stamps,
-        map(float, [o.speed for o in outs]),
-        map(float, [o.steering_wheel_angle for o in outs]),
-        map(float, [o.yaw_rate for o in outs]),
-        map(float, [o.lateral_accel for o in outs]),
-        map(float, [_NAN if o.vch2 is None else o.vch2 for o in outs]),
-        cvsi,
-        ["1" if v else "0" for v in valid],
-        map(float, [o.sideslip_rate for o in outs]),
-        [str(int(o.evidence)) for o in outs],
-        strict=True,
-    )
-    return "".join([_CSV_ROW % row for row in rows]).replace(",nan", ",")
-
-
-class _Outputs:
-    """The -o candump log (status frames, optionally merged with the input) and the CSV."""
-
-    diag: DiagOutput | None = None  # the core's CVSI_Diag source (set by _Engine): its frames go to -o too
-
-    def __init__(self, log_path: str | None, csv_path: str | None, merge: bool, can_id: int, extended: bool) -> None:
-        # one run's outputs commit together or not at all (cvsi_can.io.outputs)
-        self.set = OutputSet()
-        self.log: OutputFile | None = self.set.open(log_path) if log_path else None
-        self.csv: OutputFile | None = self.set.open(csv_path) if csv_path else None
-        if self.csv is not None:
-            self.csv.write(CSV_HEADER + "," + CSV_EXTRA + "\n")
-        self.merge = merge and self.log is not None
-        self.channel = "can0"
-        self.ident = f"{can_id:08X}" if extended else f"{can_id:03X}"
-        self._lines: list[str] = []
-        # ``on_tick(log_us, out, payload)`` after each tick's outputs (cvsi_can.fleet)
-        self.on_tick: Callable[[int, TickOutput, bytes], None] | None = None
-
-    def tick(self, log_us: int, out: TickOutput, payload: bytes) -> None:
-        sec, frac = divmod(log_us, 1_000_000)
-        ts = f"{sec}.{frac:06d}"
-        if self.log is not None:
-            self.log.write(f"({ts}) {self.channel} {self.ident}#{payload.hex().upper()}\n")
-            if self.diag is not None:  # CVSI_Diag, at the tick the daemon sends it
-                for _, p in self.diag.drain():
-                    self.log.write(f"({ts}) {self.channel} {self.diag.ident}#{p.hex().upper()}\n")
-        if self.csv is not None:
-            valid = bool(out.valid) and out.cvsi is not None
-            cvsi = str(int(out.cvsi)) if valid and out.cvsi is not None else ""
-            self.csv.write(
-                f"{ts},{_fmt_float(out.speed)},{_fmt_float(out.steering_wheel_angle)},{_fmt_float(out.yaw_rate)},"
-                f"{_fmt_float(out.lateral_accel)},{_fmt_float(out.vch2)},{cvsi},{int(valid)},"
-                f"{_fmt_float(out.sideslip_rate)},{int(out.evidence)}\n"
-            )
-        if self.on_tick is not None:
-            self.on_tick(log_us, out, payload)
-
-    def ticks(self, log_us: np.ndarray, outs: list[TickOutput], payloads: list[bytes]) -> None:
-        """:meth:`tick` for a block of ticks, formatted per block (the same bytes)."""
-        if not outs:
-            return
-        stamps = _stamps(log_us)
-        if self.log is not None:
-            text = _status_lines(stamps, f") {self.channel} {self.ident}#", payloads)
-            if self.diag is not None:  # each CVSI_Diag line after its tick's status line
-                text = self._with_diag(text, stamps)
-            self.log.write(text)
-        if self.csv is not None:
-            self.csv.write(_csv_rows(stamps, outs))
-        if self.on_tick is not None:
-            on_tick = self.on_tick
-            for t, out, payload in zip(log_us.tolist(), outs, payloads, strict=True):
-                on_tick(t, out, payload)
-
-    def _with_diag(self, text: str, stamps: list[str]) -> str:
-        assert self.diag is not None
-        sent = self.diag.drain()
-        if not sent:
-            return text
-        lines = text.splitlines(keepends=True)
-        for j, p in reversed(sent):  # (tick ordinal in the block, payload)
-            lines.insert(j + 1, f"({stamps[j]}) {self.channel} {self.diag.ident}#{p.hex().upper()}\n")
-        return "".join(lines)
-
-    def input_text(self, text: str) -> None:
-        """Input lines (merge), each ending in a newline."""
-        if self.merge and self.log is not None:
-            self.log.write(text)
-
-    def commit(self) -> list[str]:
-        return [("<stdout>" if p == STDIO else p) for p in self.set.commit()]
-
-    def abort(self) -> None:
-        self.set.abort()
-
-
 # --------------------------------------------------------------------------- engine
 
 
 class _Engine:
     """Shared tick bookkeeping of both paths."""
 
-    def __init__(self, config: Config, options: ReplayOptions, outputs: _Outputs, summary: ReplaySummary) -> None:
+    def __init__(self, config: Config, options: ReplayOptions, outputs: ReplayOutputs, summary: ReplaySummary) -> None:
         self.core = MonitorCore(config)
         self.options = options
         self.outputs = outputs
@@ -741,7 +603,7 @@ def _feed_special(core: MonitorCore, ch: FrameChunk, rows: np.ndarray, eff: np.n
         )
 
 
-def _merge_lines(outputs: _Outputs, ch: FrameChunk, lo: int, hi: int) -> None:
+def _merge_lines(outputs: ReplayOutputs, ch: FrameChunk, lo: int, hi: int) -> None:
     if hi > lo:
         outputs.input_text("".join(ch.raw(i).decode("ascii") + "\n" for i in range(lo, hi)))
 
@@ -861,7 +723,7 @@ def replay_file(
     summary = ReplaySummary(display_name(name))
     started = time.perf_counter()
     core_probe = _probe_output(config)
-    outputs = _Outputs(
+    outputs = ReplayOutputs(
         os.fspath(log_out) if log_out else None,
         os.fspath(csv_out) if csv_out else None,
         opts.merge,
@@ -894,7 +756,7 @@ def replay_frames(
     """Per-frame replay of in-memory frames (tests, tools); ``on_tick(log_us, out, payload)``."""
     opts = options or ReplayOptions()
     summary = ReplaySummary("<frames>")
-    outputs = _Outputs(
+    outputs = ReplayOutputs(
         os.fspath(log_out) if log_out else None,
         os.fspath(csv_out) if csv_out else None,
         opts.merge,

@@ -600,11 +600,11 @@ def test_replaying_a_replay_notes_the_output_frames(default: Config, tmp_path: P
 
 def test_block_csv_rows_equal_the_per_tick_rows_on_edge_values(tmp_path: Path) -> None:
     """The block formatter (_csv_rows: %r per float, 'nan' emptied per block) writes what the
-    per-tick one (_Outputs.tick: _fmt_float per field) writes, on the values where float
+    per-tick one (ReplayOutputs.tick: _fmt_float per field) writes, on the values where float
     formatting differs: NaN, None, ±inf, -0.0, exponents, an int that must print as a float."""
     import numpy as np
 
-    from cvsi_can import replay as r
+    from cvsi_can import replay_outputs as ro
     from cvsi_can.types import Cvsi, EstimatorKind, Evidence, TickOutput
 
     edge: list[Any] = [math.nan, math.inf, -math.inf, -0.0, 0.0, 1e16, 1.5e-5, 1e-4, 123456789.125, 3, -2.5]
@@ -630,12 +630,72 @@ def test_block_csv_rows_equal_the_per_tick_rows_on_edge_values(tmp_path: Path) -
             )
         )
     log_us = np.arange(300, dtype=np.int64) * 10_000 + 1_700_000_000_000_000
-    per_tick = r._Outputs(None, str(tmp_path / "a.csv"), False, 0x3E0, False)
+    per_tick = ro.ReplayOutputs(None, str(tmp_path / "a.csv"), False, 0x3E0, False)
     for t, o in zip(log_us.tolist(), outs, strict=True):
         per_tick.tick(t, o, b"\0" * 8)
     per_tick.commit()
-    block = r._Outputs(None, str(tmp_path / "b.csv"), False, 0x3E0, False)
+    block = ro.ReplayOutputs(None, str(tmp_path / "b.csv"), False, 0x3E0, False)
     block.ticks(log_us, outs, [b"\0" * 8] * 300)
     block.commit()
     assert (tmp_path / "b.csv").read_bytes() == (tmp_path / "a.csv").read_bytes()
     assert b",," in (tmp_path / "a.csv").read_bytes() and b"inf" in (tmp_path / "a.csv").read_bytes()
+
+
+class _Drained:
+    """A CVSI_Diag source with a fixed schedule: the payloads 'sent' at given ticks."""
+
+    ident = "3E1"
+
+    def __init__(self, sent: dict[int, bytes]) -> None:
+        self.sent = sent
+        self.k = 0  # ticks seen by the per-tick writer
+        self.block: list[tuple[int, bytes]] = []
+
+    def drain(self) -> list[tuple[int, bytes]]:
+        if self.block:
+            out, self.block = self.block, []
+            return out
+        p = self.sent.get(self.k)
+        self.k += 1
+        return [] if p is None else [(0, p)]
+
+
+@pytest.mark.parametrize(
+    ("start_us", "step_us"),
+    [
+        (1_700_000_000_000_000, 10_000),  # a real clock: one width
+        (9_990_000, 1_000),  # seconds 9 -> 10: the stamps change width inside the block
+        (0, 333),  # from zero, microseconds that are not a round step
+    ],
+)
+def test_block_status_lines_equal_the_per_tick_lines(tmp_path: Path, start_us: int, step_us: int) -> None:
+    """The block writer's -o lines (one byte matrix per block: stamp digits, payload hex) are
+    the per-tick writer's, with each CVSI_Diag line after its tick's status line."""
+    import numpy as np
+
+    from cvsi_can import replay_outputs as ro
+    from cvsi_can.types import EstimatorKind, TickOutput
+
+    rng = random.Random(5)
+    n = 40
+    payloads = [bytes(rng.randrange(256) for _ in range(8)) for _ in range(n)]
+    sent = {j: bytes(rng.randrange(256) for _ in range(8)) for j in (0, 9, 10, 39)}
+    outs = [TickOutput(float(i), False, None, None, None, 0.0, 0.0, 0.0, 0.0, EstimatorKind.NONE) for i in range(n)]
+    log_us = start_us + np.arange(n, dtype=np.int64) * step_us
+    per_tick = ro.ReplayOutputs(str(tmp_path / "a.log"), None, False, 0x3E0, False)
+    per_tick.diag = _Drained(sent)  # type: ignore[assignment]
+    for t, o, p in zip(log_us.tolist(), outs, payloads, strict=True):
+        per_tick.tick(t, o, p)
+    per_tick.commit()
+    block = ro.ReplayOutputs(str(tmp_path / "b.log"), None, False, 0x3E0, False)
+    source = _Drained({})
+    source.block = sorted(sent.items())
+    block.diag = source  # type: ignore[assignment]
+    block.ticks(log_us, outs, payloads)
+    block.commit()
+    a = (tmp_path / "a.log").read_text()
+    assert (tmp_path / "b.log").read_text() == a
+    assert a.count(" 3E1#") == len(sent) and a.count(" 3E0#") == n
+    first = a.splitlines()[0]
+    sec, frac = divmod(start_us, 1_000_000)
+    assert first == f"({sec}.{frac:06d}) can0 3E0#{payloads[0].hex().upper()}"
