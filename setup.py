@@ -1,7 +1,7 @@
 """Build hook: compile the functional core with mypyc (everything else is in pyproject.toml).
 
 The core's per-tick path (``compiled.MODULES``: ``record``, ``types``, ``estimator``,
-``classifier``, ``learner``, ``core``) is compiled to C
+``classifier``, ``learner``, ``step``, ``supervision``, ``status_pack``, ``core``) is compiled to C
 extension modules from the same typed sources; the daemon, replay and bench all run the
 compiled modules, and the pure-Python sources give bit-for-bit the same outputs
 (tests/test_compiled.py).  Why: a replay runs the tick ~100k times per 15 min of driving

@@ -19,8 +19,19 @@ __all__ = ["MODULES", "RECORD", "compiled", "describe", "source_digests", "stale
 
 # the per-tick path; setup.py compiles exactly these (in dependency order).  ``learner`` runs
 # every tick too (MonitorCore.tick -> io/diag.DiagOutput.tick -> learner_step): ~4 us of
-# interpreted code per tick, ~3 compiled (benchmarks/replay_throughput.py, RAV4 log)
-MODULES: tuple[str, ...] = ("record", "types", "estimator", "classifier", "learner", "step", "core")
+# interpreted code per tick, ~3 compiled (benchmarks/replay_throughput.py, RAV4 log);
+# ``status_pack`` is the Encoder's per-tick packing (io/dbc.py itself is not compiled)
+MODULES: tuple[str, ...] = (
+    "record",
+    "types",
+    "estimator",
+    "classifier",
+    "learner",
+    "step",
+    "supervision",
+    "status_pack",
+    "core",
+)
 
 _HERE = Path(__file__).resolve().parent
 RECORD = "_compiled.json"  # the build record, beside the modules

@@ -65,7 +65,6 @@ import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
-from math import sqrt as _sqrt
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
@@ -74,6 +73,7 @@ import numpy as np
 from ..config import MAX_DBC_BYTES, Config, ConfigError, check_dbc_path, dbc_problem, read_regular_file
 from ..crc import TABLE as _CRC_TABLE
 from ..params import group_of
+from ..status_pack import StatusPacker
 from ..types import INPUT_GROUPS, Cvsi, EstimatorKind, Sample, TickOutput
 from .outputs import printable
 
@@ -1014,11 +1014,13 @@ class Encoder:
 
     Every field is compiled at start-up: the discrete ones (counter, Valid + CVSI,
     estimator, status bits) to tables of their bits in the frame word, CRC term included;
-    the two physical ones to a shift, a mask and a table of CRC terms by raw value.
-    ``encode`` XORs them into one integer and converts it once; cantools is not called per
-    tick.  ``python benchmarks/decode_speed.py`` (2-core shared machine, load ~3, one run):
-    3.1 µs per encode against 49 µs for cantools ``Message.encode`` + ``e2e_crc`` (16x);
-    the field-by-field encoder this replaced took 26-33 µs against 3.0 µs in the same runs.
+    the physical ones to a shift, a mask and a table of CRC terms by raw value (``_plan``).
+    ``encode`` XORs them into one integer and converts it once — in compiled code: the
+    :class:`~cvsi_can.status_pack.StatusPacker` of that plan (:meth:`packer`), which comes
+    back to this class's methods only for what the tables do not hold; cantools is not
+    called per tick.  ``python benchmarks/decode_speed.py`` (2-core shared machine, load ~3,
+    one run): 3.1 µs per interpreted encode against 49 µs for cantools ``Message.encode`` +
+    ``e2e_crc`` (16x); the field-by-field encoder that replaced took 26-33 µs.
     """
 
     # status-bit signals per input group (CVSI_Status in dbc/cvsi.dbc); absent ones are skipped
@@ -1041,7 +1043,8 @@ class Encoder:
         self.is_extended_id: bool = bool(msg.is_extended_frame) or self.can_id > 0x7FF
         self.data_id: int = out.data_id if out.data_id >= 0 else self.can_id & 0xFFFF
         self.cycle_time: float | None = float(msg.cycle_time) / 1000.0 if msg.cycle_time else None
-        self.counter: int = 0
+        self._counter = 0  # the alive counter until the packer holds it (counter)
+        self._packer: StatusPacker | None = None
         self._codecs: dict[str, SignalCodec] = {
             s.name: SignalCodec.from_cantools(s, self.length, where=f"output.message ({s.name})") for s in msg.signals
         }
@@ -1173,72 +1176,38 @@ class Encoder:
     # -- per tick -----------------------------------------------------------------------
     def encode(self, out: TickOutput) -> bytes:
         """The CVSI_Status payload for ``out``; advances the alive counter (wraps 15 → 0)."""
-        # one attribute load for every constant: this runs once per tick in replay (~80 000 per log)
-        (counter_mask, counter_bits, valid_bits, invalid_bits, estimator_bits, transient_bits,
-         low_excitation_bits, cv, cv_limit, vs, length, crc_constant, evidence_bits, ss) = self._plan  # fmt: skip
-        c = self.counter
-        self.counter = (c + 1) & counter_mask
-        word = counter_bits[c & counter_mask] if counter_bits is not None else self._slots["Counter"].place(c)
-        # ``x + 0`` turns an IntEnum member into its int key at a fifth of the cost of int(x);
-        # anything not in a table (another number) takes the general path, truncated by int()
-        cvsi = out.cvsi
-        if out.valid and cvsi is not None:
-            bits = valid_bits.get(cvsi + 0)
-            word ^= bits if bits is not None else self._valid_number_bits(int(cvsi))
-        else:
-            word ^= invalid_bits
-        est = out.estimator
-        bits = estimator_bits.get(est + 0)
-        word ^= bits if bits is not None else self._place("Estimator", int(est))
-        flags = out.stale
-        if flags:
-            cache = self._stale_cache
-            bits = cache.get(flags) if isinstance(flags, frozenset) else None
-            word ^= bits if bits is not None else self._flag_bits(flags, self._stale_group_bits, cache)
-        flags = out.implausible
-        if flags:
-            cache = self._implausible_cache
-            bits = cache.get(flags) if isinstance(flags, frozenset) else None
-            word ^= bits if bits is not None else self._flag_bits(flags, self._implausible_group_bits, cache)
-        if out.transient:
-            word ^= transient_bits
-        if out.low_excitation:
-            word ^= low_excitation_bits
-        if out.evidence.confirms:
-            word ^= evidence_bits
+        return self.packer().encode(out)
 
-        # the two physical fields, inlined: nearest raw (round half to even) saturated to the
-        # DBC range; comparing before round() also saturates a raw too large for a float
-        if cv is not None:
-            slot, offset, scale, lo, hi, sna_bits, shift, visible, mask, terms = cv
-            v = out.vch2
-            if v is None or v != v:  # undefined or NaN
-                word ^= sna_bits
-            else:
-                v = _sqrt(v) if v >= 0.0 else -_sqrt(-v)  # sign(vch²)·√|vch²|, ±inf stays ±inf
-                v = cv_limit if v > cv_limit else (-cv_limit if v < -cv_limit else v)
-                x = (v - offset) / scale
-                r = hi if x >= hi else (lo if x <= lo else round(x))
-                word ^= ((r << shift) & visible) ^ terms[r & mask] if shift >= 0 else slot.place(r)
-        if vs is not None:
-            slot, offset, scale, lo, hi, sna_bits, shift, visible, mask, terms = vs
-            v = out.speed
-            if v - v != 0.0:  # NaN or ±inf
-                word ^= sna_bits
-            else:
-                x = ((v if v > 0.0 else 0.0) - offset) / scale
-                r = hi if x >= hi else (lo if x <= lo else round(x))
-                word ^= ((r << shift) & visible) ^ terms[r & mask] if shift >= 0 else slot.place(r)
-        if ss is not None:  # the kinematic sideslip rate, signed, saturated to the DBC range
-            slot, offset, scale, lo, hi, sna_bits, shift, visible, mask, terms = ss
-            v = out.sideslip_rate
-            if v - v != 0.0:  # NaN (unavailable) or ±inf
-                word ^= sna_bits
-            else:
-                x = (v - offset) / scale
-                r = hi if x >= hi else (lo if x <= lo else round(x))
-                word ^= ((r << shift) & visible) ^ terms[r & mask] if shift >= 0 else slot.place(r)
-        return (word ^ crc_constant).to_bytes(length, "little")
+    def packer(self) -> StatusPacker:
+        """The compiled per-tick packing of this plan (:class:`~cvsi_can.status_pack.StatusPacker`),
+        made on first use; it holds the alive counter.  MonitorCore calls its ``encode``
+        directly (one interpreted call less per tick)."""
+        p = self._packer
+        if p is None:
+            p = self._packer = StatusPacker(self, self._plan, self._counter)
+        return p
+
+    @property
+    def counter(self) -> int:
+        """The alive counter of the next frame."""
+        p = self._packer
+        return p.counter if p is not None else self._counter
+
+    @counter.setter
+    def counter(self, value: int) -> None:
+        p = self._packer
+        if p is not None:
+            p.counter = value
+        else:
+            self._counter = value
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the plan without its compiled packer (rebuilt from ``_plan`` on first use): the
+        # plan cache stores this (io/plan.py), and a native object is no plain container
+        state = dict(self.__dict__)
+        state["_counter"] = self.counter
+        state["_packer"] = None
+        return state
 
     def _place(self, name: str, raw: int) -> int:
         slot = self._slots.get(name)

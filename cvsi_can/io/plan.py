@@ -11,8 +11,8 @@ running the same methods.
 
 The cache is a directory of pickles under ``$XDG_CACHE_HOME/cvsi-can`` (else
 ``~/.cache/cvsi-can``), one file per key: the SHA-256 of the plan kind, the Python version,
-which modules run compiled, the source of ``io/dbc.py`` and of this module (a new decoding
-rule invalidates every plan), the configuration (``repr``) and the bytes of every DBC it
+which modules run compiled, the source of ``io/dbc.py``, ``status_pack.py`` and of this
+module (a new decoding rule invalidates every plan), the configuration (``repr``) and the bytes of every DBC it
 names.  A changed DBC is a new key: the plan is rebuilt.  Files are written atomically
 (temp file + rename); the least recently used beyond :data:`MAX_ENTRIES` are removed.  Loading goes
 through a restricted unpickler that admits only this package's classes and a few plain
@@ -44,7 +44,8 @@ __all__ = ["MAX_ENTRIES", "cache_dir", "cached", "check_output_id", "decoder", "
 FORMAT = 2  # bump when the file layout changes
 MAX_ENTRIES = 128  # least recently used beyond this are removed (a test suite makes many configs)
 _HERE = Path(__file__).resolve().parent
-_SOURCES = (_HERE / "dbc.py", Path(__file__).resolve())
+# the plans' code: the Encoder's per-tick packing (status_pack.py) is made from its plan
+_SOURCES = (_HERE / "dbc.py", _HERE.parent / "status_pack.py", Path(__file__).resolve())
 _SAFE_BUILTINS = frozenset(("set", "frozenset", "dict", "list", "tuple", "bytearray", "complex", "slice", "range"))
 _SAFE_COLLECTIONS = frozenset(("Counter", "deque", "OrderedDict", "defaultdict"))
 _memo: dict[str, bytes] = {}  # key -> pickle, for the process (a bench builds many cores)

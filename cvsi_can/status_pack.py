@@ -1,0 +1,158 @@
+"""The per-tick packing of CVSI_Status (docs/method.md §7), compiled.
+
+:class:`~cvsi_can.io.dbc.Encoder` compiles every field of the message at start-up into
+tables of its bits in the frame word, its CRC term included (the CRC is linear, see
+``io/dbc._crc_plan``): the frame is the XOR of the placed fields and one constant.
+:class:`StatusPacker` is that XOR per tick, on native fields (mypyc, ``compiled.MODULES``);
+``io/dbc.py`` itself is not compiled (cantools, numpy).  It holds the alive counter.
+Anything its tables do not cover — a class or estimator number that is no member, a new set
+of stale or implausible inputs, a wide counter, a big-endian or wide physical field — is
+handed back to the Encoder's own (interpreted) methods, which fill the shared caches; the
+bytes are the same either way (tests/test_encoder.py builds each frame with cantools too).
+
+Built from the Encoder's plan on first use, never pickled (io/plan.py caches the Encoder).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Final
+
+from .types import Evidence, TickOutput
+
+__all__ = ["Field", "StatusPacker"]
+
+_CONFIRMS: Final = Evidence.CONFIRMS
+_STRONG: Final = Evidence.STRONG
+
+
+class Field:
+    """One physical field (CharVelocity, VehicleSpeed, SideslipRate): nearest raw of
+    ``(value - offset) / scale`` (round half to even) saturated to the DBC range, placed by a
+    shift and mask with its CRC term from a table by raw value (``shift`` < 0: by
+    ``slot.place``, a big-endian or too wide field)."""
+
+    def __init__(
+        self,
+        slot: Any,
+        offset: float,
+        scale: float,
+        lo: int,
+        hi: int,
+        sna: int,
+        shift: int,
+        visible: int,
+        mask: int,
+        terms: bytes,
+    ) -> None:
+        self.slot: Final[Any] = slot
+        self.offset: Final[float] = offset
+        self.scale: Final[float] = scale
+        self.lo: Final[int] = lo
+        self.hi: Final[int] = hi
+        self.lo_f: Final[float] = float(lo)  # (exact: DBC raw bounds are far below 2**53)
+        self.hi_f: Final[float] = float(hi)
+        self.sna: Final[int] = sna  # the placed SNA raw value
+        self.shift: Final[int] = shift
+        self.visible: Final[int] = visible
+        self.mask: Final[int] = mask
+        self.terms: Final[bytes] = terms
+
+    def place(self, v: float) -> int:
+        """The frame bits of the finite value ``v`` (comparing before round() also saturates a
+        raw too large for a float)."""
+        x = (v - self.offset) / self.scale
+        r = self.hi if x >= self.hi_f else (self.lo if x <= self.lo_f else round(x))
+        if self.shift < 0:
+            placed: int = self.slot.place(r)
+            return placed
+        return ((r << self.shift) & self.visible) ^ self.terms[r & self.mask]
+
+
+class StatusPacker:
+    """The CVSI_Status payload of one :class:`TickOutput` from the Encoder's plan (module doc).
+
+    ``python benchmarks/core_shell.py``'s encode figure: ~0.3 µs a tick compiled, against
+    0.9-1.3 µs for the interpreted ``Encoder.encode`` it replaced (same bytes).
+    """
+
+    def __init__(self, owner: Any, plan: tuple[Any, ...], counter: int) -> None:
+        (counter_mask, counter_bits, valid_bits, invalid_bits, estimator_bits, transient_bits,
+         low_excitation_bits, cv, cv_limit, vs, length, crc_constant, evidence_bits, ss) = plan  # fmt: skip
+        self.owner: Final[Any] = owner  # the Encoder: its methods for what the tables do not cover
+        self.counter: int = counter
+        self.counter_mask: Final[int] = counter_mask
+        self.counter_bits: Final[list[int]] = counter_bits if counter_bits is not None else []
+        self.wide_counter: Final[bool] = counter_bits is None
+        self.valid_bits: Final[dict[int, int]] = valid_bits
+        self.invalid_bits: Final[int] = invalid_bits
+        self.estimator_bits: Final[dict[int, int]] = estimator_bits
+        self.stale_cache: Final[dict[frozenset[str], int]] = owner._stale_cache  # shared: the owner fills them
+        self.implausible_cache: Final[dict[frozenset[str], int]] = owner._implausible_cache
+        self.transient_bits: Final[int] = transient_bits
+        self.low_excitation_bits: Final[int] = low_excitation_bits
+        self.evidence_bits: Final[int] = evidence_bits
+        self.cv: Final[Field | None] = Field(*cv) if cv is not None else None
+        self.cv_limit: Final[float] = cv_limit
+        self.vs: Final[Field | None] = Field(*vs) if vs is not None else None
+        self.ss: Final[Field | None] = Field(*ss) if ss is not None else None
+        self.length: Final[int] = length
+        self.crc_constant: Final[int] = crc_constant
+
+    def encode(self, out: TickOutput) -> bytes:
+        """The CVSI_Status payload for ``out``; advances the alive counter (wraps at its mask)."""
+        c = self.counter
+        self.counter = (c + 1) & self.counter_mask
+        if self.wide_counter:
+            word: int = self.owner._slots["Counter"].place(c)
+        else:
+            word = self.counter_bits[c & self.counter_mask]
+        cvsi = out.cvsi
+        if out.valid and cvsi is not None:
+            bits = self.valid_bits.get(cvsi)
+            word ^= bits if bits is not None else self.owner._valid_number_bits(int(cvsi))
+        else:
+            word ^= self.invalid_bits
+        est = out.estimator
+        bits = self.estimator_bits.get(est)
+        word ^= bits if bits is not None else self.owner._place("Estimator", int(est))
+        # (a set that is no frozenset, from a hand-made output in pure Python, is not cached)
+        flags = out.stale
+        if flags:
+            stale = self.stale_cache
+            bits = stale.get(flags) if isinstance(flags, frozenset) else None
+            word ^= bits if bits is not None else self.owner._flag_bits(flags, self.owner._stale_group_bits, stale)
+        flags = out.implausible
+        if flags:
+            cache = self.implausible_cache
+            bits = cache.get(flags) if isinstance(flags, frozenset) else None
+            group_bits = self.owner._implausible_group_bits
+            word ^= bits if bits is not None else self.owner._flag_bits(flags, group_bits, cache)
+        if out.transient:
+            word ^= self.transient_bits
+        if out.low_excitation:
+            word ^= self.low_excitation_bits
+        evidence = out.evidence
+        if evidence is _CONFIRMS or evidence is _STRONG:  # Evidence.confirms, without its property call
+            word ^= self.evidence_bits
+        f = self.cv
+        if f is not None:
+            vch2 = out.vch2
+            if vch2 is None or vch2 != vch2:  # undefined or NaN
+                word ^= f.sna
+            else:
+                v = math.sqrt(vch2) if vch2 >= 0.0 else -math.sqrt(-vch2)  # sign(vch²)·√|vch²|, ±inf stays ±inf
+                limit = self.cv_limit
+                word ^= f.place(limit if v > limit else (-limit if v < -limit else v))
+        f = self.vs
+        if f is not None:
+            v = out.speed
+            if v - v != 0.0:  # NaN or ±inf
+                word ^= f.sna
+            else:
+                word ^= f.place(v if v > 0.0 else 0.0)
+        f = self.ss
+        if f is not None:  # the kinematic sideslip rate, signed, saturated to the DBC range
+            v = out.sideslip_rate
+            word ^= f.sna if v - v != 0.0 else f.place(v)  # (NaN: unavailable, or ±inf)
+        return (word ^ self.crc_constant).to_bytes(self.length, "little")
