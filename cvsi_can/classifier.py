@@ -1,7 +1,10 @@
 """CVSI decision logic — paper Table 2 / Table 3 / Fig. 7, docs/method.md §6 — with its guards.
 
 Pure: :func:`classify_values` maps (state, one tick's conditioned inputs, thresholds) to
-(new state, output); the state is an immutable record.  Total: any float input, NaN and
+(new state, output); the state is an immutable record.  The logic is written once, as
+:meth:`Classifier.classify`, which advances a mutable native copy of that state in place on
+native ints for the classes (the compiled step kernel, ``step.StepKernel``, keeps one and
+calls it every tick); :func:`classify_values` and :func:`kinematic_evidence` wrap it.  Total: any float input, NaN and
 ±inf included, yields a class or ``None`` (not available) and never raises.
 
 All yaw quantities are in rad/s.  For the lateral-acceleration estimator (Eq. 13) the
@@ -44,7 +47,21 @@ from .params import ClassifierParams
 from .record import Record
 from .types import Cvsi, Evidence
 
-__all__ = ["SIDESLIP_SIGN_FLOOR", "ClassifierState", "band", "classify_values", "kinematic_evidence"]
+__all__ = [
+    "CVSI_NOT_AVAILABLE",
+    "SIDESLIP_SIGN_FLOOR",
+    "Classifier",
+    "ClassifierConstants",
+    "ClassifierState",
+    "band",
+    "classifier_constants",
+    "classify_values",
+    "cvsi_code",
+    "cvsi_of",
+    "evidence_of",
+    "kinematic_evidence",
+    "kinematic_evidence_code",
+]
 
 
 def _isfinite(x: float) -> bool:
@@ -53,19 +70,107 @@ def _isfinite(x: float) -> bool:
     return x - x == 0.0
 
 
-_UNSTABLE = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))
-_CORNERING = (Cvsi.UNDERSTEER, Cvsi.NEUTRAL, Cvsi.OVERSTEER, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY)
-# how far a class is from a car that follows its steering (the order in which two verdicts
-# on the same tick are reconciled: the milder one stands)
-_SEVERITY = {
-    Cvsi.STRAIGHT_STABLE: 0,
-    Cvsi.UNDERSTEER: 1,
-    Cvsi.NEUTRAL: 2,
-    Cvsi.OVERSTEER: 3,
-    Cvsi.HIGH_OVERSTEER: 4,
-    Cvsi.STRAIGHT_UNSTABLE: 5,
-    Cvsi.BREAK_AWAY: 6,
-}
+# The classes (Table 3) and the kinematic verdicts as native ints, their enums' values: compiled,
+# comparing two ints is one instruction, where a Cvsi member is a module attribute look-up
+# and a frozenset membership a hash (the enums are for the records and the shell).
+_STRAIGHT_UNSTABLE: Final = -1
+_STRAIGHT_STABLE: Final = 0
+_UNDERSTEER: Final = 1
+_NEUTRAL: Final = 2
+_OVERSTEER: Final = 3
+_HIGH_OVERSTEER: Final = 4
+_BREAK_AWAY: Final = 5
+CVSI_NOT_AVAILABLE: Final = -9  # None: not available
+_UNAVAILABLE: Final = 0  # Evidence.UNAVAILABLE ...
+_NONE: Final = 1
+_CONFIRMS: Final = 2
+_STRONG: Final = 3
+_CONTRADICTED: Final = 4
+
+_NAN: Final = math.nan
+
+_CVSI_OF: Final[tuple[Cvsi, ...]] = tuple(sorted(Cvsi))  # by code + 1
+_EVIDENCE_OF: Final[tuple[Evidence, ...]] = tuple(sorted(Evidence))  # by code
+
+
+def cvsi_of(code: int) -> Cvsi | None:
+    """The :class:`Cvsi` of a class code (None for :data:`CVSI_NOT_AVAILABLE`)."""
+    return None if code == CVSI_NOT_AVAILABLE else _CVSI_OF[code + 1]
+
+
+def cvsi_code(cvsi: Cvsi | None) -> int:
+    return CVSI_NOT_AVAILABLE if cvsi is None else int(cvsi)
+
+
+def evidence_of(code: int) -> Evidence:
+    return _EVIDENCE_OF[code]
+
+
+def _unstable(c: int) -> bool:
+    """Cvsi.unstable (−1, 4, 5); not available is not.  (mypyc compiles ``in`` a tuple display
+    to a chain of int comparisons.)"""
+    return c in (_STRAIGHT_UNSTABLE, _HIGH_OVERSTEER, _BREAK_AWAY)
+
+
+def _cornering(c: int) -> bool:
+    """A cornering class (1-5)."""
+    return _UNDERSTEER <= c <= _BREAK_AWAY
+
+
+def _severity(c: int) -> int:
+    """How far a class is from a car that follows its steering (the order in which two verdicts
+    on the same tick are reconciled: the milder one stands): 0, 1, 2, 3, 4, then −1, then 5."""
+    if c == _STRAIGHT_UNSTABLE:
+        return 5
+    if c == _BREAK_AWAY:
+        return 6
+    return c
+
+
+class ClassifierConstants:
+    """The :class:`~cvsi_can.params.ClassifierParams` the decision logic reads, as native fields
+    under the same names: ``ClassifierParams`` is an interpreted dataclass, and every attribute
+    read of it from compiled code is a dictionary look-up (~25 a tick)."""
+
+    def __init__(self, params: ClassifierParams) -> None:
+        self.v_min: Final[float] = float(params.v_min)
+        self.steering_wheel_angle_limit: Final[float] = float(params.steering_wheel_angle_limit)
+        self.steering_wheel_angle_hysteresis: Final[float] = float(params.steering_wheel_angle_hysteresis)
+        self.yaw_rate_threshold: Final[float] = float(params.yaw_rate_threshold)
+        self.yaw_rate_threshold_hysteresis: Final[float] = float(params.yaw_rate_threshold_hysteresis)
+        self.neutral_band: Final[float] = float(params.neutral_band)
+        self.high_oversteer_band: Final[float] = float(params.high_oversteer_band)
+        self.band_hysteresis: Final[float] = float(params.band_hysteresis)
+        self.dynamic: Final[bool] = params.reference == "dynamic"
+        self.excitation_floor: Final[float] = float(params.excitation_floor)
+        self.unstable_yaw_rate_margin: Final[float] = float(params.unstable_yaw_rate_margin)
+        self.recovery_yaw_acceleration: Final[float] = float(params.recovery_yaw_acceleration)
+        self.divergence_yaw_acceleration: Final[float] = float(params.divergence_yaw_acceleration)
+        self.mu_split_acceleration: Final[float] = float(params.mu_split_acceleration)
+        self.unstable_dwell: Final[float] = float(params.unstable_dwell)
+        self.confirmed_dwell: Final[float] = float(params.confirmed_dwell)
+        self.sideslip_rate_confirm: Final[float] = float(params.sideslip_rate_confirm)
+        self.sideslip_rate_share: Final[float] = float(params.sideslip_rate_share)
+        self.sideslip_rate_time: Final[float] = float(params.sideslip_rate_time)
+        self.yaw_rate_cross_check: Final[float] = float(params.yaw_rate_cross_check)
+        self.envelope_sideslip: Final[float] = float(params.envelope_sideslip)
+        self.envelope_slope: Final[float] = float(params.envelope_slope)
+        self.envelope_limit: Final[float] = float(params.envelope_limit)
+
+
+_last_params: ClassifierParams | None = None
+_last_constants: ClassifierConstants | None = None
+
+
+def classifier_constants(params: ClassifierParams) -> ClassifierConstants:
+    """:class:`ClassifierConstants` of ``params`` (the last one is kept: the pure functions are
+    called with the same parameters tick after tick)."""
+    global _last_params, _last_constants
+    constants = _last_constants
+    if params is not _last_params or constants is None:
+        constants = ClassifierConstants(params)
+        _last_params, _last_constants = params, constants
+    return constants
 
 
 class ClassifierState(Record):
@@ -92,30 +197,34 @@ class ClassifierState(Record):
         self.yaw_acceleration: Final[float] = yaw_acceleration  # its rate of change, low-passed (rad/s²)
 
 
-def band(q: float, params: ClassifierParams) -> Cvsi:
-    """The cornering class of q, docs/method.md §6 table (no hysteresis).  NaN gives neutral."""
+def _band(q: float, params: ClassifierConstants) -> int:
     eps, eta = params.neutral_band, params.high_oversteer_band
     if q > eps:
-        return Cvsi.UNDERSTEER
+        return _UNDERSTEER
     if q >= -eps:
-        return Cvsi.NEUTRAL
+        return _NEUTRAL
     if q > -1.0 / (1.0 + eta):
-        return Cvsi.OVERSTEER
+        return _OVERSTEER
     if q >= -(1.0 + eta):
-        return Cvsi.HIGH_OVERSTEER
+        return _HIGH_OVERSTEER
     if q < -(1.0 + eta):
-        return Cvsi.BREAK_AWAY
-    return Cvsi.NEUTRAL  # NaN
+        return _BREAK_AWAY
+    return _NEUTRAL  # NaN
 
 
-def _band_hysteresis(q: float, current: Cvsi | None, params: ClassifierParams) -> Cvsi:
+def band(q: float, params: ClassifierParams) -> Cvsi:
+    """The cornering class of q, docs/method.md §6 table (no hysteresis).  NaN gives neutral."""
+    return _CVSI_OF[_band(q, classifier_constants(params)) + 1]
+
+
+def _band_hysteresis(q: float, current: int, params: ClassifierConstants) -> int:
     """Band of q with hysteresis on the safe side of every edge: a more severe class (higher
     number, lower q) is entered at the nominal edge — no detection delay; going back to a
     milder one needs q past the edge by ``band_hysteresis``."""
-    raw = band(q, params)
-    if current is None or current not in _CORNERING or raw >= current:
+    raw = _band(q, params)
+    if not _cornering(current) or raw >= current:
         return raw
-    return band(q - params.band_hysteresis, params)
+    return _band(q - params.band_hysteresis, params)
 
 
 def _unexplained(measured: float, predicted: float) -> float:
@@ -124,9 +233,9 @@ def _unexplained(measured: float, predicted: float) -> float:
     return abs(measured) - explained
 
 
-def _yaw_threshold(current: Cvsi | None, params: ClassifierParams) -> float:
+def _yaw_threshold(current: int, params: ClassifierConstants) -> float:
     thr = params.yaw_rate_threshold
-    if current is not None and current.unstable:
+    if _unstable(current):
         thr -= params.yaw_rate_threshold_hysteresis
     return thr
 
@@ -141,20 +250,18 @@ def _cornering_q(reference: float, measured: float, floor: float) -> float:
     return reference / measured - 1.0
 
 
-def _cornering_class(
-    reference: float, measured: float, current: Cvsi | None, params: ClassifierParams
-) -> tuple[Cvsi, float]:
+def _cornering_class(reference: float, measured: float, current: int, params: ClassifierConstants) -> tuple[int, float]:
     q = _cornering_q(reference, measured, params.excitation_floor)
     cls = _band_hysteresis(q, current, params)
-    if cls in _UNSTABLE and abs(measured - reference) < params.unstable_yaw_rate_margin:
-        cls = Cvsi.OVERSTEER  # the yaw rate is not far enough from the reference to be a divergence
+    if _unstable(cls) and abs(measured - reference) < params.unstable_yaw_rate_margin:
+        cls = _OVERSTEER  # the yaw rate is not far enough from the reference to be a divergence
     return cls, q
 
 
-def _straight_class(measured: float, predicted: float, current: Cvsi | None, params: ClassifierParams) -> Cvsi:
+def _straight_class(measured: float, predicted: float, current: int, params: ClassifierConstants) -> int:
     if _unexplained(measured, predicted) >= _yaw_threshold(current, params):
-        return Cvsi.STRAIGHT_UNSTABLE
-    return Cvsi.STRAIGHT_STABLE
+        return _STRAIGHT_UNSTABLE
+    return _STRAIGHT_STABLE
 
 
 def _decide(
@@ -162,39 +269,41 @@ def _decide(
     ref: float,
     meas: float,
     pred: float,
-    state: ClassifierState,
-    params: ClassifierParams,
-    lead: float = 0.0,
-) -> tuple[Cvsi, float | None, bool]:
-    """(candidate class, q, low excitation) for one reference, before the dwell; the straight-run
-    (µ-split) test is on meas + ``lead`` (see ``filter_lag`` of :func:`classify_values`)."""
+    current: int,
+    held: int,
+    params: ClassifierConstants,
+    lead: float,
+) -> tuple[int, float, bool]:
+    """(candidate class, q (NaN: not evaluated), low excitation) for one reference, before the
+    dwell; ``current`` is the last candidate, ``held`` the last stable class; the straight-run
+    (µ-split) test is on meas + ``lead`` (see ``filter_lag`` of :func:`classify_values`).
+    (A tuple of native ints, floats and bools is a C struct under mypyc: nothing allocated.)"""
     # hysteresis is relative to the last candidate, so a q wobbling on an edge cannot keep
     # resetting the dwell of an unstable class
-    current = state.candidate
     floor = params.excitation_floor
     if not cornering:
-        q = _cornering_q(ref, meas, floor) if abs(ref) >= floor else None
+        q = _cornering_q(ref, meas, floor) if abs(ref) >= floor else _NAN
         return _straight_class(meas + lead, pred, current, params), q, False
     if abs(ref) < floor and abs(meas) < floor:
-        return state.held, None, True
+        return held, _NAN, True
     cls, q = _cornering_class(ref, meas, current, params)
     return cls, q, False
 
 
 # a sustained excess confirms only while it is at least this share of its peak: still growing
 # or holding (a divergence), not decaying (a slalom's β̇ at the steering zero crossing)
-SUSTAINED_PEAK_SHARE = 0.8
+SUSTAINED_PEAK_SHARE: Final = 0.8
 # the excess confirms a divergence only while the sideslip estimate is not on the other side by
 # more than this (rad, 1°; within it its sign is the estimate's error): the excess then makes
 # |β| grow.  With β on the other side it makes |β| shrink — the body swinging back onto its path
 # after a reversal (β still from the last curve, ψ̇ already the new one's), a recovery.
-SIDESLIP_SIGN_FLOOR = 0.017
+SIDESLIP_SIGN_FLOOR: Final = 0.017
 # time constant (s) of the low-pass on the yaw acceleration of the divergence test: a few ticks,
 # so that one quantisation step of the yaw rate cannot reset its dwell
-YAW_ACCELERATION_TIME = 0.04
+YAW_ACCELERATION_TIME: Final = 0.04
 
 
-def kinematic_evidence(
+def kinematic_evidence_code(
     yaw_rate: float,
     path_yaw_rate: float,
     wheel_yaw_rate: float,
@@ -202,10 +311,10 @@ def kinematic_evidence(
     sideslip: float,
     sustained: float,
     peak: float,
-    current: Cvsi | None,
-    params: ClassifierParams,
-    yaw_lead: float = 0.0,
-) -> Evidence:
+    current: int,
+    params: ClassifierConstants,
+    yaw_lead: float,
+) -> int:
     """What the kinematic indicator says this tick (docs/theory.md §4).
 
     ``yaw_rate`` ψ̇ (offset-free), ``path_yaw_rate`` a_y/v, ``wheel_yaw_rate`` the rear
@@ -240,17 +349,17 @@ def kinematic_evidence(
       noise); UNAVAILABLE when β̇ is unknown.
     """
     if not (_isfinite(sideslip_rate) and _isfinite(yaw_rate)):
-        return Evidence.UNAVAILABLE
+        return _UNAVAILABLE
     tol = params.yaw_rate_cross_check
     if (
         _isfinite(wheel_yaw_rate)
         and abs(yaw_rate - wheel_yaw_rate) > tol
         and abs(wheel_yaw_rate - path_yaw_rate) < abs(yaw_rate - path_yaw_rate) - 0.5 * tol
     ):
-        return Evidence.CONTRADICTED
+        return _CONTRADICTED
     if abs(yaw_rate) < params.excitation_floor:
         # the body hardly turns: the sign of the excess below would be noise
-        return Evidence.NONE
+        return _NONE
     sign = 1.0 if yaw_rate >= 0.0 else -1.0
     excess = -sign * sideslip_rate
     drift = -sign * sideslip if _isfinite(sideslip) else 0.0
@@ -260,7 +369,7 @@ def kinematic_evidence(
         and excess + params.envelope_slope * drift >= params.envelope_limit
         and excess >= SUSTAINED_PEAK_SHARE * peak
     ):
-        return Evidence.STRONG
+        return _STRONG
     if (
         excess >= params.sideslip_rate_confirm
         and drift >= -SIDESLIP_SIGN_FLOOR
@@ -272,14 +381,281 @@ def kinematic_evidence(
             or (sustained >= params.sideslip_rate_time and excess >= SUSTAINED_PEAK_SHARE * peak)
         )
     ):
-        return Evidence.CONFIRMS
-    if current in _UNSTABLE and excess > 0.0:
-        return Evidence.CONFIRMS
-    return Evidence.NONE
+        return _CONFIRMS
+    if _unstable(current) and excess > 0.0:
+        return _CONFIRMS
+    return _NONE
 
 
-_STATE0 = ClassifierState()
-_NOT_AVAILABLE_VALUES = (_STATE0, None, None, None, False, False, None)
+def kinematic_evidence(
+    yaw_rate: float,
+    path_yaw_rate: float,
+    wheel_yaw_rate: float,
+    sideslip_rate: float,
+    sideslip: float,
+    sustained: float,
+    peak: float,
+    current: Cvsi | None,
+    params: ClassifierParams,
+    yaw_lead: float = 0.0,
+) -> Evidence:
+    """What the kinematic indicator says this tick: :func:`kinematic_evidence_code` (its doc)
+    with the class and the verdict as enums and the parameters as configured."""
+    return _EVIDENCE_OF[
+        kinematic_evidence_code(
+            yaw_rate,
+            path_yaw_rate,
+            wheel_yaw_rate,
+            sideslip_rate,
+            sideslip,
+            sustained,
+            peak,
+            cvsi_code(current),
+            classifier_constants(params),
+            yaw_lead,
+        )
+    ]
+
+
+class Classifier:
+    """The decision logic's state (:class:`ClassifierState`) as a mutable native object, with
+    the classes as codes (:data:`CVSI_NOT_AVAILABLE` for None), and its one tick
+    (:meth:`classify`).  After a tick ``q``, ``vch2`` (NaN: None), ``transient`` and
+    ``low_excitation`` hold that tick's outputs."""
+
+    def __init__(self) -> None:
+        self.cvsi = CVSI_NOT_AVAILABLE  # reported class
+        self.held = _STRAIGHT_STABLE  # last stable class, held while excitation is low
+        self.cornering = False  # δst,Lim hysteresis
+        self.pending = 0.0  # how long (s) an unstable condition has held, not yet reported
+        self.candidate = CVSI_NOT_AVAILABLE  # last class before the dwell (the hysteresis reference)
+        self.measured = _NAN  # last measured yaw rate (the recovery guard's rate of change)
+        self.yaw_acceleration = _NAN  # its rate of change, low-passed (rad/s²)
+        # the last tick's outputs
+        self.q = _NAN
+        self.vch2 = _NAN
+        self.transient = False
+        self.low_excitation = False
+
+    def load(self, state: ClassifierState) -> None:
+        self.cvsi = cvsi_code(state.cvsi)
+        self.held = int(state.held)
+        self.cornering = state.cornering
+        self.pending = state.pending
+        self.candidate = cvsi_code(state.candidate)
+        self.measured = state.measured
+        self.yaw_acceleration = state.yaw_acceleration
+
+    def copy_from(self, other: Classifier) -> None:
+        """The state (the last tick's outputs are not state)."""
+        self.cvsi = other.cvsi
+        self.held = other.held
+        self.cornering = other.cornering
+        self.pending = other.pending
+        self.candidate = other.candidate
+        self.measured = other.measured
+        self.yaw_acceleration = other.yaw_acceleration
+
+    def snapshot(self) -> ClassifierState:
+        held = cvsi_of(self.held)
+        assert held is not None
+        return ClassifierState(
+            cvsi_of(self.cvsi),
+            held,
+            self.cornering,
+            self.pending,
+            cvsi_of(self.candidate),
+            self.measured,
+            self.yaw_acceleration,
+        )
+
+    def _not_available(self) -> int:
+        """Back to the initial state, no outputs: CVSI not available."""
+        self.cvsi = CVSI_NOT_AVAILABLE
+        self.held = _STRAIGHT_STABLE
+        self.cornering = False
+        self.pending = 0.0
+        self.candidate = CVSI_NOT_AVAILABLE
+        self.measured = _NAN
+        self.yaw_acceleration = _NAN
+        self.q = _NAN
+        self.vch2 = _NAN
+        self.transient = False
+        self.low_excitation = False
+        return CVSI_NOT_AVAILABLE
+
+    def classify(
+        self,
+        v: float,
+        delta: float,
+        meas: float,
+        kin: float,
+        reference: float,
+        predicted: float,
+        dt: float,
+        settled: bool,
+        params: ClassifierConstants,
+        evidence: int,
+        reference_lagged: float,
+        predicted_lagged: float,
+        slide: float,
+        delta_lagged: float,
+        filter_lag: float,
+        longitudinal_accel: float,
+    ) -> int:
+        """One tick of the decision logic, in place: :func:`classify_values` (its doc) with the
+        classes and the evidence as codes; returns the reported class."""
+        if not (_isfinite(v) and _isfinite(delta) and _isfinite(meas) and _isfinite(kin)) or v < params.v_min:
+            return self._not_available()
+        # the state before this tick
+        current = self.cvsi
+        held = self.held
+        last_candidate = self.candidate
+        lim = params.steering_wheel_angle_limit
+        if self.cornering:
+            lim -= params.steering_wheel_angle_hysteresis
+        cornering = abs(delta) >= lim
+        dt = dt if (_isfinite(dt) and dt > 0.0) else 0.0
+        # the yaw acceleration, low-passed (the recovery guard, the divergence test)
+        acc = self.yaw_acceleration
+        if dt > 0.0 and _isfinite(self.measured):
+            rate = (meas - self.measured) / dt
+            acc = rate if not _isfinite(acc) else acc + (1.0 - math.exp(-dt / YAW_ACCELERATION_TIME)) * (rate - acc)
+        elif not _isfinite(self.measured):
+            acc = _NAN
+        braking = _isfinite(longitudinal_accel) and abs(longitudinal_accel) >= params.mu_split_acceleration
+        lead = filter_lag * acc if (braking and _isfinite(acc) and _isfinite(filter_lag)) else 0.0
+
+        dynamic = params.dynamic and _isfinite(reference)
+        lagged = False
+        if dynamic:
+            pred = predicted if _isfinite(predicted) else _NAN
+            candidate, q, low_excitation = _decide(cornering, reference, meas, pred, last_candidate, held, params, lead)
+            lagged = _isfinite(reference_lagged)
+            if lagged:
+                # the milder of the two verdicts: the car's own lag lies between the two references
+                pred_lag = predicted_lagged if _isfinite(predicted_lagged) else _NAN
+                cornering_lag = cornering or (_isfinite(delta_lagged) and abs(delta_lagged) >= lim)
+                alt, q_alt, low_alt = _decide(
+                    cornering_lag, reference_lagged, meas, pred_lag, last_candidate, held, params, lead
+                )
+                if _severity(alt) < _severity(candidate):
+                    candidate, q, low_excitation = alt, q_alt, low_alt
+            # what the paper's static formula alone would say: differs = the guard holds the class
+            static, q_static, static_low = _decide(cornering, kin, meas, _NAN, last_candidate, held, params, lead)
+            transient = static != candidate and not static_low
+            if (
+                cornering
+                and _unstable(static)
+                and not _unstable(candidate)
+                and _unexplained(meas, reference) >= _yaw_threshold(last_candidate, params)
+                and not (lagged and _unexplained(meas, reference_lagged) < _yaw_threshold(last_candidate, params))
+            ):
+                # the yaw is not the lagging response the reference expects: it exceeds even the
+                # dynamic kinematic (neutral-steer) reference by the µ-split threshold — a real
+                # divergence, e.g. the driver counter-steering a sliding car.  The static verdict
+                # stands, without the reference's lag.
+                candidate, q, low_excitation, transient = static, q_static, static_low, False
+        else:
+            candidate, q, low_excitation = _decide(cornering, kin, meas, _NAN, last_candidate, held, params, lead)
+            transient = False
+
+        # recovery guard: a new unstable verdict is held while |ψ̇| is falling — the yaw moment on
+        # the car is restoring: it is following the steering, only later than both references (a
+        # saturated front axle in a steering reversal, the yaw of a lane change dying out once the
+        # wheel is straight: the last manoeuvre's yaw, not a µ-split's); the yaw moment of a car
+        # that lets go turns it further, or holds it against the counter-steer.
+        # Settling guard: a reference fresh from a (re)start assumed a steady state it may not
+        # have had (start-up, a long input gap in a slalom): no new unstable verdict from it yet.
+        current_unstable = _unstable(current)
+        strong = evidence == _STRONG
+        # Divergence test (the fast path of a spin): the body turns faster than every neutral-steer
+        # reference the steering gives — static ψ̇_kin, dynamic, lagged — by the unstable margin, its yaw rate
+        # still grows, and the kinematics see it turn away from its path with |β| growing.  With the
+        # steering held (braking or lifting off in a turn, the rear on ice) that is the unstable
+        # yaw mode itself; q reaches the break-away band only once the yaw has run far ahead.
+        # the yaw moment on the car is restoring (|ψ̇| falling): it is being caught — the envelope
+        # alone does not then raise break-away before q does (the second half of a lane change)
+        yaw_restored = _isfinite(acc) and math.copysign(1.0, meas) * acc <= -params.recovery_yaw_acceleration
+        diverging = False
+        if dynamic and cornering and _isfinite(slide) and _isfinite(acc) and evidence != _CONTRADICTED:
+            sign = 1.0 if meas >= 0.0 else -1.0
+            demand = max(sign * kin, sign * reference)
+            if lagged:
+                demand = max(demand, sign * reference_lagged)
+            diverging = (
+                slide >= params.sideslip_rate_confirm
+                and sign * meas - demand >= params.unstable_yaw_rate_margin
+                and sign * acc >= params.divergence_yaw_acceleration
+            )
+        # a slide: the body turns away from its path (|β| growing) at a yaw rate that means something
+        # (ψ̇_thr: below it the direction the excess is measured in is barely defined), and its yaw
+        # is not being caught
+        sliding = (
+            _isfinite(slide)
+            and slide >= params.sideslip_rate_confirm
+            and abs(meas + lead) >= params.yaw_rate_threshold
+            and not yaw_restored
+        )
+        if _unstable(candidate) and not strong and (evidence == _CONTRADICTED or (evidence == _NONE and not sliding)):
+            # the model says unstable, the kinematics say the car follows its path: the yaw lags
+            # the steering (or a sensor lies) — keep the last stable class, flag the transient.
+            # (A slide below the confirmation levels does not veto a q that is already unstable:
+            # the driver counter-steering a car whose yaw holds against it.)
+            candidate = held
+            transient = True
+        elif strong and candidate == _OVERSTEER and not yaw_restored:
+            # q already says the car turns more than its steering asks, and it turns away from its
+            # path beyond the envelope: break-away now, before q reaches its band.  (Not against
+            # an understeer or neutral verdict: a soft car's hard lane change reaches 9° of
+            # sideslip, stably, with the envelope exceeded.)
+            candidate = _BREAK_AWAY
+            transient = False
+        if diverging:
+            candidate = _BREAK_AWAY
+            transient = False
+        if _unstable(candidate) and not current_unstable:
+            # (on the low-passed yaw acceleration: a single quantisation step cannot end the hold)
+            recovering = yaw_restored
+            if recovering or (dynamic and not settled and not strong):
+                candidate = current if current != CVSI_NOT_AVAILABLE else held
+                transient = True
+
+        # dwell: an unstable class must persist before it is reported; switching among the
+        # unstable classes (4 <-> 5, say) once one is reported needs no new dwell
+        pending = 0.0
+        if _unstable(candidate):
+            if current_unstable:
+                reported = candidate
+            else:
+                pending = self.pending + dt
+                # the µ-split fast path: a yaw the (straight) steering does not explain, and the
+                # kinematics confirm the body turns faster than its path — two independent
+                # measurements agree, so the dwell that guards against a glitch of one can be shorter
+                confirmed = candidate == _STRAIGHT_UNSTABLE and braking and (strong or evidence == _CONFIRMS)
+                if pending >= (params.confirmed_dwell if confirmed else params.unstable_dwell) - 1e-9:
+                    reported, pending = candidate, 0.0
+                else:
+                    reported = current if current != CVSI_NOT_AVAILABLE else held
+        else:
+            reported = candidate
+        vch2 = _NAN
+        if _isfinite(q):
+            vch2 = v * v / q if q != 0.0 else math.inf
+        else:
+            q = _NAN  # not evaluated, or not finite: None
+        self.cvsi = reported
+        self.held = held if _unstable(reported) else reported
+        self.cornering = cornering
+        self.pending = pending
+        self.candidate = candidate
+        self.measured = meas
+        self.yaw_acceleration = acc
+        self.q = q
+        self.vch2 = vch2
+        self.transient = transient
+        self.low_excitation = low_excitation
+        return reported
 
 
 def classify_values(
@@ -328,145 +704,37 @@ def classify_values(
 
     Returns (new state, cvsi or None when not available, q, vch2 = v²/q, transient,
     low_excitation, candidate = the class before the dwell); q and vch2 None when not
-    evaluated.  Plain values, no input/output records: this runs every tick."""
-    if not (_isfinite(v) and _isfinite(delta) and _isfinite(meas) and _isfinite(kin)) or v < params.v_min:
-        return _NOT_AVAILABLE_VALUES
-    lim = params.steering_wheel_angle_limit
-    if state.cornering:
-        lim -= params.steering_wheel_angle_hysteresis
-    cornering = abs(delta) >= lim
-    dt = dt if (_isfinite(dt) and dt > 0.0) else 0.0
-    # the yaw acceleration, low-passed (the recovery guard, the divergence test)
-    acc = state.yaw_acceleration
-    if dt > 0.0 and _isfinite(state.measured):
-        rate = (meas - state.measured) / dt
-        acc = rate if not _isfinite(acc) else acc + (1.0 - math.exp(-dt / YAW_ACCELERATION_TIME)) * (rate - acc)
-    elif not _isfinite(state.measured):
-        acc = math.nan
-    braking = _isfinite(longitudinal_accel) and abs(longitudinal_accel) >= params.mu_split_acceleration
-    lead = filter_lag * acc if (braking and _isfinite(acc) and _isfinite(filter_lag)) else 0.0
-
-    dynamic = params.reference == "dynamic" and _isfinite(reference)
-    if dynamic:
-        pred = predicted if _isfinite(predicted) else math.nan
-        candidate, q, low_excitation = _decide(cornering, reference, meas, pred, state, params, lead)
-        lagged = _isfinite(reference_lagged)
-        if lagged:
-            # the milder of the two verdicts: the car's own lag lies between the two references
-            pred_lag = predicted_lagged if _isfinite(predicted_lagged) else math.nan
-            cornering_lag = cornering or (_isfinite(delta_lagged) and abs(delta_lagged) >= lim)
-            alt, q_alt, low_alt = _decide(cornering_lag, reference_lagged, meas, pred_lag, state, params, lead)
-            if _SEVERITY[alt] < _SEVERITY[candidate]:
-                candidate, q, low_excitation = alt, q_alt, low_alt
-        # what the paper's static formula alone would say: differs = the guard holds the class
-        static, q_static, static_low = _decide(cornering, kin, meas, math.nan, state, params, lead)
-        transient = static != candidate and not static_low
-        if (
-            cornering
-            and static in _UNSTABLE
-            and candidate not in _UNSTABLE
-            and _unexplained(meas, reference) >= _yaw_threshold(state.candidate, params)
-            and not (lagged and _unexplained(meas, reference_lagged) < _yaw_threshold(state.candidate, params))
-        ):
-            # the yaw is not the lagging response the reference expects: it exceeds even the
-            # dynamic kinematic (neutral-steer) reference by the µ-split threshold — a real
-            # divergence, e.g. the driver counter-steering a sliding car.  The static verdict
-            # stands, without the reference's lag.
-            candidate, q, low_excitation, transient = static, q_static, static_low, False
-    else:
-        candidate, q, low_excitation = _decide(cornering, kin, meas, math.nan, state, params, lead)
-        transient = False
-
-    # recovery guard: a new unstable verdict is held while |ψ̇| is falling — the yaw moment on
-    # the car is restoring: it is following the steering, only later than both references (a
-    # saturated front axle in a steering reversal, the yaw of a lane change dying out once the
-    # wheel is straight: the last manoeuvre's yaw, not a µ-split's); the yaw moment of a car
-    # that lets go turns it further, or holds it against the counter-steer.
-    # Settling guard: a reference fresh from a (re)start assumed a steady state it may not
-    # have had (start-up, a long input gap in a slalom): no new unstable verdict from it yet.
-    current = state.cvsi
-    current_unstable = current in _UNSTABLE  # None is not: Cvsi.unstable without the call
-    strong = evidence is Evidence.STRONG
-    # Divergence test (the fast path of a spin): the body turns faster than every neutral-steer
-    # reference the steering gives — static ψ̇_kin, dynamic, lagged — by the unstable margin, its yaw rate
-    # still grows, and the kinematics see it turn away from its path with |β| growing.  With the
-    # steering held (braking or lifting off in a turn, the rear on ice) that is the unstable
-    # yaw mode itself; q reaches the break-away band only once the yaw has run far ahead.
-    # the yaw moment on the car is restoring (|ψ̇| falling): it is being caught — the envelope
-    # alone does not then raise break-away before q does (the second half of a lane change)
-    yaw_restored = _isfinite(acc) and math.copysign(1.0, meas) * acc <= -params.recovery_yaw_acceleration
-    diverging = False
-    if dynamic and cornering and _isfinite(slide) and _isfinite(acc) and evidence is not Evidence.CONTRADICTED:
-        sign = 1.0 if meas >= 0.0 else -1.0
-        demand = max(sign * kin, sign * reference)
-        if lagged:
-            demand = max(demand, sign * reference_lagged)
-        diverging = (
-            slide >= params.sideslip_rate_confirm
-            and sign * meas - demand >= params.unstable_yaw_rate_margin
-            and sign * acc >= params.divergence_yaw_acceleration
-        )
-    # a slide: the body turns away from its path (|β| growing) at a yaw rate that means something
-    # (ψ̇_thr: below it the direction the excess is measured in is barely defined), and its yaw
-    # is not being caught
-    sliding = (
-        _isfinite(slide)
-        and slide >= params.sideslip_rate_confirm
-        and abs(meas + lead) >= params.yaw_rate_threshold
-        and not yaw_restored
+    evaluated.  (:meth:`Classifier.classify` on a copy of ``state``.)"""
+    c = Classifier()
+    c.load(state)
+    reported = c.classify(
+        v,
+        delta,
+        meas,
+        kin,
+        reference,
+        predicted,
+        dt,
+        settled,
+        classifier_constants(params),
+        int(evidence),
+        reference_lagged,
+        predicted_lagged,
+        slide,
+        delta_lagged,
+        filter_lag,
+        longitudinal_accel,
     )
-    if (
-        candidate in _UNSTABLE
-        and not strong
-        and (evidence is Evidence.CONTRADICTED or (evidence is Evidence.NONE and not sliding))
-    ):
-        # the model says unstable, the kinematics say the car follows its path: the yaw lags
-        # the steering (or a sensor lies) — keep the last stable class, flag the transient.
-        # (A slide below the confirmation levels does not veto a q that is already unstable:
-        # the driver counter-steering a car whose yaw holds against it.)
-        candidate = state.held
-        transient = True
-    elif strong and candidate is Cvsi.OVERSTEER and not yaw_restored:
-        # q already says the car turns more than its steering asks, and it turns away from its
-        # path beyond the envelope: break-away now, before q reaches its band.  (Not against
-        # an understeer or neutral verdict: a soft car's hard lane change reaches 9° of
-        # sideslip, stably, with the envelope exceeded.)
-        candidate = Cvsi.BREAK_AWAY
-        transient = False
-    if diverging:
-        candidate = Cvsi.BREAK_AWAY
-        transient = False
-    if candidate in _UNSTABLE and not current_unstable:
-        # (on the low-passed yaw acceleration: a single quantisation step cannot end the hold)
-        recovering = yaw_restored
-        if recovering or (dynamic and not settled and not strong):
-            candidate = current if current is not None else state.held
-            transient = True
+    q, vch2 = c.q, c.vch2
+    return (
+        c.snapshot() if reported != CVSI_NOT_AVAILABLE else _STATE0,
+        cvsi_of(reported),
+        None if q != q else q,
+        None if vch2 != vch2 else vch2,
+        c.transient,
+        c.low_excitation,
+        cvsi_of(c.candidate),
+    )
 
-    # dwell: an unstable class must persist before it is reported; switching among the
-    # unstable classes (4 <-> 5, say) once one is reported needs no new dwell
-    pending = 0.0
-    if candidate in _UNSTABLE:
-        if current_unstable:
-            reported = candidate
-        else:
-            pending = state.pending + dt
-            # the µ-split fast path: a yaw the (straight) steering does not explain, and the
-            # kinematics confirm the body turns faster than its path — two independent
-            # measurements agree, so the dwell that guards against a glitch of one can be shorter
-            confirmed = candidate is Cvsi.STRAIGHT_UNSTABLE and braking and (strong or evidence is Evidence.CONFIRMS)
-            if pending >= (params.confirmed_dwell if confirmed else params.unstable_dwell) - 1e-9:
-                reported, pending = candidate, 0.0
-            else:
-                reported = current if current is not None else state.held
-    else:
-        reported = candidate
-    held = state.held if reported in _UNSTABLE else reported
-    vch2: float | None = None
-    if q is not None:
-        if _isfinite(q):
-            vch2 = v * v / q if q != 0.0 else math.inf
-        else:
-            q = None
-    new_state = ClassifierState(reported, held, cornering, pending, candidate, meas, acc)
-    return new_state, reported, q, vch2, transient, low_excitation, candidate
+
+_STATE0 = ClassifierState()

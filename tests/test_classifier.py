@@ -166,11 +166,16 @@ def sensors(
 
 
 def run_core(
-    inputs: Sequence[tuple[float, StepInputs]], classifier: ClassifierParams = CP, **est: object
+    inputs: Sequence[tuple[float, StepInputs]],
+    classifier: ClassifierParams = CP,
+    reference_settle_time: float | None = None,
+    **est: object,
 ) -> list[TickOutput]:
     cfg = load_config(None, "default")
     cfg = cfg.replace(classifier=classifier, estimator=dataclasses.replace(cfg.estimator, **est))  # type: ignore[arg-type]
     ctx = StepContext.from_config(cfg)
+    if reference_settle_time is not None:  # (the settling guard changed: a test that it matters)
+        ctx = StepContext(*[getattr(ctx, name) for name in ctx._fields[:-1]], reference_settle_time)  # type: ignore[arg-type]
     state = StepState()
     outs = []
     for t, inp in inputs:
@@ -570,21 +575,16 @@ def test_input_gap_in_slalom_raises_no_false_alarm(slalom_sim: dict[str, np.ndar
         assert all(not o.valid for o in outs if t0 + 0.005 < o.time < t_end)
 
 
-def test_settling_guard_is_what_holds_a_restarted_reference(
-    slalom_sim: dict[str, np.ndarray], monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_settling_guard_is_what_holds_a_restarted_reference(slalom_sim: dict[str, np.ndarray]) -> None:
     """A 1 s gap ending at a steering reversal restarts the reference from a steady state the
     car is not in; without the settling guard that raises a false alarm."""
-    import cvsi_can.step as core_module  # (step_values reads REFERENCE_SETTLE_TIME there)
-
     inputs = sensors(slalom_sim, 15.0, seed=6)
     nan = StepInputs(math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
     cut = [(t, nan if 5.0 <= t < 6.0 else inp) for t, inp in inputs]
     # (the recovery guard off: the restarted reference's false verdict comes as the yaw falls)
     cp = dataclasses.replace(CP, recovery_yaw_acceleration=100.0)
     assert unstable(run_core(cut, cp, kinematic=False)) == []
-    monkeypatch.setattr(core_module, "REFERENCE_SETTLE_TIME", 0.0)
-    assert unstable(run_core(cut, cp, kinematic=False)) != []
+    assert unstable(run_core(cut, cp, kinematic=False, reference_settle_time=0.0)) != []
 
 
 # --------------------------------------------------------------------------- a car later than its model
