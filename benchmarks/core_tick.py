@@ -1,7 +1,10 @@
 """Cost of one monitor tick, and the guard figures of docs/theory.md.
 
-1. µs per call of the pure ``core.step_values`` and of ``MonitorCore.tick`` (step + staleness +
-   CVSI_Status encode), 100 Hz ticks on a steady 0.5 Hz slalom; best of 5 runs of 20k ticks.
+1. µs per call of the step kernel ``step.StepKernel.step`` (the tick on its own native state),
+   of the functional ``step.step_values`` (the same kernel: load the state record, step, take a
+   snapshot) and of ``MonitorCore.tick`` (step + staleness + CVSI_Status encode), 100 Hz ticks
+   on a steady 0.5 Hz slalom; CPU time, best of 5 runs of 20k ticks (the loop's own cost, the
+   same loop without the call, is taken off the kernel's figure).
 2. False unstable share on linear-model slaloms with a 0.4 °/s yaw offset and noise:
    the paper's static formula unguarded, static with the other guards, and the shipped
    dynamic reference (tests/test_classifier.py builds the same drives and asserts them).
@@ -28,32 +31,57 @@ T: Any = importlib.import_module("test_classifier")  # the test drives, one defi
 from cvsi_can import model  # noqa: E402
 from cvsi_can.config import load_config  # noqa: E402
 from cvsi_can.core import MonitorCore, StepContext, StepState, step_values  # noqa: E402
+from cvsi_can.step import StepKernel  # noqa: E402
 from cvsi_can.types import Cvsi, Sample  # noqa: E402
+
+
+def _slalom_inputs(n: int) -> list[tuple[float, float, float, float, float, float, float, float]]:
+    inputs = []
+    for k in range(n):
+        t = k * 0.01
+        d = 1.0 * math.sin(math.pi * t)
+        inputs.append((t, d, 15.0, 15.0, 15.0, 15.0, 0.2 * math.sin(math.pi * t - 0.2), 3.0))
+    return inputs
+
+
+def time_kernel(n: int = 20000) -> float:
+    """µs per ``StepKernel.step`` (CPU), the loop's own cost taken off."""
+    ctx = StepContext.from_config(load_config(None, "default"))
+    inputs = _slalom_inputs(n)
+    none: frozenset[str] = frozenset()
+    best_step = best_loop = math.inf
+    for _ in range(5):
+        step = StepKernel(ctx).step
+        t0 = time.process_time()
+        for t, d, fl, fr, rl, rr, yaw, ay in inputs:
+            step(t, d, fl, fr, rl, rr, yaw, ay, none, none)
+        t1 = time.process_time()
+        for _t, _d, _fl, _fr, _rl, _rr, _yaw, _ay in inputs:  # the same unpacking, no call
+            pass
+        t2 = time.process_time()
+        best_step, best_loop = min(best_step, (t1 - t0) / n), min(best_loop, (t2 - t1) / n)
+    return (best_step - best_loop) * 1e6
 
 
 def time_step(n: int = 20000) -> tuple[float, float]:
     cfg = load_config(None, "default")
     ctx = StepContext.from_config(cfg)
-    inputs = []
-    for k in range(n):
-        t = k * 0.01
-        d = 1.0 * math.sin(math.pi * t)
-        inputs.append((t, (d, 15.0, 15.0, 15.0, 15.0, 0.2 * math.sin(math.pi * t - 0.2), 3.0)))
+    inputs = [(k[0], k[1:]) for k in _slalom_inputs(n)]
     best_step = math.inf
     none: frozenset[str] = frozenset()
     for _ in range(5):
         st = StepState()
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for t, inp in inputs:
             st, _ = step_values(st, t, *inp, none, none, ctx)
-        best_step = min(best_step, (time.perf_counter() - t0) / n)
+        best_step = min(best_step, (time.process_time() - t0) / n)
     core = MonitorCore(cfg)
     best_tick = math.inf
     for _ in range(5):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for k in range(n):
             core.tick(k * 0.01)  # nothing fed: everything stale, the cheap path of the step
-        best_tick = min(best_tick, (time.perf_counter() - t0) / n)
+        best_tick = min(best_tick, (time.process_time() - t0) / n)
     return best_step * 1e6, best_tick * 1e6
 
 
@@ -74,9 +102,9 @@ def time_tick_fed(n: int = 5000) -> float:
             ("lateral_accel", 1.5),
         ):
             core.hold(Sample(q, val, t))
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         core.tick(t + 0.005)
-        ticks += time.perf_counter() - t0
+        ticks += time.process_time() - t0
     return ticks / n * 1e6
 
 
@@ -126,7 +154,8 @@ def delays() -> None:
 
 def main() -> None:
     s, t = time_step()
-    print(f"core.step_values:        {s:6.1f} µs/tick (pure functional core)")
+    print(f"StepKernel.step:         {time_kernel():6.2f} µs/tick (the tick kernel, state in place)")
+    print(f"step.step_values:        {s:6.2f} µs/tick (the same kernel on state records)")
     print(f"MonitorCore.tick fed:    {time_tick_fed():6.1f} µs/tick (staleness + step + CVSI_Status encode)")
     print(f"MonitorCore.tick stale:  {t:6.1f} µs/tick")
     print()
