@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
@@ -264,6 +265,12 @@ def log_text(draw: st.DrawFn) -> tuple[bytes, bool]:
 def _vectorized(p: Path, chunk: int, skip_bad: bool, bad: BadLines | None) -> list[tuple[int, bytes, Frame]]:
     out = []
     for c in iter_chunks(p, chunk_bytes=chunk, skip_bad=skip_bad, bad=bad):
+        # the rows' payloads decoded on demand (uniform blocks) are those of the whole block
+        some = np.arange(len(c))[::3]
+        part = c.payload_rows(some)
+        assert part.shape == (some.size, 8) and part.dtype == np.uint8
+        assert np.array_equal(part, c.payload[some]) and np.array_equal(c.payload_rows(some), part)
+        assert c.payload.shape == (len(c), 8) and c.line_no.shape == c.line_start.shape == (len(c),)
         for i in range(len(c)):
             out.append((int(c.line_no[i]), c.raw(i), c.frame(i)))
     return out
@@ -385,7 +392,7 @@ def test_output_permissions_follow_umask(tmp_path: Path) -> None:
 
 @st.composite
 def uniform_log(draw: st.DrawFn) -> bytes:
-    """Lines all of one length and layout (the row-major fast path, _uniform_block), one of
+    """Lines all of one length and layout (the row-word fast path, _uniform_block), a few of
     them perhaps with a byte replaced (which the fast path must hand to the exact parser)."""
     sec_digits = draw(st.integers(1, 12))
     iface = draw(st.sampled_from(["can0", "vcan12", "x", "can-bus_7"]))
@@ -401,11 +408,11 @@ def uniform_log(draw: st.DrawFn) -> bytes:
         data = "".join(draw(hexd) for _ in range(2 * nbytes))
         ident_s = f"{ident:08X}" if ext else f"{ident:03X}"
         lines.append(f"({sec:0{sec_digits}d}.{draw(st.integers(0, 999_999)):06d}) {iface} {ident_s}#{data}")
-    if draw(st.booleans()):
+    for _ in range(draw(st.sampled_from([0, 0, 1, 1, 2, 3]))):
         i = draw(st.integers(0, len(lines) - 1))
         j = draw(st.integers(0, len(lines[i]) - 1))
-        lines[i] = lines[i][:j] + draw(st.sampled_from("0aF#.() Rz\t")) + lines[i][j + 1 :]
-    return ("\n".join(lines) + "\n").encode("ascii")
+        lines[i] = lines[i][:j] + draw(st.sampled_from("0aF#.() Rz\t\r\n\x00\x80\xff\xb0g")) + lines[i][j + 1 :]
+    return ("\n".join(lines) + "\n").encode("latin-1")
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -416,3 +423,37 @@ def test_vectorized_reader_equals_exact_reader_on_uniform_blocks(tmp_path: Path,
     p = tmp_path / "u.log"
     p.write_bytes(text)
     _assert_readers_agree(p, 1 << 20)
+
+
+def _line(k: int, body: str, iface: str = "can0") -> str:
+    return f"(1700000{k // 1000:03d}.{k % 1000:06d}) {iface} {body}\n"
+
+
+@pytest.mark.parametrize("tile", [1, 7, 32768])
+@pytest.mark.parametrize("odd", [0, 3, 200])
+def test_uniform_blocks_with_odd_lines_of_the_same_length(tmp_path: Path, tile: int, odd: int) -> None:
+    """A uniform block with lines of its length that are not of its layout (another interface,
+    CAN FD, a bad digit): a few go to the exact parser, many send the block to the general path;
+    in tiles of any size.  Both readers agree."""
+    lines = [_line(k, f"{k % 0x7FF:03X}#{k:016X}") for k in range(800)]
+    for k in range(5, 5 + 3 * odd, 3):
+        lines[k] = [
+            _line(k, f"{k % 0x7FF:03X}#{k:016X}", "can1"),
+            _line(k, f"{k % 0x7FF:03X}##1{k:014X}"),
+            _line(k, f"{k % 0x7FF:03X}#{k:015X}G"),
+            _line(k, f"{k % 0x7FF:03X}#{k:015X}\r"),
+        ][k % 4]
+    p = tmp_path / "u.log"
+    p.write_text("".join(lines))
+    candump_mod = sys.modules[iter_chunks.__module__]
+    old = candump_mod._TILE_ROWS
+    candump_mod._TILE_ROWS = tile
+    try:
+        _assert_readers_agree(p, 1 << 20)
+        chunks = list(iter_chunks(p, skip_bad=True))
+    finally:
+        candump_mod._TILE_ROWS = old
+    bad = sum(k % 4 >= 2 for k in range(5, 5 + 3 * odd, 3))  # (the digit 'G', and the CR: 15 digits)
+    assert sum(len(c) for c in chunks) == 800 - bad
+    if odd == 3:  # the can1 and the CAN FD line taken by the exact parser, the rest by the fast path
+        assert len(chunks) == 1 and sorted(chunks[0].extra) == [5, 8]

@@ -48,6 +48,7 @@ import collections
 import gzip
 import os
 import sys
+import threading
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -499,9 +500,13 @@ class FrameChunk:
     """The frames of a block of lines, as arrays in file order (one row per frame line).
 
     ``payload`` (N, 8) uint8 holds the first 8 data bytes (zero-padded) of every frame;
+    ``payload_rows(rows)`` is ``payload[rows]``: for a block of the uniform fast path it
+    decodes only those rows' data (the replay reads only the profile's rows), ``payload``
+    decodes all of them on first use;
     ``length`` the data length (remote: requested length; len8_dlc frames keep 8);
     ``extra`` the full :class:`Frame` of rows with more than 8 bytes or otherwise unusual
-    lines, by row.  ``raw(i)`` gives row i's line as it was in the file (without EOL).
+    lines, by row.  ``raw(i)`` gives row i's line as it was in the file (without EOL);
+    ``line_no`` (1-based), ``line_start`` and ``line_end`` (offsets into ``buf``) place it.
     """
 
     path: str
@@ -509,22 +514,63 @@ class FrameChunk:
     can_id: np.ndarray  # uint32: ID (error frames: error class bits)
     flags: np.ndarray  # uint8: F_* bits
     length: np.ndarray  # int16
-    payload: np.ndarray  # (N, 8) uint8
-    line_no: np.ndarray  # int64, 1-based
-    line_start: np.ndarray  # int64 offsets into buf
-    line_end: np.ndarray
     channel_idx: np.ndarray  # uint16 into channels
     channels: list[str]
     buf: bytes
     extra: dict[int, Frame]
     blank_lines: int = 0
     n_lines: int = 0  # lines in the block, frames or not
+    first_line: int = 1  # the block's first line number
+    # (line_no, line_start, line_end); None for a uniform block: row i is its line i, at i * stride
+    lines: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    stride: int = 0
+    decoded: np.ndarray | None = field(default=None, repr=False)  # the (N, 8) payload, once decoded
+    undecoded: _RowData | None = field(default=None, repr=False)  # how to decode it (uniform blocks)
 
     def __len__(self) -> int:
         return int(self.ts_us.shape[0])
 
+    @property
+    def payload(self) -> np.ndarray:
+        if self.decoded is None:
+            assert self.undecoded is not None
+            self.decoded = self.undecoded.all_rows(len(self))
+        return self.decoded
+
+    def payload_rows(self, rows: np.ndarray) -> np.ndarray:
+        """``payload[rows]`` (``rows``: integer indices), decoding only those rows if not yet decoded."""
+        if self.decoded is not None or self.undecoded is None:
+            return self.payload[rows]
+        return self.undecoded.rows(np.asarray(rows, dtype=np.int64))
+
+    def _lines(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.lines is None:
+            n = len(self)
+            starts = np.arange(0, n * self.stride, self.stride, dtype=np.int64)
+            self.lines = (
+                np.arange(self.first_line, self.first_line + n, dtype=np.int64),
+                starts,
+                starts + (self.stride - 1),
+            )
+        return self.lines
+
+    @property
+    def line_no(self) -> np.ndarray:
+        return self._lines()[0]
+
+    @property
+    def line_start(self) -> np.ndarray:
+        return self._lines()[1]
+
+    @property
+    def line_end(self) -> np.ndarray:
+        return self._lines()[2]
+
     def raw(self, i: int) -> bytes:
-        return self.buf[int(self.line_start[i]) : int(self.line_end[i])]
+        if self.lines is None:
+            start = i * self.stride
+            return self.buf[start : start + self.stride - 1]
+        return self.buf[int(self.lines[1][i]) : int(self.lines[2][i])]
 
     def data(self, i: int) -> bytes:
         fr = self.extra.get(i)
@@ -616,70 +662,402 @@ def _prefix_of(line: bytes) -> tuple[int, int] | None:
     return c1, c2
 
 
-def _uniform_block(
-    buf: bytes,
-    a: np.ndarray,
-    ln: np.ndarray,
-    has_cr: np.ndarray,
-    ok: np.ndarray,
-    ts_us: np.ndarray,
-    can_id: np.ndarray,
-    payload: np.ndarray,
-    flags: np.ndarray,
-    length: np.ndarray,
-    channel_idx: np.ndarray,
-    channels: list[str],
-) -> bool:
-    """The usual block — every line of one length and one layout, LF ends, one interface —
-    parsed by :func:`_fast_prefix` from the block itself: its lines are the rows of an
-    (n, L + 1) view, transposed in one copy (no per-line gather, no padding mask).  False
-    (nothing written) for any other block, which the general path parses."""
-    n = ln.shape[0]
-    width = int(ln[0])
-    if width > _WIN or width < 17 or has_cr.any() or not (ln == width).all():
-        return False
-    prefix = _prefix_of(buf[:width])
+# --------------------------------------------------------------------------- uniform blocks: words of the rows
+#
+# The usual log (candump -L, one interface, 8-byte frames) has every line of one length and
+# layout.  Its block is then an (n, S) array of rows (S = line length + LF) with each field at
+# one column of every row.  The parse reads uint64 words straight out of the bytes (strided
+# views: no copy, no transposition): the word at byte offset o of every row is one (n,) array.
+# Checking is SWAR: per lane (byte) of a word the allowed range lo..hi is known from the
+# layout, and for bytes < 0x80 (checked too) ``((x + 0x80 - lo) ^ (x + 0x7F - hi)) & 0x80`` is
+# set exactly when lo <= x <= hi (no carry crosses a lane).  Hex lanes accept a second range
+# ('a'-'f' on ``x | 0x20``).  Numbers come out of words by the multiply-shift digit trick
+# (8 digits in 3 steps).  Every byte of every line is checked; a row that fails goes to the
+# exact parser like any other odd line.  The data bytes are decoded only for the rows asked
+# for (FrameChunk.payload_rows), or for all rows on the first use of FrameChunk.payload.
+
+_H80 = np.uint64(0x8080808080808080)
+_M0F = np.uint64(0x0F0F0F0F0F0F0F0F)
+_M01 = np.uint64(0x0101010101010101)
+_EVEN_BYTES = np.uint64(0x00FF00FF00FF00FF)
+_EVEN_PAIRS = np.uint64(0x0000FFFF0000FFFF)
+_LOW_HALF = np.uint64(0xFFFFFFFF)
+_LOW_BYTE = np.uint64(0xFF)
+_LOW_PAIR = np.uint64(0xFFFF)
+_SH6, _SH8, _SH16, _SH32 = (np.uint64(k) for k in (6, 8, 16, 32))
+_NINE = np.uint64(9)
+_ID32_MASK = np.uint32(0x4F4F4F00)
+_M0F32, _M01_32, _EVEN_BYTES32 = np.uint32(0x0F0F0F0F), np.uint32(0x01010101), np.uint32(0x00FF00FF)
+_HEX_STEPS32 = (np.uint32(16 * 256 + 1), np.uint32((1 << 24) + 1))
+_SH6_32, _SH8_32, _SH16_32 = np.uint32(6), np.uint32(8), np.uint32(16)
+_NINE32 = np.uint32(9)
+_E8 = np.uint64(100_000_000)
+_DEC_STEPS = tuple(np.uint64(k) for k in (10 * 256 + 1, 100 * 65536 + 1, 10000 * (1 << 32) + 1))
+_HEX_STEPS = tuple(np.uint64(k) for k in (16 * 256 + 1, 256 * 65536 + 1, 65536 * (1 << 32) + 1))
+_MAX_ROW_PLANS = 64
+_MAX_ODD_ROWS = 64  # more odd rows than this in a uniform block: the general path takes it
+# Rows per tile (bounds the work arrays; a 1 MiB block is one tile): smaller tiles, to stay
+# in the L2 cache, ran slower (per-call overhead: 4096 rows 0.041 µs a line, 22,795 0.027)
+_TILE_ROWS = 32768
+_ROW = "<u8"  # a word of a row: byte k of the row is lane k
+
+
+@dataclass(frozen=True, eq=False)
+class _Field:
+    """Up to 8 digits of a field gathered from runs of columns into lanes of one word."""
+
+    runs: tuple[tuple[int, int, np.uint64], ...]  # (word offset in the row, shift right in bits (< 0: left), lane mask)
+    lanes: int  # the number is that of lanes 0..lanes-1 (2, 4 or 8)
+
+
+@dataclass(frozen=True, eq=False)
+class _RowPlan:
+    """How rows of one layout are checked and read (built once per layout: :func:`_row_plan`)."""
+
+    stride: int  # line length + LF
+    name: str
+    ext: bool
+    nbytes: int
+    offsets: tuple[int, ...]  # the checked words, in order: those with hex lanes are the last
+    n_plain: int  # words without hex lanes
+    add_lo: np.ndarray  # (words, 1) uint64: 0x80 - lo per lane
+    add_hi: np.ndarray  # (words, 1): 0x7F - hi per lane
+    hex_or: np.ndarray  # (words with hex lanes, 1): 0x20 on the hex lanes, 0 on the others
+    hex_lo: np.ndarray  # 0x80 - 'a' on the hex lanes
+    hex_hi: np.ndarray  # 0x7F - 'f' on the hex lanes
+    stamp: tuple[_Field, ...]  # the timestamp's digits (seconds, then 6 decimals) in chunks of 8, first first
+    ident: _Field
+    ident32: int  # standard ID: its 3 digits are lanes 1-3 of the 32-bit word at this offset (-1: extended)
+    data: tuple[_Field, ...]  # up to 2 chunks of 8 hex digits (4 bytes each)
+
+
+_ROW_PLANS: dict[tuple[int, int, int, bytes, bool], _RowPlan | None] = {}
+
+
+def _field(cols: list[int], stride: int, lanes: int, first_lane: int, byte: int) -> _Field:
+    """``cols`` (in order) to lanes ``first_lane``.., each lane masked to ``byte``."""
+    runs = []
+    i = 0
+    while i < len(cols):
+        j = i
+        while j + 1 < len(cols) and cols[j + 1] == cols[j] + 1:
+            j += 1
+        s = cols[i]
+        off = min(s, stride - 8)  # the run lies in one word, the word in the row
+        target = first_lane + i
+        mask = sum(byte << (8 * k) for k in range(target, target + j - i + 1))
+        runs.append((off, 8 * (s - off - target), np.uint64(mask)))
+        i = j + 1
+    return _Field(tuple(runs), lanes)
+
+
+def _row_plan(line: bytes) -> _RowPlan | None:
+    """The plan for rows laid out like ``line`` (without its LF); None if the fast path does not
+    take that layout (the general path and the exact parser then decide)."""
+    prefix = _prefix_of(line)
     if prefix is None:
-        return False
+        return None
     c1, c2 = prefix
-    ext = not (c2 + 4 < width and buf[c2 + 4] == 35)  # '#' after 3 ID digits: a standard frame
-    if c2 + (9 if ext else 4) >= width:  # no room for the '#' (the data rows would run past the block)
-        return False
-    rt = np.empty((width + 16, n), dtype=np.uint8)
-    rt[:width] = a[: n * (width + 1)].reshape(n, width + 1)[:, :width].T
-    rt[width:] = _U48  # past the line: '0' (short data read as zero-padded)
-    g_ok, g_ts, g_id, g_pl, g_len = _fast_prefix(rt, ln, c1, c2, ext, np.ones(n, dtype=bool))
-    names = rt[c1 + 1 : c2]
-    if not g_ok.all() or not (names == names[:, :1]).all():
-        return False
-    name = names[:, 0].tobytes().decode("ascii")
-    if name not in channels:
-        channels.append(name)
-    ok[:] = True
-    ts_us[:] = g_ts
-    can_id[:] = g_id
-    payload[:] = g_pl
-    length[:] = g_len
-    flags[:] = F_EXT if ext else 0
-    channel_idx[:] = channels.index(name)
-    return True
+    width = len(line)
+    ext = not (c2 + 4 < width and line[c2 + 4] == 35)  # '#' after 3 ID digits: a standard frame
+    key = (width, c1, c2, line[c1 + 1 : c2], ext)
+    try:
+        return _ROW_PLANS[key]
+    except KeyError:
+        pass
+    if len(_ROW_PLANS) >= _MAX_ROW_PLANS:
+        _ROW_PLANS.clear()
+    plan = _ROW_PLANS[key] = _build_row_plan(width, c1, c2, line[c1 + 1 : c2], ext)
+    return plan
 
 
-def _parse_block(
-    buf: bytes,
-    first_line_no: int,
-    path: str,
-    skip_bad: bool,
-    bad: BadLines | None,
-    channels: list[str],
-) -> FrameChunk:
-    """Vectorized parse of complete lines (``buf`` ends with b'\\n').
+def _build_row_plan(width: int, c1: int, c2: int, name: bytes, ext: bool) -> _RowPlan | None:
+    if not all(32 < c < 127 and c not in b"#()" for c in name):
+        return None  # an interface is printable ASCII without '#', '(' or ')'
+    stride = width + 1
+    hcol = c2 + 1 + (8 if ext else 3)
+    nd = width - (hcol + 1)
+    if nd < 0 or nd > 16 or nd & 1:
+        return None
+    dot = c1 - 8
+    exact = {0: 40, dot: 46, c1 - 1: 41, c1: 32, c2: 32, hcol: 35, width: 10}
+    exact.update({c1 + 1 + k: b for k, b in enumerate(name)})
+    # the other columns: the timestamp's digits, the ID's and the data's hex digits
+    lo = [exact.get(c, 48) for c in range(stride)]
+    hi = [exact.get(c, 57) for c in range(stride)]
+    is_hex = [c > c2 and c not in exact for c in range(stride)]
+    # a word every 8 bytes, the last one ending with the row; those after the second space
+    # have hex lanes (they come last: the offsets are in order)
+    offsets = sorted({min(o, stride - 8) for o in range(0, stride, 8)})
+    n_plain = sum(not any(is_hex[o : o + 8]) for o in offsets)
+    assert not any(any(is_hex[o : o + 8]) for o in offsets[:n_plain])
 
-    The line bytes are gathered into an (L, n) matrix (one column per line); for each of the
-    few layouts ``(S.UUUUUU) IFACE ID#HEX`` (timestamp and interface widths) every field is
-    parsed with whole-row numpy arithmetic.  Every other line goes through
-    :func:`parse_line`, so both readers accept, reject and report alike.
-    """
+    def per_lane(offs: list[int], f: Any) -> np.ndarray:
+        v = [sum(f(o + k) << (8 * k) for k in range(8)) for o in offs]
+        return np.array(v, dtype=np.uint64).reshape(-1, 1)
+
+    mixed = offsets[n_plain:]
+    digits = [*range(1, dot), *range(dot + 1, c1 - 1)]
+    chunks = [digits[max(0, e - 8) : e] for e in range(len(digits), 0, -8)][::-1]
+    nid = hcol - c2 - 1
+    id_lanes = 4 if nid <= 4 else 8
+    data = list(range(hcol + 1, width))
+    return _RowPlan(
+        stride=stride,
+        name=name.decode("ascii"),
+        ext=ext,
+        nbytes=nd // 2,
+        offsets=tuple(offsets),
+        n_plain=n_plain,
+        add_lo=per_lane(offsets, lambda c: 0x80 - lo[c]),
+        add_hi=per_lane(offsets, lambda c: 0x7F - hi[c]),
+        hex_or=per_lane(mixed, lambda c: 0x20 if is_hex[c] else 0),
+        hex_lo=per_lane(mixed, lambda c: 0x80 - 97 if is_hex[c] else 0),
+        hex_hi=per_lane(mixed, lambda c: 0x7F - 102 if is_hex[c] else 0),
+        stamp=tuple(_field(ch, stride, 8, 8 - len(ch), 0x0F) for ch in chunks),
+        ident=_field(list(range(c2 + 1, hcol)), stride, id_lanes, id_lanes - nid, 0x4F),
+        ident32=-1 if ext else c2,
+        data=tuple(_field(data[k : k + 8], stride, 8, 0, 0x4F) for k in range(0, nd, 8)),
+    )
+
+
+class _Scratch(threading.local):
+    """Work arrays kept from block to block (per thread): fresh ones for every block would be
+    fresh pages from the OS, and their page faults cost more than the parse (in this VM)."""
+
+    def __init__(self) -> None:
+        self.array = np.empty((0, 0), dtype=np.uint64)
+
+    def get(self, rows: int, n: int) -> np.ndarray:
+        """(rows, n) uint64 (not zeroed)."""
+        if rows > self.array.shape[0] or n > self.array.shape[1]:
+            self.array = np.empty((max(rows, self.array.shape[0]), max(n, self.array.shape[1])), dtype=np.uint64)
+        return self.array[:rows, :n]
+
+
+_SCRATCH = _Scratch()
+
+
+def _gather(f: _Field, load: Any, out: np.ndarray, tmp: np.ndarray) -> np.ndarray:
+    """The field's digit lanes of every row into ``out``."""
+    for k, (off, shift, mask) in enumerate(f.runs):
+        dst = out if k == 0 else tmp
+        w = load(off)
+        if shift > 0:
+            np.right_shift(w, np.uint64(shift), out=dst)
+            dst &= mask
+        elif shift < 0:
+            np.left_shift(w, np.uint64(-shift), out=dst)
+            dst &= mask
+        else:
+            np.bitwise_and(w, mask, out=dst)
+        if k:
+            out |= tmp
+    return out
+
+
+def _number(v: np.ndarray, lanes: int, steps: tuple[np.uint64, ...]) -> np.ndarray:
+    """The value of digits (0-15, the first in lane 0) in lanes 0..lanes-1, in place: multiply-shift,
+    pairs of lanes, then pairs of pairs..."""
+    v *= steps[0]
+    v >>= _SH8
+    if lanes == 2:
+        v &= _LOW_BYTE
+        return v
+    v &= _EVEN_BYTES
+    v *= steps[1]
+    v >>= _SH16
+    if lanes == 4:
+        v &= _LOW_PAIR
+        return v
+    v &= _EVEN_PAIRS
+    v *= steps[2]
+    v >>= _SH32
+    return v
+
+
+def _nibbles(x: np.ndarray, tmp: np.ndarray) -> np.ndarray:
+    """Hex digits (lanes masked to 0x4F) to their values, in place: '0'-'9' -> 0-9, 'A'-'F'/'a'-'f' -> 10-15."""
+    np.right_shift(x, _SH6, out=tmp)
+    tmp &= _M01
+    tmp *= _NINE
+    x &= _M0F
+    x += tmp
+    return x
+
+
+def _data_words(plan: _RowPlan, load: Any, out: np.ndarray, work: np.ndarray) -> None:
+    """The data bytes of rows as little-endian words into ``out`` (zero-padded)."""
+    if not plan.data:
+        out.fill(0)
+    v, tmp = work
+    for k, f in enumerate(plan.data):
+        w = v if k else out
+        _nibbles(_gather(f, load, w, tmp), tmp)
+        # hex pairs to bytes in the even lanes, then the even lanes packed into the low 4
+        w *= _HEX_STEPS[0]
+        w >>= _SH8
+        w &= _EVEN_BYTES
+        np.right_shift(w, _SH8, out=tmp)
+        w |= tmp
+        w &= _EVEN_PAIRS
+        np.right_shift(w, _SH16, out=tmp)
+        w |= tmp
+        w &= _LOW_HALF
+        if k:
+            w <<= _SH32
+            out |= w
+
+
+def _tiles(n: int) -> Iterator[tuple[int, int]]:
+    for lo in range(0, n, _TILE_ROWS):
+        yield lo, min(n, lo + _TILE_ROWS)
+
+
+def _row_words(buf: bytes, stride: int, first: int, n: int) -> Any:
+    """``load(off)``: the word at byte ``off`` of rows first..first+n-1, as a strided view."""
+    base = first * stride
+
+    def load(off: int) -> np.ndarray:
+        return np.ndarray((n,), dtype=_ROW, buffer=buf, offset=base + off, strides=(stride,))
+
+    return load
+
+
+def _gathered_words(at: np.ndarray, starts: np.ndarray) -> Any:
+    """``load(off)``: the word at byte ``off`` of the rows at ``starts`` (``at``: the word at every byte)."""
+
+    def load(off: int) -> np.ndarray:
+        return at[starts + off]
+
+    return load
+
+
+@dataclass(frozen=True, eq=False)
+class _RowData:
+    """The data bytes of a uniform block's rows, decoded on demand (see FrameChunk.payload_rows)."""
+
+    buf: bytes
+    plan: _RowPlan
+
+    def rows(self, rows: np.ndarray) -> np.ndarray:
+        """(k, 8) uint8 payloads of the block's rows ``rows``."""
+        n = rows.shape[0]
+        out = np.empty(n, dtype=_ROW)
+        if n:
+            at = np.ndarray((len(self.buf) - 7,), dtype=_ROW, buffer=self.buf, offset=0, strides=(1,))
+            starts = rows * self.plan.stride
+            for lo, hi in _tiles(n):
+                _data_words(self.plan, _gathered_words(at, starts[lo:hi]), out[lo:hi], _SCRATCH.get(2, hi - lo))
+        return out.view(np.uint8).reshape(n, 8)
+
+    def all_rows(self, n: int) -> np.ndarray:
+        """The same for the block's first ``n`` rows, read by strided views."""
+        out = np.empty(n, dtype=_ROW)
+        for lo, hi in _tiles(n):
+            load = _row_words(self.buf, self.plan.stride, lo, hi - lo)
+            _data_words(self.plan, load, out[lo:hi], _SCRATCH.get(2, hi - lo))
+        return out.view(np.uint8).reshape(n, 8)
+
+
+def _uniform_rows(buf: bytes) -> tuple[_RowPlan, np.ndarray, np.ndarray, np.ndarray] | None:
+    """(plan, ok, ts_us, can_id) of a block whose lines all have the first line's length, or None."""
+    stride = buf.find(b"\n") + 1
+    if stride < 18 or len(buf) % stride:
+        return None
+    plan = _row_plan(buf[: stride - 1])
+    if plan is None:
+        return None
+    n = len(buf) // stride
+    ok = np.empty(n, dtype=bool)
+    ts = np.empty(n, dtype=np.int64)
+    can_id = np.empty(n, dtype=np.uint32)
+    m = len(plan.offsets)
+    p = plan.n_plain
+    limit = np.uint64(CAN_EFF_MASK if plan.ext else CAN_SFF_MASK)
+    for lo, hi in _tiles(n):
+        k = hi - lo
+        load = _row_words(buf, stride, lo, k)
+        work = _SCRATCH.get(3 * m + 3, k)
+        w, t, y = work[:m], work[m : 2 * m], work[2 * m : 3 * m - p]
+        x, tmp, ascii_or = work[3 * m], work[3 * m + 1], work[3 * m + 2]
+        for j, off in enumerate(plan.offsets):
+            np.copyto(w[j], load(off))
+        np.bitwise_or.reduce(w, axis=0, out=ascii_or)  # (a byte >= 0x80)
+        np.add(w, plan.add_hi, out=t)
+        np.bitwise_or(w[p:], plan.hex_or, out=y)
+        w += plan.add_lo
+        w ^= t  # bit 7 of a lane: lo <= byte <= hi
+        np.add(y, plan.hex_hi, out=t[p:])
+        y += plan.hex_lo
+        y ^= t[p:]
+        w[p:] |= y  # or a hex letter
+        lanes = np.bitwise_and.reduce(w, axis=0, out=t[0])
+        np.invert(lanes, out=lanes)
+        lanes |= ascii_or
+        lanes &= _H80
+        good = ok[lo:hi]
+        np.equal(lanes, 0, out=good)
+
+        if plan.ident32 >= 0:  # 3 digits: in 32-bit lanes (half the bytes to go through)
+            ident = _ident32(buf, stride, lo * stride + plan.ident32, can_id[lo:hi], tmp.view(np.uint32)[:k])
+        else:
+            ident = _number(_nibbles(_gather(plan.ident, load, x, tmp), tmp), plan.ident.lanes, _HEX_STEPS)
+            np.copyto(can_id[lo:hi], ident, casting="unsafe")
+        good &= ident <= limit
+        _stamp(plan, load, ts[lo:hi].view(np.uint64), x, tmp)
+    return plan, ok, ts, can_id
+
+
+def _ident32(buf: bytes, stride: int, offset: int, out: np.ndarray, tmp: np.ndarray) -> np.ndarray:
+    """Standard IDs (3 hex digits in lanes 1-3 of the 32-bit words at ``offset``) into ``out`` (uint32)."""
+    np.bitwise_and(
+        np.ndarray(out.shape, dtype="<u4", buffer=buf, offset=offset, strides=(stride,)), _ID32_MASK, out=out
+    )
+    np.right_shift(out, _SH6_32, out=tmp)
+    tmp &= _M01_32
+    tmp *= _NINE32
+    out &= _M0F32
+    out += tmp
+    out *= _HEX_STEPS32[0]
+    out >>= _SH8_32
+    out &= _EVEN_BYTES32
+    out *= _HEX_STEPS32[1]
+    out >>= _SH16_32
+    return out
+
+
+def _stamp(plan: _RowPlan, load: Any, out: np.ndarray, x: np.ndarray, tmp: np.ndarray) -> None:
+    """The timestamps (µs) of rows into ``out``.  Leading chunks of digits that every row shares
+    (the high digits of the seconds, usually) are converted once."""
+    lead = 0  # the value of the shared leading chunks
+    rest = 0  # chunks converted per row
+    last = len(plan.stamp) - 1
+    for c, f in enumerate(plan.stamp):
+        g = _gather(f, load, x, tmp)
+        if not rest and c < last and (g == g[0]).all():
+            lead = lead * 100_000_000 + int(_number(g[:1].copy(), 8, _DEC_STEPS)[0])
+            continue
+        v = _number(g, 8, _DEC_STEPS)
+        if rest:
+            out *= _E8
+            out += v
+        else:
+            np.copyto(out, v)
+        rest += 1
+    if lead:
+        out += np.uint64(lead * 100_000_000**rest)
+
+
+# (starts, ends, ok, ts_us, can_id, payload, flags, length, channel_idx) of a block's lines
+_Arrays = tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
+]
+
+
+def _general_block(buf: bytes, channels: list[str]) -> _Arrays:
+    """(starts, ends, ok, ts_us, can_id, payload, flags, length, channel_idx) of any block: the
+    lines gathered into an (L, n) matrix, parsed per layout by :func:`_fast_prefix`."""
     a = np.frombuffer(buf + b"\0" * _WIN, dtype=np.uint8)
     body = a[: len(buf)]
     nl = np.flatnonzero(body == 10)
@@ -700,9 +1078,7 @@ def _parse_block(
     length = np.zeros(n, dtype=np.int16)
     channel_idx = np.zeros(n, dtype=np.uint16)
     ok = np.zeros(n, dtype=bool)
-    if n and _uniform_block(buf, a, ln, has_cr, ok, ts_us, can_id, payload, flags, length, channel_idx, channels):
-        pass  # every line parsed row-major
-    elif n:
+    if n:
         big_l = int(min(_WIN, max(int(ln.max()), 1)))
         w = np.lib.stride_tricks.sliding_window_view(a, _WIN)
         rt = np.empty((big_l + 16, n), dtype=np.uint8)
@@ -763,6 +1139,78 @@ def _parse_block(
             if not pending.any():
                 break
 
+    return starts, ends, ok, ts_us, can_id, payload, flags, length, channel_idx
+
+
+def _uniform_block(buf: bytes, first_line_no: int, path: str, channels: list[str]) -> FrameChunk | _Arrays | None:
+    """A block of lines of one length and layout: the chunk if every line is a frame of that
+    layout; else, if a few lines of the same length are not (odd lines: :func:`parse_line`
+    decides), the arrays for :func:`_parse_block` to complete; None for any other block."""
+    rows_of = _uniform_rows(buf)
+    if rows_of is None:
+        return None
+    plan, ok, ts_us, can_id = rows_of
+    n = ts_us.shape[0]
+    stride = plan.stride
+    odd = np.flatnonzero(~ok) if not ok.all() else np.empty(0, dtype=np.int64)
+    if odd.size and (
+        odd.size > _MAX_ODD_ROWS
+        or any(buf[r * stride + stride - 1] != 10 for r in odd.tolist())
+        or np.count_nonzero(np.frombuffer(buf, dtype=np.uint8) == 10) != n
+    ):
+        return None  # many odd lines, or lines of other lengths: the general path
+    if plan.name not in channels:
+        channels.append(plan.name)
+    flags = np.full(n, F_EXT if plan.ext else 0, dtype=np.uint8)
+    length = np.full(n, plan.nbytes, dtype=np.int16)
+    channel_idx = np.full(n, channels.index(plan.name), dtype=np.uint16)
+    if not odd.size:  # the usual block
+        return FrameChunk(
+            path=path,
+            ts_us=ts_us,
+            can_id=can_id,
+            flags=flags,
+            length=length,
+            channel_idx=channel_idx,
+            channels=channels,
+            buf=buf,
+            extra={},
+            n_lines=n,
+            first_line=first_line_no,
+            stride=stride,
+            undecoded=_RowData(buf, plan),
+        )
+    starts = np.arange(0, n * stride, stride, dtype=np.int64)
+    ends = starts + (stride - 1)
+    for r in odd.tolist():  # an odd line's end (a CR before the LF is not part of it)
+        if buf[r * stride + stride - 2] == 13:
+            ends[r] -= 1
+    return starts, ends, ok, ts_us, can_id, _RowData(buf, plan).all_rows(n), flags, length, channel_idx
+
+
+def _parse_block(
+    buf: bytes,
+    first_line_no: int,
+    path: str,
+    skip_bad: bool,
+    bad: BadLines | None,
+    channels: list[str],
+) -> FrameChunk:
+    """Vectorized parse of complete lines (``buf`` ends with b'\\n').
+
+    A block of lines of one length and layout is read row by row (:func:`_uniform_block`).
+    Any other is gathered into an (L, n) matrix (one column per line); for each of the few
+    layouts ``(S.UUUUUU) IFACE ID#HEX`` (timestamp and interface widths) every field is
+    parsed with whole-row numpy arithmetic (:func:`_general_block`).  Every other line goes
+    through :func:`parse_line`, so both readers accept, reject and report alike.
+    """
+    parsed = _uniform_block(buf, first_line_no, path, channels)
+    if isinstance(parsed, FrameChunk):
+        return parsed
+    if parsed is None:
+        parsed = _general_block(buf, channels)
+    starts, ends, ok, ts_us, can_id, payload, flags, length, channel_idx = parsed
+    n = ts_us.shape[0]
     keep = ok.copy()
     extra_rows: dict[int, Frame] = {}
     blank = 0
@@ -809,16 +1257,15 @@ def _parse_block(
         can_id=can_id[sel],
         flags=flags[sel],
         length=length[sel],
-        payload=payload[sel],
-        line_no=rows + first_line_no,
-        line_start=starts[sel],
-        line_end=ends[sel],
         channel_idx=channel_idx[sel],
         channels=channels,
         buf=buf,
         extra=extra,
         blank_lines=blank,
         n_lines=n,
+        first_line=first_line_no,
+        lines=(rows + first_line_no, starts[sel], ends[sel]),
+        decoded=payload[sel],
     )
 
 
@@ -857,16 +1304,15 @@ def iter_chunks(
                 block = b"" if nl < 0 else block[nl + 1 :]
                 if not block and not eof and failure is None:
                     continue
-            data = carry + block
             if eof:
-                if not data:
+                if not carry:
                     break
-                if not data.endswith(b"\n"):
-                    data += b"\n"
-                cut = len(data)
+                body = carry if carry.endswith(b"\n") else carry + b"\n"
+                carry = b""
             else:
-                cut = data.rfind(b"\n") + 1
+                cut = block.rfind(b"\n") + 1
                 if cut == 0:
+                    data = carry + block
                     if failure is not None:  # the stream broke inside this line
                         raise read_error(name, failure, line_no - 1)
                     if len(data) > MAX_LINE_BYTES:
@@ -881,7 +1327,9 @@ def iter_chunks(
                         continue
                     carry = data
                     continue
-            body, carry = data[:cut], data[cut:]
+                # the carried start of a line and the block up to its last line end, in one copy
+                body = block if not carry and cut == len(block) else b"".join((carry, memoryview(block)[:cut]))
+                carry = block[cut:]
             chunk = _parse_block(body, line_no, name, skip_bad, bad, channels)
             line_no += chunk.n_lines
             consumed += len(body)
