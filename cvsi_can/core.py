@@ -26,6 +26,7 @@ from .io import plan
 from .io.dbc import CYCLE_WINDOW, Decoder, Encoder
 from .io.diag import DiagOutput
 from .params import QUANTITIES
+from .status_pack import StatusPacker
 from .step import StepContext, StepKernel, StepState, step_values
 from .supervision import (
     BABBLE_FACTOR,
@@ -44,6 +45,7 @@ from .supervision import (
     STUCK_SNAPSHOT,
     STUCK_TIME,
     WHEEL_STUCK_TIME,
+    Channel,
     Supervision,
 )
 from .types import Cvsi, Sample, TickOutput
@@ -78,6 +80,16 @@ _UNSTABLE: Final = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.
 _CLASS_KEYS: Final[list[str]] = [*(str(int(c)) for c in sorted(Cvsi)), "sna"]
 _CLASS_INDEX: Final[dict[Any, int]] = {c: int(c) + 1 for c in Cvsi}
 _SNA: Final = len(_CLASS_KEYS) - 1
+
+
+class _Run:
+    """One quantity's samples of a block (:meth:`MonitorCore.tick_block`)."""
+
+    def __init__(self, channel: Channel, values: list[float], times: list[float], bounds: list[int]) -> None:
+        self.channel: Final[Channel] = channel
+        self.values: Final[list[float]] = values
+        self.times: Final[list[float]] = times
+        self.bounds: Final[list[int]] = bounds
 
 
 class MonitorCore:
@@ -131,8 +143,8 @@ class MonitorCore:
             config.classifier.envelope_sideslip,
             config.classifier.yaw_rate_threshold,
         )
-        self._index: dict[str, int] = {q: self.supervision.index[q] for q in quantities}
-        self._encode = self.encoder.packer().encode  # (compiled: status_pack.py)
+        self._channels: dict[str, Channel] = self.supervision.by_name
+        self._packer: StatusPacker = self.encoder.packer()  # (compiled: a direct call per tick)
         # the online learner and its CVSI_Diag frame: reports only, never feeds the class (docs/online-learning.md)
         self.diag = DiagOutput(config)
         self._frames = 0
@@ -179,17 +191,17 @@ class MonitorCore:
 
     def hold_value(self, q: str, x: float, t: float) -> None:
         """:meth:`hold` on the fields of a :class:`Sample`."""
-        i = self._index.get(q, -1)
-        if i >= 0:
-            self.supervision.hold(i, x, t)
+        ch = self._channels.get(q)
+        if ch is not None:
+            self.supervision.hold(ch, x, t)
 
     def hold_values(self, quantity: str, values: list[float], times: list[float], start: int, stop: int) -> None:
         """Hold ``values[start:stop]`` (taken at ``times``) of one quantity, in order: the same
         as :meth:`hold` on each (the vectorized replay's path, one call per quantity per tick
         instead of one per sample)."""
-        i = self._index.get(quantity, -1)
-        if i >= 0:
-            self.supervision.hold_run(i, values, times, start, stop)
+        ch = self._channels.get(quantity)
+        if ch is not None:
+            self.supervision.hold_run(ch, values, times, start, stop)
 
     def tick_block(
         self, times: list[float], holds: list[tuple[str, list[float], list[float], list[int]]]
@@ -198,30 +210,27 @@ class MonitorCore:
         ``values[bounds[j]:bounds[j + 1]]`` of ``holds`` entry ``(quantity, values, times,
         bounds)`` (:meth:`hold_values`): the vectorized replay's block of ticks in one call."""
         sup = self.supervision
-        index = self._index
-        runs: list[tuple[int, list[float], list[float], list[int]]] = []
-        for q, values, ts, bounds in holds:
-            i = index.get(q, -1)
-            if i >= 0:
-                runs.append((i, values, ts, bounds))
+        packer = self._packer
+        runs = [_Run(self._channels[q], v, t, b) for q, v, t, b in holds if q in self._channels]
         outs: list[TickOutput] = []
         payloads: list[bytes] = []
         for j in range(len(times)):
-            for i, values, ts, bounds in runs:
+            for run in runs:
+                bounds = run.bounds
                 a = bounds[j]
                 b = bounds[j + 1]
                 if b > a:
-                    sup.hold_run(i, values, ts, a, b)
+                    sup.hold_run(run.channel, run.values, run.times, a, b)
             out = self._tick(times[j])
             outs.append(out)
-            payloads.append(self._encode(out))
+            payloads.append(packer.encode(out))
         return outs, payloads
 
     # -- output ---------------------------------------------------------------------------
     def tick(self, now: float) -> tuple[TickOutput, bytes]:
         """Evaluate the held inputs at ``now``; returns the output and the CVSI_Status payload."""
         out = self._tick(now)
-        return out, self._encode(out)
+        return out, self._packer.encode(out)
 
     def _tick(self, now: float) -> TickOutput:
         sup = self.supervision
@@ -242,7 +251,7 @@ class MonitorCore:
         if stale:
             self._stale_ticks += 1
             counts = self._stale_by_quantity
-            for q in self._in_order(stale):
+            for q in sup.in_order(stale):
                 counts[q] = counts.get(q, 0) + 1
         if sup.implausible:
             self._implausible_ticks += 1
@@ -261,10 +270,6 @@ class MonitorCore:
         return self._kernel.step(
             now, sup.swa, sup.fl, sup.fr, sup.rl, sup.rr, sup.yaw, sup.ay, sup.stale_set, sup.implausible_set
         )
-
-    def _in_order(self, mask: int) -> list[str]:
-        """The quantities of ``mask`` in the order the supervision checks them."""
-        return [q for q in self._quantities if mask & (1 << self._index[q])]
 
     def reset(self) -> None:
         """Forget held samples and filter states (between replayed files); keeps the counters."""

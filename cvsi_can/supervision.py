@@ -11,11 +11,14 @@ into fresh, stale and implausible: the timeout, the plausibility limits
 (:data:`FROZEN_TIME`).  :class:`~cvsi_can.core.MonitorCore` (the shell) decodes into it,
 steps on what it passes, encodes and counts.
 
-Compiled (mypyc, ``compiled.MODULES``): every per-quantity state is a list indexed by the
-quantity's position in :data:`~cvsi_can.params.QUANTITIES` (:data:`SWA` .. :data:`AY`) and
-the per-tick sets are bit masks over those positions; the string-keyed dicts these replaced
-were ~12 % of the compiled core's time (docs/performance.md).  Names appear only where
-they leave: the stats, the frozensets of the output (:meth:`names`), :attr:`timeouts`.
+Compiled (mypyc, ``compiled.MODULES``): each quantity's state is a :class:`Channel` of
+native float fields, found by the quantity's position in
+:data:`~cvsi_can.params.QUANTITIES` (:data:`SWA` .. :data:`AY`), and the per-tick sets are
+bit masks over those positions; the string-keyed dicts these replaced were ~12 % of the
+compiled core's time (docs/performance.md), and lists of boxed floats (the first version
+of this module) still ~8 % (``CPyList_GetItem`` under ``perf``).  Names appear only where
+they leave: the stats, the frozensets of the output (:meth:`Supervision.names_of`),
+:attr:`Supervision.timeouts`.
 
 Deterministic: no clock, no randomness.
 """
@@ -120,7 +123,6 @@ N_QUANTITIES: Final = 7
 _WHEELS_MASK: Final = (1 << FL) | (1 << FR) | (1 << RL) | (1 << RR)
 _YAW_BIT: Final = 1 << YAW
 _AY_BIT: Final = 1 << AY
-_SWA_BIT: Final = 1 << SWA
 # the motion a stuck-checked quantity gives itself (its snapshot slot stays NaN): yaw, a_y, none
 _OWN_MOTION: Final[dict[str, int]] = {"yaw_rate": 0, "lateral_accel": 1}
 # estimator.source
@@ -133,9 +135,68 @@ _CONFIRMS: Final = Evidence.CONFIRMS
 _STRONG: Final = Evidence.STRONG
 
 
+_EMPTY: Final[frozenset[str]] = frozenset()
+
+
 def _bump(counts: dict[str, int], key: str, n: int) -> None:
     """``collections.Counter``'s ``counts[key] += n`` on a plain dict (insertion order = first count)."""
     counts[key] = counts.get(key, 0) + n
+
+
+class Channel:
+    """One input quantity's supervision: its limits, the held sample and the checks' memory
+    (native fields: no boxing, no look-up by name)."""
+
+    def __init__(
+        self, index: int, name: str, timeout: float, cycle: float, measured: bool, window: int, present: bool
+    ) -> None:
+        self.index: Final[int] = index  # position in QUANTITIES
+        self.name: Final[str] = name
+        self.bit: Final[int] = 1 << index
+        self.present: Final[bool] = present  # in the profile (the others are never held)
+        self.timeout = timeout  # s (a measured cycle replaces DEFAULT_TIMEOUT)
+        self.cycle: Final[float] = cycle  # the DBC cycle time (0: none, no babble check)
+        lo, hi = PLAUSIBLE_LIMITS[group_of(name)]
+        rate, tol = PLAUSIBLE_RATES[group_of(name)]
+        self.lo: Final[float] = lo
+        self.hi: Final[float] = hi
+        self.rate: Final[float] = rate
+        self.tol: Final[float] = tol
+        # the held sample: value, time, when the value last changed, samples since the last tick
+        self.value = _NAN
+        self.time = -_INF
+        self.changed = -_INF
+        self.samples = 0
+        self.fresh = _NAN  # the tick's value while fresh, else NaN
+        self.stuck_since = _NAN  # the change time of the value found stuck (Supervision.stuck)
+        self.frozen_since = _NAN  # ... of the value an unstable class was vetoed on (Supervision.frozen)
+        # the measured cycle: the last sample's arrival and the intervals since
+        self.measured: Final[bool] = measured
+        self.arrival = -_INF
+        self.intervals: Final[Any] = collections.deque(maxlen=window) if measured else None
+        # the stuck check: the motion it gives itself (0 yaw, 1 a_y, -1 none), its STUCK_TIME,
+        # and the raw motions when its value last changed (NaN: none yet, and always its own)
+        self.own: Final[int] = _OWN_MOTION.get(name, -1)
+        self.stuck_time: Final[float] = STUCK_TIME.get(name, _INF)
+        self.snap_yaw = _NAN
+        self.snap_ay = _NAN
+        self.snap_wheels = _NAN
+
+    def reset(self) -> None:
+        self.value = _NAN
+        self.time = -_INF
+        self.samples = 0
+        self.changed = -_INF
+        self.arrival = -_INF  # the next file's first sample is no interval (the measured ones stay)
+        self.snap_yaw = self.snap_ay = self.snap_wheels = _NAN
+
+    def adopt(self, old: Channel) -> None:
+        self.value, self.time, self.changed, self.samples = old.value, old.time, old.changed, old.samples
+        self.stuck_since, self.frozen_since = old.stuck_since, old.frozen_since
+        self.snap_yaw, self.snap_ay, self.snap_wheels = old.snap_yaw, old.snap_ay, old.snap_wheels
+        if self.measured and old.measured:
+            self.arrival = old.arrival
+            self.intervals.extend(old.intervals)
 
 
 class Supervision:
@@ -168,60 +229,39 @@ class Supervision:
         envelope_sideslip: float,
         yaw_rate_threshold: float,
     ) -> None:
-        index = {q: i for i, q in enumerate(QUANTITIES)}
-        self.names: Final[list[str]] = list(QUANTITIES)
-        self.index: Final[dict[str, int]] = index
-        self.checked: Final[list[int]] = [index[q] for q in QUANTITIES if q in quantities]
-        self.present: int = 0
-        for i in self.checked:
-            self.present |= 1 << i
+        self.channels: Final[list[Channel]] = [
+            Channel(i, q, timeouts.get(q, _INF), _or_zero(cycles.get(q)), q in measured, window, q in quantities)
+            for i, q in enumerate(QUANTITIES)
+        ]
+        ch = self.channels
+        self.c_swa: Final[Channel] = ch[SWA]
+        self.c_fl: Final[Channel] = ch[FL]
+        self.c_fr: Final[Channel] = ch[FR]
+        self.c_rl: Final[Channel] = ch[RL]
+        self.c_rr: Final[Channel] = ch[RR]
+        self.c_yaw: Final[Channel] = ch[YAW]
+        self.c_ay: Final[Channel] = ch[AY]
+        self.checked: Final[list[Channel]] = [c for c in ch if c.present]  # in QUANTITIES order
+        self.by_name: Final[dict[str, Channel]] = {c.name: c for c in self.checked}
+        self.index: Final[dict[str, int]] = {q: i for i, q in enumerate(QUANTITIES)}
         self.timeouts: Final[dict[str, float]] = timeouts
-        n = N_QUANTITIES
-        self.timeout: Final[list[float]] = [timeouts.get(q, _INF) for q in QUANTITIES]
-        self.cycle: Final[list[float]] = [_or_zero(cycles.get(q)) for q in QUANTITIES]
-        limits = [PLAUSIBLE_LIMITS[group_of(q)] for q in QUANTITIES]
-        rates = [PLAUSIBLE_RATES[group_of(q)] for q in QUANTITIES]
-        self.lo: Final[list[float]] = [lim[0] for lim in limits]
-        self.hi: Final[list[float]] = [lim[1] for lim in limits]
-        self.rate: Final[list[float]] = [r[0] for r in rates]
-        self.tol: Final[list[float]] = [r[1] for r in rates]
-        # the held sample: value, time, when the value last changed, samples since the last tick
-        self.value: Final[list[float]] = [_NAN] * n
-        self.time: Final[list[float]] = [-_INF] * n
-        self.changed: Final[list[float]] = [-_INF] * n
-        self.samples: Final[list[int]] = [0] * n
+        self.stale_factor: Final[float] = stale_factor
+        self.measured: Final[list[Channel]] = [c for c in self.checked if c.measured]
         self.jumped = 0  # mask: a rejected jump since the last tick
         self.last_tick = _NAN
         self.ticks = 0
-        # the measured cycles: per such input its last sample's arrival and the intervals since
-        self.stale_factor: Final[float] = stale_factor
-        self.measured: Final[list[int]] = [index[q] for q in QUANTITIES if q in measured]
-        self.measuring = 0  # mask of self.measured
-        for i in self.measured:
-            self.measuring |= 1 << i
-        self.arrival: Final[list[float]] = [-_INF] * n
-        self.intervals: Final[list[Any]] = [
-            collections.deque(maxlen=window) if q in measured else None for q in QUANTITIES
-        ]
         # the stuck check (STUCK_TIME): the low-passed independent motions (yaw, ay, wheels),
-        # per checked quantity the raw motions when it last changed (3 slots each, NaN: none
-        # yet, and always for the motion it gives itself), the inputs found stuck (mask, and
-        # the change time of the value found stuck)
-        self.stuck_q: Final[list[int]] = [index[q] for q in STUCK_TIME if q in quantities]
-        self.stuck_own: Final[list[int]] = [_OWN_MOTION.get(q, -1) for q in STUCK_TIME if q in quantities]
-        self.stuck_time: Final[list[float]] = [STUCK_TIME[q] for q in STUCK_TIME if q in quantities]
-        self.snapshot: Final[list[float]] = [_NAN] * (3 * len(self.stuck_q))
+        # the inputs found stuck (mask; Channel.stuck_since), the quantities it checks in order
+        self.stuck_checked: Final[list[Channel]] = [self.by_name[q] for q in STUCK_TIME if q in self.by_name]
         self.motion_yaw = _NAN
         self.motion_ay = _NAN
         self.motion_wheels = _NAN
         self.stuck_elapsed = _NAN  # the tick step of the last lowpass_alpha (s), and its result
         self.stuck_alpha = 1.0
         self.stuck = 0  # mask
-        self.stuck_since: Final[list[float]] = [_NAN] * n
-        self.frozen = 0  # mask: an unstable class was vetoed on it ...
-        self.frozen_since: Final[list[float]] = [_NAN] * n  # ... while its value was this old
-        self.wheels: Final[list[int]] = [i for i in (FL, FR, RL, RR) if self.present & (1 << i)]
-        self.noise_peers: Final[list[int]] = [i for i in self.checked if i != SWA]
+        self.frozen = 0  # mask: an unstable class was vetoed on it (Channel.frozen_since)
+        self.wheels: Final[list[Channel]] = [c for c in (ch[FL], ch[FR], ch[RL], ch[RR]) if c.present]
+        self.noise_peers: Final[list[Channel]] = [c for c in self.checked if c.index != SWA]
         self.two_track: Final[float] = 2.0 * track_width
         # the slide the steering checks read: the last output's time, sideslip and yaw rate
         self.envelope_sideslip: Final[float] = envelope_sideslip
@@ -237,12 +277,11 @@ class Supervision:
         )
         base = 0
         for q in needed_base:
-            base |= 1 << index[q]
+            base |= 1 << self.index[q]
         self.needed_base: Final[int] = base
         self.kinematic_needed: Final[bool] = kinematic_needed
         # the tick's verdict
-        self.fresh = 0  # mask
-        self.fresh_value: Final[list[float]] = [_NAN] * n  # NaN where not fresh
+        self.fresh = 0  # mask (Channel.fresh: the values)
         self.stale = 0  # mask
         self.implausible = 0  # mask
         self.swa = self.fl = self.fr = self.rl = self.rr = self.yaw = self.ay = _NAN
@@ -255,36 +294,36 @@ class Supervision:
         self.stuck_ticks: Final[dict[str, int]] = {}
 
     # -- samples ----------------------------------------------------------------------------
-    def hold(self, i: int, x: float, t: float) -> None:
-        """One sample of quantity ``i`` (an index: :attr:`index`) taken at ``t``, in arrival order."""
-        self.samples[i] += 1
-        if self.measuring & (1 << i):
-            self._arrived(i, t)
-        last = self.value[i]
-        if last == last and abs(x - last) > self.tol[i] + self.rate[i] * abs(t - self.time[i]):
+    def hold(self, ch: Channel, x: float, t: float) -> None:
+        """One sample of ``ch``'s quantity taken at ``t``, in arrival order."""
+        ch.samples += 1
+        if ch.measured:
+            _arrived(ch, t)
+        last = ch.value
+        if last == last and abs(x - last) > ch.tol + ch.rate * abs(t - ch.time):
             # (last not NaN: something held to compare with)
-            self.jumped |= 1 << i
-            _bump(self.jump_rejections, self.names[i], 1)
+            self.jumped |= ch.bit
+            _bump(self.jump_rejections, ch.name, 1)
             return
         if x != last:
-            self.changed[i] = t
-        self.value[i] = x
-        self.time[i] = t
+            ch.changed = t
+        ch.value = x
+        ch.time = t
 
-    def hold_run(self, i: int, values: list[float], times: list[float], start: int, stop: int) -> None:
+    def hold_run(self, ch: Channel, values: list[float], times: list[float], start: int, stop: int) -> None:
         """:meth:`hold` of ``values[start:stop]`` taken at ``times``, in order (the vectorized
         replay's path): the held value, its time and its change time in locals across the run."""
         if stop <= start:
             return
-        self.samples[i] += stop - start
-        if self.measuring & (1 << i):
+        ch.samples += stop - start
+        if ch.measured:
             for k in range(start, stop):
-                self._arrived(i, times[k])
-        rate = self.rate[i]
-        tol = self.tol[i]
-        last = self.value[i]
-        last_t = self.time[i]
-        changed = self.changed[i]
+                _arrived(ch, times[k])
+        rate = ch.rate
+        tol = ch.tol
+        last = ch.value
+        last_t = ch.time
+        changed = ch.changed
         jumps = 0
         for k in range(start, stop):
             x = values[k]
@@ -297,111 +336,100 @@ class Supervision:
             last = x
             last_t = t
         if jumps:
-            self.jumped |= 1 << i
-            _bump(self.jump_rejections, self.names[i], jumps)
-        self.value[i] = last
-        self.time[i] = last_t
-        self.changed[i] = changed
-
-    def _arrived(self, i: int, t: float) -> None:
-        """One sample of a measured input at ``t`` (every one, a rejected jump too: it arrived)."""
-        dt = t - self.arrival[i]
-        self.arrival[i] = t
-        if dt > 0.0 and dt != _INF:  # (a repeated stamp, or the first sample: no interval)
-            self.intervals[i].append(dt)
+            self.jumped |= ch.bit
+            _bump(self.jump_rejections, ch.name, jumps)
+        ch.value = last
+        ch.time = last_t
+        ch.changed = changed
 
     def _remeasure(self) -> None:
         """``loop.stale_factor`` × the measured cycle as the timeout of each input measured so far.
         The babble check keeps no cycle for them: a second sender shortens the measured cycle."""
-        for i in self.measured:
-            intervals = self.intervals[i]
+        for ch in self.measured:
+            intervals = ch.intervals
             if len(intervals) >= MEASURED_MIN_INTERVALS:
                 timeout = self.stale_factor * statistics.median(intervals)
-                if timeout != self.timeout[i]:
-                    self.timeout[i] = timeout
-                    self.timeouts[self.names[i]] = timeout
+                if timeout != ch.timeout:
+                    ch.timeout = timeout
+                    self.timeouts[ch.name] = timeout
 
     # -- the tick ---------------------------------------------------------------------------
     def check(self, now: float, alarm: bool) -> None:
         """Sort the held inputs at ``now`` into fresh, stale and implausible (:attr:`fresh`,
         :attr:`stale`, :attr:`implausible`, masks); ``alarm``: the class reported last tick
         is unstable (the stuck check then stays quiet)."""
-        if self.measuring and not self.ticks % REMEASURE_TICKS:
+        if self.measured and not self.ticks % REMEASURE_TICKS:
             self._remeasure()
         self.ticks += 1
-        value, samples, fv = self.value, self.samples, self.fresh_value
         fresh = stale = implausible = 0
         elapsed = now - self.last_tick
         self.last_tick = now
         babble = BABBLE_FACTOR * elapsed  # the same (BABBLE_FACTOR × elapsed) / cycle as per q
         jumped = self.jumped
-        for i in self.checked:
-            x = value[i]
-            n = samples[i]
-            samples[i] = 0
-            fv[i] = _NAN
-            bit = 1 << i
+        for ch in self.checked:
+            x = ch.value
+            n = ch.samples
+            ch.samples = 0
+            ch.fresh = _NAN
+            bit = ch.bit
             if jumped & bit:  # arriving, but implausibly: that, rather than stale
                 implausible |= bit
                 continue
-            if now - self.time[i] > self.timeout[i]:
+            if now - ch.time > ch.timeout:
                 stale |= bit
                 continue
-            if not (self.lo[i] <= x <= self.hi[i]):  # also NaN
+            if not (ch.lo <= x <= ch.hi):  # also NaN
                 implausible |= bit
                 continue
-            cycle = self.cycle[i]
+            cycle = ch.cycle
             if cycle and elapsed == elapsed and float(n) > babble / cycle + BABBLE_MARGIN:
                 implausible |= bit
-                _bump(self.babble_ticks, self.names[i], 1)
+                _bump(self.babble_ticks, ch.name, 1)
                 continue
             fresh |= bit
-            fv[i] = x
+            ch.fresh = x
         self.jumped = 0
         self.fresh, self.stale, self.implausible = fresh, stale, implausible
-        if self.stuck_q:
+        if self.stuck_checked:
             self._check_stuck(now, elapsed, alarm)
-        frozen = self.frozen
-        if frozen:
-            for i in self.checked:
-                bit = 1 << i
-                if not frozen & bit:
+        if self.frozen:
+            for ch in self.checked:
+                bit = ch.bit
+                if not self.frozen & bit:
                     continue
-                if self.changed[i] != self.frozen_since[i]:
+                if ch.changed != ch.frozen_since:
                     self.frozen &= ~bit  # it moved again: alive
-                elif i == SWA and self.sliding():
+                elif ch.index == SWA and self.sliding():
                     # the kinematics have seen a plain slide for SLIDE_TIME: a hands-off
                     # µ-split or spin, the wheel rightly still — flagged after all
                     self.frozen &= ~bit
                 elif self.fresh & bit:
-                    self._drop(i)
+                    self._drop(ch)
 
-    def _drop(self, i: int) -> None:
-        """Quantity ``i`` is no longer fresh but implausible."""
-        bit = 1 << i
-        self.fresh &= ~bit
-        self.fresh_value[i] = _NAN
-        self.implausible |= bit
+    def _drop(self, ch: Channel) -> None:
+        """``ch`` is no longer fresh but implausible."""
+        self.fresh &= ~ch.bit
+        ch.fresh = _NAN
+        self.implausible |= ch.bit
 
-    def _found_stuck(self, i: int) -> None:
-        self.stuck |= 1 << i
-        self.stuck_since[i] = self.changed[i]
-        self._drop(i)
-        _bump(self.stuck_ticks, self.names[i], 1)
+    def _found_stuck(self, ch: Channel) -> None:
+        self.stuck |= ch.bit
+        ch.stuck_since = ch.changed
+        self._drop(ch)
+        _bump(self.stuck_ticks, ch.name, 1)
 
-    def _is_stuck(self, i: int) -> bool:
+    def _is_stuck(self, ch: Channel) -> bool:
         """Found stuck, and its value has not moved since."""
-        return bool(self.stuck & (1 << i)) and self.stuck_since[i] == self.changed[i]
+        return bool(self.stuck & ch.bit) and ch.stuck_since == ch.changed
 
     def _check_stuck(self, now: float, elapsed: float, alarm: bool) -> None:
         """Flag (and drop from the fresh ones) a quantity whose value is frozen while the car's
         yaw motion, measured independently of it, changed (see STUCK_TIME)."""
-        fv, changed = self.fresh_value, self.changed
-        fl, fr, rl, rr = fv[FL], fv[FR], fv[RL], fv[RR]
+        fl, fr, rl, rr = self.c_fl.fresh, self.c_fr.fresh, self.c_rl.fresh, self.c_rr.fresh
         # (0.25 × the sum only decides v ≥ 2 and divides a_y: the sign of a zero is moot)
         v = 0.25 * (fl + fr + rl + rr)
-        raw_yaw = fv[YAW]
-        raw_ay = fv[AY] / v if v >= 2.0 else _NAN
+        raw_yaw = self.c_yaw.fresh
+        raw_ay = self.c_ay.fresh / v if v >= 2.0 else _NAN
         raw_wheels = ((fr - fl) + (rr - rl)) / self.two_track
         if elapsed == elapsed:
             if elapsed != self.stuck_elapsed:  # (the ticks' step rarely changes: exp once)
@@ -415,38 +443,35 @@ class Supervision:
         m_wheels = self.motion_wheels = lowpass(self.motion_wheels, raw_wheels, alpha)
         # x - x == 0.0: finite (math.isfinite is a boxed call in compiled code)
         yaw_ok, ay_ok, wheels_ok = raw_yaw - raw_yaw == 0.0, raw_ay - raw_ay == 0.0, raw_wheels - raw_wheels == 0.0
-        snap = self.snapshot
-        for c in range(len(self.stuck_q)):
-            i = self.stuck_q[c]
-            own = self.stuck_own[c]
-            s = 3 * c
-            since = now - changed[i]
+        for ch in self.stuck_checked:
+            own = ch.own
+            since = now - ch.changed
             if since < STUCK_SNAPSHOT:
                 # the motion when q last moved, taken over a short window so that a step of
                 # every signal at once (frames of different cycle times) is not a change
                 if yaw_ok and own != 0:
-                    snap[s] = raw_yaw
+                    ch.snap_yaw = raw_yaw
                 if ay_ok and own != 1:
-                    snap[s + 1] = raw_ay
+                    ch.snap_ay = raw_ay
                 if wheels_ok and own != 2:
-                    snap[s + 2] = raw_wheels
+                    ch.snap_wheels = raw_wheels
                 continue
-            if self._is_stuck(i):
+            if self._is_stuck(ch):
                 stuck = True  # once found stuck, stuck until the value moves again
             else:
                 # a finite motion moved STUCK_MOTION from its snapshot (a NaN snapshot: none yet)
                 stuck = (
-                    (m_yaw - m_yaw == 0.0 and abs(m_yaw - snap[s]) >= STUCK_MOTION)
-                    or (m_ay - m_ay == 0.0 and abs(m_ay - snap[s + 1]) >= STUCK_MOTION)
-                    or (m_wheels - m_wheels == 0.0 and abs(m_wheels - snap[s + 2]) >= STUCK_MOTION)
+                    (m_yaw - m_yaw == 0.0 and abs(m_yaw - ch.snap_yaw) >= STUCK_MOTION)
+                    or (m_ay - m_ay == 0.0 and abs(m_ay - ch.snap_ay) >= STUCK_MOTION)
+                    or (m_wheels - m_wheels == 0.0 and abs(m_wheels - ch.snap_wheels) >= STUCK_MOTION)
                 )
-            if stuck and i == SWA and self.sliding():
+            if stuck and ch.index == SWA and self.sliding():
                 # a steering wheel held still while the yaw changes is also what a spin or a
                 # µ-split looks like: not while the kinematics see a plain slide
                 stuck = False
-                self.stuck &= ~(1 << i)
-            if stuck and not alarm and self.fresh & (1 << i) and since >= self.stuck_time[c]:
-                self._found_stuck(i)
+                self.stuck &= ~ch.bit
+            if stuck and not alarm and self.fresh & ch.bit and since >= ch.stuck_time:
+                self._found_stuck(ch)
         if v >= 2.0:
             # no natural variation: a value that has not changed by a bit for its stuck time
             # while the car moves and the other sensors' values keep moving (their noise alone
@@ -454,37 +479,39 @@ class Supervision:
             # (not the steering wheel: a hand can hold it to the bit on a straight; it is stuck
             # only when the yaw motion changes meanwhile, above)
             recent = WHEEL_STUCK_TIME / 4
-            for c in range(len(self.stuck_q)):
-                i = self.stuck_q[c]
-                bit = 1 << i
-                if i == SWA or not self.fresh & bit or self.implausible & bit or now - changed[i] < self.stuck_time[c]:
+            for ch in self.stuck_checked:
+                bit = ch.bit
+                if (
+                    ch.index == SWA
+                    or not self.fresh & bit
+                    or self.implausible & bit
+                    or now - ch.changed < ch.stuck_time
+                    or self._is_stuck(ch)  # (already flagged above)
+                ):
                     continue
-                if self._is_stuck(i):
-                    continue  # already flagged above
                 others = 0
                 for w in self.noise_peers:
-                    if w != i and now - changed[w] < recent:
+                    if w is not ch and now - w.changed < recent:
                         others += 1
                 if others >= 3:
-                    self._found_stuck(i)
-            for i in self.wheels:
-                if not self.fresh & (1 << i):
+                    self._found_stuck(ch)
+            for ch in self.wheels:
+                if not self.fresh & ch.bit:
                     continue
-                since = now - changed[i]
-                if since < WHEEL_STUCK_TIME and not self._is_stuck(i):
+                if now - ch.changed < WHEEL_STUCK_TIME and not self._is_stuck(ch):
                     continue
                 moving = 0
                 for w in self.wheels:
-                    if w != i and now - changed[w] < recent:
+                    if w is not ch and now - w.changed < recent:
                         moving += 1
-                if self._is_stuck(i) or moving >= 2:
-                    self._found_stuck(i)
+                if self._is_stuck(ch) or moving >= 2:
+                    self._found_stuck(ch)
 
     def prepare(self) -> None:
         """The step's inputs from the verdict: :attr:`swa` .. :attr:`ay`, :attr:`stale_set`,
         :attr:`implausible_set` (again after :meth:`veto`)."""
-        fv = self.fresh_value
-        swa, fl, fr, rl, rr = fv[SWA], fv[FL], fv[FR], fv[RL], fv[RR]
+        swa, fl, fr = self.c_swa.fresh, self.c_fl.fresh, self.c_fr.fresh
+        rl, rr = self.c_rl.fresh, self.c_rr.fresh
         stale, implausible = self.stale, self.implausible
         # a needed input that is missing makes the output not available — even where the
         # robust speed could live with three wheels: the contract is "stale => Valid 0"
@@ -495,9 +522,9 @@ class Supervision:
             if _WHEELS_MASK & ~self.fresh:
                 fl = fr = rl = rr = _NAN
         self.swa, self.fl, self.fr, self.rl, self.rr = swa, fl, fr, rl, rr
-        self.yaw, self.ay = fv[YAW], fv[AY]
-        self.stale_set = self.names_of(stale)
-        self.implausible_set = self.names_of(implausible)
+        self.yaw, self.ay = self.c_yaw.fresh, self.c_ay.fresh
+        self.stale_set = self.names_of(stale) if stale else _EMPTY
+        self.implausible_set = self.names_of(implausible) if implausible else _EMPTY
 
     def _needed(self) -> int:
         """The mask of the inputs the step needs (every one of the profile's quantities counts,
@@ -521,32 +548,37 @@ class Supervision:
         """The quantities of ``mask`` (one frozenset per mask, made once)."""
         got = self._sets.get(mask)
         if got is None:
-            got = frozenset([self.names[i] for i in range(N_QUANTITIES) if mask & (1 << i)])
+            got = frozenset([c.name for c in self.channels if mask & c.bit])
             self._sets[mask] = got
         return got
+
+    def in_order(self, mask: int) -> list[str]:
+        """The quantities of ``mask`` in the order they are checked (QUANTITIES)."""
+        return [c.name for c in self.checked if mask & c.bit]
 
     def veto(self, now: float, out: TickOutput) -> bool:
         """After a step that gave the unstable ``out``: the inputs it rests on that are frozen
         (FROZEN_TIME) become implausible, and stay so until their value moves.  True when
         there are any (the tick is stepped again, from the state before)."""
         vetoed = False
-        fresh, changed = self.fresh, self.changed
-        for i in (YAW, AY):
-            if fresh & (1 << i) and now - changed[i] >= FROZEN_TIME_MOTION:
-                self._freeze(i)
+        fresh = self.fresh
+        for ch in (self.c_yaw, self.c_ay):
+            if fresh & ch.bit and now - ch.changed >= FROZEN_TIME_MOTION:
+                self._freeze(ch)
                 vetoed = True
-        if fresh & _SWA_BIT and now - changed[SWA] >= FROZEN_TIME and not self.slides(out):
+        ch = self.c_swa
+        if fresh & ch.bit and now - ch.changed >= FROZEN_TIME and not self.slides(out):
             # a wheel held to the bit while the class is unstable: only a plain slide (the
             # driver's hands still in a spin or a hands-off µ-split) keeps the alarm
-            self._freeze(SWA)
+            self._freeze(ch)
             vetoed = True
         return vetoed
 
-    def _freeze(self, i: int) -> None:
-        self.frozen |= 1 << i
-        self.frozen_since[i] = self.changed[i]
-        self._drop(i)
-        _bump(self.stuck_ticks, self.names[i], 1)
+    def _freeze(self, ch: Channel) -> None:
+        self.frozen |= ch.bit
+        ch.frozen_since = ch.changed
+        self._drop(ch)
+        _bump(self.stuck_ticks, ch.name, 1)
 
     # -- the slide the steering checks read --------------------------------------------------
     def slides(self, out: TickOutput) -> bool:
@@ -594,24 +626,17 @@ class Supervision:
     # -- lifecycle --------------------------------------------------------------------------
     def held(self) -> dict[str, float]:
         """The latest held value of each of the profile's inputs (beyond the limits too)."""
-        return {self.names[i]: self.value[i] for i in self.checked}
+        return {c.name: c.value for c in self.checked}
 
     def fresh_values(self) -> dict[str, float]:
         """The tick's fresh inputs by name."""
-        fv = self.fresh_value
-        return {self.names[i]: fv[i] for i in self.checked if self.fresh & (1 << i)}
+        return {c.name: c.fresh for c in self.checked if self.fresh & c.bit}
 
     def reset(self) -> None:
         """Forget held samples and the checks' memory (between replayed files); the counters
         and the measured cycles stay."""
-        for i in range(N_QUANTITIES):
-            self.value[i] = _NAN
-            self.time[i] = -_INF
-            self.samples[i] = 0
-            self.changed[i] = -_INF
-            self.arrival[i] = -_INF  # the next file's first sample is no interval
-        for k in range(len(self.snapshot)):
-            self.snapshot[k] = _NAN
+        for ch in self.channels:
+            ch.reset()
         self.stuck = 0
         self.frozen = 0
         self.has_last = False
@@ -627,18 +652,11 @@ class Supervision:
         and times, change times, samples since the last tick, rejected jumps, the inputs found
         stuck or frozen, the motion filters and snapshots, the tick clock, the measured
         intervals; ``full``: the last output and the slide timer too."""
-        for i in range(N_QUANTITIES):
-            self.value[i] = old.value[i]
-            self.time[i] = old.time[i]
-            self.changed[i] = old.changed[i]
-            self.samples[i] = old.samples[i]
-            self.stuck_since[i] = old.stuck_since[i]
-            self.frozen_since[i] = old.frozen_since[i]
+        for ch, was in zip(self.channels, old.channels, strict=True):
+            ch.adopt(was)
         self.stuck = old.stuck
         self.frozen = old.frozen
         self.jumped = old.jumped
-        for k in range(min(len(self.snapshot), len(old.snapshot))):
-            self.snapshot[k] = old.snapshot[k]
         self.motion_yaw, self.motion_ay, self.motion_wheels = old.motion_yaw, old.motion_ay, old.motion_wheels
         self.stuck_elapsed, self.stuck_alpha = old.stuck_elapsed, old.stuck_alpha
         self.last_tick = old.last_tick
@@ -646,11 +664,14 @@ class Supervision:
             self.has_last = old.has_last
             self.last_time, self.last_sideslip, self.last_yaw = old.last_time, old.last_sideslip, old.last_yaw
             self.slide_since = old.slide_since
-        # ... and the cycles measured for the inputs without one in the DBC (_remeasure)
-        for i in self.measured:
-            if old.measuring & (1 << i):
-                self.arrival[i] = old.arrival[i]
-                self.intervals[i].extend(old.intervals[i])
+
+
+def _arrived(ch: Channel, t: float) -> None:
+    """One sample of a measured input at ``t`` (every one, a rejected jump too: it arrived)."""
+    dt = t - ch.arrival
+    ch.arrival = t
+    if dt > 0.0 and dt != _INF:  # (a repeated stamp, or the first sample: no interval)
+        ch.intervals.append(dt)
 
 
 def _or_zero(cycle: float | None) -> float:
