@@ -257,7 +257,7 @@ def log_text(draw: st.DrawFn) -> tuple[bytes, bool]:
         else:
             has_bad = True
             lines.append(draw(_bad))
-    eol = draw(st.sampled_from(["\n", "\r\n"]))
+    eol = draw(st.sampled_from(["\n", "\r\n", "\r\r\n"]))
     text = eol.join(lines) + (eol if draw(st.booleans()) else "")
     return text.encode("utf-8"), has_bad
 
@@ -303,6 +303,18 @@ def _assert_readers_agree(p: Path, chunk: int) -> None:
     b1, b2 = BadLines(), BadLines()
     assert _vectorized(p, chunk, True, b2) == list(iter_frames(p, skip_bad=True, bad=b1))
     assert b1 == b2
+
+
+def test_vectorized_reader_lines_end_like_the_exact_readers(tmp_path: Path) -> None:
+    """A line ending in CRs before its LF is the line without them, in both readers (its raw
+    line is what ``replay --merge`` writes)."""
+    p = tmp_path / "cr.log"
+    p.write_bytes(b"(1.000000) can0 123#00\r\r\n(1.000001) can0 123#01\r\n(2.0) can0 12#0\r\r\n\r\r\n")
+    _assert_readers_agree(p, 1 << 20)
+    assert [raw for _, raw, _ in _vectorized(p, 1 << 20, True, None)] == [
+        b"(1.000000) can0 123#00",
+        b"(1.000001) can0 123#01",
+    ]
 
 
 def test_vectorized_reader_on_the_rav4_recording() -> None:

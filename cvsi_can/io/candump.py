@@ -1216,6 +1216,9 @@ def _parse_block(
     blank = 0
     for i in np.flatnonzero(~ok).tolist():
         raw = buf[int(starts[i]) : int(ends[i])]
+        if raw.endswith(b"\r"):  # more than one CR before the LF: the line is without any (as rstrip)
+            raw = raw.rstrip(b"\r")
+            ends[i] = starts[i] + len(raw)
         try:
             fr = parse_raw_line(raw)
         except LineError as exc:
