@@ -637,9 +637,12 @@ def _tick_block(
     # offset of the stretch each tick belongs to: that of the first frame after it
     nxt = np.searchsorted(eff, ticks, "right")
     log_us = ticks - off[np.minimum(nxt, eff.shape[0] - 1)]
-    spec: list[list[int]] = [[] for _ in range(m)]
+    # per tick, the error and remote frames fed before it (only where there are any: a list per
+    # tick of every block was ~2 µs a tick, mostly the garbage collector's)
+    spec: list[list[int]] = []
     n_spec = 0
     if spec_rows.size:
+        spec = [[] for _ in range(m)]
         for r, j in zip(spec_rows.tolist(), np.searchsorted(ticks, eff[spec_rows], "left").tolist(), strict=True):
             if j < m:
                 spec[j].append(r)
@@ -659,7 +662,7 @@ def _tick_block(
         for q, values, times, bounds in todo:
             if bounds[j + 1] > bounds[j]:
                 hold(q, values, times, bounds[j], bounds[j + 1])
-        for r in spec[j]:
+        for r in spec[j] if spec else ():
             fl = int(ch.flags[r])
             core.feed(
                 int(eff[r]) / 1_000_000,
