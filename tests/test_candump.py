@@ -16,6 +16,9 @@ from hypothesis import strategies as st
 
 from cvsi_can.io.candump import (
     CAN_ERR_FLAG,
+    F_ERR,
+    F_EXT,
+    F_RTR,
     FD_LENGTHS,
     AtomicFile,
     BadLines,
@@ -271,6 +274,13 @@ def _vectorized(p: Path, chunk: int, skip_bad: bool, bad: BadLines | None) -> li
         assert part.shape == (some.size, 8) and part.dtype == np.uint8
         assert np.array_equal(part, c.payload[some]) and np.array_equal(c.payload_rows(some), part)
         assert c.payload.shape == (len(c), 8) and c.line_no.shape == c.line_start.shape == (len(c),)
+        # the selection helpers (table look-ups on uniform blocks) are their numpy definitions
+        key = c.can_id.astype(np.int64) | ((c.flags & F_EXT).astype(np.int64) << 32)
+        data = (c.flags & (F_ERR | F_RTR)) == 0
+        assert np.array_equal(c.keys, key)
+        wanted = np.array([*key[::2].tolist(), 0x7FF, 0x123 | 1 << 32, 5 << 32, -1], dtype=np.int64)
+        assert np.array_equal(c.rows_with_keys(wanted), np.isin(key, wanted) & data)
+        assert c.data_keys().tolist() == sorted(set(key[data].tolist()))
         for i in range(len(c)):
             out.append((int(c.line_no[i]), c.raw(i), c.frame(i)))
     return out

@@ -526,6 +526,7 @@ class FrameChunk:
     stride: int = 0
     decoded: np.ndarray | None = field(default=None, repr=False)  # the (N, 8) payload, once decoded
     undecoded: _RowData | None = field(default=None, repr=False)  # how to decode it (uniform blocks)
+    row_keys: np.ndarray | None = field(default=None, repr=False)  # (see keys)
 
     def __len__(self) -> int:
         return int(self.ts_us.shape[0])
@@ -542,6 +543,40 @@ class FrameChunk:
         if self.decoded is not None or self.undecoded is None:
             return self.payload[rows]
         return self.undecoded.rows(np.asarray(rows, dtype=np.int64))
+
+    @property
+    def keys(self) -> np.ndarray:
+        """Per row the int64 key ``can_id | (1 << 32 if extended)`` (computed once)."""
+        if self.row_keys is None:
+            self.row_keys = self.can_id.astype(np.int64)
+            if self.undecoded is None:
+                self.row_keys |= (self.flags & F_EXT).astype(np.int64) << 32
+            elif self.undecoded.plan.ext:
+                self.row_keys |= 1 << 32
+        return self.row_keys
+
+    def _std_only(self) -> bool:
+        """Every row a standard data frame (a uniform block of standard IDs): 11-bit IDs index tables."""
+        return self.undecoded is not None and not self.undecoded.plan.ext
+
+    def rows_with_keys(self, keys: np.ndarray) -> np.ndarray:
+        """Bool per row: a data frame (not error, not remote) whose key is in ``keys`` (int64) —
+        ``np.isin(self.keys, keys) & (flags & (F_ERR | F_RTR) == 0)``; a table look-up for a
+        uniform block of standard IDs (0.02 ms a 1 MiB block, against 0.14 for ``isin``)."""
+        if self._std_only():
+            table = np.zeros(CAN_SFF_MASK + 1, dtype=bool)
+            table[keys[(keys >= 0) & (keys <= CAN_SFF_MASK)]] = True
+            return table.take(self.can_id)
+        return np.isin(self.keys, keys) & ((self.flags & (F_ERR | F_RTR)) == 0)
+
+    def data_keys(self) -> np.ndarray:
+        """The sorted distinct keys of the data frames (not error, not remote frames)."""
+        if self._std_only():
+            seen = np.zeros(CAN_SFF_MASK + 1, dtype=bool)
+            seen[self.can_id] = True
+            return np.flatnonzero(seen).astype(np.int64, copy=False)
+        k = np.sort(self.keys[(self.flags & (F_ERR | F_RTR)) == 0])
+        return k[np.concatenate(([True], k[1:] != k[:-1]))] if k.size else k
 
     def _lines(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.lines is None:
