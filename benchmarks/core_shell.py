@@ -9,7 +9,8 @@ per drive, µs per tick, best of ``-n`` runs, CPU time of this process:
 * ``... no learner``: the same with ``DiagOutput.tick`` (the online learner, helper L's)
   replaced by a no-op: the figure of issue 15's goal for the core tick;
 * ``tick_block``: :meth:`MonitorCore.tick_block` in blocks of 1000 ticks (the vectorized
-  replay's path), learner included.
+  replay's path: holds, supervision, step and encode in compiled code), learner included,
+  and ``... no learner``.
 
     python benchmarks/core_shell.py            # RAV4 recording + two simulated drives
     python benchmarks/core_shell.py -n 5
@@ -74,7 +75,7 @@ def _cpu(fn: Callable[[], None], n: int) -> float:
     return best
 
 
-def measure(cfg: Config, frames: list[tuple[float, int, bytes, bool]], n: int) -> tuple[float, float, float, int]:
+def measure(cfg: Config, frames: list[tuple[float, int, bytes, bool]], n: int) -> tuple[tuple[float, ...], int]:
     ticks, per_tick = _per_tick(cfg, frames)
 
     def loop(no_learner: bool) -> Callable[[], None]:
@@ -109,13 +110,18 @@ def measure(cfg: Config, frames: list[tuple[float, int, bytes, bool]], n: int) -
             holds.append((q, vs, ts, bounds))
         blocks.append((ticks[a:b], holds))
 
-    def block() -> None:
-        core = MonitorCore(cfg)
-        for times, holds in blocks:
-            core.tick_block(times, holds)
+    def block(no_learner: bool) -> Callable[[], None]:
+        def run() -> None:
+            core = MonitorCore(cfg)
+            if no_learner:
+                core.diag.tick = lambda *a: None  # type: ignore[method-assign]
+            for times, holds in blocks:
+                core.tick_block(times, holds)
+
+        return run
 
     m = len(ticks)
-    return _cpu(loop(False), n) / m * 1e6, _cpu(loop(True), n) / m * 1e6, _cpu(block, n) / m * 1e6, m
+    return tuple(_cpu(f, n) / m * 1e6 for f in (loop(False), loop(True), block(False), block(True))), m
 
 
 def main() -> None:
@@ -125,12 +131,12 @@ def main() -> None:
     from cvsi_can import compiled
 
     print(compiled.describe())
-    head = f"{'drive':12} {'ticks':>6} {'hold+tick':>10} {'no learner':>11} {'tick_block':>11}"
+    head = f"{'drive':12} {'ticks':>6} {'hold+tick':>10} {'no learner':>11} {'tick_block':>11} {'no learner':>11}"
     print(f"{head}  µs/tick (CPU, best of {args.n})")
     for name, make in (("rav4", _rav4), ("slalom", lambda: _sim("slalom")), ("breakaway", lambda: _sim("breakaway"))):
         cfg, frames = make()
-        full, bare, blk, m = measure(cfg, frames, args.n)
-        print(f"{name:12} {m:6d} {full:10.2f} {bare:11.2f} {blk:11.2f}")
+        figures, m = measure(cfg, frames, args.n)
+        print(f"{name:12} {m:6d} " + " ".join(f"{x:{w}.2f}" for x, w in zip(figures, (10, 11, 11, 11), strict=True)))
 
 
 if __name__ == "__main__":
