@@ -270,9 +270,11 @@ def _vectorized(p: Path, chunk: int, skip_bad: bool, bad: BadLines | None) -> li
     for c in iter_chunks(p, chunk_bytes=chunk, skip_bad=skip_bad, bad=bad):
         # the rows' payloads decoded on demand (uniform blocks) are those of the whole block
         some = np.arange(len(c))[::3]
-        part = c.payload_rows(some)
+        mask = np.arange(len(c)) % 2 == 1
+        part, by_mask = c.payload_rows(some), c.payload_rows(mask)
         assert part.shape == (some.size, 8) and part.dtype == np.uint8
         assert np.array_equal(part, c.payload[some]) and np.array_equal(c.payload_rows(some), part)
+        assert np.array_equal(by_mask, c.payload[mask])
         assert c.payload.shape == (len(c), 8) and c.line_no.shape == c.line_start.shape == (len(c),)
         # the selection helpers (table look-ups on uniform blocks) are their numpy definitions
         key = c.can_id.astype(np.int64) | ((c.flags & F_EXT).astype(np.int64) << 32)

@@ -539,10 +539,11 @@ class FrameChunk:
         return self.decoded
 
     def payload_rows(self, rows: np.ndarray) -> np.ndarray:
-        """``payload[rows]`` (``rows``: integer indices), decoding only those rows if not yet decoded."""
+        """``payload[rows]`` (``rows``: row indices or a bool mask), decoding only those rows if not yet decoded."""
         if self.decoded is not None or self.undecoded is None:
             return self.payload[rows]
-        return self.undecoded.rows(np.asarray(rows, dtype=np.int64))
+        rows = np.asarray(rows)
+        return self.undecoded.rows(np.flatnonzero(rows) if rows.dtype == bool else rows.astype(np.int64, copy=False))
 
     @property
     def keys(self) -> np.ndarray:
@@ -922,26 +923,30 @@ def _nibbles(x: np.ndarray, tmp: np.ndarray) -> np.ndarray:
 
 
 def _data_words(plan: _RowPlan, load: Any, out: np.ndarray, work: np.ndarray) -> None:
-    """The data bytes of rows as little-endian words into ``out`` (zero-padded)."""
-    if not plan.data:
+    """The data bytes of rows as little-endian words into ``out`` (zero-padded); ``work``: 4 rows."""
+    parts = len(plan.data)
+    if not parts:
         out.fill(0)
-    v, tmp = work
+        return
+    w, tmp = work[:parts], work[2 : 2 + parts]  # both chunks of hex digits at once (fewer calls)
     for k, f in enumerate(plan.data):
-        w = v if k else out
-        _nibbles(_gather(f, load, w, tmp), tmp)
-        # hex pairs to bytes in the even lanes, then the even lanes packed into the low 4
-        w *= _HEX_STEPS[0]
-        w >>= _SH8
-        w &= _EVEN_BYTES
-        np.right_shift(w, _SH8, out=tmp)
-        w |= tmp
-        w &= _EVEN_PAIRS
-        np.right_shift(w, _SH16, out=tmp)
-        w |= tmp
-        w &= _LOW_HALF
-        if k:
-            w <<= _SH32
-            out |= w
+        _gather(f, load, w[k], tmp[k])
+    _nibbles(w, tmp)
+    # hex pairs to bytes in the even lanes, then the even lanes packed into the low 4
+    w *= _HEX_STEPS[0]
+    w >>= _SH8
+    w &= _EVEN_BYTES
+    np.right_shift(w, _SH8, out=tmp)
+    w |= tmp
+    w &= _EVEN_PAIRS
+    np.right_shift(w, _SH16, out=tmp)
+    w |= tmp
+    w &= _LOW_HALF
+    if parts == 2:
+        np.left_shift(w[1], _SH32, out=out)
+        out |= w[0]
+    else:
+        np.copyto(out, w[0])
 
 
 def _tiles(n: int) -> Iterator[tuple[int, int]]:
@@ -983,7 +988,7 @@ class _RowData:
             at = np.ndarray((len(self.buf) - 7,), dtype=_ROW, buffer=self.buf, offset=0, strides=(1,))
             starts = rows * self.plan.stride
             for lo, hi in _tiles(n):
-                _data_words(self.plan, _gathered_words(at, starts[lo:hi]), out[lo:hi], _SCRATCH.get(2, hi - lo))
+                _data_words(self.plan, _gathered_words(at, starts[lo:hi]), out[lo:hi], _SCRATCH.get(4, hi - lo))
         return out.view(np.uint8).reshape(n, 8)
 
     def all_rows(self, n: int) -> np.ndarray:
@@ -991,7 +996,7 @@ class _RowData:
         out = np.empty(n, dtype=_ROW)
         for lo, hi in _tiles(n):
             load = _row_words(self.buf, self.plan.stride, lo, hi - lo)
-            _data_words(self.plan, load, out[lo:hi], _SCRATCH.get(2, hi - lo))
+            _data_words(self.plan, load, out[lo:hi], _SCRATCH.get(4, hi - lo))
         return out.view(np.uint8).reshape(n, 8)
 
 
