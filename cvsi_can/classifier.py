@@ -49,6 +49,11 @@ from .types import Cvsi, Evidence
 
 __all__ = [
     "CVSI_NOT_AVAILABLE",
+    "EVIDENCE_CONFIRMS",
+    "EVIDENCE_CONTRADICTED",
+    "EVIDENCE_NONE",
+    "EVIDENCE_STRONG",
+    "EVIDENCE_UNAVAILABLE",
     "SIDESLIP_SIGN_FLOOR",
     "Classifier",
     "ClassifierConstants",
@@ -58,6 +63,7 @@ __all__ = [
     "classify_values",
     "cvsi_code",
     "cvsi_of",
+    "cvsi_unstable",
     "evidence_of",
     "kinematic_evidence",
     "kinematic_evidence_code",
@@ -71,8 +77,9 @@ def _isfinite(x: float) -> bool:
 
 
 # The classes (Table 3) and the kinematic verdicts as native ints, their enums' values: compiled,
-# comparing two ints is one instruction, where a Cvsi member is a module attribute look-up
-# and a frozenset membership a hash (the enums are for the records and the shell).
+# comparing ints is an instruction each, where a frozenset membership of a Cvsi is a hash (20 ns
+# against 8 ns for the three int comparisons, measured) and a Cvsi or Evidence member a module
+# attribute look-up (the enums are for the records and the shell: :func:`cvsi_of`, :func:`evidence_of`).
 _STRAIGHT_UNSTABLE: Final = -1
 _STRAIGHT_STABLE: Final = 0
 _UNDERSTEER: Final = 1
@@ -81,11 +88,11 @@ _OVERSTEER: Final = 3
 _HIGH_OVERSTEER: Final = 4
 _BREAK_AWAY: Final = 5
 CVSI_NOT_AVAILABLE: Final = -9  # None: not available
-_UNAVAILABLE: Final = 0  # Evidence.UNAVAILABLE ...
-_NONE: Final = 1
-_CONFIRMS: Final = 2
-_STRONG: Final = 3
-_CONTRADICTED: Final = 4
+EVIDENCE_UNAVAILABLE: Final = 0  # Evidence's values, the same order
+EVIDENCE_NONE: Final = 1
+EVIDENCE_CONFIRMS: Final = 2
+EVIDENCE_STRONG: Final = 3
+EVIDENCE_CONTRADICTED: Final = 4
 
 _NAN: Final = math.nan
 
@@ -106,7 +113,7 @@ def evidence_of(code: int) -> Evidence:
     return _EVIDENCE_OF[code]
 
 
-def _unstable(c: int) -> bool:
+def cvsi_unstable(c: int) -> bool:
     """Cvsi.unstable (−1, 4, 5); not available is not.  (mypyc compiles ``in`` a tuple display
     to a chain of int comparisons.)"""
     return c in (_STRAIGHT_UNSTABLE, _HIGH_OVERSTEER, _BREAK_AWAY)
@@ -130,7 +137,8 @@ def _severity(c: int) -> int:
 class ClassifierConstants:
     """The :class:`~cvsi_can.params.ClassifierParams` the decision logic reads, as native fields
     under the same names: ``ClassifierParams`` is an interpreted dataclass, and every attribute
-    read of it from compiled code is a dictionary look-up (~25 a tick)."""
+    read of it from compiled code is a dictionary look-up (15 ns against 1.4 ns for a native
+    field, measured; the decision logic reads 20-40 a tick)."""
 
     def __init__(self, params: ClassifierParams) -> None:
         self.v_min: Final[float] = float(params.v_min)
@@ -158,18 +166,18 @@ class ClassifierConstants:
         self.envelope_limit: Final[float] = float(params.envelope_limit)
 
 
-_last_params: ClassifierParams | None = None
-_last_constants: ClassifierConstants | None = None
+_last: tuple[ClassifierParams, ClassifierConstants] | None = None  # (one read of a global: consistent between threads)
 
 
 def classifier_constants(params: ClassifierParams) -> ClassifierConstants:
     """:class:`ClassifierConstants` of ``params`` (the last one is kept: the pure functions are
     called with the same parameters tick after tick)."""
-    global _last_params, _last_constants
-    constants = _last_constants
-    if params is not _last_params or constants is None:
-        constants = ClassifierConstants(params)
-        _last_params, _last_constants = params, constants
+    global _last
+    last = _last
+    if last is not None and last[0] is params:
+        return last[1]
+    constants = ClassifierConstants(params)
+    _last = (params, constants)
     return constants
 
 
@@ -235,7 +243,7 @@ def _unexplained(measured: float, predicted: float) -> float:
 
 def _yaw_threshold(current: int, params: ClassifierConstants) -> float:
     thr = params.yaw_rate_threshold
-    if _unstable(current):
+    if cvsi_unstable(current):
         thr -= params.yaw_rate_threshold_hysteresis
     return thr
 
@@ -253,7 +261,7 @@ def _cornering_q(reference: float, measured: float, floor: float) -> float:
 def _cornering_class(reference: float, measured: float, current: int, params: ClassifierConstants) -> tuple[int, float]:
     q = _cornering_q(reference, measured, params.excitation_floor)
     cls = _band_hysteresis(q, current, params)
-    if _unstable(cls) and abs(measured - reference) < params.unstable_yaw_rate_margin:
+    if cvsi_unstable(cls) and abs(measured - reference) < params.unstable_yaw_rate_margin:
         cls = _OVERSTEER  # the yaw rate is not far enough from the reference to be a divergence
     return cls, q
 
@@ -349,17 +357,17 @@ def kinematic_evidence_code(
       noise); UNAVAILABLE when β̇ is unknown.
     """
     if not (_isfinite(sideslip_rate) and _isfinite(yaw_rate)):
-        return _UNAVAILABLE
+        return EVIDENCE_UNAVAILABLE
     tol = params.yaw_rate_cross_check
     if (
         _isfinite(wheel_yaw_rate)
         and abs(yaw_rate - wheel_yaw_rate) > tol
         and abs(wheel_yaw_rate - path_yaw_rate) < abs(yaw_rate - path_yaw_rate) - 0.5 * tol
     ):
-        return _CONTRADICTED
+        return EVIDENCE_CONTRADICTED
     if abs(yaw_rate) < params.excitation_floor:
         # the body hardly turns: the sign of the excess below would be noise
-        return _NONE
+        return EVIDENCE_NONE
     sign = 1.0 if yaw_rate >= 0.0 else -1.0
     excess = -sign * sideslip_rate
     drift = -sign * sideslip if _isfinite(sideslip) else 0.0
@@ -369,7 +377,7 @@ def kinematic_evidence_code(
         and excess + params.envelope_slope * drift >= params.envelope_limit
         and excess >= SUSTAINED_PEAK_SHARE * peak
     ):
-        return _STRONG
+        return EVIDENCE_STRONG
     if (
         excess >= params.sideslip_rate_confirm
         and drift >= -SIDESLIP_SIGN_FLOOR
@@ -381,10 +389,10 @@ def kinematic_evidence_code(
             or (sustained >= params.sideslip_rate_time and excess >= SUSTAINED_PEAK_SHARE * peak)
         )
     ):
-        return _CONFIRMS
-    if _unstable(current) and excess > 0.0:
-        return _CONFIRMS
-    return _NONE
+        return EVIDENCE_CONFIRMS
+    if cvsi_unstable(current) and excess > 0.0:
+        return EVIDENCE_CONFIRMS
+    return EVIDENCE_NONE
 
 
 def kinematic_evidence(
@@ -546,8 +554,8 @@ class Classifier:
             transient = static != candidate and not static_low
             if (
                 cornering
-                and _unstable(static)
-                and not _unstable(candidate)
+                and cvsi_unstable(static)
+                and not cvsi_unstable(candidate)
                 and _unexplained(meas, reference) >= _yaw_threshold(last_candidate, params)
                 and not (lagged and _unexplained(meas, reference_lagged) < _yaw_threshold(last_candidate, params))
             ):
@@ -567,8 +575,8 @@ class Classifier:
         # that lets go turns it further, or holds it against the counter-steer.
         # Settling guard: a reference fresh from a (re)start assumed a steady state it may not
         # have had (start-up, a long input gap in a slalom): no new unstable verdict from it yet.
-        current_unstable = _unstable(current)
-        strong = evidence == _STRONG
+        current_unstable = cvsi_unstable(current)
+        strong = evidence == EVIDENCE_STRONG
         # Divergence test (the fast path of a spin): the body turns faster than every neutral-steer
         # reference the steering gives — static ψ̇_kin, dynamic, lagged — by the unstable margin, its yaw rate
         # still grows, and the kinematics see it turn away from its path with |β| growing.  With the
@@ -578,7 +586,7 @@ class Classifier:
         # alone does not then raise break-away before q does (the second half of a lane change)
         yaw_restored = _isfinite(acc) and math.copysign(1.0, meas) * acc <= -params.recovery_yaw_acceleration
         diverging = False
-        if dynamic and cornering and _isfinite(slide) and _isfinite(acc) and evidence != _CONTRADICTED:
+        if dynamic and cornering and _isfinite(slide) and _isfinite(acc) and evidence != EVIDENCE_CONTRADICTED:
             sign = 1.0 if meas >= 0.0 else -1.0
             demand = max(sign * kin, sign * reference)
             if lagged:
@@ -597,7 +605,11 @@ class Classifier:
             and abs(meas + lead) >= params.yaw_rate_threshold
             and not yaw_restored
         )
-        if _unstable(candidate) and not strong and (evidence == _CONTRADICTED or (evidence == _NONE and not sliding)):
+        if (
+            cvsi_unstable(candidate)
+            and not strong
+            and (evidence == EVIDENCE_CONTRADICTED or (evidence == EVIDENCE_NONE and not sliding))
+        ):
             # the model says unstable, the kinematics say the car follows its path: the yaw lags
             # the steering (or a sensor lies) — keep the last stable class, flag the transient.
             # (A slide below the confirmation levels does not veto a q that is already unstable:
@@ -614,7 +626,7 @@ class Classifier:
         if diverging:
             candidate = _BREAK_AWAY
             transient = False
-        if _unstable(candidate) and not current_unstable:
+        if cvsi_unstable(candidate) and not current_unstable:
             # (on the low-passed yaw acceleration: a single quantisation step cannot end the hold)
             recovering = yaw_restored
             if recovering or (dynamic and not settled and not strong):
@@ -624,7 +636,7 @@ class Classifier:
         # dwell: an unstable class must persist before it is reported; switching among the
         # unstable classes (4 <-> 5, say) once one is reported needs no new dwell
         pending = 0.0
-        if _unstable(candidate):
+        if cvsi_unstable(candidate):
             if current_unstable:
                 reported = candidate
             else:
@@ -632,7 +644,7 @@ class Classifier:
                 # the µ-split fast path: a yaw the (straight) steering does not explain, and the
                 # kinematics confirm the body turns faster than its path — two independent
                 # measurements agree, so the dwell that guards against a glitch of one can be shorter
-                confirmed = candidate == _STRAIGHT_UNSTABLE and braking and (strong or evidence == _CONFIRMS)
+                confirmed = candidate == _STRAIGHT_UNSTABLE and braking and (strong or evidence == EVIDENCE_CONFIRMS)
                 if pending >= (params.confirmed_dwell if confirmed else params.unstable_dwell) - 1e-9:
                     reported, pending = candidate, 0.0
                 else:
@@ -645,7 +657,7 @@ class Classifier:
         else:
             q = _NAN  # not evaluated, or not finite: None
         self.cvsi = reported
-        self.held = held if _unstable(reported) else reported
+        self.held = held if cvsi_unstable(reported) else reported
         self.cornering = cornering
         self.pending = pending
         self.candidate = candidate

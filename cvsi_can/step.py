@@ -21,11 +21,14 @@ from typing import Final
 
 from .classifier import (
     CVSI_NOT_AVAILABLE,
+    EVIDENCE_CONTRADICTED,
+    EVIDENCE_UNAVAILABLE,
     SIDESLIP_SIGN_FLOOR,
     Classifier,
     ClassifierConstants,
     ClassifierState,
     cvsi_of,
+    cvsi_unstable,
     evidence_of,
     kinematic_evidence_code,
 )
@@ -67,8 +70,6 @@ _NONE: Final = 0
 _YAW_RATE: Final = 1
 _LATERAL_ACCEL: Final = 2
 _ESTIMATOR_OF: Final[tuple[EstimatorKind, ...]] = tuple(sorted(EstimatorKind))
-_CONTRADICTED: Final = 4  # Evidence.CONTRADICTED
-_EVIDENCE_UNAVAILABLE: Final = 0  # Evidence.UNAVAILABLE
 
 # a yaw-rate sensor that the wheel-speed yaw rate and a_y/v contradict together (Evidence.
 # CONTRADICTED) this long is implausible: longer than the 50 ms dwell is not needed, since
@@ -399,7 +400,7 @@ class StepKernel:
         # offset learner on the residual the reference model does not explain; frozen while an
         # unstable class is reported (a real yaw must never be learned away)
         cstate = m.classifier
-        was_unstable = cstate.cvsi in (-1, 4, 5)  # Cvsi.unstable, on the class code
+        was_unstable = cvsi_unstable(cstate.cvsi)
         offset = m.offset
         if _isfinite(yaw_f) and not was_unstable:
             offset.update(yaw_f, v, delta, dt, ctx.estimator_constants, ref.yaw_rate)
@@ -410,7 +411,7 @@ class StepKernel:
         v_dot = (v - v_prev) / dt if dt > 0.0 else 0.0  # (NaN while either speed is unknown)
         contradicted = excess_time = excess_peak = 0.0
         slide = _NAN
-        evidence = _EVIDENCE_UNAVAILABLE
+        evidence = EVIDENCE_UNAVAILABLE
         params = ctx.classifier_constants
         if ctx.kinematic:
             wheel_yaw = (wheel_speed_rr - wheel_speed_rl) * ctx.inv_track
@@ -456,7 +457,7 @@ class StepKernel:
                     if _isfinite(yaw_acc) and abs(v_dot) >= params.mu_split_acceleration
                     else 0.0,
                 )
-                if evidence == _CONTRADICTED and _isfinite(dt):
+                if evidence == EVIDENCE_CONTRADICTED and _isfinite(dt):
                     contradicted = m.contradicted + dt
         if contradicted >= CONTRADICTION_TIME - 1e-9:
             # ψ̇ is contradicted by a_y/v and the wheels together: the yaw sensor is wrong (D10)
@@ -522,7 +523,7 @@ class StepKernel:
                 dt,
                 True,
                 params,
-                _EVIDENCE_UNAVAILABLE,
+                EVIDENCE_UNAVAILABLE,
                 _NAN,
                 _NAN,
                 _NAN,
@@ -611,7 +612,7 @@ class StepKernel:
     @property
     def unstable(self) -> bool:
         """The class reported last tick is unstable (−1, 4, 5)."""
-        return self._m.classifier.cvsi in (-1, 4, 5)
+        return cvsi_unstable(self._m.classifier.cvsi)
 
 
 def step_values(

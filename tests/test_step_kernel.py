@@ -1,9 +1,13 @@
 """The step kernel (``step.StepKernel``) against the functional step (``step.step_values``).
 
-Both on the same held inputs, tick by tick, on simulated drives decoded through the profile's
-DBC, with input gaps and the shell's re-step: on an unstable class the tick is stepped again
-from the saved state with the yaw rate withdrawn (what ``MonitorCore`` does when a frozen input
-vetoes the class).  Every ``TickOutput`` field (floats by ``repr``) and the state must agree.
+``step_values`` runs the same kernel, loaded from the state record every tick; so this pins the
+kernel's own state handling — its state kept in place from tick to tick, ``save``/``restore``,
+``load`` and the ``state`` snapshot — against a state that makes the round trip through the
+records every tick.  Both on the same held inputs, tick by tick, on simulated drives decoded
+through the profile's DBC, with input gaps and the shell's re-step: on an unstable class the
+tick is stepped again from the saved state with the yaw rate withdrawn (what ``MonitorCore``
+does when a frozen input vetoes the class).  Every ``TickOutput`` field (floats by ``repr``) and
+the state must agree.  (The outputs themselves are pinned by ``tests/test_core_golden.py``.)
 """
 
 from __future__ import annotations
@@ -14,10 +18,11 @@ from collections.abc import Iterator
 
 import pytest
 
+from cvsi_can import classifier
 from cvsi_can.config import Config, load_config
 from cvsi_can.core import MonitorCore
 from cvsi_can.step import StepContext, StepKernel, StepState, step_values
-from cvsi_can.types import TickOutput
+from cvsi_can.types import Cvsi, Evidence, TickOutput
 
 NAN = math.nan
 INPUTS = (
@@ -141,3 +146,20 @@ def test_load_continues_from_a_state_and_state_is_a_snapshot() -> None:
         first.step(now + 1.0, *values, _EMPTY, _EMPTY)
     first.restore()
     assert first.state == saved
+
+
+def test_the_kernels_codes_are_the_enums_values() -> None:
+    """The kernel compares classes and verdicts as ints: they must be the enums' values."""
+    assert [classifier.cvsi_code(c) for c in Cvsi] == [int(c) for c in Cvsi]
+    assert all(classifier.cvsi_of(int(c)) is c for c in Cvsi)
+    assert classifier.cvsi_of(classifier.CVSI_NOT_AVAILABLE) is None
+    assert [classifier.cvsi_unstable(int(c)) for c in Cvsi] == [c.unstable for c in Cvsi]
+    assert not classifier.cvsi_unstable(classifier.CVSI_NOT_AVAILABLE)
+    codes = {
+        Evidence.UNAVAILABLE: classifier.EVIDENCE_UNAVAILABLE,
+        Evidence.NONE: classifier.EVIDENCE_NONE,
+        Evidence.CONFIRMS: classifier.EVIDENCE_CONFIRMS,
+        Evidence.STRONG: classifier.EVIDENCE_STRONG,
+        Evidence.CONTRADICTED: classifier.EVIDENCE_CONTRADICTED,
+    }
+    assert all(int(e) == code and classifier.evidence_of(code) is e for e, code in codes.items())
