@@ -481,3 +481,18 @@ def test_uniform_blocks_with_odd_lines_of_the_same_length(tmp_path: Path, tile: 
     assert sum(len(c) for c in chunks) == 800 - bad
     if odd == 3:  # the can1 and the CAN FD line taken by the exact parser, the rest by the fast path
         assert len(chunks) == 1 and sorted(chunks[0].extra) == [5, 8]
+
+
+@pytest.mark.parametrize("sec0", [0, 123456789012, 999999990000, 5_000_000])
+@pytest.mark.parametrize("step_us", [1, 997, 1_000_003, 3_000_000_007])
+def test_uniform_block_timestamps_with_shared_leading_digits(tmp_path: Path, sec0: int, step_us: int) -> None:
+    """The fast path converts the digits all rows share once: every width and carry agrees."""
+    width = len(str(sec0 + 40 * step_us // 1_000_000))
+    p = tmp_path / "t.log"
+    lines = []
+    for k in range(40):
+        us = sec0 * 1_000_000 + k * step_us
+        if us // 1_000_000 < 10**width:
+            lines.append(f"({us // 1_000_000:0{width}d}.{us % 1_000_000:06d}) can0 123#00\n")
+    p.write_text("".join(lines))
+    _assert_readers_agree(p, 1 << 20)

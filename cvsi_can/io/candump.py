@@ -1076,7 +1076,8 @@ def _stamp(plan: _RowPlan, load: Any, out: np.ndarray, x: np.ndarray, tmp: np.nd
     for c, f in enumerate(plan.stamp):
         g = _gather(f, load, x, tmp)
         if not rest and c < last and (g == g[0]).all():
-            lead = lead * 100_000_000 + int(_number(g[:1].copy(), 8, _DEC_STEPS)[0])
+            for digit in int(g[0]).to_bytes(8, "little"):  # (in Python: 8 numpy calls on one row cost more)
+                lead = lead * 10 + digit
             continue
         v = _number(g, 8, _DEC_STEPS)
         if rest:
