@@ -72,8 +72,9 @@ class Field:
 class StatusPacker:
     """The CVSI_Status payload of one :class:`TickOutput` from the Encoder's plan (module doc).
 
-    ``python benchmarks/core_shell.py``'s encode figure: ~0.3 µs a tick compiled, against
-    0.9-1.3 µs for the interpreted ``Encoder.encode`` it replaced (same bytes).
+    Measured on the shared 2-core machine (load ~5, one run each, 20,000 encodes of a valid
+    frame): 0.47-0.50 µs per encode compiled against 3.0-3.2 µs for the interpreted
+    ``Encoder.encode`` it replaced (0.9-1.3 µs of a quiet tick), same bytes.
     """
 
     def __init__(self, owner: Any, plan: tuple[Any, ...], counter: int) -> None:
