@@ -427,8 +427,8 @@ def kinematic_evidence(
 
 class Classifier:
     """The decision logic's state (:class:`ClassifierState`) as a mutable native object, with
-    the classes as codes (:data:`CVSI_NOT_AVAILABLE` for None), and its one tick
-    (:meth:`classify`).  After a tick ``q``, ``vch2`` (NaN: None), ``transient`` and
+    the classes of Table 3 as codes (:data:`CVSI_NOT_AVAILABLE` for None), and its one tick
+    (:meth:`classify`: Table 2 with its guards).  After a tick ``q``, ``vch2`` (NaN: None), ``transient`` and
     ``low_excitation`` hold that tick's outputs."""
 
     def __init__(self) -> None:

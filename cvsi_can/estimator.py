@@ -269,8 +269,9 @@ STANDSTILL_SPEED: Final = 0.3
 
 
 class YawOffsetLearner:
-    """The offset learner's state (:class:`YawOffsetState`) as a mutable native object, and
-    its one tick (:meth:`update`): what the step kernel advances in place."""
+    """The yaw-rate offset learner's state (:class:`YawOffsetState`) as a mutable native object,
+    and its one tick (:meth:`update`): what the step kernel advances in place (the offset is
+    taken off ψ̇ before Eq. 12)."""
 
     def __init__(self) -> None:
         self.offset = 0.0
@@ -455,9 +456,9 @@ REFERENCE_SETTLE_TIME: Final = 0.5
 
 
 class ReferenceFilter:
-    """The reference model's state (:class:`ReferenceState`) as a mutable native object, and
-    its one tick (:meth:`advance`): what the step kernel advances in place (two of them: the
-    reference and the lagged one)."""
+    """The reference model's state (:class:`ReferenceState`: the single-track model of Eq. 1 on
+    δst, x = [v_y, ψ̇]) as a mutable native object, and its one tick (:meth:`advance`): what
+    the step kernel advances in place (two of them: the reference and the lagged one)."""
 
     def __init__(self) -> None:
         self.lateral_velocity = _NAN
@@ -620,8 +621,9 @@ KINEMATIC_STRAIGHT_YAW: Final = 0.02
 
 
 class KinematicFilter:
-    """The kinematic indicator's state (:class:`KinematicState`) as a mutable native object,
-    and its one tick (:meth:`advance`): what the step kernel advances in place."""
+    """The kinematic indicator's state (:class:`KinematicState`: β̇ = a_y/v − ψ̇ and its leaky
+    integral, docs/theory.md §4) as a mutable native object, and its one tick (:meth:`advance`):
+    what the step kernel advances in place."""
 
     def __init__(self) -> None:
         self.sideslip_rate = _NAN

@@ -344,7 +344,8 @@ class StepKernel:
     ) -> TickOutput:
         """One tick of the functional core on one tick's held inputs (SI, ISO 8855; NaN =
         unavailable: stale or implausible, which ``stale`` / ``implausible`` name for the
-        output).  Never raises on any float input."""
+        output): low-pass, reference model (Eq. 1), offset learner, kinematic indicator, then
+        q of Eq. 12 (ψ̇) or Eq. 13 (a_y/v) classified by Table 2.  Never raises on any float input."""
         ctx = self.ctx
         m = self._m
         t_prev = m.time
