@@ -507,6 +507,9 @@ class FrameChunk:
     ``extra`` the full :class:`Frame` of rows with more than 8 bytes or otherwise unusual
     lines, by row.  ``raw(i)`` gives row i's line as it was in the file (without EOL);
     ``line_no`` (1-based), ``line_start`` and ``line_end`` (offsets into ``buf``) place it.
+    ``keys`` (``can_id | 1 << 32`` for extended IDs), ``rows_with_keys(keys)`` (the data frames
+    of those keys) and ``data_keys()`` (the distinct keys of the data frames) select rows; on a
+    uniform block of standard IDs by table look-up.
     """
 
     path: str
@@ -863,6 +866,13 @@ class _Scratch(threading.local):
 
     def __init__(self) -> None:
         self.array = np.empty((0, 0), dtype=np.uint64)
+        self.raw = np.empty(0, dtype=np.uint8)
+
+    def bytes(self, n: int) -> np.ndarray:
+        """n uint8 (not zeroed)."""
+        if n > self.raw.shape[0]:
+            self.raw = np.empty(n, dtype=np.uint8)
+        return self.raw[:n]
 
     def get(self, rows: int, n: int) -> np.ndarray:
         """(rows, n) uint64 (not zeroed)."""
@@ -922,31 +932,33 @@ def _nibbles(x: np.ndarray, tmp: np.ndarray) -> np.ndarray:
     return x
 
 
-def _data_words(plan: _RowPlan, load: Any, out: np.ndarray, work: np.ndarray) -> None:
-    """The data bytes of rows as little-endian words into ``out`` (zero-padded); ``work``: 4 rows."""
-    parts = len(plan.data)
-    if not parts:
-        out.fill(0)
-        return
-    w, tmp = work[:parts], work[2 : 2 + parts]  # both chunks of hex digits at once (fewer calls)
+def _data_words(plan: _RowPlan, g: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
+    """The data bytes of rows as little-endian words into ``out`` (zero-padded), from ``g``
+    (k, chunks): each row's words holding its chunks of 8 hex digits (``tmp``: the same shape)."""
     for k, f in enumerate(plan.data):
-        _gather(f, load, w[k], tmp[k])
-    _nibbles(w, tmp)
+        ((_off, shift, mask),) = f.runs
+        col = g if len(plan.data) == 1 else g[:, k]
+        if shift > 0:
+            col >>= np.uint64(shift)
+        elif shift < 0:
+            col <<= np.uint64(-shift)
+        col &= mask
+    _nibbles(g, tmp)
     # hex pairs to bytes in the even lanes, then the even lanes packed into the low 4
-    w *= _HEX_STEPS[0]
-    w >>= _SH8
-    w &= _EVEN_BYTES
-    np.right_shift(w, _SH8, out=tmp)
-    w |= tmp
-    w &= _EVEN_PAIRS
-    np.right_shift(w, _SH16, out=tmp)
-    w |= tmp
-    w &= _LOW_HALF
-    if parts == 2:
-        np.left_shift(w[1], _SH32, out=out)
-        out |= w[0]
+    g *= _HEX_STEPS[0]
+    g >>= _SH8
+    g &= _EVEN_BYTES
+    np.right_shift(g, _SH8, out=tmp)
+    g |= tmp
+    g &= _EVEN_PAIRS
+    np.right_shift(g, _SH16, out=tmp)
+    g |= tmp
+    g &= _LOW_HALF
+    if g.shape[1] == 2:
+        np.left_shift(g[:, 1], _SH32, out=out)
+        out |= g[:, 0]
     else:
-        np.copyto(out, w[0])
+        np.copyto(out, g[:, 0])
 
 
 def _tiles(n: int) -> Iterator[tuple[int, int]]:
@@ -964,15 +976,6 @@ def _row_words(buf: bytes, stride: int, first: int, n: int) -> Any:
     return load
 
 
-def _gathered_words(at: np.ndarray, starts: np.ndarray) -> Any:
-    """``load(off)``: the word at byte ``off`` of the rows at ``starts`` (``at``: the word at every byte)."""
-
-    def load(off: int) -> np.ndarray:
-        return at[starts + off]
-
-    return load
-
-
 @dataclass(frozen=True, eq=False)
 class _RowData:
     """The data bytes of a uniform block's rows, decoded on demand (see FrameChunk.payload_rows)."""
@@ -980,23 +983,42 @@ class _RowData:
     buf: bytes
     plan: _RowPlan
 
+    def _words(self, buf: Any, n: int, g: np.ndarray) -> None:
+        """Into ``g`` (n, chunks): the words holding each row's chunks of hex digits in ``buf``
+        (rows of the block's stride), one strided copy per chunk (a copy of (n, 2) views costs
+        ~10 ns a row)."""
+        s = self.plan.stride
+        for j, f in enumerate(self.plan.data):
+            np.copyto(g[:, j], np.ndarray((n,), dtype=_ROW, buffer=buf, offset=f.runs[0][0], strides=(s,)))
+
     def rows(self, rows: np.ndarray) -> np.ndarray:
         """(k, 8) uint8 payloads of the block's rows ``rows``."""
-        n = rows.shape[0]
-        out = np.empty(n, dtype=_ROW)
-        if n:
-            at = np.ndarray((len(self.buf) - 7,), dtype=_ROW, buffer=self.buf, offset=0, strides=(1,))
-            starts = rows * self.plan.stride
-            for lo, hi in _tiles(n):
-                _data_words(self.plan, _gathered_words(at, starts[lo:hi]), out[lo:hi], _SCRATCH.get(4, hi - lo))
-        return out.view(np.uint8).reshape(n, 8)
+        return self._decode(rows.shape[0], rows)
 
     def all_rows(self, n: int) -> np.ndarray:
-        """The same for the block's first ``n`` rows, read by strided views."""
+        """The same for the block's first ``n`` rows."""
+        return self._decode(n, None)
+
+    def _decode(self, n: int, rows: np.ndarray | None) -> np.ndarray:
         out = np.empty(n, dtype=_ROW)
-        for lo, hi in _tiles(n):
-            load = _row_words(self.buf, self.plan.stride, lo, hi - lo)
-            _data_words(self.plan, load, out[lo:hi], _SCRATCH.get(4, hi - lo))
+        if not self.plan.data:
+            out.fill(0)
+        elif n:
+            s = self.plan.stride
+            parts = len(self.plan.data)
+            for lo, hi in _tiles(n):
+                k = hi - lo
+                g, tmp = _SCRATCH.get(2, k * parts).reshape(2, k, parts)
+                if rows is None:
+                    self._words(memoryview(self.buf)[lo * s : hi * s], k, g)
+                else:
+                    # the rows asked for, whole, gathered first: a gather of words at odd byte
+                    # offsets is 10x slower (27 ns a row) than of aligned rows of bytes
+                    lines = np.frombuffer(self.buf, dtype=np.uint8).reshape(-1, s)
+                    picked = _SCRATCH.bytes(k * s).reshape(k, s)
+                    np.take(lines, rows[lo:hi], axis=0, out=picked, mode="clip")
+                    self._words(picked, k, g)
+                _data_words(self.plan, g, tmp, out[lo:hi])
         return out.view(np.uint8).reshape(n, 8)
 
 
