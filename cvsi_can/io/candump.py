@@ -1037,6 +1037,12 @@ def _uniform_rows(buf: bytes) -> tuple[_RowPlan, np.ndarray, np.ndarray, np.ndar
     m = len(plan.offsets)
     p = plan.n_plain
     limit = np.uint64(CAN_EFF_MASK if plan.ext else CAN_SFF_MASK)
+    # a byte >= 0x80 anywhere? (one pass over the block; then no per-row test in the usual case)
+    words8 = len(buf) // 8
+    high = (
+        bool(np.bitwise_or.reduce(np.frombuffer(buf, dtype=np.uint64, count=words8)) & _H80)
+        or not buf[8 * words8 :].isascii()
+    )
     for lo, hi in _tiles(n):
         k = hi - lo
         load = _row_words(buf, stride, lo, k)
@@ -1045,7 +1051,8 @@ def _uniform_rows(buf: bytes) -> tuple[_RowPlan, np.ndarray, np.ndarray, np.ndar
         x, tmp, ascii_or = work[3 * m], work[3 * m + 1], work[3 * m + 2]
         for j, off in enumerate(plan.offsets):
             np.copyto(w[j], load(off))
-        np.bitwise_or.reduce(w, axis=0, out=ascii_or)  # (a byte >= 0x80)
+        if high:
+            np.bitwise_or.reduce(w, axis=0, out=ascii_or)  # (its rows)
         np.add(w, plan.add_hi, out=t)
         np.bitwise_or(w[p:], plan.hex_or, out=y)
         w += plan.add_lo
@@ -1056,7 +1063,8 @@ def _uniform_rows(buf: bytes) -> tuple[_RowPlan, np.ndarray, np.ndarray, np.ndar
         w[p:] |= y  # or a hex letter
         lanes = np.bitwise_and.reduce(w, axis=0, out=t[0])
         np.invert(lanes, out=lanes)
-        lanes |= ascii_or
+        if high:
+            lanes |= ascii_or
         lanes &= _H80
         good = ok[lo:hi]
         np.equal(lanes, 0, out=good)
