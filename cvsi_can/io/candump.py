@@ -1012,12 +1012,18 @@ class _RowData:
                 if rows is None:
                     self._words(memoryview(self.buf)[lo * s : hi * s], k, g)
                 else:
-                    # the rows asked for, whole, gathered first: a gather of words at odd byte
-                    # offsets is 10x slower (27 ns a row) than of aligned rows of bytes
+                    # the rows' bytes gathered first: a gather of words at odd byte offsets is
+                    # 10x slower (27 ns a row); 16 data bytes gathered are the two words
                     lines = np.frombuffer(self.buf, dtype=np.uint8).reshape(-1, s)
-                    picked = _SCRATCH.bytes(k * s).reshape(k, s)
-                    np.take(lines, rows[lo:hi], axis=0, out=picked, mode="clip")
-                    self._words(picked, k, g)
+                    first, span = self.plan.data[0].runs[0][0], 8 * parts
+                    if parts == 2 and self.plan.data[1].runs[0][0] != first + 8:
+                        first, span = 0, s  # (a short second chunk: from whole rows)
+                    picked = _SCRATCH.bytes(k * span).reshape(k, span)
+                    np.take(lines[:, first : first + span], rows[lo:hi], axis=0, out=picked, mode="clip")
+                    if span == 8 * parts:
+                        np.copyto(g, picked.view(_ROW))
+                    else:
+                        self._words(picked, k, g)
                 _data_words(self.plan, g, tmp, out[lo:hi])
         return out.view(np.uint8).reshape(n, 8)
 
@@ -1062,12 +1068,12 @@ def _uniform_rows(buf: bytes) -> tuple[_RowPlan, np.ndarray, np.ndarray, np.ndar
         y ^= t[p:]
         w[p:] |= y  # or a hex letter
         lanes = np.bitwise_and.reduce(w, axis=0, out=t[0])
-        np.invert(lanes, out=lanes)
         if high:
-            lanes |= ascii_or
+            np.invert(ascii_or, out=ascii_or)
+            lanes &= ascii_or
         lanes &= _H80
         good = ok[lo:hi]
-        np.equal(lanes, 0, out=good)
+        np.equal(lanes, _H80, out=good)  # every lane in its range (and < 0x80)
 
         if plan.ident32 >= 0:  # 3 digits: in 32-bit lanes (half the bytes to go through)
             ident = _ident32(buf, stride, lo * stride + plan.ident32, can_id[lo:hi], tmp.view(np.uint32)[:k])
