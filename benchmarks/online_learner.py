@@ -13,7 +13,8 @@ sensors: 0.4 °/s yaw offset, noise, latency):
 3. **detection** — each profile mutation of tests/test_learner.py: seconds of cornering until
    its bit is raised, and whether it is the only bit;
 4. the RAV4 recording (tests/files/rav4/) with each mutation: drive time of the first raise;
-5. per-tick cost of the pure ``learner_step`` and of ``DiagOutput.tick`` (pure Python; best of 5).
+5. per-tick cost of ``learner_step`` and of ``DiagOutput.tick`` (best of 5; compiled or not, as
+   installed: benchmarks/learner_tick.py measures it on a recorded drive).
 
     python benchmarks/online_learner.py [--seeds N]      # N >= 10 for the report (default 10)
 """
@@ -28,7 +29,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -38,11 +38,13 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 T: Any = importlib.import_module("test_learner")  # the drives, the mutations, the metrics: one definition
 
+from cvsi_can import compiled  # noqa: E402
 from cvsi_can.calibrate.mixed import mixed_drive  # noqa: E402
 from cvsi_can.config import load_config  # noqa: E402
 from cvsi_can.core import MonitorCore  # noqa: E402
 from cvsi_can.learner import LearnerParams, LearnerState, learner_step  # noqa: E402
 from cvsi_can.sim.grip_drop import grip_drop_drive  # noqa: E402
+from cvsi_can.step import StepState  # noqa: E402
 
 DEG = math.pi / 180.0
 DROP = 60.0
@@ -123,7 +125,7 @@ def cost() -> tuple[float, float]:
         core = MonitorCore(cfg)
         d = core.diag
         # a steady turn (20 m/s, 0.17 rad/s): every window closes and learns, as in a curve
-        state = SimpleNamespace(speed=20.0, steering_wheel_angle=0.5, yaw_rate=0.17, lateral_accel=3.4)
+        state = StepState(speed=20.0, steering_wheel_angle=0.5, yaw_rate=0.17, lateral_accel=3.4)
         held = {"steering_wheel_angle": 0.5, "yaw_rate": 0.17}
         fresh = {"wheel_speed_rl": 19.87, "wheel_speed_rr": 20.13}
         t0 = time.perf_counter()
@@ -137,10 +139,11 @@ def cost() -> tuple[float, float]:
 
 def tick_share(frames: list[tuple[float, int, bytes, bool]]) -> tuple[float, float]:
     """µs per MonitorCore.tick on a real drive, with the learner and with it stubbed out (best of 3)."""
-    from cvsi_can.io import diag
 
-    def timed() -> float:
+    def timed(stub: bool) -> float:
         core = MonitorCore(load_config(None, "default"))
+        if stub:  # (DiagOutput.tick is an instance attribute: the compiled entry, io/diag.py)
+            core.diag.tick = "".format  # type: ignore[method-assign,assignment]  # a C no-op
         t0, i, n, k, spent = frames[0][0], 0, len(frames), 0, 0.0
         while (t := t0 + k / 100.0) <= frames[-1][0]:
             while i < n and frames[i][0] <= t:
@@ -153,13 +156,8 @@ def tick_share(frames: list[tuple[float, int, bytes, bool]]) -> tuple[float, flo
             k += 1
         return spent / k * 1e6
 
-    with_learner = min(timed() for _ in range(3))
-    real = diag.DiagOutput.tick
-    diag.DiagOutput.tick = lambda self, *a: None  # type: ignore[method-assign]
-    try:
-        without = min(timed() for _ in range(3))
-    finally:
-        diag.DiagOutput.tick = real  # type: ignore[method-assign]
+    with_learner = min(timed(False) for _ in range(3))
+    without = min(timed(True) for _ in range(3))
     return with_learner, without
 
 
@@ -237,8 +235,8 @@ def main() -> None:
                 + ("not revealed" if t is None else f"raised at {t:4.1f} s of the drive")
                 + f"   bits {sorted(m.raised()) or '-'}   steering gain {m.core.diag.state.steering_gain:.2f}"
             )
-    print(f"\nper tick, pure Python: learner_step {step:.2f} us; DiagOutput.tick as MonitorCore calls it, with the")
-    print(f"CVSI_Diag encoding every 10th tick, {tick:.2f} us")
+    print(f"\nper tick ({compiled.describe()}): learner_step {step:.2f} us; DiagOutput.tick as MonitorCore calls it,")
+    print(f"with the CVSI_Diag encoding every 10th tick, {tick:.2f} us")
     print(f"MonitorCore.tick on 40 s of the mixed drive: {share[0]:.1f} us with the learner, {share[1]:.1f} us without")
     print(f"(benchmark wall time {time.perf_counter() - started:.0f} s)")
 

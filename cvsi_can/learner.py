@@ -60,64 +60,71 @@ pure Python; ``benchmarks/online_learner.py`` measures it).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Final
 
 from . import model
 from .config import Config
+from .step import StepState
+from .types import Cvsi
 
 __all__ = [
     "SUSPECTS",
+    "UNSTABLE",
     "LearnerParams",
     "LearnerState",
+    "OnlineLearner",
     "learned_vch",
     "learned_vch2",
     "learner_step",
+    "report",
     "suspect_names",
 ]
 
-_NAN = math.nan
+_NAN: Final = math.nan
 
 # --------------------------------------------------------------------------- gates (docs/online-learning.md)
-WINDOW = 0.5  # s: one quasi-steady window
-GAP = 0.1  # s between two ticks beyond which the open window is dropped (a gap, a new file)
-MIN_TICKS = 5  # ticks a window needs to count
-STANDSTILL_SPEED = 0.3  # m/s: below, the car stands (ψ̇ = 0 exactly)
-SPEED_MIN = 5.0  # m/s: offsets and suspects learn above this (wheel-speed yaw rate resolution)
-VCH_SPEED_MIN = 8.0  # m/s: vch² needs v² ψ̇ large enough to tell understeer
-YAW_SPREAD_MAX = 0.04  # rad/s: max − min of ψ̇ within a window (quasi-steady)
-SPEED_CHANGE_MAX = 1.0  # m/s within a window (|v̇| ≲ 2 m/s²)
-AY_MAX = 6.0  # m/s² (0.6 g): below, the tyres are near enough linear for Eq. 9 (vch² only)
-STRAIGHT_YAW = 0.015  # rad/s (0.86 °/s): |ψ̇_w| below is straight driving (offset learning)
-CORNER_YAW = 0.04  # rad/s (2.3 °/s): vch² learns at or above this yaw rate
-OFFSET_RESIDUAL_MAX = 0.1  # rad/s: a straight-window ψ̇ − ψ̇_w beyond this is no offset
-STEADY_SHARE = 0.05  # vch² learns from a window whose ψ̇_kin and ψ̇ are within 5 % ...
-STEADY_FLOOR = 0.002  # rad/s (+ this) of the previous window's (1 s steady in all)
+WINDOW: Final = 0.5  # s: one quasi-steady window
+GAP: Final = 0.1  # s between two ticks beyond which the open window is dropped (a gap, a new file)
+MIN_TICKS: Final = 5  # ticks a window needs to count
+STANDSTILL_SPEED: Final = 0.3  # m/s: below, the car stands (ψ̇ = 0 exactly)
+SPEED_MIN: Final = 5.0  # m/s: offsets and suspects learn above this (wheel-speed yaw rate resolution)
+VCH_SPEED_MIN: Final = 8.0  # m/s: vch² needs v² ψ̇ large enough to tell understeer
+YAW_SPREAD_MAX: Final = 0.04  # rad/s: max − min of ψ̇ within a window (quasi-steady)
+SPEED_CHANGE_MAX: Final = 1.0  # m/s within a window (|v̇| ≲ 2 m/s²)
+AY_MAX: Final = 6.0  # m/s² (0.6 g): below, the tyres are near enough linear for Eq. 9 (vch² only)
+STRAIGHT_YAW: Final = 0.015  # rad/s (0.86 °/s): |ψ̇_w| below is straight driving (offset learning)
+CORNER_YAW: Final = 0.04  # rad/s (2.3 °/s): vch² learns at or above this yaw rate
+OFFSET_RESIDUAL_MAX: Final = 0.1  # rad/s: a straight-window ψ̇ − ψ̇_w beyond this is no offset
+STEADY_SHARE: Final = 0.05  # vch² learns from a window whose ψ̇_kin and ψ̇ are within 5 % ...
+STEADY_FLOOR: Final = 0.002  # rad/s (+ this) of the previous window's (1 s steady in all)
 
 # --------------------------------------------------------------------------- filter noise
-K_RATE = 1.0e-4  # 1/m² per √s: random walk of K = 1/vch² (tracks a 30 % rear-grip drop in ~5 s)
-K_SIGMA0 = 2.0e-3  # 1/m²: prior σ of K around the profile's Eq. 11 (vch 15 m/s .. neutral)
-K_NOISE_FLOOR = 0.003  # rad/s: σ of z = ψ̇_kin − ψ̇ of one window, absolute part ...
-K_NOISE_SHARE = 0.03  # ... and relative to ψ̇_kin (transients, nonlinearity the gates let through)
-YAW_OFFSET_NOISE = 0.003  # rad/s: σ of one straight window's ψ̇ − ψ̇_w (wheel-speed noise, driver)
-YAW_OFFSET_STANDSTILL_NOISE = 0.001  # rad/s: standing, only the sensor noise
-YAW_OFFSET_RATE = 2.0e-5  # rad/s per √s: sensor drift
-STEER_OFFSET_NOISE = 0.01  # rad: σ of one straight window's δst residual
-STEER_OFFSET_RATE = 1.0e-4  # rad per √s
-OFFSET_SIGMA0 = 0.1  # prior σ of both offsets (rad/s, rad)
-WHEEL_BIAS_SIGMA0 = 0.002 / 1.5  # rad/m: prior σ of ψ̇_w's bias per m/s (0.2 % rolling-radius mismatch)
-CONVERGED_SHARE = 0.2  # σ_K ≤ this × |K|: vch² is converged (σ_vch ≤ 10 % of vch)
+K_RATE: Final = 1.0e-4  # 1/m² per √s: random walk of K = 1/vch² (tracks a 30 % rear-grip drop in ~5 s)
+K_SIGMA0: Final = 2.0e-3  # 1/m²: prior σ of K around the profile's Eq. 11 (vch 15 m/s .. neutral)
+K_NOISE_FLOOR: Final = 0.003  # rad/s: σ of z = ψ̇_kin − ψ̇ of one window, absolute part ...
+K_NOISE_SHARE: Final = 0.03  # ... and relative to ψ̇_kin (transients, nonlinearity the gates let through)
+YAW_OFFSET_NOISE: Final = 0.003  # rad/s: σ of one straight window's ψ̇ − ψ̇_w (wheel-speed noise, driver)
+YAW_OFFSET_STANDSTILL_NOISE: Final = 0.001  # rad/s: standing, only the sensor noise
+YAW_OFFSET_RATE: Final = 2.0e-5  # rad/s per √s: sensor drift
+STEER_OFFSET_NOISE: Final = 0.01  # rad: σ of one straight window's δst residual
+STEER_OFFSET_RATE: Final = 1.0e-4  # rad per √s
+OFFSET_SIGMA0: Final = 0.1  # prior σ of both offsets (rad/s, rad)
+WHEEL_BIAS_SIGMA0: Final = 0.002 / 1.5  # rad/m: prior σ of ψ̇_w's bias per m/s (0.2 % rolling-radius mismatch)
+CONVERGED_SHARE: Final = 0.2  # σ_K ≤ this × |K|: vch² is converged (σ_vch ≤ 10 % of vch)
 
 # --------------------------------------------------------------------------- supervision
-MEMORY = 60.0  # s: time constant of the pair statistics (exponential forgetting per window)
-EXCITATION = 0.001  # rad/s: σ each sensor of a pair must show over the memory
-MIN_WINDOWS = 12.0  # windows (weighted) a pair needs
-SIGN_Z = 3.5  # |Fisher z| of a pair's correlation that counts as evidence (p ≈ 5e-4 two-sided)
-SIGN_CORRELATION = 0.4  # ... and |r| at least this
-SCALE_CORRELATION = 0.5  # |r| a pair needs for its slope bracket to count
-SCALE_LIMIT = math.log(1.5)  # |ln k| beyond: a unit/scale is wrong (3.6, 57.3, 9.81 are far out)
-GAIN_LIMIT = math.log(1.5)  # |ln g| beyond: steering ratio or unit wrong
-RAISE_WINDOWS = 4  # consecutive evaluations to raise a suspect bit (2 s of quasi-steady driving)
-CLEAR_WINDOWS = 20  # ... and to clear it
+MEMORY: Final = 60.0  # s: time constant of the pair statistics (exponential forgetting per window)
+EXCITATION: Final = 0.001  # rad/s: σ each sensor of a pair must show over the memory
+MIN_WINDOWS: Final = 12.0  # windows (weighted) a pair needs
+SIGN_Z: Final = 3.5  # |Fisher z| of a pair's correlation that counts as evidence (p ≈ 5e-4 two-sided)
+SIGN_CORRELATION: Final = 0.4  # ... and |r| at least this
+SCALE_CORRELATION: Final = 0.5  # |r| a pair needs for its slope bracket to count
+SCALE_LIMIT: Final = math.log(1.5)  # |ln k| beyond: a unit/scale is wrong (3.6, 57.3, 9.81 are far out)
+GAIN_LIMIT: Final = math.log(1.5)  # |ln g| beyond: steering ratio or unit wrong
+RAISE_WINDOWS: Final = 4  # consecutive evaluations to raise a suspect bit (2 s of quasi-steady driving)
+CLEAR_WINDOWS: Final = 20  # ... and to clear it
 
 # suspect bits, in CVSI_Diag order
 SUSPECTS: tuple[str, ...] = (
@@ -140,8 +147,10 @@ _SIGN_BIT = {
 # a suspect that makes the vch² learning meaningless: a sign or a unit of ψ̇, v or a_y.  Not the
 # steering gain: a car that has changed (a rear-grip drop at high speed) moves it too, and the
 # filter must follow that; its vch² is then reported as "suspect" (LearnState 3), not withheld
-_STOPS_LEARNING = sum(_BIT.values()) & ~_BIT["steering_scale"]
+_STOPS_LEARNING: Final = sum(_BIT.values()) & ~_BIT["steering_scale"]
 _SENSORS = ("W", "Y", "S", "A")
+# the classes whose windows teach nothing (Cvsi.unstable)
+UNSTABLE: Final[frozenset[Cvsi | None]] = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))
 _PAIRS = tuple((i, j) for i in range(4) for j in range(i + 1, 4))
 
 
@@ -267,6 +276,40 @@ def learned_vch(state: LearnerState) -> tuple[float, float] | None:
 def converged(state: LearnerState) -> bool:
     got = learned_vch2(state)
     return got is not None and state.k_updates >= 10 and got[1] <= CONVERGED_SHARE * abs(got[0])
+
+
+# what CVSI_Diag carries (io/diag.py): its LearnState values, the saturation of vch and σ_vch
+NO_DATA: Final = 0  # no cornering learnt from yet
+LEARNING: Final = 1
+CONVERGED: Final = 2
+SUSPECT: Final = 3  # a profile suspect is raised
+VCH_LIMIT: Final = 200.0  # m/s: |learned vch| beyond reads saturated (neutral steer)
+SIGMA_LIMIT: Final = 102.0  # m/s
+
+
+def report(state: LearnerState) -> tuple[int, float, float, float, float]:
+    """What the learner says now, as CVSI_Diag carries it: (LearnState, vch and σ_vch in m/s
+    saturated, yaw-rate offset, steering offset), NaN = not learnt yet (the frame's SNA).
+    Compiled, so that :class:`OnlineLearner` re-encodes a frame in 1/4 of the time
+    (benchmarks/learner_tick.py)."""
+    vch = sigma = _NAN
+    got = learned_vch(state)
+    if got is not None:
+        vch = max(-VCH_LIMIT, min(VCH_LIMIT, got[0]))
+        sigma = min(SIGMA_LIMIT, got[1]) if math.isfinite(got[1]) else SIGMA_LIMIT
+    if state.suspects:
+        learn = SUSPECT
+    elif got is None:
+        learn = NO_DATA
+    else:
+        learn = CONVERGED if converged(state) else LEARNING
+    return (
+        learn,
+        vch,
+        sigma,
+        state.yaw_offset if state.yaw_offset_updates else _NAN,
+        state.steer_offset if state.steer_offset_updates else _NAN,
+    )
 
 
 # --------------------------------------------------------------------------- the per-tick step
@@ -587,3 +630,129 @@ def _debounce(s: LearnerState, on: int, passed: int) -> None:
     if s.suspects & ~before & _STOPS_LEARNING:
         # learnt on a profile now suspect: start again from the prior once it is fixed
         s.k, s.k_var, s.k_updates, s.cornering_time = _NAN, _NAN, 0, 0.0
+
+
+# --------------------------------------------------------------------------- on the tick path
+
+
+class OnlineLearner:
+    """The learner as :class:`~cvsi_can.core.MonitorCore` runs it, once per tick: its state,
+    its parameters and its ``CVSI_Diag`` frames (every ``every``-th tick from the first).
+    Native (compiled with this module), so that the per-tick part runs no interpreted code.
+    The frame's layout is io/diag.py's (the I/O): ``seal`` gives the value fields of what a
+    frame carries (:func:`report`, the suspect bits) with their CRC, as the frame with the
+    alive counter at 0 has them, and ``counter_parts`` what each counter value adds (xor);
+    ``seal`` runs when that changed, a window having closed (every 5th frame at most); a
+    frame is an xor.  ``seal`` None: no CVSI_Diag in the output DBC, no frames.
+
+    Measured (benchmarks/learner_tick.py, compiled, the 120 s mixed drive, interleaved runs on
+    a loaded 2-core machine): the interpreted ``DiagOutput.tick`` around ``learner_step``, with
+    its frames, cost 1.23-1.35 µs a tick; this, called as MonitorCore calls it today
+    (:meth:`tick_held`, through ``DiagOutput.tick``, the call included), 0.36-0.47 µs."""
+
+    def __init__(
+        self,
+        params: LearnerParams,
+        steering_limits: tuple[float, float],
+        yaw_limits: tuple[float, float],
+        every: int,
+        seal: Callable[[tuple[int, float, float, float, float], int], int] | None = None,
+        counter_parts: tuple[int, ...] = (0,),
+        length: int = 8,
+    ) -> None:
+        self.params = params
+        self.state = LearnerState()
+        # the core's plausibility limits: a decoded value beyond is evidence of a wrong unit
+        self.steering_lo, self.steering_hi = steering_limits
+        self.yaw_lo, self.yaw_hi = yaw_limits
+        self.every = every
+        self.phase = 0  # ticks since the last frame, modulo ``every`` (0: the next tick sends one)
+        self.seal = seal
+        self.counter_parts = counter_parts
+        self.length = length  # bytes of a payload
+        self.counter = 0  # the next frame's alive counter
+        self.closed = True  # a window closed since the last frame: what the frames carry may change
+        # what the last frame carried (report(state), the suspect bits), and seal() of it
+        self.reported: tuple[tuple[int, float, float, float, float], int] = ((-1, _NAN, _NAN, _NAN, _NAN), -1)
+        self.sealed = 0
+        self.payload: bytes | None = None  # the CVSI_Diag payload of the last tick, or None
+        # a batch consumer (replay's block path) sets ``collect`` and takes ``pending``:
+        # (the tick's ordinal since ``since`` was last reset, payload)
+        self.collect = False
+        self.pending: list[tuple[int, bytes]] = []
+        self.since = 0
+
+    def tick(
+        self,
+        now: float,
+        v: float,
+        delta: float,
+        yaw: float,
+        ay: float,
+        wheel_rl: float,
+        wheel_rr: float,
+        unstable: bool,
+        steering: float,
+        yaw_rate: float,
+    ) -> None:
+        """One tick: the core's low-passed v, δst, ψ̇, a_y, the tick's accepted rear wheel
+        speeds (NaN = none), whether the class is unstable, and the latest decoded steering
+        angle and yaw rate (beyond the plausibility limits too; NaN = none)."""
+        if learner_step(
+            self.state,
+            self.params,
+            now,
+            v,
+            delta,
+            yaw,
+            ay,
+            wheel_rl,
+            wheel_rr,
+            unstable,
+            steering < self.steering_lo or steering > self.steering_hi,
+            yaw_rate < self.yaw_lo or yaw_rate > self.yaw_hi,
+        ):
+            self.closed = True
+        k = self.phase
+        self.phase = k + 1 if k + 1 < self.every else 0
+        seal = self.seal
+        if k == 0 and seal is not None:
+            if self.closed:
+                # sealed again only if what the frame carries changed: in 1 of 4 windows it did
+                # not (5.5 µs saved each, benchmarks/learner_tick.py)
+                self.closed = False
+                reported = (report(self.state), self.state.suspects)
+                if reported != self.reported:
+                    self.reported = reported
+                    self.sealed = seal(reported[0], reported[1])
+            parts = self.counter_parts
+            c = self.counter
+            self.counter = c + 1 if c + 1 < len(parts) else 0
+            payload = self.payload = (self.sealed ^ parts[c]).to_bytes(self.length, "little")
+            if self.collect:
+                self.pending.append((self.since, payload))
+        else:
+            self.payload = None
+        if self.collect:
+            self.since += 1
+
+    def tick_held(
+        self, now: float, state: StepState, fresh: dict[str, float], cvsi: Cvsi | None, held: dict[str, float]
+    ) -> None:
+        """:meth:`tick` from what MonitorCore.tick has at hand: its StepState after the step,
+        the tick's accepted inputs ``fresh``, the class, the ``held`` decoded values."""
+        # get() without a default, then NaN: no float boxed for the default (4 a tick)
+        rl, rr = fresh.get("wheel_speed_rl"), fresh.get("wheel_speed_rr")
+        d, y = held.get("steering_wheel_angle"), held.get("yaw_rate")
+        self.tick(
+            now,
+            state.speed,
+            state.steering_wheel_angle,
+            state.yaw_rate,
+            state.lateral_accel,
+            _NAN if rl is None else rl,
+            _NAN if rr is None else rr,
+            cvsi in UNSTABLE,
+            _NAN if d is None else d,
+            _NAN if y is None else y,
+        )

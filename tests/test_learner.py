@@ -462,6 +462,79 @@ def test_diag_sna_before_learning_and_bits_roundtrip(default_cfg: Config) -> Non
     assert dec.decode(bytes(bad)) is None and dec.faults == {"diag crc": 1}
 
 
+def test_diag_frames_of_the_tick_path_equal_the_plain_encoding(default_cfg: Config) -> None:
+    """OnlineLearner (frames every 10th tick, the body encoded once a window, the CRC from the
+    body's and the counter's parts) gives the payloads of the plain path: learner_step, then
+    DiagEncoder.encode(diag_view(state)) with e2e_crc, on the same ticks — through the floats
+    entry and through the one MonitorCore calls (DiagOutput.tick)."""
+    from cvsi_can.io.diag import DiagEncoder, DiagOutput
+    from cvsi_can.step import StepState
+
+    found = diag_message(default_cfg)
+    assert found is not None
+    veh = default_cfg.vehicle
+    i_l = veh.steering_ratio * veh.wheelbase
+    p = LearnerParams.from_config(default_cfg)
+    plain, enc = LearnerState(), DiagEncoder(*found)
+    out = DiagOutput(default_cfg)
+    floats = DiagOutput(default_cfg).learner
+    sent: list[tuple[bytes | None, bytes | None, bytes | None]] = []
+    t, k = 0.0, 0
+    # curves (as _curves), then the yaw rate's sign wrong (a suspect bit: LearnState 3), a gap
+    # before each part (the open window dropped)
+    raised = learnt = 0
+    for sign, windows in ((1.0, 30), (-1.0, 80), (1.0, 10)):
+        for _ in range(windows * 51):
+            yaw = 0.1 * math.sin(2 * math.pi * (t / 0.51) / 20.0)
+            delta = yaw * i_l * (1.0 + 400.0 * p.k_profile) / 20.0
+            rl, rr = 20.0 - 0.5 * veh.track_width * yaw, 20.0 + 0.5 * veh.track_width * yaw
+            args = (t, 20.0, delta, sign * yaw, 20.0 * yaw, rl, rr)
+            learner_step(plain, p, *args, False)
+            expect = enc.encode(diag_view(plain)) if k % DIAG_EVERY == 0 else None
+            floats.tick(*args, False, 0.0, 0.0)
+            state = StepState(speed=20.0, steering_wheel_angle=delta, yaw_rate=sign * yaw, lateral_accel=20.0 * yaw)
+            out.tick(t, state, {"wheel_speed_rl": rl, "wheel_speed_rr": rr}, None, {"yaw_rate": sign * yaw})
+            sent.append((expect, floats.payload, out.payload))
+            raised |= plain.suspects
+            learnt = max(learnt, plain.k_updates)
+            t += 0.01
+            k += 1
+        t += 0.5
+    assert raised and learnt and plain.k_updates == 0, (raised, learnt)  # (K learnt, then withheld)
+    assert all(a == b == c for a, b, c in sent)
+    assert sum(1 for a, _, _ in sent if a is not None) == (k + DIAG_EVERY - 1) // DIAG_EVERY
+    assert len({a for a, _, _ in sent}) > 100  # the values and the counter moved
+
+
+def test_diag_crc_shortcut_is_e2e_crc_for_every_counter_and_an_old_cached_plan(default_cfg: Config) -> None:
+    """The frame's CRC (the body's part xor the counter's, io/diag.py) equals e2e_crc over
+    random bodies and every counter value; an encoder pickled without ``counter_parts`` (a
+    plan cached by an older version: io/plan.py's key does not cover io/diag.py) works."""
+    import pickle
+    import random
+
+    from cvsi_can.io.diag import DiagEncoder
+    from cvsi_can.io.plan import _restore
+
+    found = diag_message(default_cfg)
+    assert found is not None
+    enc = DiagEncoder(*found)
+    old = DiagEncoder(*found)
+    del old.counter_parts
+    back = _restore(pickle.dumps(("diag-encoder", old)))[1]
+    rng = random.Random(5)
+    counter_mask = 0xF << 8
+    for _ in range(200):
+        body = rng.getrandbits(64) & ~0xFF & ~counter_mask
+        for e in (enc, back):
+            for _ in range(3):  # the same body over several frames, as between two windows
+                c = e.counter
+                payload = e.frame(body)
+                assert payload[0] == e2e_crc(found[1], payload)
+                assert int.from_bytes(payload, "little") & ~0xFF == body | (c << 8)
+    assert enc.counter == back.counter == (200 * 3) % 16
+
+
 def test_replay_writes_the_diag_frames_the_core_sends(default_cfg: Config, sim_drive: object, tmp_path: Path) -> None:
     from cvsi_can.io.candump import Frame as LogFrame
     from cvsi_can.io.candump import format_frame
