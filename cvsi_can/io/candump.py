@@ -764,7 +764,9 @@ class _RowPlan:
     hex_or: np.ndarray  # (words with hex lanes, 1): 0x20 on the hex lanes, 0 on the others
     hex_lo: np.ndarray  # 0x80 - 'a' on the hex lanes
     hex_hi: np.ndarray  # 0x7F - 'f' on the hex lanes
-    stamp: tuple[_Field, ...]  # the timestamp's digits (seconds, then 6 decimals) in chunks of 8, first first
+    # the timestamp's digits (seconds, then 6 decimals) in chunks of 8, first first, taken from
+    # the checked words (runs name a word by its index in offsets: no strided read of its own)
+    stamp: tuple[_Field, ...]
     ident: _Field
     ident32: int  # standard ID: its 3 digits are lanes 1-3 of the 32-bit word at this offset (-1: extended)
     data: tuple[_Field, ...]  # up to 2 chunks of 8 hex digits (4 bytes each)
@@ -788,6 +790,24 @@ def _field(cols: list[int], stride: int, lanes: int, first_lane: int, byte: int)
         runs.append((off, 8 * (s - off - target), np.uint64(mask)))
         i = j + 1
     return _Field(tuple(runs), lanes)
+
+
+def _field_in_words(cols: list[int], offsets: list[int], first_lane: int, byte: int) -> _Field:
+    """``cols`` (in order) to lanes ``first_lane``.., each lane masked to ``byte``, from the words at
+    ``offsets`` (a column from the last word that starts at or before it); runs name the word by index."""
+    parts: list[tuple[int, int, int, int]] = []  # (word index, first source lane, first target lane, lanes)
+    for i, c in enumerate(cols):
+        j = max(k for k, o in enumerate(offsets) if o <= c)
+        src, target = c - offsets[j], first_lane + i
+        if parts and parts[-1][0] == j and parts[-1][1] + parts[-1][3] == src:
+            parts[-1] = (j, parts[-1][1], parts[-1][2], parts[-1][3] + 1)
+        else:
+            parts.append((j, src, target, 1))
+    runs = tuple(
+        (j, 8 * (src - target), np.uint64(sum(byte << (8 * k) for k in range(target, target + n))))
+        for j, src, target, n in parts
+    )
+    return _Field(runs, 8)
 
 
 def _row_plan(line: bytes) -> _RowPlan | None:
@@ -853,7 +873,7 @@ def _build_row_plan(width: int, c1: int, c2: int, name: bytes, ext: bool) -> _Ro
         hex_or=per_lane(mixed, lambda c: 0x20 if is_hex[c] else 0),
         hex_lo=per_lane(mixed, lambda c: 0x80 - 97 if is_hex[c] else 0),
         hex_hi=per_lane(mixed, lambda c: 0x7F - 102 if is_hex[c] else 0),
-        stamp=tuple(_field(ch, stride, 8, 8 - len(ch), 0x0F) for ch in chunks),
+        stamp=tuple(_field_in_words(ch, offsets, 8 - len(ch), 0x0F) for ch in chunks),
         ident=_field(list(range(c2 + 1, hcol)), stride, id_lanes, id_lanes - nid, 0x4F),
         ident32=-1 if ext else c2,
         data=tuple(_field(data[k : k + 8], stride, 8, 0, 0x4F) for k in range(0, nd, 8)),
@@ -1057,6 +1077,7 @@ def _uniform_rows(buf: bytes) -> tuple[_RowPlan, np.ndarray, np.ndarray, np.ndar
         x, tmp, ascii_or = work[3 * m], work[3 * m + 1], work[3 * m + 2]
         for j, off in enumerate(plan.offsets):
             np.copyto(w[j], load(off))
+        _stamp(plan, w.__getitem__, ts[lo:hi].view(np.uint64), x, tmp)  # (before the check changes w)
         if high:
             np.bitwise_or.reduce(w, axis=0, out=ascii_or)  # (its rows)
         np.add(w, plan.add_hi, out=t)
@@ -1081,7 +1102,6 @@ def _uniform_rows(buf: bytes) -> tuple[_RowPlan, np.ndarray, np.ndarray, np.ndar
             ident = _number(_nibbles(_gather(plan.ident, load, x, tmp), tmp), plan.ident.lanes, _HEX_STEPS)
             np.copyto(can_id[lo:hi], ident, casting="unsafe")
         good &= ident <= limit
-        _stamp(plan, load, ts[lo:hi].view(np.uint64), x, tmp)
     return plan, ok, ts, can_id
 
 
@@ -1104,8 +1124,8 @@ def _ident32(buf: bytes, stride: int, offset: int, out: np.ndarray, tmp: np.ndar
 
 
 def _stamp(plan: _RowPlan, load: Any, out: np.ndarray, x: np.ndarray, tmp: np.ndarray) -> None:
-    """The timestamps (µs) of rows into ``out``.  Leading chunks of digits that every row shares
-    (the high digits of the seconds, usually) are converted once."""
+    """The timestamps (µs) of rows into ``out`` (``load(j)``: the checked word j).  Leading chunks
+    of digits that every row shares (the high digits of the seconds, usually) are converted once."""
     lead = 0  # the value of the shared leading chunks
     rest = 0  # chunks converted per row
     last = len(plan.stamp) - 1
