@@ -769,6 +769,7 @@ class _RowPlan:
     stamp: tuple[_Field, ...]
     ident: _Field
     ident32: int  # standard ID: its 3 digits are lanes 1-3 of the 32-bit word at this offset (-1: extended)
+    ident_word: tuple[int, int]  # (checked word, shift in bits) holding those 32 bits; (-1, 0): none
     data: tuple[_Field, ...]  # up to 2 chunks of 8 hex digits (4 bytes each)
 
 
@@ -876,6 +877,9 @@ def _build_row_plan(width: int, c1: int, c2: int, name: bytes, ext: bool) -> _Ro
         stamp=tuple(_field_in_words(ch, offsets, 8 - len(ch), 0x0F) for ch in chunks),
         ident=_field(list(range(c2 + 1, hcol)), stride, id_lanes, id_lanes - nid, 0x4F),
         ident32=-1 if ext else c2,
+        ident_word=next(((j, 8 * (c2 - o)) for j, o in enumerate(offsets) if o <= c2 and c2 + 3 < o + 8), (-1, 0))
+        if not ext
+        else (-1, 0),
         data=tuple(_field(data[k : k + 8], stride, 8, 0, 0x4F) for k in range(0, nd, 8)),
     )
 
@@ -1077,7 +1081,15 @@ def _uniform_rows(buf: bytes) -> tuple[_RowPlan, np.ndarray, np.ndarray, np.ndar
         x, tmp, ascii_or = work[3 * m], work[3 * m + 1], work[3 * m + 2]
         for j, off in enumerate(plan.offsets):
             np.copyto(w[j], load(off))
-        _stamp(plan, w.__getitem__, ts[lo:hi].view(np.uint64), x, tmp)  # (before the check changes w)
+        # (fields from the words before the check changes them)
+        _stamp(plan, w.__getitem__, ts[lo:hi].view(np.uint64), x, tmp)
+        ids = can_id[lo:hi]
+        if plan.ident_word[0] >= 0:  # 3 digits: in 32-bit lanes (half the bytes to go through)
+            j, shift = plan.ident_word
+            np.right_shift(w[j], np.uint64(shift), out=x)
+            x &= np.uint64(_ID32_MASK)
+            np.copyto(ids, x, casting="unsafe")
+            _ident32_values(ids, tmp.view(np.uint32)[:k])
         if high:
             np.bitwise_or.reduce(w, axis=0, out=ascii_or)  # (its rows)
         np.add(w, plan.add_hi, out=t)
@@ -1096,12 +1108,14 @@ def _uniform_rows(buf: bytes) -> tuple[_RowPlan, np.ndarray, np.ndarray, np.ndar
         good = ok[lo:hi]
         np.equal(lanes, _H80, out=good)  # every lane in its range (and < 0x80)
 
-        if plan.ident32 >= 0:  # 3 digits: in 32-bit lanes (half the bytes to go through)
-            ident = _ident32(buf, stride, lo * stride + plan.ident32, can_id[lo:hi], tmp.view(np.uint32)[:k])
+        if plan.ident_word[0] >= 0:
+            good &= ids <= limit
+        elif plan.ident32 >= 0:
+            good &= _ident32(buf, stride, lo * stride + plan.ident32, ids, tmp.view(np.uint32)[:k]) <= limit
         else:
             ident = _number(_nibbles(_gather(plan.ident, load, x, tmp), tmp), plan.ident.lanes, _HEX_STEPS)
-            np.copyto(can_id[lo:hi], ident, casting="unsafe")
-        good &= ident <= limit
+            np.copyto(ids, ident, casting="unsafe")
+            good &= ident <= limit
     return plan, ok, ts, can_id
 
 
@@ -1110,6 +1124,11 @@ def _ident32(buf: bytes, stride: int, offset: int, out: np.ndarray, tmp: np.ndar
     np.bitwise_and(
         np.ndarray(out.shape, dtype="<u4", buffer=buf, offset=offset, strides=(stride,)), _ID32_MASK, out=out
     )
+    return _ident32_values(out, tmp)
+
+
+def _ident32_values(out: np.ndarray, tmp: np.ndarray) -> np.ndarray:
+    """In place: 3 hex digits in lanes 1-3 (masked to 0x4F) of 32-bit words to their value."""
     np.right_shift(out, _SH6_32, out=tmp)
     tmp &= _M01_32
     tmp *= _NINE32
