@@ -1158,11 +1158,9 @@ def _stamp(plan: _RowPlan, load: Any, out: np.ndarray, x: np.ndarray, tmp: np.nd
         if rest:
             out *= _E8
             out += v
-        else:
-            np.copyto(out, v)
+        else:  # (the shared chunks are the digits before these)
+            np.add(v, np.uint64(lead * 100_000_000), out=out)
         rest += 1
-    if lead:
-        out += np.uint64(lead * 100_000_000**rest)
 
 
 # (starts, ends, ok, ts_us, can_id, payload, flags, length, channel_idx) of a block's lines
