@@ -1036,18 +1036,13 @@ class _RowData:
                 if rows is None:
                     self._words(memoryview(self.buf)[lo * s : hi * s], k, g)
                 else:
-                    # the rows' bytes gathered first: a gather of words at odd byte offsets is
-                    # 10x slower (27 ns a row); 16 data bytes gathered are the two words
+                    # the rows' lines gathered first (whole: np.take copies a strided source
+                    # first), then their words: a gather of words at odd byte offsets is 10x
+                    # slower (27 ns a row)
                     lines = np.frombuffer(self.buf, dtype=np.uint8).reshape(-1, s)
-                    first, span = self.plan.data[0].runs[0][0], 8 * parts
-                    if parts == 2 and self.plan.data[1].runs[0][0] != first + 8:
-                        first, span = 0, s  # (a short second chunk: from whole rows)
-                    picked = _SCRATCH.bytes(k * span).reshape(k, span)
-                    np.take(lines[:, first : first + span], rows[lo:hi], axis=0, out=picked, mode="clip")
-                    if span == 8 * parts:
-                        np.copyto(g, picked.view(_ROW))
-                    else:
-                        self._words(picked, k, g)
+                    picked = _SCRATCH.bytes(k * s).reshape(k, s)
+                    np.take(lines, rows[lo:hi], axis=0, out=picked, mode="clip")
+                    self._words(picked, k, g)
                 _data_words(self.plan, g, tmp, out[lo:hi])
         return out.view(np.uint8).reshape(n, 8)
 
