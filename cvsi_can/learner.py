@@ -127,7 +127,7 @@ RAISE_WINDOWS: Final = 4  # consecutive evaluations to raise a suspect bit (2 s 
 CLEAR_WINDOWS: Final = 20  # ... and to clear it
 
 # suspect bits, in CVSI_Diag order
-SUSPECTS: tuple[str, ...] = (
+SUSPECTS: Final[tuple[str, ...]] = (
     "yaw_sign",
     "steering_sign",
     "lateral_accel_sign",
@@ -138,20 +138,26 @@ SUSPECTS: tuple[str, ...] = (
     "steering_scale",
 )
 _BIT = {name: 1 << i for i, name in enumerate(SUSPECTS)}
-_SIGN_BIT = {
-    "W": _BIT["wheel_order"],
-    "Y": _BIT["yaw_sign"],
-    "S": _BIT["steering_sign"],
-    "A": _BIT["lateral_accel_sign"],
-}
+# the bits the window-close path sets, as native constants (each a dict look-up otherwise)
+_WHEEL_SPEED_SCALE: Final = _BIT["wheel_speed_scale"]
+_YAW_RATE_SCALE: Final = _BIT["yaw_rate_scale"]
+_LATERAL_ACCEL_SCALE: Final = _BIT["lateral_accel_scale"]
+_STEERING_SCALE: Final = _BIT["steering_scale"]
+# the sign bit of each sensor, in _SENSORS order
+_SIGN_BIT: Final = (_BIT["wheel_order"], _BIT["yaw_sign"], _BIT["steering_sign"], _BIT["lateral_accel_sign"])
 # a suspect that makes the vch² learning meaningless: a sign or a unit of ψ̇, v or a_y.  Not the
 # steering gain: a car that has changed (a rear-grip drop at high speed) moves it too, and the
 # filter must follow that; its vch² is then reported as "suspect" (LearnState 3), not withheld
 _STOPS_LEARNING: Final = sum(_BIT.values()) & ~_BIT["steering_scale"]
-_SENSORS = ("W", "Y", "S", "A")
+_SENSORS: Final = ("W", "Y", "S", "A")
 # the classes whose windows teach nothing (Cvsi.unstable)
 UNSTABLE: Final[frozenset[Cvsi | None]] = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))
-_PAIRS = tuple((i, j) for i in range(4) for j in range(i + 1, 4))
+_PAIRS: Final = tuple((i, j) for i in range(4) for j in range(i + 1, 4))
+
+
+def _finite(x: float) -> bool:
+    """math.isfinite, natively: under mypyc math.isfinite is a boxed Python call (issue 15)."""
+    return -math.inf < x < math.inf
 
 
 def suspect_names(bits: int) -> list[str]:
@@ -255,7 +261,7 @@ class LearnerState:
 def learned_vch2(state: LearnerState) -> tuple[float, float] | None:
     """(K = 1/vch², its σ) once learned, else None — the extension point for a classifier
     that would use the learned value (today nothing does: docs/online-learning.md)."""
-    if state.k_updates == 0 or not math.isfinite(state.k):
+    if state.k_updates == 0 or not _finite(state.k):
         return None
     return state.k, math.sqrt(state.k_var)
 
@@ -296,7 +302,7 @@ def report(state: LearnerState) -> tuple[int, float, float, float, float]:
     got = learned_vch(state)
     if got is not None:
         vch = max(-VCH_LIMIT, min(VCH_LIMIT, got[0]))
-        sigma = min(SIGMA_LIMIT, got[1]) if math.isfinite(got[1]) else SIGMA_LIMIT
+        sigma = min(SIGMA_LIMIT, got[1]) if _finite(got[1]) else SIGMA_LIMIT
     if state.suspects:
         learn = SUSPECT
     elif got is None:
@@ -379,9 +385,7 @@ def learner_step(
             _close_window(s, p, now)
         elif s.v_any >= SPEED_MIN and (s.steer_out or s.yaw_out):
             half = s.ticks // 2
-            raw = (_BIT["steering_scale"] if s.steer_out > half else 0) | (
-                _BIT["yaw_rate_scale"] if s.yaw_out > half else 0
-            )
+            raw = (_STEERING_SCALE if s.steer_out > half else 0) | (_YAW_RATE_SCALE if s.yaw_out > half else 0)
             _debounce(s, raw, 0)
         return True
     return False
@@ -473,7 +477,7 @@ def _yaw_offset_update(s: LearnerState, z: float, v: float, noise: float) -> Non
 def _vch2_update(s: LearnerState, p: LearnerParams, z: float, h: float, kin: float, now: float) -> None:
     """Kalman update of K on z = H K + noise (module doc); K a random walk."""
     prior_var = K_SIGMA0 * K_SIGMA0
-    if s.k_updates == 0 or not math.isfinite(s.k):
+    if s.k_updates == 0 or not _finite(s.k):
         s.k, s.k_var = p.k_profile, prior_var
     else:
         dt = now - s.k_time
@@ -555,14 +559,16 @@ def _sign_suspects(corr: list[float], known: list[bool]) -> tuple[int, int]:
     bits = seen = 0
     for i in range(4):
         if against[i] >= 2 and against[i] > agree[i]:
-            bits |= _SIGN_BIT[_SENSORS[i]]
+            bits |= _SIGN_BIT[i]
         elif agree[i] >= 2 and not against[i]:
-            seen |= _SIGN_BIT[_SENSORS[i]]
+            seen |= _SIGN_BIT[i]
     return bits, seen
 
 
 # pair indices in _PAIRS
-_WY, _WS, _WA, _YS, _YA, _SA = range(6)
+_WY: Final = 0  # (W, Y)
+_YS: Final = 3  # (Y, S)
+_YA: Final = 4  # (Y, A)
 
 
 def _direction(lo: float, hi: float) -> int:
@@ -589,24 +595,24 @@ def _scale_suspects(lo: list[float], hi: list[float], s: LearnerState, p: Learne
     dw, da = _direction(w_lo, w_hi), _direction(a_lo, a_hi)
     bits = 0
     if dw and da:
-        bits |= _BIT["wheel_speed_scale"] if dw != da else _BIT["yaw_rate_scale"]
+        bits |= _WHEEL_SPEED_SCALE if dw != da else _YAW_RATE_SCALE
     elif dw:
         # without a_y the wheels (or the track width) and the yaw rate cannot be told apart
-        bits |= _BIT["wheel_speed_scale"] | (0 if p.has_lateral_accel else _BIT["yaw_rate_scale"])
+        bits |= _WHEEL_SPEED_SCALE | (0 if p.has_lateral_accel else _YAW_RATE_SCALE)
     elif da:
-        bits |= _BIT["lateral_accel_scale"]
+        bits |= _LATERAL_ACCEL_SCALE
     if not bits and (g_lo > math.exp(GAIN_LIMIT) or g_hi < math.exp(-GAIN_LIMIT)):
-        bits |= _BIT["steering_scale"]
+        bits |= _STEERING_SCALE
     seen = 0
     w_ok, a_ok = w_lo <= 1.0 <= w_hi, a_lo <= 1.0 <= a_hi
     if w_ok:
-        seen |= _BIT["wheel_speed_scale"]
+        seen |= _WHEEL_SPEED_SCALE
     if a_ok:
-        seen |= _BIT["lateral_accel_scale"]
+        seen |= _LATERAL_ACCEL_SCALE
     if w_ok and (a_ok or not p.has_lateral_accel):
-        seen |= _BIT["yaw_rate_scale"]
+        seen |= _YAW_RATE_SCALE
     if g_lo <= 1.0 <= g_hi:
-        seen |= _BIT["steering_scale"]
+        seen |= _STEERING_SCALE
     return bits, seen
 
 
