@@ -513,15 +513,15 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
         s.frames += n
         flags = ch.flags
         special = (flags & (F_ERR | F_RTR)) != 0
-        row_key = ch.can_id.astype(np.int64) | ((flags & F_EXT).astype(np.int64) << 32)
-        relevant = np.isin(row_key, keys) & ~special
+        row_key = ch.keys
+        relevant = ch.rows_with_keys(keys)
         s.relevant += int(relevant.sum())
         if len(s.ids) < MAX_IDS_SEEN:
-            s.see_ids(_unique(row_key[~special]).tolist())
+            s.see_ids(ch.data_keys().tolist())
         on_out = np.flatnonzero((row_key == out_key) & ~special)
         s.output_frames += int(on_out.size)
         if on_out.size:
-            foreign = on_out[~eng.watch.status_rows(ch.payload[on_out], ch.length[on_out])]
+            foreign = on_out[~eng.watch.status_rows(ch.payload_rows(on_out), ch.length[on_out])]
             if foreign.size:
                 s.foreign_output += int(foreign.size)
                 if s.first_foreign_us is None:
@@ -530,7 +530,7 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
             on_diag = np.flatnonzero((row_key == diag_key) & ~special)
             s.diag_frames += int(on_diag.size)
             if on_diag.size:
-                foreign = on_diag[~diag_watch.status_rows(ch.payload[on_diag], ch.length[on_diag])]
+                foreign = on_diag[~diag_watch.status_rows(ch.payload_rows(on_diag), ch.length[on_diag])]
                 if foreign.size:
                     s.foreign_diag += int(foreign.size)
                     if s.first_foreign_diag_us is None:
@@ -543,12 +543,12 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
         rel = np.flatnonzero(relevant)
         if rel.size:
             key = row_key[rel]
+            pay = ch.payload_rows(rel)  # only the profile's rows are decoded from hex
             for k in _unique(key).tolist():
-                rows = rel[key == k]
+                sel = key == k
+                rows = rel[sel]
                 t_f = eff[rows].astype(np.float64) / 1e6
-                res = dec.decode_arrays(
-                    int(k & 0xFFFFFFFF), t_f, ch.payload[rows], bool(k >> 32), lengths=ch.length[rows]
-                )
+                res = dec.decode_arrays(int(k & 0xFFFFFFFF), t_f, pay[sel], bool(k >> 32), lengths=ch.length[rows])
                 for q, (tq, vq) in res.items():
                     if tq.size:
                         held.append((q, _Held(np.rint(tq * 1e6).astype(np.int64), tq.tolist(), vq.tolist())))
