@@ -184,7 +184,7 @@ def read_drive(path: str | os.PathLike[str], config: Config) -> DriveSignals:
                     if not rows.any():
                         continue
                     got = decoder.decode_arrays(
-                        int(can_id), ch.ts_us[rows] / 1e6, ch.payload[rows], ext, lengths=ch.length[rows]
+                        int(can_id), ch.ts_us[rows] / 1e6, ch.payload_rows(rows), ext, lengths=ch.length[rows]
                     )
                     for q, (tt, xx) in got.items():
                         series[q][0].append(tt)
