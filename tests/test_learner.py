@@ -535,6 +535,21 @@ def test_diag_crc_shortcut_is_e2e_crc_for_every_counter_and_an_old_cached_plan(d
     assert enc.counter == back.counter == (200 * 3) % 16
 
 
+def test_diag_counter_overlapping_a_field_is_refused(default_cfg: Config) -> None:
+    """The frames are made as value fields xor the counter's part, which needs the two
+    disjoint: an output DBC whose Counter overlaps another CVSI_Diag signal is refused."""
+    import copy
+
+    from cvsi_can.io.diag import DiagEncoder
+
+    found = diag_message(default_cfg)
+    assert found is not None
+    msg = copy.deepcopy(found[0])
+    next(s for s in msg.signals if s.name == "Counter").start = 10  # bits 10..13: LearnState's 12, 13
+    with pytest.raises(ValueError, match=r"Counter overlaps CVSI_Diag\.LearnState"):
+        DiagEncoder(msg, found[1])
+
+
 def test_replay_writes_the_diag_frames_the_core_sends(default_cfg: Config, sim_drive: object, tmp_path: Path) -> None:
     from cvsi_can.io.candump import Frame as LogFrame
     from cvsi_can.io.candump import format_frame
