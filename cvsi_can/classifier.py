@@ -34,7 +34,8 @@ Guards (why each exists, details in docs/theory.md):
 * **kinematic confirmation** (:func:`kinematic_evidence`) — an unstable q needs the body to
   turn away from its path with |β| growing, or it is the yaw lag of a manoeuvre;
 * **divergence test** — the fast path of a spin with the steering held: the yaw beyond every
-  neutral-steer reference, still growing, the body sliding: break-away before q gets there;
+  neutral-steer reference, still growing, the body sliding: break-away before q gets there
+  (while the car brakes, on ψ̇ + τ_f·ψ̈ and with ``confirmed_dwell``, as the µ-split path);
 * **µ-split fast path** — −1 confirmed by the kinematics needs only ``confirmed_dwell``.
 """
 
@@ -591,9 +592,14 @@ class Classifier:
             demand = max(sign * kin, sign * reference)
             if lagged:
                 demand = max(demand, sign * reference_lagged)
+            # while the car brakes or accelerates, the level test is on meas + lead (τ_f·ψ̈, the exact
+            # inverse of the input low-pass, as for ψ̇_thr below): a growing yaw crosses the
+            # neutral-steer demand τ_f (32 ms) later through the filter than it does on the car.  Only
+            # then (lead = 0 otherwise), as for the µ-split path: ungated, a laggier car's lane change
+            # (held-out --car-spread seed 124) raised a false tick, and no spin was flagged sooner.
             diverging = (
                 slide >= params.sideslip_rate_confirm
-                and sign * meas - demand >= params.unstable_yaw_rate_margin
+                and sign * (meas + lead) - demand >= params.unstable_yaw_rate_margin
                 and sign * acc >= params.divergence_yaw_acceleration
             )
         # a slide: the body turns away from its path (|β| growing) at a yaw rate that means something
@@ -644,7 +650,13 @@ class Classifier:
                 # the µ-split fast path: a yaw the (straight) steering does not explain, and the
                 # kinematics confirm the body turns faster than its path — two independent
                 # measurements agree, so the dwell that guards against a glitch of one can be shorter
-                confirmed = candidate == _STRAIGHT_UNSTABLE and braking and (strong or evidence == EVIDENCE_CONFIRMS)
+                confirmed = braking and (
+                    (candidate == _STRAIGHT_UNSTABLE and (strong or evidence == EVIDENCE_CONFIRMS))
+                    # the divergence test while braking in a turn: the same two measurements agree
+                    # (the yaw beyond every neutral-steer reference, and growing; the body sliding
+                    # away from its path, |β| growing — the kinematics, not CONTRADICTED)
+                    or (diverging and candidate == _BREAK_AWAY)
+                )
                 if pending >= (params.confirmed_dwell if confirmed else params.unstable_dwell) - 1e-9:
                     reported, pending = candidate, 0.0
                 else:

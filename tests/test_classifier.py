@@ -694,3 +694,41 @@ def test_mu_split_is_flagged_as_the_true_yaw_crosses_the_threshold_not_the_filte
         else:
             assert delay >= tau_f + CP.unstable_dwell - 1.5 * TICK, delay
         assert all(o.cvsi is Cvsi.STRAIGHT_UNSTABLE for o in outs if o.cvsi is not None and o.cvsi.unstable)
+
+
+def test_a_spin_braking_in_a_turn_is_flagged_as_the_true_yaw_passes_the_neutral_steer_demand() -> None:
+    """Braking at 6 m/s² in a steady turn (steering held): from t = 1.5 s the rear lets go —
+    the yaw grows at 1 rad/s² while the path keeps its curvature (a_y/v at the turn's yaw
+    rate).  The divergence test is a level crossing (ψ̇ beyond every neutral-steer reference by
+    ``unstable_yaw_rate_margin``) on a yaw the 5 Hz low-pass delays by τ_f = 32 ms; while the car
+    brakes it is tested on ψ̇_f + τ_f·ψ̈ (the filter's inverse, as the µ-split threshold) and,
+    the kinematics seeing the slide, break-away needs ``confirmed_dwell`` (20 ms), not 50 ms.
+    Without that fast path (``mu_split_acceleration`` out of reach) the same spin is flagged
+    the filter's delay and the longer dwell later."""
+    v0, decel, d0, t0 = 24.0, 6.0, 0.35, 1.5
+    kin_gain = 1.0 / (P.steering_ratio * P.wheelbase)
+
+    def speed(t: float) -> float:
+        return v0 - decel * max(0.0, t - 1.0)
+
+    r0 = d0 * model.yaw_rate_gain(P, v0)  # the steady turn (Eq. 9)
+
+    def yaw(t: float) -> float:
+        return r0 + 1.0 * max(0.0, t - t0)
+
+    inputs = []
+    for t, inp in _synthetic(2.5, v0, lambda t: d0, yaw, lateral_accel=lambda t: speed(t) * r0):
+        dv = speed(t) - v0
+        inputs.append((t, inp._replace(**{f: getattr(inp, f) + dv for f in StepInputs._fields[1:5]})))
+
+    # the sensor's yaw (true + its 0.4 °/s offset, not learnt in a turn) passes the static
+    # neutral-steer demand ψ̇_kin = v δst / (i_st l) by the margin
+    def demand(t: float) -> float:
+        return kin_gain * speed(t) * d0 + CP.unstable_yaw_rate_margin
+
+    crossing = next(t for t, _ in inputs if yaw(t) + 0.4 * DEG >= demand(t))
+    fast = _first_after(unstable(run_core(inputs)), 0.0)
+    slow = _first_after(unstable(run_core(inputs, dataclasses.replace(CP, mu_split_acceleration=20.0))), 0.0)
+    assert unstable(run_core(inputs))[0] > t0
+    assert fast - crossing <= CP.confirmed_dwell + 2.5 * TICK, (crossing, fast)
+    assert slow - fast >= CP.unstable_dwell - CP.confirmed_dwell, (fast, slow)
