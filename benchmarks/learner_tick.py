@@ -76,6 +76,8 @@ def record(cfg: Config, frames: list[tuple[float, int, bytes, bool]]) -> tuple[l
 
     d.tick = spy  # type: ignore[method-assign]  # (an instance attribute: the core calls it)
     _ticks(cfg, frames, core)()
+    if not calls:  # a core calling OnlineLearner.tick natively cannot be spied on from here
+        raise SystemExit("MonitorCore.tick did not call DiagOutput.tick: record the drive another way")
     return calls, payloads
 
 
