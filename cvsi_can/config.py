@@ -16,13 +16,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import math
 import os
 import re
 import stat
 import tomllib
 from dataclasses import dataclass, field, fields
-from importlib import resources
 from pathlib import Path
 from typing import Any, get_type_hints
 
@@ -210,16 +210,24 @@ class Config:
         return dataclasses.replace(self, **changes)
 
 
+# The package's directory, as ``importlib.resources.files("cvsi_can")`` gives it for a package
+# on the file system (the directory of its ``__init__.py``, which is this file's): importing
+# importlib.resources and its readers cost ~5 ms of every start-up (docs/performance.md).
+_PACKAGE_DIR = os.path.dirname(__file__)
+
+
 def shipped_dbc_dir() -> Path:
-    return Path(str(resources.files("cvsi_can") / "dbc"))
+    return Path(_PACKAGE_DIR, "dbc")
 
 
 def _profiles_dir() -> Path:
-    return Path(str(resources.files("cvsi_can") / "profiles"))
+    return Path(_PACKAGE_DIR, "profiles")
 
 
 def profile_names() -> list[str]:
-    return sorted(p.stem for p in _profiles_dir().glob("*.toml"))
+    # the stems of Path.glob("*.toml") (every --help builds this list), without the glob machinery
+    names = os.listdir(_profiles_dir())
+    return sorted(n[: -len(".toml")] if len(n) > len(".toml") else n for n in names if n.endswith(".toml"))
 
 
 _PROFILE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
@@ -368,10 +376,15 @@ def _coerce(value: Any, tp: Any, key: str, md: dict[str, Any]) -> Any:
     return value
 
 
+# A class's resolved field types: get_type_hints evaluates every annotation string again on
+# each call, and a load builds each parameter class several times (~40 % of load_config's CPU)
+_type_hints = functools.cache(get_type_hints)
+
+
 def _build(cls: type, table: Any, prefix: str) -> Any:
     if not isinstance(table, dict):
         raise ConfigError(f"got {table!r}; expected a table", key=prefix.rstrip("."))
-    hints = get_type_hints(cls)
+    hints = _type_hints(cls)
     known = {f.name: f for f in fields(cls) if f.name != "files"}
     kwargs: dict[str, Any] = {}
     for key, value in table.items():
@@ -488,11 +501,12 @@ def load_config(path: str | Path | None = None, profile: str | None = None) -> C
     merged["profile"] = name
     try:
         # a profile's own mistakes must be reported against the profile file
-        _build(Config, base | {"profile": name}, "")
+        profile_cfg: Config = _build(Config, base | {"profile": name}, "")
     except ConfigError as exc:
         raise ConfigError(exc.message, key=exc.key, file=ppath, line=key_line(ppath, exc.key)) from None
     try:
-        cfg: Config = _build(Config, merged, "")
+        # with no user keys the merged table is the profile's: the same Config, not built twice
+        cfg: Config = _build(Config, merged, "") if user else profile_cfg
         _validate(cfg)
         # through the plan cache (io/plan.py): a cached configuration loads without cantools
         from .io.plan import check_output_id, decoder

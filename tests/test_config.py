@@ -93,3 +93,25 @@ def test_bad_toml_names_the_file(tmp_path: Path) -> None:
 def test_missing_file(tmp_path: Path) -> None:
     err = error_of(tmp_path / "absent.toml")
     assert "absent.toml" in str(err)
+
+
+def test_shipped_directories_are_importlib_resources_ones() -> None:
+    """config finds the shipped profiles and DBCs without importlib.resources (start-up,
+    docs/performance.md): the same directories and the same names as it gives."""
+    from importlib import resources
+
+    from cvsi_can import config
+
+    package = Path(str(resources.files("cvsi_can")))
+    assert config.shipped_dbc_dir() == package / "dbc"
+    assert config._profiles_dir() == package / "profiles"
+    assert profile_names() == sorted(p.stem for p in (package / "profiles").glob("*.toml"))
+
+
+def test_a_profile_alone_and_with_an_empty_user_file_load_the_same(tmp_path: Path) -> None:
+    """Without user keys the profile's Config is the merged one (built once)."""
+    for name in profile_names():
+        alone = load_config(None, name)
+        empty = load_config(write(tmp_path, "# nothing\n"), name)
+        assert alone == empty.replace(files=alone.files)
+        assert repr(alone) == repr(empty.replace(files=alone.files))

@@ -19,6 +19,9 @@ RAV4_LOG = ROOT / "tests" / "files" / "rav4" / "rav4-comma2k19-seg40.log"
 # packages a candump replay has no use for: python-can and cantools (the DBC plans are
 # cached), the analysis/plot stacks they or the fleet report pull in, and the simulator
 NOT_ON_THE_REPLAY_PATH = ("can", "cantools", "pandas", "matplotlib", "dask", "pyarrow", "asammdf", "cvsi_can.sim")
+# ... and what the start-up no longer needs: config finds the shipped profiles and DBCs by the
+# package's directory (importlib.resources and its readers cost ~5 ms)
+NOT_ON_THE_REPLAY_PATH += ("importlib.resources", "importlib.readers")
 
 BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
 
@@ -55,6 +58,29 @@ def test_candump_replay_imports_no_can_stack_and_no_simulator(tmp_path: Path) ->
     unwanted = sorted(m for m in imported for top in NOT_ON_THE_REPLAY_PATH if m == top or m.startswith(top + "."))
     assert unwanted == []
     assert out.read_bytes() == built  # the lean start writes what the first run wrote
+
+
+GC_PROBE = (
+    "import atexit, gc, sys\n"
+    "atexit.register(lambda: print(gc.isenabled(), gc.get_freeze_count() > 0, file=sys.stderr))\n"
+    "from cvsi_can.cli import main\n"
+    "sys.argv = ['cvsi-can', *sys.argv[1:]]\n"
+    "sys.exit(main({}))\n"
+)
+
+
+@pytest.mark.parametrize(("argv", "frozen"), [("", "True"), ("sys.argv[1:]", "False")])
+def test_the_entry_point_freezes_what_start_up_made_and_collects_again(tmp_path: Path, argv: str, frozen: str) -> None:
+    """main() as the process's entry point keeps the cyclic GC off while the command's modules
+    are imported, freezes what exists then and turns it back on; called with argv (the tests,
+    in-process) it leaves the collector alone."""
+    log = tmp_path / "tiny.log"
+    log.write_bytes(b"".join(RAV4_LOG.read_bytes().splitlines(keepends=True)[:50]))
+    args = [sys.executable, "-c", GC_PROBE.format(argv), "replay", str(log), "--profile", "toyota-rav4"]
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    r = subprocess.run([*args, "-o", str(tmp_path / "out.log")], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stderr.splitlines()[-1].split() == ["True", frozen]
 
 
 def test_scenario_names_of_the_cli_are_the_simulators() -> None:

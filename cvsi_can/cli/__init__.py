@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import argparse
+import gc
 import importlib
-import logging
 import os
 import sys
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 # One BLAS thread unless the user asked for more. numpy's OpenBLAS otherwise starts a thread
 # per core when numpy is imported, and they spin: ~0.1 s of CPU at every start, for a tool
@@ -17,8 +17,13 @@ if not any(v in os.environ for v in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS",
     os.environ["OPENBLAS_NUM_THREADS"] = "1"
 
 from .. import __version__
-from ..compiled import describe
-from ..config import ConfigError
+
+if TYPE_CHECKING:
+    import argparse
+
+# argparse, logging and the config loader are imported by main()/build_parser(), not here:
+# the console script imports this module before main() runs, and main() keeps the cyclic
+# garbage collector off while the command's modules are imported (see main)
 
 # Subcommand modules, each with ``add_subparser(subparsers)`` registering ``func(args) -> int``.
 SUBCOMMANDS = (
@@ -33,6 +38,10 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The ``cvsi-can`` parser; with ``command`` (a key of :data:`COMMAND_MODULES`) only that
     subcommand is registered, which parses a command line naming it exactly as the whole parser
     does (see :func:`_command_of`) without importing and building the others."""
+    import argparse
+
+    from ..compiled import describe
+
     parser = argparse.ArgumentParser(
         prog="cvsi-can",
         description="Characteristic Velocity Stability Indicator on a CAN bus.",
@@ -64,9 +73,28 @@ def _command_of(argv: Sequence[str]) -> str | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    # The process's entry point (the console script, ``python -m cvsi_can``: no argv given):
+    # start-up creates ~45k long-lived objects (modules, classes, functions, the parsers) and
+    # the cyclic GC would traverse them again and again while they are made (~70 collections,
+    # 15-25 % of a short replay's CPU); so it is off until the command's modules are imported
+    # and its arguments parsed, and what exists then is frozen (gc.freeze: never traversed
+    # again, as it would never be freed) before it is turned back on. A caller passing argv
+    # (the tests, in-process) keeps its own collector as it is.
+    entry = argv is None and gc.isenabled()
+    if entry:
+        gc.disable()
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser = build_parser(_command_of(argv))
-    args = parser.parse_args(argv)
+    try:
+        parser = build_parser(_command_of(argv))
+        args = parser.parse_args(argv)
+    finally:
+        if entry:
+            gc.freeze()
+            gc.enable()
+    import logging
+
+    from ..config import ConfigError
+
     level = logging.WARNING - 10 * min(args.verbose + args.verbose_after, 2)
     logging.basicConfig(level=level, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
     try:
