@@ -6,8 +6,8 @@ per drive, µs per tick, best of ``-n`` runs, CPU time of this process:
 
 * ``hold+tick``: :meth:`MonitorCore.hold_value` of every sample since the previous tick,
   then :meth:`MonitorCore.tick` (the daemon's path, decode aside);
-* ``... no learner``: the same with ``DiagOutput.tick`` (the online learner, helper L's)
-  replaced by a no-op: the figure of issue 15's goal for the core tick;
+* ``... no learner``: the same without the online learner (``MonitorCore._learner`` None):
+  the figure of issue 15's goal for the core tick;
 * ``tick_block``: :meth:`MonitorCore.tick_block` in blocks of 1000 ticks (the vectorized
   replay's path: holds, supervision, step and encode in compiled code), learner included,
   and ``... no learner``.
@@ -66,9 +66,19 @@ def _per_tick(cfg: Config, frames: list[tuple[float, int, bytes, bool]]) -> tupl
     return ticks, [samples[bounds[j] : bounds[j + 1]] for j in range(len(ticks))]
 
 
-def _cpu(fn: Callable[[], None], n: int) -> float:
+def _without_learner(core: MonitorCore) -> None:
+    if hasattr(core, "_learner"):
+        core._learner = None
+    else:  # a tree from before the core called the learner natively (the "before" figures)
+        core.diag.tick = lambda *a: None
+
+
+def _cpu(make: Callable[[], Callable[[], None]], n: int) -> float:
+    """Best CPU time of ``n`` runs of ``make()``'s result (the core is built by ``make``, untimed:
+    its start-up would weigh ~1 µs a tick on a 10 s drive)."""
     best = float("inf")
     for _ in range(n):
+        fn = make()
         t0 = time.process_time()
         fn()
         best = min(best, time.process_time() - t0)
@@ -78,18 +88,25 @@ def _cpu(fn: Callable[[], None], n: int) -> float:
 def measure(cfg: Config, frames: list[tuple[float, int, bytes, bool]], n: int) -> tuple[tuple[float, ...], int]:
     ticks, per_tick = _per_tick(cfg, frames)
 
-    def loop(no_learner: bool) -> Callable[[], None]:
-        def run() -> None:
-            core = MonitorCore(cfg)
-            if no_learner:
-                core.diag.tick = lambda *a: None  # type: ignore[method-assign]
-            hold, tick = core.hold_value, core.tick
-            for t, batch in zip(ticks, per_tick, strict=True):
-                for q, x, ts in batch:
-                    hold(q, x, ts)
-                tick(t)
+    def core(no_learner: bool) -> MonitorCore:
+        c = MonitorCore(cfg)
+        if no_learner:
+            _without_learner(c)
+        return c
 
-        return run
+    def loop(no_learner: bool) -> Callable[[], Callable[[], None]]:
+        def make() -> Callable[[], None]:
+            hold, tick = (c := core(no_learner)).hold_value, c.tick
+
+            def run() -> None:
+                for t, batch in zip(ticks, per_tick, strict=True):
+                    for q, x, ts in batch:
+                        hold(q, x, ts)
+                    tick(t)
+
+            return run
+
+        return make
 
     # the replay's arguments: per quantity its values and times, and per tick the index bounds
     quantities = sorted({s.quantity for batch in per_tick for s in batch})
@@ -110,15 +127,17 @@ def measure(cfg: Config, frames: list[tuple[float, int, bytes, bool]], n: int) -
             holds.append((q, vs, ts, bounds))
         blocks.append((ticks[a:b], holds))
 
-    def block(no_learner: bool) -> Callable[[], None]:
-        def run() -> None:
-            core = MonitorCore(cfg)
-            if no_learner:
-                core.diag.tick = lambda *a: None  # type: ignore[method-assign]
-            for times, holds in blocks:
-                core.tick_block(times, holds)
+    def block(no_learner: bool) -> Callable[[], Callable[[], None]]:
+        def make() -> Callable[[], None]:
+            tick_block = core(no_learner).tick_block
 
-        return run
+            def run() -> None:
+                for times, holds in blocks:
+                    tick_block(times, holds)
+
+            return run
+
+        return make
 
     m = len(ticks)
     return tuple(_cpu(f, n) / m * 1e6 for f in (loop(False), loop(True), block(False), block(True))), m

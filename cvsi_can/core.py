@@ -25,6 +25,7 @@ from .config import Config
 from .io import plan
 from .io.dbc import CYCLE_WINDOW, Decoder, Encoder
 from .io.diag import DiagOutput
+from .learner import OnlineLearner
 from .params import QUANTITIES
 from .status_pack import StatusPacker
 from .step import StepContext, StepKernel, StepState, step_values
@@ -147,6 +148,9 @@ class MonitorCore:
         self._packer: StatusPacker = self.encoder.packer()  # (compiled: a direct call per tick)
         # the online learner and its CVSI_Diag frame: reports only, never feeds the class (docs/online-learning.md)
         self.diag = DiagOutput(config)
+        # its per-tick part, called with the floats it reads (compiled: no dicts, no StepState
+        # snapshot); None skips it (benchmarks/core_shell.py times the core without it)
+        self._learner: OnlineLearner | None = self.diag.learner
         self._frames = 0
         self._unknown = 0
         self._error_frames = 0
@@ -261,7 +265,20 @@ class MonitorCore:
         if not self._class_counts[k]:
             self._class_order.append(k)
         self._class_counts[k] += 1
-        self.diag.tick(now, kernel.state, sup.fresh_values(), cvsi, sup.held())
+        learner = self._learner
+        if learner is not None:
+            learner.tick(
+                now,
+                kernel.speed,
+                kernel.steering_wheel_angle,
+                kernel.yaw_rate,
+                kernel.lateral_accel,
+                sup.c_rl.fresh,  # (NaN: not fresh, or not in the profile)
+                sup.c_rr.fresh,
+                cvsi in _UNSTABLE,
+                sup.c_swa.value,  # the latest decoded value, beyond the limits too (NaN: none)
+                sup.c_yaw.value,
+            )
         return out
 
     def _step(self, now: float) -> TickOutput:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from typing import Any, Final
 
-from .types import Evidence, TickOutput
+from .types import Cvsi, EstimatorKind, Evidence, TickOutput
 
 __all__ = ["Field", "StatusPacker"]
 
@@ -99,6 +99,39 @@ class StatusPacker:
         self.ss: Final[Field | None] = Field(*ss) if ss is not None else None
         self.length: Final[int] = length
         self.crc_constant: Final[int] = crc_constant
+        # the last tick's discrete fields and their bits (encode)
+        self._cvsi: object = None
+        self._cvsi_bits = 0
+        self._estimator: object = None
+        self._estimator_bits = 0
+        self._stale: object = None
+        self._stale_bits = 0
+        self._implausible: object = None
+        self._implausible_bits = 0
+
+    def _valid_bits(self, cvsi: Cvsi) -> int:
+        """Valid = 1 and CVSI = ``cvsi``."""
+        bits = self.valid_bits.get(cvsi)
+        if bits is not None:
+            return bits
+        number: int = self.owner._valid_number_bits(int(cvsi))  # (an int that is no Cvsi member)
+        return number
+
+    def _kind_bits(self, est: EstimatorKind) -> int:
+        bits = self.estimator_bits.get(est)
+        if bits is not None:
+            return bits
+        placed: int = self.owner._place("Estimator", int(est))
+        return placed
+
+    def _flags(self, flags: frozenset[str], cache: dict[frozenset[str], int], group_bits: dict[str, int]) -> int:
+        """The status bits of the input groups of ``flags`` (cached per frozenset by the owner;
+        a set that is no frozenset, from a hand-made output in pure Python, is not cached)."""
+        bits = cache.get(flags) if isinstance(flags, frozenset) else None
+        if bits is not None:
+            return bits
+        made: int = self.owner._flag_bits(flags, group_bits, cache)
+        return made
 
     def encode(self, out: TickOutput) -> bytes:
         """The CVSI_Status payload for ``out``; advances the alive counter (wraps at its mask)."""
@@ -108,27 +141,33 @@ class StatusPacker:
             word: int = self.owner._slots["Counter"].place(c)
         else:
             word = self.counter_bits[c & self.counter_mask]
+        # the class, the estimator and the stale / implausible sets rarely change from one tick
+        # to the next (and the core hands the same frozenset objects again): their bits are
+        # kept with the object they were made for, and looked up only when it changes
         cvsi = out.cvsi
         if out.valid and cvsi is not None:
-            bits = self.valid_bits.get(cvsi)
-            word ^= bits if bits is not None else self.owner._valid_number_bits(int(cvsi))
+            if cvsi is not self._cvsi:
+                self._cvsi = cvsi
+                self._cvsi_bits = self._valid_bits(cvsi)
+            word ^= self._cvsi_bits
         else:
             word ^= self.invalid_bits
         est = out.estimator
-        bits = self.estimator_bits.get(est)
-        word ^= bits if bits is not None else self.owner._place("Estimator", int(est))
-        # (a set that is no frozenset, from a hand-made output in pure Python, is not cached)
+        if est is not self._estimator:
+            self._estimator = est
+            self._estimator_bits = self._kind_bits(est)
+        word ^= self._estimator_bits
         flags = out.stale
-        if flags:
-            stale = self.stale_cache
-            bits = stale.get(flags) if isinstance(flags, frozenset) else None
-            word ^= bits if bits is not None else self.owner._flag_bits(flags, self.owner._stale_group_bits, stale)
+        if flags is not self._stale:
+            self._stale = flags
+            self._stale_bits = self._flags(flags, self.stale_cache, self.owner._stale_group_bits) if flags else 0
+        word ^= self._stale_bits
         flags = out.implausible
-        if flags:
+        if flags is not self._implausible:
+            self._implausible = flags
             cache = self.implausible_cache
-            bits = cache.get(flags) if isinstance(flags, frozenset) else None
-            group_bits = self.owner._implausible_group_bits
-            word ^= bits if bits is not None else self.owner._flag_bits(flags, group_bits, cache)
+            self._implausible_bits = self._flags(flags, cache, self.owner._implausible_group_bits) if flags else 0
+        word ^= self._implausible_bits
         if out.transient:
             word ^= self.transient_bits
         if out.low_excitation:

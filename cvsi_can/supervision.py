@@ -624,14 +624,6 @@ class Supervision:
         self.last_yaw = out.yaw_rate
 
     # -- lifecycle --------------------------------------------------------------------------
-    def held(self) -> dict[str, float]:
-        """The latest held value of each of the profile's inputs (beyond the limits too)."""
-        return {c.name: c.value for c in self.checked}
-
-    def fresh_values(self) -> dict[str, float]:
-        """The tick's fresh inputs by name."""
-        return {c.name: c.fresh for c in self.checked if self.fresh & c.bit}
-
     def reset(self) -> None:
         """Forget held samples and the checks' memory (between replayed files); the counters
         and the measured cycles stay."""
