@@ -155,8 +155,9 @@ class ConfigError(ValueError):
         super().__init__(f"{where}{what}{message}")
 
 
-_TABLE_HEADER = re.compile(r"^\s*\[\[?\s*([A-Za-z0-9_.\-\s\"']+?)\s*\]\]?\s*(#.*)?$")
-_KEY_LINE = re.compile(r"^\s*([A-Za-z0-9_.\-\s\"']+?)\s*=")
+# compiled on the first error message that needs them (~0.2 ms of every start-up otherwise)
+_TABLE_HEADER = r"^\s*\[\[?\s*([A-Za-z0-9_.\-\s\"']+?)\s*\]\]?\s*(#.*)?$"
+_KEY_LINE = r"^\s*([A-Za-z0-9_.\-\s\"']+?)\s*="
 
 
 def _dotted(text: str) -> str:
@@ -177,13 +178,13 @@ def key_line(path: str | Path, key: str) -> int | None:
     table = ""
     header_line: int | None = None
     for n, line in enumerate(data.decode("utf-8", errors="replace").splitlines(), start=1):
-        m = _TABLE_HEADER.match(line)
+        m = re.match(_TABLE_HEADER, line)
         if m:
             table = _dotted(m.group(1))
             if table == key and header_line is None:
                 header_line = n
             continue
-        m = _KEY_LINE.match(line)
+        m = re.match(_KEY_LINE, line)
         if m:
             full = f"{table}.{_dotted(m.group(1))}" if table else _dotted(m.group(1))
             if full == key or key.startswith(full + "."):

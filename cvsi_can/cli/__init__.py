@@ -7,7 +7,7 @@ import importlib
 import os
 import sys
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 # One BLAS thread unless the user asked for more. numpy's OpenBLAS otherwise starts a thread
 # per core when numpy is imported, and they spin: ~0.1 s of CPU at every start, for a tool
@@ -40,13 +40,21 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     does (see :func:`_command_of`) without importing and building the others."""
     import argparse
 
-    from ..compiled import describe
+    class Version(argparse._VersionAction):
+        """``--version``, its text made when asked: :func:`~cvsi_can.compiled.describe` looks for
+        every compiled module and hashes their sources (~0.5 ms every start-up otherwise)."""
+
+        def __call__(self, parser: argparse.ArgumentParser, *args: Any, **kwargs: Any) -> None:
+            from ..compiled import describe
+
+            self.version = f"%(prog)s {__version__} ({describe()})"
+            super().__call__(parser, *args, **kwargs)
 
     parser = argparse.ArgumentParser(
         prog="cvsi-can",
         description="Characteristic Velocity Stability Indicator on a CAN bus.",
     )
-    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__} ({describe()})")
+    parser.add_argument("--version", action=Version)
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (repeat for debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in SUBCOMMANDS if command is None else (COMMAND_MODULES[command],):
