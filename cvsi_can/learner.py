@@ -651,10 +651,11 @@ class OnlineLearner:
     ``seal`` runs when that changed, a window having closed (every 5th frame at most); a
     frame is an xor.  ``seal`` None: no CVSI_Diag in the output DBC, no frames.
 
-    Measured (benchmarks/learner_tick.py, compiled, the 120 s mixed drive, interleaved runs on
-    a loaded 2-core machine): the interpreted ``DiagOutput.tick`` around ``learner_step``, with
-    its frames, cost 1.23-1.35 µs a tick; this, called as MonitorCore calls it today
-    (:meth:`tick_held`, through ``DiagOutput.tick``, the call included), 0.36-0.47 µs."""
+    Measured (compiled, the 120 s mixed drive, interleaved runs on a loaded 2-core machine):
+    ``DiagOutput.tick`` (benchmarks/learner_tick.py, the call included) 1.18-1.35 µs a tick
+    when it was interpreted code around ``learner_step``, 0.30-0.41 µs as :meth:`tick_held`;
+    in ``MonitorCore.tick``, with against without the learner, 1.4-1.8 µs before, 0.17-0.25
+    called as :meth:`tick` with the floats."""
 
     def __init__(
         self,
