@@ -113,7 +113,6 @@ class MonitorCore:
         self._ctx = StepContext.from_config(config)
         self._kernel = StepKernel(self._ctx)
         quantities = tuple(q for q in QUANTITIES if q in config.signals.sources)
-        self._quantities: tuple[str, ...] = quantities
         self.timeouts: dict[str, float] = {}
         measured: list[str] = []  # timeouts waiting for their measured cycle (Supervision)
         for q in quantities:
