@@ -76,8 +76,7 @@ def record(cfg: Config, frames: list[tuple[float, int, bytes, bool]]) -> tuple[l
 
     d.tick = spy  # type: ignore[method-assign]  # (an instance attribute: the core calls it)
     _ticks(cfg, frames, core)()
-    if not calls:  # a core calling OnlineLearner.tick natively cannot be spied on from here
-        raise SystemExit("MonitorCore.tick did not call DiagOutput.tick: record the drive another way")
+    # (none: the core calls OnlineLearner.tick natively, which cannot be spied on from here)
     return calls, payloads
 
 
@@ -107,19 +106,23 @@ def per_tick(cfg: Config, calls: list[Call], payloads: list[bytes | None], runs:
 
 
 def core_share(cfg: Config, frames: list[tuple[float, int, bytes, bool]], runs: int) -> tuple[float, float]:
-    """µs per MonitorCore.tick with the learner, and with DiagOutput.tick a C no-op (the
-    difference: the learner as a compiled core calls it)."""
+    """µs per MonitorCore.tick with the learner, and without (the difference: the learner as
+    a compiled core calls it).  Without: the core's own switch (``_learner`` None) where it
+    calls OnlineLearner.tick, else DiagOutput.tick a C no-op (no interpreted frame)."""
 
     def timed(stub: bool) -> float:
         core = MonitorCore(cfg)
-        if stub:
-            # a C no-op taking the five arguments: no interpreted frame in the figure without
+        if stub and hasattr(core, "_learner"):
+            core._learner = None
+        elif stub:
             core.diag.tick = "".format  # type: ignore[method-assign,assignment]
         ticks = round((frames[-1][0] - frames[0][0]) * cfg.loop.rate) + 1
         return _ticks(cfg, frames, core)() / ticks * 1e6
 
-    with_learner = min(timed(False) for _ in range(runs))
-    without = min(timed(True) for _ in range(runs))
+    with_learner = without = math.inf
+    for _ in range(runs):  # interleaved: a shared machine's load changes within seconds
+        with_learner = min(with_learner, timed(False))
+        without = min(without, timed(True))
     return with_learner, without
 
 
@@ -128,22 +131,29 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=120.0, help="length of the mixed drive (s)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--runs", type=int, default=5, help="best of")
-    ap.add_argument("--core", action="store_true", help="also MonitorCore.tick with / without the learner")
+    ap.add_argument(
+        "--core",
+        action="store_true",
+        help="also MonitorCore.tick with / without the learner (always if it calls it natively)",
+    )
     args = ap.parse_args()
     cfg = load_config(None, "default")
     frames = [(ts, cid, data, ext) for ts, cid, data, ext in mixed_drive(cfg, args.seconds, args.seed).frames]
     calls, payloads = record(cfg, frames)
-    windows = sum(1 for p in payloads if p is not None)
-    net, loop = per_tick(cfg, calls, payloads, args.runs)
-    print(f"{compiled.describe()}; {len(calls)} ticks of the {args.seconds:g} s mixed drive (seed {args.seed}),")
-    print(f"{windows} CVSI_Diag frames, the replayed payloads identical to the recorded ones")
-    print(
-        f"DiagOutput.tick: {net:.3f} us CPU per tick with its call (less the bare loop's {loop:.3f} us), "
-        f"best of {args.runs}"
-    )
-    if args.core:
+    print(f"{compiled.describe()}; the {args.seconds:g} s mixed drive (seed {args.seed})")
+    if calls:
+        windows = sum(1 for p in payloads if p is not None)
+        net, loop = per_tick(cfg, calls, payloads, args.runs)
+        print(f"{len(calls)} ticks, {windows} CVSI_Diag frames, the replayed payloads identical to the recorded ones")
+        print(
+            f"DiagOutput.tick: {net:.3f} us CPU per tick with its call (less the bare loop's {loop:.3f} us), "
+            f"best of {args.runs}"
+        )
+    else:
+        print("MonitorCore.tick calls OnlineLearner.tick natively (not DiagOutput.tick): the core's figures only")
+    if args.core or not calls:
         w, wo = core_share(cfg, frames, args.runs)
-        print(f"MonitorCore.tick: {w:.2f} us with the learner, {wo:.2f} us with DiagOutput.tick a C no-op")
+        print(f"MonitorCore.tick: {w:.3f} us with the learner, {wo:.3f} us without: the learner {w - wo:.3f} us")
 
 
 if __name__ == "__main__":
