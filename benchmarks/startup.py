@@ -12,7 +12,10 @@ directory holding a ``cvsi_can`` package, e.g. a ``git archive`` of an older com
 first on ``PYTHONPATH``; the children run in the temp dir, so the checkout does not shadow
 it) interleaved with this one, so both see the same machine load. Children import from
 byte code, as an installed package does (``PYTHONDONTWRITEBYTECODE`` is dropped, the cache
-goes to a temp ``PYTHONPYCACHEPREFIX``).
+goes to a temp ``PYTHONPYCACHEPREFIX``). This tree is the checkout holding this script, put
+first on ``PYTHONPATH`` as well, not whatever ``cvsi_can`` the interpreter has installed (a
+venv may hold an older wheel; an editable install's import hook is not used, as in a wheel
+install); each tree's package directory and its core (pure or compiled) are printed.
 """
 
 from __future__ import annotations
@@ -34,9 +37,15 @@ def _env(tree: Path | None, cache: Path) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONDONTWRITEBYTECODE", "CVSI_CAN_NO_PLAN_CACHE")}
     env["XDG_CACHE_HOME"] = str(cache)  # the DBC plans: a private cache, warmed by the first run
     env["PYTHONPYCACHEPREFIX"] = os.path.join(tempfile.gettempdir(), "cvsi-startup-bench-pycache")
-    if tree is not None:
-        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(tree), env.get("PYTHONPATH", "")) if p)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(tree or ROOT), env.get("PYTHONPATH", "")) if p)
     return env
+
+
+def _which(env: dict[str, str], cwd: str) -> str:
+    """The package a child imports and its core, e.g. ``/x/cvsi_can (core: compiled (mypyc))``."""
+    probe = "import os, cvsi_can.compiled as c; print(os.path.dirname(c.__file__), f'({c.describe()})')"
+    p = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, cwd=cwd, check=True)
+    return p.stdout.strip()
 
 
 def run(argv: list[str], env: dict[str, str], cwd: str) -> tuple[float, str]:
@@ -90,8 +99,10 @@ def main() -> int:
         cpu: dict[str, list[float]] = {label: [] for label, _ in trees}
         plain: dict[str, list[float]] = {label: [] for label, _ in trees}
         last: dict[str, str] = {}
-        for _label, tree in trees:  # warm: the plan cache and the byte code
+        which = {}
+        for label, tree in trees:  # warm: the plan cache and the byte code
             run(cmd, _env(tree, cache), tmp)
+            which[label] = _which(_env(tree, cache), tmp)
         for _ in range(a.n):
             for label, tree in trees:
                 t, err = run(["-X", "importtime", *cmd], _env(tree, cache), tmp)
@@ -101,8 +112,9 @@ def main() -> int:
         print(f"start-up, {a.n} runs: python [-X importtime] -m cvsi_can replay TINY.log --profile toyota-rav4 -o OUT")
         for label, _ in trees:
             xs, ys = cpu[label], plain[label]
+            print(f"  {label}: {which[label]}")
             print(
-                f"  {label}: median {statistics.median(xs):.3f} s CPU with -X importtime (min {min(xs):.3f},"
+                f"    median {statistics.median(xs):.3f} s CPU with -X importtime (min {min(xs):.3f},"
                 f" max {max(xs):.3f}), {statistics.median(ys):.3f} s without (min {min(ys):.3f}, max {max(ys):.3f})"
             )
             print("    largest imports (ms cumulative, imported by):")
