@@ -4,8 +4,8 @@ the input lines) and the ``--csv`` table of ticks (docs/replay.md).
 Two writers, the same bytes (tests/test_replay.py): :meth:`ReplayOutputs.tick`, one tick at
 a time (the per-frame replay), and :meth:`ReplayOutputs.ticks`, a block of ticks at once
 (the vectorized replay).  The block writer builds the status lines of a whole block as one
-ASCII byte matrix — the tick stamps' digits by integer division, the payloads' hex by table
-look-up — since they are fixed-width whenever the block's second counts have one number of
+ASCII byte matrix — the tick stamps' digits by integer division, the payloads' hex in one
+``bytes.hex`` call — since they are fixed-width whenever the block's second counts have one number of
 digits (always, but across a power of ten); the CSV rows are one %-format each (``repr`` per
 float, in C).
 """
@@ -32,7 +32,6 @@ CSV_EXTRA = "sideslip_rate,evidence"
 _NAN = math.nan
 _CVSI_TEXT = {int(c): str(int(c)) for c in Cvsi}
 _CSV_ROW = "%s,%r,%r,%r,%r,%r,%s,%s,%r,%s\n"  # the float columns by repr (%r), as _fmt_float
-_HEX = np.frombuffer(b"0123456789ABCDEF", dtype=np.uint8)
 _ZERO = ord("0")
 
 
@@ -81,11 +80,12 @@ def _stamp_list(log_us: np.ndarray, stamps_m: np.ndarray | None) -> list[str]:
 
 
 def _hex_matrix(payloads: list[bytes]) -> np.ndarray | None:
-    """(n, 2 × length) upper-case hex of equal-length payloads, else None."""
+    """(n, 2 × length) upper-case hex of equal-length payloads, else None (the block's hex in
+    one ``bytes.hex`` call: 31 µs for 900 payloads against 50 for a numpy table look-up)."""
     if len(set(map(len, payloads))) != 1:
         return None
-    raw = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), len(payloads[0]))
-    return np.stack((_HEX[raw >> 4], _HEX[raw & 15]), axis=2).reshape(len(payloads), 2 * raw.shape[1])
+    hexed = b"".join(payloads).hex().upper().encode("ascii")
+    return np.frombuffer(hexed, dtype=np.uint8).reshape(len(payloads), 2 * len(payloads[0]))
 
 
 def _column(n: int, text: bytes) -> np.ndarray:
