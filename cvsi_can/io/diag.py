@@ -165,6 +165,7 @@ class DiagEncoder:
         # or two of the five (the offsets on a straight, vch and σ in a curve); 5.5 -> 3.5 µs
         # per seal on the mixed drive (benchmarks/learner_tick.py's drive, timed per call)
         self._memo: list[tuple[float | None, int]] = [(math.nan, 0)] * len(self._value_fields)
+        self._sealed_last = (-1, 0)  # the last body sealed() saw, and its CRC
         counter = self._counter
         if counter is None:
             self.counter_parts: tuple[int, ...] = (0,)
@@ -197,7 +198,11 @@ class DiagEncoder:
         if not self._has_crc:
             return body
         body &= ~0xFF
-        return body | self._crc(body)
+        last, crc = self._sealed_last
+        if body != last:  # (in 2 of 3 windows the fields' bits stay: the values move within an LSB)
+            crc = self._crc(body)
+            self._sealed_last = (body, crc)
+        return body | crc
 
     def encode(self, view: DiagView) -> bytes:
         return self.frame(self.body(view))
