@@ -21,7 +21,6 @@ import math
 import os
 import re
 import stat
-import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, get_type_hints
@@ -50,6 +49,7 @@ __all__ = [
     "resolve_dbc",
     "shipped_dbc_dir",
     "stat_regular_file",
+    "store_parsed_tables",
 ]
 
 MAX_CONFIG_BYTES = 1_000_000
@@ -269,6 +269,77 @@ def resolve_dbc(value: str, base_dir: Path | None) -> str:
     return os.path.realpath((base_dir or Path.cwd()) / p)
 
 
+# The parsed tables of TOML files, cached beside the DBC plans (io/plan.py's directory, off
+# with it by CVSI_CAN_NO_PLAN_CACHE=1): importing tomllib (and with it datetime) costs 3-5 ms
+# of every start-up, reading a table back as JSON ~0.1 ms. Keyed by the SHA-256 of the file's
+# bytes (an edited file is parsed again); written only by a process that asked for it
+# (store_parsed_tables: replay, as it writes the plans), atomically, and only a table that
+# JSON gives back equal (TOML dates and times are never cached); the least recently used
+# beyond MAX_PARSED_TABLES are removed. A file that cannot be read back is parsed again.
+MAX_PARSED_TABLES = 32
+_PARSED_SUFFIX = ".toml.json"
+_store_tables = False
+
+
+def store_parsed_tables(on: bool = True) -> None:
+    """Let this process write the parsed TOML tables it makes (``cvsi-can replay`` does)."""
+    global _store_tables
+    _store_tables = on
+
+
+def _parsed_table_path(data: bytes) -> Path | None:
+    from .io.plan import cache_dir
+
+    directory = cache_dir()
+    if directory is None:
+        return None
+    import hashlib
+
+    return directory / f"{hashlib.sha256(data).hexdigest()}{_PARSED_SUFFIX}"
+
+
+def _cached_table(path: Path) -> dict[str, Any] | None:
+    import json
+
+    try:
+        table = json.loads(path.read_bytes())
+    except (OSError, ValueError, RecursionError):
+        return None
+    if not isinstance(table, dict):
+        return None
+    with contextlib.suppress(OSError):
+        os.utime(path)  # used: the pruning removes the least recently used
+    return table
+
+
+def _store_table(path: Path, table: dict[str, Any]) -> None:
+    import json
+    import tempfile
+
+    try:
+        text = json.dumps(table)
+        if json.loads(text) != table:  # e.g. a NaN: not cached
+            return
+    except (TypeError, ValueError, RecursionError):  # TOML dates and times have no JSON form
+        return
+    directory = path.parent
+    try:
+        directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=directory, prefix=".toml-", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.write(text)
+            os.replace(tmp, path)
+        except BaseException:
+            os.unlink(tmp)
+            raise
+        entries = sorted(directory.glob(f"*{_PARSED_SUFFIX}"), key=lambda p: p.stat().st_mtime)
+        for old in entries[: max(0, len(entries) - MAX_PARSED_TABLES)]:
+            old.unlink(missing_ok=True)
+    except OSError:
+        return  # a read-only or full cache: the next run parses again
+
+
 def _read_toml(path: Path) -> dict[str, Any]:
     data, _, why = read_regular_file(str(path), MAX_CONFIG_BYTES)
     if data is None:
@@ -278,8 +349,15 @@ def _read_toml(path: Path) -> dict[str, Any]:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ConfigError(f"not UTF-8 text: byte 0x{data[exc.start]:02X} at offset {exc.start}", file=path) from None
+    cache = _parsed_table_path(data)
+    if cache is not None:
+        table = _cached_table(cache)
+        if table is not None:
+            return table
+    import tomllib
+
     try:
-        return tomllib.loads(text)
+        table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         # tomllib's messages give the place ("at line 3, column 7"), never the file's content
         raise ConfigError(f"not valid TOML: {exc}", file=path) from None
@@ -287,6 +365,9 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError("not a config: arrays or tables nested too deep", file=path) from None
     except ValueError as exc:  # e.g. an integer beyond Python's int/str digit limit
         raise ConfigError(f"not valid TOML: {exc}", file=path) from None
+    if cache is not None and _store_tables:
+        _store_table(cache, table)
+    return table
 
 
 def _absolutise_dbc(table: dict[str, Any], base_dir: Path) -> None:

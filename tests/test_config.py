@@ -115,3 +115,66 @@ def test_a_profile_alone_and_with_an_empty_user_file_load_the_same(tmp_path: Pat
         empty = load_config(write(tmp_path, "# nothing\n"), name)
         assert alone == empty.replace(files=alone.files)
         assert repr(alone) == repr(empty.replace(files=alone.files))
+
+
+def _parsed_tables(cache: Path) -> list[Path]:
+    return sorted((cache / "cvsi-can").glob("*.toml.json"))
+
+
+def test_parsed_tables_are_cached_beside_the_plans_and_equal_tomllibs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A replay writes each TOML file's parsed table (the next start needs no tomllib): the
+    cached table is tomllib's, and a config loaded from it is the same."""
+    import hashlib
+    import json
+    import tomllib
+
+    from cvsi_can import config
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.delenv("CVSI_CAN_NO_PLAN_CACHE", raising=False)
+    user = write(tmp_path, '[classifier]\nv_min = 3.5\n[estimator]\nsource = "yaw_rate"\n')
+    parsed = {name: load_config(user, name) for name in profile_names()}
+    assert _parsed_tables(tmp_path / "cache") == []  # only a process that asked writes them
+    monkeypatch.setattr(config, "_store_tables", True)
+    for name in profile_names():
+        assert repr(load_config(user, name)) == repr(parsed[name])
+    sources = [user, *(config.profile_path(n) for n in profile_names())]
+    tables = {hashlib.sha256(p.read_bytes()).hexdigest(): tomllib.loads(p.read_text("utf-8")) for p in sources}
+    assert [t.name for t in _parsed_tables(tmp_path / "cache")] == sorted(f"{h}.toml.json" for h in tables)
+    for digest, table in tables.items():
+        assert json.loads((tmp_path / "cache" / "cvsi-can" / f"{digest}.toml.json").read_text("utf-8")) == table
+    monkeypatch.setattr(config, "_store_tables", False)
+    for name in profile_names():  # read back from the cache
+        assert repr(load_config(user, name)) == repr(parsed[name])
+    user.write_text("[classifier]\nv_min = 4.0\n", encoding="utf-8")  # edited: parsed again
+    assert load_config(user, "default").classifier.v_min == 4.0
+
+
+def test_a_parsed_table_json_cannot_give_back_is_not_cached_and_a_bad_one_is_parsed_again(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import hashlib
+
+    from cvsi_can import config
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.delenv("CVSI_CAN_NO_PLAN_CACHE", raising=False)
+    monkeypatch.setattr(config, "_store_tables", True)
+
+    def table_of(p: Path) -> Path:
+        return tmp_path / "cache" / "cvsi-can" / f"{hashlib.sha256(p.read_bytes()).hexdigest()}.toml.json"
+
+    dated = write(tmp_path, "description = 2024-01-01\n")
+    assert error_of(dated).key == "description"  # a date is not a string: the same error, not cached
+    assert table_of(config.profile_path("default")).is_file() and not table_of(dated).exists()
+    user = write(tmp_path, "[vehicle]\nmass = 1500\n", "ok.toml")
+    assert load_config(user).vehicle.mass == 1500.0
+    table = table_of(user)
+    for junk in ("{not json", "[1, 2]", '{"vehicle": {"mass": 1600}}'):
+        table.write_text(junk, encoding="utf-8")
+        mass = load_config(user).vehicle.mass
+        # a cache file is trusted as the plans are (the user's own cache directory); one that
+        # is not a table is parsed again
+        assert mass == (1600.0 if junk.startswith('{"') else 1500.0)

@@ -20,8 +20,9 @@ RAV4_LOG = ROOT / "tests" / "files" / "rav4" / "rav4-comma2k19-seg40.log"
 # cached), the analysis/plot stacks they or the fleet report pull in, and the simulator
 NOT_ON_THE_REPLAY_PATH = ("can", "cantools", "pandas", "matplotlib", "dask", "pyarrow", "asammdf", "cvsi_can.sim")
 # ... and what the start-up no longer needs: config finds the shipped profiles and DBCs by the
-# package's directory (importlib.resources and its readers cost ~5 ms)
-NOT_ON_THE_REPLAY_PATH += ("importlib.resources", "importlib.readers")
+# package's directory (importlib.resources and its readers cost ~5 ms), and reads the parsed
+# tables of its TOML files from the cache the first run wrote (tomllib: ~3 ms)
+NOT_ON_THE_REPLAY_PATH += ("importlib.resources", "importlib.readers", "tomllib")
 
 BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
 

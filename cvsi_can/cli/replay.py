@@ -223,9 +223,11 @@ def _check_inputs(inputs: list[str]) -> str | None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from ..config import store_parsed_tables
     from ..io.plan import store_plans
 
     store_plans()  # this command writes the DBC plans it builds (the next replay starts without cantools)
+    store_parsed_tables()  # ... and the parsed config tables (it starts without tomllib)
     config = config_from_args(args)
     if args.jobs < 1:
         print(f"cvsi-can replay: --jobs {args.jobs}: expected at least 1", file=sys.stderr)
