@@ -44,8 +44,9 @@ __all__ = ["MAX_ENTRIES", "cache_dir", "cached", "check_output_id", "decoder", "
 FORMAT = 2  # bump when the file layout changes
 MAX_ENTRIES = 128  # least recently used beyond this are removed (a test suite makes many configs)
 _HERE = Path(__file__).resolve().parent
-# the plans' code: the Encoder's per-tick packing (status_pack.py) is made from its plan
-_SOURCES = (_HERE / "dbc.py", _HERE.parent / "status_pack.py", Path(__file__).resolve())
+# the plans' code: the Encoder's per-tick packing (status_pack.py) is made from its plan, and
+# the CVSI_Diag encoder (diag.py) is pickled as a plan too
+_SOURCES = (_HERE / "dbc.py", _HERE.parent / "status_pack.py", _HERE / "diag.py", Path(__file__).resolve())
 _SAFE_BUILTINS = frozenset(("set", "frozenset", "dict", "list", "tuple", "bytearray", "complex", "slice", "range"))
 _SAFE_COLLECTIONS = frozenset(("Counter", "deque", "OrderedDict", "defaultdict"))
 _memo: dict[str, bytes] = {}  # key -> pickle, for the process (a bench builds many cores)
