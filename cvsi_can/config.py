@@ -301,9 +301,12 @@ def _parsed_table_path(data: bytes) -> Path | None:
 def _cached_table(path: Path) -> dict[str, Any] | None:
     import json
 
+    data, _, _ = read_regular_file(str(path), 4 * MAX_CONFIG_BYTES)  # never a FIFO or device put there
+    if data is None:
+        return None
     try:
-        table = json.loads(path.read_bytes())
-    except (OSError, ValueError, RecursionError):
+        table = json.loads(data)
+    except (ValueError, RecursionError):
         return None
     if not isinstance(table, dict):
         return None

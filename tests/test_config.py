@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -178,3 +179,6 @@ def test_a_parsed_table_json_cannot_give_back_is_not_cached_and_a_bad_one_is_par
         # a cache file is trusted as the plans are (the user's own cache directory); one that
         # is not a table is parsed again
         assert mass == (1600.0 if junk.startswith('{"') else 1500.0)
+    table.unlink()
+    os.mkfifo(table)  # never opened blocking: parsed again
+    assert load_config(user).vehicle.mass == 1500.0
