@@ -293,9 +293,12 @@ def _parsed_table_path(data: bytes) -> Path | None:
     directory = cache_dir()
     if directory is None:
         return None
-    import hashlib
+    try:  # the lean built-in SHA-256 first, as random.py does: hashlib loads OpenSSL (~4 ms)
+        from _sha256 import sha256  # type: ignore[import-not-found]
+    except ImportError:  # pragma: no cover - a Python without it (3.12 calls it _sha2)
+        from hashlib import sha256
 
-    return directory / f"{hashlib.sha256(data).hexdigest()}{_PARSED_SUFFIX}"
+    return directory / f"{sha256(data).hexdigest()}{_PARSED_SUFFIX}"
 
 
 def _cached_table(path: Path) -> dict[str, Any] | None:
