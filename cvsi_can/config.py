@@ -281,10 +281,12 @@ _PARSED_SUFFIX = ".toml.json"
 _store_tables = False
 
 
-def store_parsed_tables(on: bool = True) -> None:
-    """Let this process write the parsed TOML tables it makes (``cvsi-can replay`` does)."""
+def store_parsed_tables(on: bool = True) -> bool:
+    """Let this process write the parsed TOML tables it makes (``cvsi-can replay`` does, while
+    it loads its config); returns the previous setting, to put back."""
     global _store_tables
-    _store_tables = on
+    previous, _store_tables = _store_tables, on
+    return previous
 
 
 def _parsed_table_path(data: bytes) -> Path | None:

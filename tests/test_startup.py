@@ -136,3 +136,20 @@ def test_a_command_line_naming_a_command_builds_the_same_parser_of_it_alone() ->
 )
 def test_only_a_plain_command_line_takes_the_short_way(argv: list[str], command: str | None) -> None:
     assert _command_of(argv) == command
+
+
+def test_an_in_process_replay_writes_parsed_tables_only_while_it_loads_its_config(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``cvsi-can replay`` caches its config files' parsed tables (the next start needs no
+    tomllib) and leaves the setting as it found it: a caller in the same process writes none."""
+    from cvsi_can import config
+    from cvsi_can.cli import main
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.delenv("CVSI_CAN_NO_PLAN_CACHE", raising=False)
+    log = tmp_path / "tiny.log"
+    log.write_bytes(b"".join(RAV4_LOG.read_bytes().splitlines(keepends=True)[:50]))
+    assert main(["replay", str(log), "--profile", "toyota-rav4", "-o", str(tmp_path / "out.log")]) == 0
+    assert len(list((tmp_path / "cache" / "cvsi-can").glob("*.toml.json"))) == 1  # the profile's
+    assert config._store_tables is False

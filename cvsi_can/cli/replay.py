@@ -227,8 +227,13 @@ def _run(args: argparse.Namespace) -> int:
     from ..io.plan import store_plans
 
     store_plans()  # this command writes the DBC plans it builds (the next replay starts without cantools)
-    store_parsed_tables()  # ... and the parsed config tables (it starts without tomllib)
-    config = config_from_args(args)
+    # ... and the parsed tables of its config files (the next one starts without tomllib): only
+    # while it loads them, so a caller in the same process (tests, a notebook) writes none after
+    storing = store_parsed_tables()
+    try:
+        config = config_from_args(args)
+    finally:
+        store_parsed_tables(storing)
     if args.jobs < 1:
         print(f"cvsi-can replay: --jobs {args.jobs}: expected at least 1", file=sys.stderr)
         return EXIT_USAGE
