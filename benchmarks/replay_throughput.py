@@ -31,6 +31,7 @@ child's ``VmHWM``.
     python benchmarks/replay_throughput.py --frames 300000 --logs bench,rav4
     python benchmarks/replay_throughput.py --memory 1000000,20000000   # peak RSS against length
     python benchmarks/replay_throughput.py --startup             # start-up CPU and import time only
+    python benchmarks/replay_throughput.py --repeat 3            # each side 3 times, interleaved: medians
 """
 
 from __future__ import annotations
@@ -376,6 +377,7 @@ def main() -> int:
     ap.add_argument("--memory", default="", help="also: peak RSS at these line counts (bench log, 10 Hz)")
     ap.add_argument("--startup", action="store_true", help="only the start-up figures")
     ap.add_argument("--keep", metavar="DIR", help="generate into DIR and keep (and reuse) the logs")
+    ap.add_argument("--repeat", type=int, default=1, help="run each side N times, interleaved; medians (default 1)")
     args = ap.parse_args()
     tmp = tempfile.TemporaryDirectory(prefix="cvsi-replay-bench-") if not args.keep else None
     work = Path(args.keep) if args.keep else Path(tmp.name)  # type: ignore[union-attr]
@@ -394,10 +396,21 @@ def main() -> int:
                 dur = build(kind, log, args.frames)
                 print(f"log {kind}: {label}, {log.stat().st_size / 1e6:.0f} MB, {dur:.0f} s"
                       f" (built in {time.perf_counter() - t:.1f} s)")  # fmt: skip
-            b = baseline(log, dbc, ids)
-            r = replay(log, profile, work, csv=False)
-            c = None if args.no_csv else replay(log, profile, work, csv=True)
-            assert r["frames"] == b["frames"], (r, b)
+            # --repeat: the three runs interleaved N times, each figure the median of its N (on a
+            # shared machine one run of the baseline moved by 30 % between two runs of this script)
+            runs: list[tuple[dict[str, Any], dict[str, Any], dict[str, Any] | None]] = []
+            for _ in range(args.repeat):
+                b = baseline(log, dbc, ids)
+                r = replay(log, profile, work, csv=False)
+                c = None if args.no_csv else replay(log, profile, work, csv=True)
+                assert r["frames"] == b["frames"], (r, b)
+                runs.append((b, r, c))
+            b, r = _median([x[0] for x in runs]), _median([x[1] for x in runs])
+            c = None if args.no_csv else _median([x[2] for x in runs if x[2] is not None])
+            if args.repeat > 1:
+                e2e = sorted(x[0]["total"] / x[1]["total"] for x in runs)
+                print(f"log {kind}: e2e x of each of the {args.repeat} interleaved pairs: "
+                      + ", ".join(f"{v:.1f}" for v in e2e))  # fmt: skip
             rows.append((kind, b, r, c))
         print()
         head = (
@@ -437,6 +450,13 @@ def main() -> int:
         if tmp is not None:
             tmp.cleanup()
     return 0
+
+
+def _median(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per field, the median of the runs' figures (counts are equal across runs)."""
+    import statistics
+
+    return {k: statistics.median(run[k] for run in runs) for k in runs[0]}
 
 
 def _rate10(work: Path) -> Path:
