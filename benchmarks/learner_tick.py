@@ -67,16 +67,17 @@ def record(cfg: Config, frames: list[tuple[float, int, bytes, bool]]) -> tuple[l
     payloads: list[bytes | None] = []
     core = MonitorCore(cfg)
     d = core.diag
-    real = d.tick
+    real = getattr(d, "tick", None)
+    if real is None:  # the core calls OnlineLearner.tick natively, which cannot be spied on from here
+        return calls, payloads
 
     def spy(now: float, state: Any, fresh: dict[str, float], cvsi: Any, held: dict[str, float]) -> None:
         calls.append((now, state, dict(fresh), cvsi, dict(held)))
         real(now, state, fresh, cvsi, held)
         payloads.append(d.payload)
 
-    d.tick = spy  # type: ignore[method-assign]  # (an instance attribute: the core calls it)
+    d.tick = spy  # (an older tree: an instance attribute the core calls)
     _ticks(cfg, frames, core)()
-    # (none: the core calls OnlineLearner.tick natively, which cannot be spied on from here)
     return calls, payloads
 
 
@@ -115,7 +116,7 @@ def core_share(cfg: Config, frames: list[tuple[float, int, bytes, bool]], runs: 
         if stub and hasattr(core, "_learner"):
             core._learner = None
         elif stub:
-            core.diag.tick = "".format  # type: ignore[method-assign,assignment]
+            core.diag.tick = "".format  # type: ignore[assignment]
         ticks = round((frames[-1][0] - frames[0][0]) * cfg.loop.rate) + 1
         return _ticks(cfg, frames, core)() / ticks * 1e6
 

@@ -142,8 +142,8 @@ def tick_share(frames: list[tuple[float, int, bytes, bool]]) -> tuple[float, flo
 
     def timed(stub: bool) -> float:
         core = MonitorCore(load_config(None, "default"))
-        if stub:  # (DiagOutput.tick is an instance attribute: the compiled entry, io/diag.py)
-            core.diag.tick = "".format  # type: ignore[method-assign,assignment]  # a C no-op
+        if stub:  # the core's own switch: MonitorCore.tick calls the learner unless it is None
+            core._learner = None
         t0, i, n, k, spent = frames[0][0], 0, len(frames), 0, 0.0
         while (t := t0 + k / 100.0) <= frames[-1][0]:
             while i < n and frames[i][0] <= t:

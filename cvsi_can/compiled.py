@@ -18,8 +18,8 @@ from pathlib import Path
 __all__ = ["MODULES", "RECORD", "compiled", "describe", "source_digests", "stale"]
 
 # the per-tick path; setup.py compiles exactly these (in dependency order).  ``learner`` runs
-# every tick too (MonitorCore.tick -> io/diag.DiagOutput.tick -> learner_step): ~4 us of
-# interpreted code per tick, ~3 compiled (benchmarks/replay_throughput.py, RAV4 log);
+# every tick too (MonitorCore.tick -> learner.OnlineLearner.tick: 0.17-0.26 us compiled,
+# benchmarks/core_shell.py);
 # ``status_pack`` is the Encoder's per-tick packing (io/dbc.py itself is not compiled)
 MODULES: tuple[str, ...] = (
     "record",

@@ -1,7 +1,7 @@
 """Online learning while driving: vch² with its uncertainty, the sensor offsets, profile suspects.
 
 Pure (no I/O, no clock: every time is passed in), called once per tick by
-:class:`~cvsi_can.core.MonitorCore` through :class:`~cvsi_can.io.diag.DiagOutput`, so the
+:class:`~cvsi_can.core.MonitorCore` (:class:`OnlineLearner`, made by :class:`~cvsi_can.io.diag.DiagOutput`), so the
 daemon, replay and bench learn alike.  It **reports** (frame ``CVSI_Diag``, docs/online-learning.md);
 it does not feed the classifier: ``CVSI_Status`` and the class are what they are without it.
 The extension point is :func:`learned_vch2`: a classifier that wants the learned vch² instead
@@ -66,12 +66,9 @@ from typing import Final
 
 from . import model
 from .config import Config
-from .step import StepState
-from .types import Cvsi
 
 __all__ = [
     "SUSPECTS",
-    "UNSTABLE",
     "LearnerParams",
     "LearnerState",
     "OnlineLearner",
@@ -150,8 +147,6 @@ _SIGN_BIT: Final = (_BIT["wheel_order"], _BIT["yaw_sign"], _BIT["steering_sign"]
 # filter must follow that; its vch² is then reported as "suspect" (LearnState 3), not withheld
 _STOPS_LEARNING: Final = sum(_BIT.values()) & ~_BIT["steering_scale"]
 _SENSORS: Final = ("W", "Y", "S", "A")
-# the classes whose windows teach nothing (Cvsi.unstable)
-UNSTABLE: Final[frozenset[Cvsi | None]] = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))
 _PAIRS: Final = tuple((i, j) for i in range(4) for j in range(i + 1, 4))
 
 
@@ -653,9 +648,9 @@ class OnlineLearner:
 
     Measured (compiled, the 120 s mixed drive, interleaved runs on a loaded 2-core machine):
     ``DiagOutput.tick`` (benchmarks/learner_tick.py, the call included) 1.18-1.35 µs a tick
-    when it was interpreted code around ``learner_step``, 0.30-0.41 µs as :meth:`tick_held`;
-    in ``MonitorCore.tick``, with against without the learner, 1.4-1.8 µs before, 0.17-0.25
-    called as :meth:`tick` with the floats."""
+    when it was interpreted code around ``learner_step``, 0.30-0.41 µs compiled from the
+    core's dicts; in ``MonitorCore.tick``, with against without the learner, 1.4-1.8 µs
+    before, 0.17-0.25 called as :meth:`tick` with the floats."""
 
     def __init__(
         self,
@@ -742,24 +737,3 @@ class OnlineLearner:
             self.payload = None
         if self.collect:
             self.since += 1
-
-    def tick_held(
-        self, now: float, state: StepState, fresh: dict[str, float], cvsi: Cvsi | None, held: dict[str, float]
-    ) -> None:
-        """:meth:`tick` from what MonitorCore.tick has at hand: its StepState after the step,
-        the tick's accepted inputs ``fresh``, the class, the ``held`` decoded values."""
-        # get() without a default, then NaN: no float boxed for the default (4 a tick)
-        rl, rr = fresh.get("wheel_speed_rl"), fresh.get("wheel_speed_rr")
-        d, y = held.get("steering_wheel_angle"), held.get("yaw_rate")
-        self.tick(
-            now,
-            state.speed,
-            state.steering_wheel_angle,
-            state.yaw_rate,
-            state.lateral_accel,
-            _NAN if rl is None else rl,
-            _NAN if rr is None else rr,
-            cvsi in UNSTABLE,
-            _NAN if d is None else d,
-            _NAN if y is None else y,
-        )

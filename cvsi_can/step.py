@@ -588,7 +588,7 @@ class StepKernel:
         """Continue from ``state`` (the saved slot is left as it was)."""
         self._m.load(state)
 
-    # the state's values the shell reads every tick (io/diag.DiagOutput.tick, the stuck check)
+    # the state's values the shell reads every tick (the learner's call, the stuck check)
     @property
     def speed(self) -> float:
         return self._m.speed

@@ -465,10 +465,9 @@ def test_diag_sna_before_learning_and_bits_roundtrip(default_cfg: Config) -> Non
 def test_diag_frames_of_the_tick_path_equal_the_plain_encoding(default_cfg: Config) -> None:
     """OnlineLearner (frames every 10th tick, the body encoded once a window, the CRC from the
     body's and the counter's parts) gives the payloads of the plain path: learner_step, then
-    DiagEncoder.encode(diag_view(state)) with e2e_crc, on the same ticks — through the floats
-    entry and through the one MonitorCore calls (DiagOutput.tick)."""
+    DiagEncoder.encode(diag_view(state)) with e2e_crc, on the same ticks — through the entry
+    MonitorCore calls (OnlineLearner.tick, the floats)."""
     from cvsi_can.io.diag import DiagEncoder, DiagOutput
-    from cvsi_can.step import StepState
 
     found = diag_message(default_cfg)
     assert found is not None
@@ -476,9 +475,8 @@ def test_diag_frames_of_the_tick_path_equal_the_plain_encoding(default_cfg: Conf
     i_l = veh.steering_ratio * veh.wheelbase
     p = LearnerParams.from_config(default_cfg)
     plain, enc = LearnerState(), DiagEncoder(*found)
-    out = DiagOutput(default_cfg)
     floats = DiagOutput(default_cfg).learner
-    sent: list[tuple[bytes | None, bytes | None, bytes | None]] = []
+    sent: list[tuple[bytes | None, bytes | None]] = []
     t, k = 0.0, 0
     # curves (as _curves), then the yaw rate's sign wrong (a suspect bit: LearnState 3), a gap
     # before each part (the open window dropped)
@@ -492,18 +490,16 @@ def test_diag_frames_of_the_tick_path_equal_the_plain_encoding(default_cfg: Conf
             learner_step(plain, p, *args, False)
             expect = enc.encode(diag_view(plain)) if k % DIAG_EVERY == 0 else None
             floats.tick(*args, False, 0.0, 0.0)
-            state = StepState(speed=20.0, steering_wheel_angle=delta, yaw_rate=sign * yaw, lateral_accel=20.0 * yaw)
-            out.tick(t, state, {"wheel_speed_rl": rl, "wheel_speed_rr": rr}, None, {"yaw_rate": sign * yaw})
-            sent.append((expect, floats.payload, out.payload))
+            sent.append((expect, floats.payload))
             raised |= plain.suspects
             learnt = max(learnt, plain.k_updates)
             t += 0.01
             k += 1
         t += 0.5
     assert raised and learnt and plain.k_updates == 0, (raised, learnt)  # (K learnt, then withheld)
-    assert all(a == b == c for a, b, c in sent)
-    assert sum(1 for a, _, _ in sent if a is not None) == (k + DIAG_EVERY - 1) // DIAG_EVERY
-    assert len({a for a, _, _ in sent}) > 100  # the values and the counter moved
+    assert all(a == b for a, b in sent)
+    assert sum(1 for a, _ in sent if a is not None) == (k + DIAG_EVERY - 1) // DIAG_EVERY
+    assert len({a for a, _ in sent}) > 100  # the values and the counter moved
 
 
 def test_diag_crc_shortcut_is_e2e_crc_for_every_counter_and_an_old_cached_plan(default_cfg: Config) -> None:

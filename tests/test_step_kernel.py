@@ -21,19 +21,12 @@ import pytest
 from cvsi_can import classifier
 from cvsi_can.config import Config, load_config
 from cvsi_can.core import MonitorCore
+from cvsi_can.params import QUANTITIES
 from cvsi_can.step import StepContext, StepKernel, StepState, step_values
 from cvsi_can.types import Cvsi, Evidence, TickOutput
 
 NAN = math.nan
-INPUTS = (
-    "steering_wheel_angle",
-    "wheel_speed_fl",
-    "wheel_speed_fr",
-    "wheel_speed_rl",
-    "wheel_speed_rr",
-    "yaw_rate",
-    "lateral_accel",
-)
+INPUTS = QUANTITIES  # step_values' input order
 _EMPTY: frozenset[str] = frozenset()
 _YAW: frozenset[str] = frozenset(("yaw_rate",))
 

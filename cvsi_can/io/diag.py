@@ -329,10 +329,6 @@ class DiagOutput:
             enc.counter_parts if enc is not None else (0,),
             enc.length if enc is not None else 8,
         )
-        # ``tick`` is the compiled entry itself, not a method calling it: MonitorCore.tick then
-        # runs no interpreted code for the learner but the seal, once a window changed what
-        # CVSI_Diag carries (benchmarks/learner_tick.py: 1.23-1.35 µs a tick before, 0.36-0.47)
-        self.tick = self.learner.tick_held
 
     @property
     def state(self) -> LearnerState:
