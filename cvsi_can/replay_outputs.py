@@ -6,20 +6,22 @@ a time (the per-frame replay), and :meth:`ReplayOutputs.ticks`, a block of ticks
 (the vectorized replay).  The block writer builds the status lines of a whole block as one
 ASCII byte matrix — the tick stamps' digits by integer division, the payloads' hex in one
 ``bytes.hex`` call — since they are fixed-width whenever the block's second counts have one number of
-digits (always, but across a power of ten); the CSV rows are one %-format each (``repr`` per
-float, in C).
+digits (always, but across a power of ten); the CSV rows of a block are one orjson call
+(the same digits as ``repr``, :func:`_csv_rows`).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from itertools import chain
+from typing import Any
 
 import numpy as np
 
 from .io.diag import DiagOutput
 from .io.outputs import STDIO, OutputFile, OutputSet
-from .types import Cvsi, TickOutput
+from .types import TickOutput
 
 __all__ = ["CSV_EXTRA", "CSV_HEADER", "ReplayOutputs"]
 
@@ -30,8 +32,6 @@ CSV_HEADER = "time,speed,steering_wheel_angle,yaw_rate,lateral_accel,vch2,cvsi,v
 CSV_EXTRA = "sideslip_rate,evidence"
 
 _NAN = math.nan
-_CVSI_TEXT = {int(c): str(int(c)) for c in Cvsi}
-_CSV_ROW = "%s,%r,%r,%r,%r,%r,%s,%s,%r,%s\n"  # the float columns by repr (%r), as _fmt_float
 _ZERO = ord("0")
 
 
@@ -92,31 +92,83 @@ def _column(n: int, text: bytes) -> np.ndarray:
     return np.broadcast_to(np.frombuffer(text, dtype=np.uint8), (n, len(text)))
 
 
-def _csv_rows(stamps: list[str], outs: list[TickOutput]) -> str:
-    """The CSV rows of a block of ticks (byte for byte :meth:`ReplayOutputs.tick`'s): the
-    columns gathered per block, each row one %-format (``repr`` per float, in C), then every
-    ``nan`` field emptied at once (a NaN's repr is ``nan``; no other field after a comma starts so).
-    The ``repr`` of the six floats is most of the cost: ~0.45 µs each on this machine
-    (benchmarks/replay_throughput.py, ``csv us/tick``)."""
+def _csv_columns(outs: list[TickOutput]) -> tuple[list[Any], ...]:
+    """The CSV's columns of a block of ticks, in file order (the time column apart): the six
+    floats (NaN where unknown), ``cvsi`` (an int, None unless valid), ``valid`` and
+    ``evidence`` (ints)."""
     valid = [bool(o.valid) and o.cvsi is not None for o in outs]
-    cvsi = [
-        _CVSI_TEXT.get(int(o.cvsi), str(int(o.cvsi))) if v and o.cvsi is not None else ""
-        for o, v in zip(outs, valid, strict=True)
-    ]
-    rows = zip(
-        stamps,
-        map(float, [o.speed for o in outs]),
-        map(float, [o.steering_wheel_angle for o in outs]),
-        map(float, [o.yaw_rate for o in outs]),
-        map(float, [o.lateral_accel for o in outs]),
-        map(float, [_NAN if o.vch2 is None else o.vch2 for o in outs]),
-        cvsi,
-        ["1" if v else "0" for v in valid],
-        map(float, [o.sideslip_rate for o in outs]),
-        [str(int(o.evidence)) for o in outs],
-        strict=True,
+    return (
+        [o.speed for o in outs],
+        [o.steering_wheel_angle for o in outs],
+        [o.yaw_rate for o in outs],
+        [o.lateral_accel for o in outs],
+        [_NAN if o.vch2 is None else o.vch2 for o in outs],
+        [int(o.cvsi) if v and o.cvsi is not None else None for o, v in zip(outs, valid, strict=True)],
+        [1 if v else 0 for v in valid],
+        [o.sideslip_rate for o in outs],
+        [int(o.evidence) for o in outs],
     )
-    return "".join([_CSV_ROW % row for row in rows]).replace(",nan", ",")
+
+
+def _csv_rows(
+    log_us: np.ndarray,
+    stamps_m: np.ndarray | None,
+    speed: list[float],
+    steering_wheel_angle: list[float],
+    yaw_rate: list[float],
+    lateral_accel: list[float],
+    vch2: list[float],
+    cvsi: list[int | None],
+    valid: list[int],
+    sideslip_rate: list[float],
+    evidence: list[int],
+) -> str:
+    """The CSV rows of a block of ticks, byte for byte :meth:`ReplayOutputs.tick`'s (``repr``
+    per float, NaN as an empty field), written by orjson in one call.
+
+    ``repr`` of a full-precision double costs 0.9-1 µs on this machine, so six a tick were
+    5 µs (benchmarks/replay_throughput.py, ``csv us/tick``); orjson writes the same shortest
+    round-trip digits at ~50 ns a float.  The two spellings agree wherever ``1e-4 <= |x|``
+    (tests/test_replay.py checks random bit patterns over every exponent); the others — ``0 <
+    |x| < 1e-4``, where ``repr`` switches to an exponent and orjson does not, ±inf and NaN,
+    which orjson writes as ``null`` — go in as pre-formatted fragments.  The block is one flat
+    list, so orjson puts a comma between every two fields; the one place that must not have
+    one, a row's end, is inside a fragment: each row's last field (``evidence``, one digit),
+    the newline and the next row's stamp.  Measured per tick on the mix log: 0.6 µs, the
+    columns given (a ``str.replace`` of ``],[`` alone would cost 0.26)."""
+    import orjson  # (only the CSV needs it: 5 ms of start-up)
+
+    n = len(speed)
+    if not n:
+        return ""
+    fragment = orjson.Fragment
+    empty = fragment(b"")
+    a = np.array((speed, steering_wheel_angle, yaw_rate, lateral_accel, vch2, sideslip_rate), dtype=np.float64)
+    mag = np.abs(a)
+    odd = (mag < 1e-4) & (mag > 0) | (mag == np.inf)
+    cols: list[list[Any]] = a.tolist()  # (Python floats: an int must print as 3.0)
+    for c, r in zip(*np.nonzero(odd | np.isnan(a)), strict=True):
+        x = cols[c][r]
+        cols[c][r] = empty if x != x else fragment(repr(x).encode("ascii"))
+    if stamps_m is not None:
+        # row j's evidence digit, a newline and row j + 1's stamp, as one fixed-width byte row
+        w = stamps_m.shape[1] + 2
+        tail = np.empty((n, w), dtype=np.uint8)
+        tail[:, 0] = np.asarray(evidence, dtype=np.uint8) + _ZERO
+        tail[:, 1] = ord("\n")
+        tail[:-1, 2:] = stamps_m[1:]
+        flat = tail.tobytes()
+        ends = [fragment(flat[i : i + w]) for i in range(0, (n - 1) * w, w)]
+        ends.append(fragment(flat[(n - 1) * w : (n - 1) * w + 1]))
+        first = stamps_m[0].tobytes()
+    else:
+        stamps = [_stamp_text(t).encode("ascii") for t in log_us.tolist()]
+        ends = [fragment(b"%d\n%s" % (e, t)) for e, t in zip(evidence, stamps[1:], strict=False)]
+        ends.append(fragment(b"%d" % evidence[-1]))
+        first = stamps[0]
+    fields = zip(*cols[:5], [empty if c is None else c for c in cvsi], valid, cols[5], ends, strict=True)
+    text = orjson.dumps([fragment(first), *chain.from_iterable(fields)])  # [stamp,f,...,e\nstamp,...,e]
+    return (text[1:-1] + b"\n").decode("ascii")
 
 
 class ReplayOutputs:
@@ -166,7 +218,7 @@ class ReplayOutputs:
         if self.log is not None:
             self.log.write(self._status_block(log_us, stamps_m, payloads))
         if self.csv is not None:
-            self.csv.write(_csv_rows(_stamp_list(log_us, stamps_m), outs))
+            self.csv.write(_csv_rows(log_us, stamps_m, *_csv_columns(outs)))
         if self.on_tick is not None:
             on_tick = self.on_tick
             for t, out, payload in zip(log_us.tolist(), outs, payloads, strict=True):

@@ -699,3 +699,40 @@ def test_block_status_lines_equal_the_per_tick_lines(tmp_path: Path, start_us: i
     first = a.splitlines()[0]
     sec, frac = divmod(start_us, 1_000_000)
     assert first == f"({sec}.{frac:06d}) can0 3E0#{payloads[0].hex().upper()}"
+
+
+def test_block_csv_floats_are_repr_on_random_bit_patterns() -> None:
+    """The block CSV writes each float as ``repr`` does (its orjson fast path and the ``repr``
+    fallback for 0 < |x| < 1e-4 and ±inf), on random bit patterns over every exponent, each
+    power of ten's neighbours and the fallback's edges: the fast path is only trusted where
+    this holds."""
+    import numpy as np
+
+    from cvsi_can import replay_outputs as ro
+
+    rng = np.random.default_rng(15)
+    bits = rng.integers(0, 2**64 - 1, 120_000, dtype=np.uint64, endpoint=True)
+    x = bits.view(np.float64)
+    tens = 10.0 ** np.arange(-30, 30, dtype=np.float64)
+    near = np.concatenate((tens, np.nextafter(tens, 0), np.nextafter(tens, np.inf), -tens))
+    edges = np.array([1e-4, 1e-7, 5e-324, 1.7976931348623157e308, 0.0, -0.0, math.inf, -math.inf, math.nan, 3.0])
+    values = np.concatenate((x, near, edges)).tolist()
+    n = len(values) // 6 * 6
+    cols = [values[i:n:6] for i in range(6)]
+    m = len(cols[0])
+    log_us = 1_700_000_000_000_000 + np.arange(m, dtype=np.int64) * 10_000
+    evidence = [j % 5 for j in range(m)]
+    cvsi = [None if j % 3 else j % 7 - 1 for j in range(m)]
+    texts = [
+        ro._csv_rows(log_us, ro.stamp_matrix(log_us), *cols[:5], cvsi, [j % 2 for j in range(m)], cols[5], evidence),
+        ro._csv_rows(log_us, None, *cols[:5], cvsi, [j % 2 for j in range(m)], cols[5], evidence),  # (no matrix)
+    ]
+    assert texts[0] == texts[1]
+    rows = texts[0].split("\n")
+    assert rows[-1] == "" and len(rows) == m + 1
+    for j, row in enumerate(rows[:-1]):
+        want = [ro._fmt_float(cols[c][j]) for c in range(6)]
+        got = row.split(",")
+        assert got[0] == ro._stamp_text(int(log_us[j])) and got[9] == str(evidence[j])
+        assert got[6:8] == ["" if cvsi[j] is None else str(cvsi[j]), str(j % 2)]
+        assert [*got[1:6], got[8]] == want, (j, row)
