@@ -25,7 +25,11 @@ truth tick at or before ``t``):
 * **false unstable alarm** — an output of −1, 4 or 5 while the truth class is available and none of them,
   except within ``grace_before`` before a truly unstable tick or ``grace_after`` after one
   (the output may lead the onset a little and lags the recovery by its filters).  Counted in
-  ticks and in events (runs of consecutive alarm ticks).
+  ticks and in events (runs of consecutive alarm ticks).  On a sine with dwell that fails
+  FMVSS 126's lateral stability, the ticks from the completion of steer (COS) to COS + 1.75 s
+  where the car still yaws by ψ̇_thr are truly unstable too: that yaw, with the wheel
+  straight, is what the standard fails the run for (the car yawing without steering input,
+  the straight run's −1), whether or not the secant truth diverges (the 4 A runs: it does not).
 * **detection delay** — from the onset (the truth's first *diverging* tick: past the
   effective critical speed, rear axle sliding, or a µ-split yaw) to the first unstable
   output at or after ``onset − grace_before``; missed if none within ``detect_window``.
@@ -239,9 +243,15 @@ class Score:
         return self.ticks / self.rate / 3600.0
 
     @property
+    def fmvss_failed(self) -> bool:
+        """A sine with dwell that fails FMVSS 126's lateral-stability criteria."""
+        return self.fmvss is not None and not self.fmvss.stable
+
+    @property
     def unstable_drive(self) -> bool:
-        """The car really became unstable on this drive (the truth diverged)."""
-        return self.onset is not None
+        """The car really became unstable on this drive: the truth diverged, or (a sine with
+        dwell, scored by FMVSS 126's own criteria) it failed the standard's lateral stability."""
+        return self.onset is not None or self.fmvss_failed
 
     def precision(self, c: int) -> float:
         i = CLASSES.index(c)
@@ -360,13 +370,22 @@ def _first_at_or_after(t: FloatArray, mask: BoolArray, start: float) -> float | 
     return float(t[hit[0]]) if hit.size else None
 
 
-def events(outputs: Outputs, truth: Truth, config: Config, *, grace: float = 0.2) -> list[Event]:
-    """Runs of consecutive unstable outputs, each described (see :class:`Event`)."""
+def events(
+    outputs: Outputs,
+    truth: Truth,
+    config: Config,
+    *,
+    grace: float = 0.2,
+    truly_unstable: BoolArray | None = None,
+) -> list[Event]:
+    """Runs of consecutive unstable outputs, each described (see :class:`Event`);
+    ``truly_unstable``: the truth's unstable ticks as :func:`score` counts them (default
+    ``truth.unstable``)."""
     out_u = np.isin(outputs.cvsi, _UNSTABLE)
     rate = config.loop.rate
     j = np.clip(np.floor((outputs.time - truth.time[0]) * rate + 1e-6).astype(np.int64), 0, len(truth) - 1)
     true_beta_rate = np.gradient(truth.beta, 1.0 / rate) if len(truth) > 1 else np.zeros(len(truth))
-    true_u = truth.unstable
+    true_u = truth.unstable if truly_unstable is None else truly_unstable
     g = math.ceil(grace * rate)
     # the core's episodes (cvsi_can.events) where the runner collected them: the same runs,
     # described in the product's own terms; else described here from the classes alone
@@ -449,6 +468,15 @@ def score(
     qs_agree_tol = float(np.mean(tol[qs])) if qs.any() else math.nan
 
     true_u = truth.unstable
+    if fmvss is not None and not fmvss.stable and flag_window is not None:
+        # the standard's failure: the yaw persisting after the completion of steer (module doc)
+        cos = flag_window[1] - FMVSS_WINDOW
+        true_u = true_u | (
+            (truth.time >= cos - 1e-9)
+            & (truth.time <= flag_window[1] + 1e-9)
+            & (np.abs(truth.yaw_rate) >= config.classifier.yaw_rate_threshold)
+            & (truth.cvsi != NOT_AVAILABLE)
+        )
     # near a truly unstable tick an unstable output is not false: dilate the truth in time
     near = true_u.copy()
     for a, b in _runs(true_u):
@@ -518,7 +546,9 @@ def score(
         reference_beta_delay=ref_beta_delay,
         flagged=flagged,
         fmvss=fmvss,
-        events=tuple(events(Outputs(t, out, *_trim(outputs, keep)), truth, config, grace=grace_before)),
+        events=tuple(
+            events(Outputs(t, out, *_trim(outputs, keep)), truth, config, grace=grace_before, truly_unstable=true_u)
+        ),
     )
 
 
@@ -1006,6 +1036,17 @@ OVERSTEER_LIMIT_NOTE = (
 )
 
 
+def _by_scenario(some: Sequence[Score], of: Sequence[Score]) -> str:
+    """ "sine-dwell 11 of 11, lift-off 1 of 6": how many of each scenario's drives, most first."""
+    n: dict[str, int] = {}
+    total: dict[str, int] = {}
+    for s in of:
+        total[s.scenario] = total.get(s.scenario, 0) + 1
+    for s in some:
+        n[s.scenario] = n.get(s.scenario, 0) + 1
+    return ", ".join(f"{k} {v} of {total[k]}" for k, v in sorted(n.items(), key=lambda kv: (-kv[1], kv[0])))
+
+
 def _whole_ms(x: float) -> int:
     return round(1000.0 * x)
 
@@ -1050,7 +1091,7 @@ def criteria(
     late = [s for s in spins if s.beta_delay is not None and _whole_ms(s.beta_delay) > _whole_ms(spin_delay)]
     fig = f"{len(spins)} drives: {_fmt_ms(delays)}" + (f", {len(missed)} missed" if missed else "")
     if late:
-        fig += f", {len(late)} later than {spin_delay * 1000:.0f} ms"
+        fig += f", {len(late)} later than {spin_delay * 1000:.0f} ms ({_by_scenario(late, spins)})"
     out.append(
         Criterion(
             "spin / break-away / brake-in-turn flagged after abs(β) > 5°",
@@ -1065,11 +1106,7 @@ def criteria(
             "… and always before abs(β) > 10°",
             "every drive",
             f"{len(spins) - len(after10)} of {len(spins)}"
-            + (
-                " (late or missed: " + ", ".join(f"{s.scenario} seed {s.seed}" for s in after10[:5]) + ")"
-                if after10
-                else ""
-            ),
+            + (f" (late or missed: {_by_scenario(after10, spins)})" if after10 else ""),
             "no data" if not spins else ("met" if not after10 else "not met"),
         )
     )
@@ -1185,8 +1222,9 @@ def trust_table(scores: Sequence[Score]) -> str:
     for name, ss in groups.items():
         stable = [s for s in ss if not s.unstable_drive]
         unstable = [s for s in ss if s.unstable_drive]
-        onset_d = [s.detection_delay for s in unstable if s.detection_delay is not None]
-        missed = len(unstable) - len(onset_d)
+        diverged = [s for s in unstable if s.onset is not None]  # an FMVSS failure alone has no onset
+        onset_d = [s.detection_delay for s in diverged if s.detection_delay is not None]
+        missed = len(diverged) - len(onset_d)
         beta = [s for s in unstable if s.beta_flag_time is not None and s.scenario in SPIN_SCENARIOS]
         beta_d = [s.beta_delay for s in beta if s.beta_delay is not None]
         ref_d = [s.reference_beta_delay for s in beta if s.reference_beta_delay is not None]
@@ -1200,7 +1238,7 @@ def trust_table(scores: Sequence[Score]) -> str:
             if stable
             else "–",
             str(sum(s.false_alarm_ticks for s in unstable)) if unstable else "–",
-            (_median_max(onset_d) + (f", {missed} missed" if missed else "")) if unstable else "–",
+            (_median_max(onset_d) + (f", {missed} missed" if missed else "")) if diverged else "–",
             (_median_max(beta_d) + (f", {len(beta) - len(beta_d)} missed" if len(beta_d) < len(beta) else ""))
             if beta
             else "–",

@@ -225,3 +225,29 @@ def test_a_brake_in_turn_spin_is_flagged_within_150ms_of_5_degrees_sideslip() ->
     assert s.onset is not None and s.beta_delay is not None
     assert s.beta_delay <= 0.150
     assert s.flagged_before_spin
+
+
+def test_a_sine_with_dwell_failing_fmvss_126_is_scored_by_the_standard() -> None:
+    """A sine with dwell is scored by FMVSS 126's own criteria: a run that fails its lateral
+    stability (here 42 % of the peak yaw rate 1 s after the completion of steer, COS = 3 s) is
+    no stable drive even where the secant truth never diverges, and an unstable output while
+    the car still yaws after COS (the yaw the standard fails it for) is no false tick.  One
+    before COS still is; on a run that passes, every one is."""
+    from cvsi_can.sim.fmvss import Fmvss126
+
+    n = 500
+    truth = dataclasses.replace(_truth([0] * n, [1.0] * n, [False] * n), steering_wheel_angle=np.zeros(n))
+    failing = Fmvss126(-0.6, 0.42, 0.1, 1.9, False, False, 4.0)
+    passing = Fmvss126(-0.6, -0.12, 0.0, 1.7, False, True, 3.5)
+    window = (1.0, 3.0 + 1.75)
+    after = [0] * 320 + [-1] * 30 + [0] * (n - 350)  # −1 from COS + 0.2 s
+    before = [0] * 200 + [-1] * 10 + [0] * (n - 210)  # −1 in the first lobe, 1 s before COS
+    s = score(truth, _outputs(after), CFG, fmvss=failing, flag_window=window)
+    assert s.unstable_drive and s.fmvss_failed and s.onset is None
+    assert s.false_alarm_ticks == 0 and s.flagged
+    assert score(truth, _outputs(before), CFG, fmvss=failing, flag_window=window).false_alarm_ticks == 10
+    p = score(truth, _outputs(after), CFG, fmvss=passing, flag_window=window)
+    assert not p.unstable_drive and p.false_alarm_ticks == 30
+    # where the car no longer yaws by ψ̇_thr the standard's failure is over: false again
+    calm = dataclasses.replace(truth, yaw_rate=np.where(truth.time >= 3.0, 0.05, 0.3))
+    assert score(calm, _outputs(after), CFG, fmvss=failing, flag_window=window).false_alarm_ticks == 30
