@@ -67,6 +67,8 @@ STRICTNESS_KEYS = (
     ("classifier", "sideslip_confirm"),
     ("classifier", "envelope_limit"),
     ("classifier", "envelope_sideslip"),
+    ("classifier", "straight_yaw_time"),
+    ("classifier", "straight_yaw_ratio"),
 )
 LOOSER, TIGHTER = 0.6, 1.5
 

@@ -36,7 +36,11 @@ Guards (why each exists, details in docs/theory.md):
 * **divergence test** — the fast path of a spin with the steering held: the yaw beyond every
   neutral-steer reference, still growing, the body sliding: break-away before q gets there
   (while the car brakes, on ψ̇ + τ_f·ψ̈ and with ``confirmed_dwell``, as the µ-split path);
-* **µ-split fast path** — −1 confirmed by the kinematics needs only ``confirmed_dwell``.
+* **µ-split fast path** — −1 confirmed by the kinematics needs only ``confirmed_dwell``;
+* **persistent yaw** — the yaw the last steering input built, still at ``straight_yaw_ratio``
+  of its peak ``straight_yaw_time`` after the wheel came straight: −1 without kinematic
+  confirmation and while it falls (a stable car's yaw mode would have let it die out; FMVSS 126's
+  failure of a sine with dwell).
 """
 
 from __future__ import annotations
@@ -154,6 +158,8 @@ class ClassifierConstants:
         self.excitation_floor: Final[float] = float(params.excitation_floor)
         self.unstable_yaw_rate_margin: Final[float] = float(params.unstable_yaw_rate_margin)
         self.recovery_yaw_acceleration: Final[float] = float(params.recovery_yaw_acceleration)
+        self.straight_yaw_time: Final[float] = float(params.straight_yaw_time)
+        self.straight_yaw_ratio: Final[float] = float(params.straight_yaw_ratio)
         self.divergence_yaw_acceleration: Final[float] = float(params.divergence_yaw_acceleration)
         self.mu_split_acceleration: Final[float] = float(params.mu_split_acceleration)
         self.unstable_dwell: Final[float] = float(params.unstable_dwell)
@@ -185,7 +191,17 @@ def classifier_constants(params: ClassifierParams) -> ClassifierConstants:
 class ClassifierState(Record):
     """What the decision logic remembers between ticks (immutable; see :mod:`cvsi_can.record`)."""
 
-    _fields = ("cvsi", "held", "cornering", "pending", "candidate", "measured", "yaw_acceleration")
+    _fields = (
+        "cvsi",
+        "held",
+        "cornering",
+        "pending",
+        "candidate",
+        "measured",
+        "yaw_acceleration",
+        "yaw_peak",
+        "straight_time",
+    )
 
     def __init__(
         self,
@@ -196,6 +212,8 @@ class ClassifierState(Record):
         candidate: Cvsi | None = None,
         measured: float = math.nan,
         yaw_acceleration: float = math.nan,
+        yaw_peak: float = math.nan,
+        straight_time: float = 0.0,
     ) -> None:
         self.cvsi: Final[Cvsi | None] = cvsi  # reported class
         self.held: Final[Cvsi] = held  # last stable class, held while excitation is low
@@ -204,6 +222,8 @@ class ClassifierState(Record):
         self.candidate: Final[Cvsi | None] = candidate  # last class before the dwell (the hysteresis reference)
         self.measured: Final[float] = measured  # last measured yaw rate (the recovery guard's rate of change)
         self.yaw_acceleration: Final[float] = yaw_acceleration  # its rate of change, low-passed (rad/s²)
+        self.yaw_peak: Final[float] = yaw_peak  # largest |ψ̇| since ψ̇ last changed sign (the persistent-yaw test)
+        self.straight_time: Final[float] = straight_time  # how long (s) the steering wheel has been straight
 
 
 def _band(q: float, params: ClassifierConstants) -> int:
@@ -440,6 +460,8 @@ class Classifier:
         self.candidate = CVSI_NOT_AVAILABLE  # last class before the dwell (the hysteresis reference)
         self.measured = _NAN  # last measured yaw rate (the recovery guard's rate of change)
         self.yaw_acceleration = _NAN  # its rate of change, low-passed (rad/s²)
+        self.yaw_peak = _NAN  # largest |ψ̇| since ψ̇ last changed sign (the persistent-yaw test)
+        self.straight_time = 0.0  # how long (s) the steering wheel has been straight
         # the last tick's outputs
         self.q = _NAN
         self.vch2 = _NAN
@@ -454,6 +476,8 @@ class Classifier:
         self.candidate = cvsi_code(state.candidate)
         self.measured = state.measured
         self.yaw_acceleration = state.yaw_acceleration
+        self.yaw_peak = state.yaw_peak
+        self.straight_time = state.straight_time
 
     def copy_from(self, other: Classifier) -> None:
         """The state (the last tick's outputs are not state)."""
@@ -464,6 +488,8 @@ class Classifier:
         self.candidate = other.candidate
         self.measured = other.measured
         self.yaw_acceleration = other.yaw_acceleration
+        self.yaw_peak = other.yaw_peak
+        self.straight_time = other.straight_time
 
     def snapshot(self) -> ClassifierState:
         held = cvsi_of(self.held)
@@ -476,6 +502,8 @@ class Classifier:
             cvsi_of(self.candidate),
             self.measured,
             self.yaw_acceleration,
+            self.yaw_peak,
+            self.straight_time,
         )
 
     def _not_available(self) -> int:
@@ -487,6 +515,8 @@ class Classifier:
         self.candidate = CVSI_NOT_AVAILABLE
         self.measured = _NAN
         self.yaw_acceleration = _NAN
+        self.yaw_peak = _NAN
+        self.straight_time = 0.0
         self.q = _NAN
         self.vch2 = _NAN
         self.transient = False
@@ -533,6 +563,15 @@ class Classifier:
         elif not _isfinite(self.measured):
             acc = _NAN
         braking = _isfinite(longitudinal_accel) and abs(longitudinal_accel) >= params.mu_split_acceleration
+        # the persistent-yaw test's memory: the peak of the yaw the last steering input built (the
+        # largest |ψ̇| while the wheel was turned, since ψ̇ last changed sign), and how long the
+        # steering wheel has been straight
+        peak = self.yaw_peak
+        if not _isfinite(peak) or not _isfinite(self.measured) or meas * self.measured <= 0.0:
+            peak = abs(meas) if cornering else 0.0
+        elif cornering and abs(meas) > peak:
+            peak = abs(meas)
+        straight_time = 0.0 if cornering else self.straight_time + dt
         lead = filter_lag * acc if (braking and _isfinite(acc) and _isfinite(filter_lag)) else 0.0
 
         dynamic = params.dynamic and _isfinite(reference)
@@ -602,6 +641,25 @@ class Classifier:
                 and sign * (meas + lead) - demand >= params.unstable_yaw_rate_margin
                 and sign * acc >= params.divergence_yaw_acceleration
             )
+        # Persistent yaw: with the wheel straight nothing steers the yaw back; a stable car's dies out
+        # by its own yaw mode (2/a1 = 0.29 s for Table 1 at 80 km/h: 3 % of its peak after 1 s).  The
+        # yaw the last steering input built, still at straight_yaw_ratio of its peak then after
+        # straight_yaw_time, is held by the axles (both saturated, the car drifting): it yaws without
+        # steering input, the straight run's −1 — what FMVSS 126 fails a sine with dwell for (its 4 A
+        # runs: 42 % of the peak 1.0 s after the steer, the secant truth never past its limit).
+        # Measured over that time, not as a rate: the lags of a manoeuvre last 0.1-0.25 s, and in the
+        # first 0.5 s a run that passes (27 %) decays as one that fails (37 %) does.  It stands without
+        # kinematic confirmation and while the yaw falls (its evidence is the persistence itself, over
+        # a second), never against a yaw sensor the wheels contradict, and only for a yaw no larger
+        # than that peak (one that grows on a straight wheel is a new yaw, for the tests above: a
+        # µ-split, a slow spin).
+        persistent = (
+            params.straight_yaw_time > 0.0
+            and not cornering
+            and straight_time >= params.straight_yaw_time - 1e-9
+            and params.straight_yaw_ratio * peak <= abs(meas) <= peak
+            and evidence != EVIDENCE_CONTRADICTED
+        )
         # a slide: the body turns away from its path (|β| growing) at a yaw rate that means something
         # (ψ̇_thr: below it the direction the excess is measured in is barely defined), and its yaw
         # is not being caught
@@ -611,9 +669,11 @@ class Classifier:
             and abs(meas + lead) >= params.yaw_rate_threshold
             and not yaw_restored
         )
+        persistent = persistent and candidate == _STRAIGHT_UNSTABLE
         if (
             cvsi_unstable(candidate)
             and not strong
+            and not persistent
             and (evidence == EVIDENCE_CONTRADICTED or (evidence == EVIDENCE_NONE and not sliding))
         ):
             # the model says unstable, the kinematics say the car follows its path: the yaw lags
@@ -634,7 +694,7 @@ class Classifier:
             transient = False
         if cvsi_unstable(candidate) and not current_unstable:
             # (on the low-passed yaw acceleration: a single quantisation step cannot end the hold)
-            recovering = yaw_restored
+            recovering = yaw_restored and not persistent
             if recovering or (dynamic and not settled and not strong):
                 candidate = current if current != CVSI_NOT_AVAILABLE else held
                 transient = True
@@ -675,6 +735,8 @@ class Classifier:
         self.candidate = candidate
         self.measured = meas
         self.yaw_acceleration = acc
+        self.yaw_peak = peak
+        self.straight_time = straight_time
         self.q = q
         self.vch2 = vch2
         self.transient = transient

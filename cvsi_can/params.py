@@ -232,6 +232,28 @@ class ClassifierParams:
             (0.0, 100.0),
         ),
     )
+    straight_yaw_time: float = field(
+        default=1.0,
+        metadata=meta(
+            "persistent yaw: with the steering wheel straight for this long, the yaw the last steering input "
+            "built, still at straight_yaw_ratio of its peak and unexplained by psi_thr, is the car yawing without "
+            "steering input, -1, even while it falls and without kinematic confirmation (a stable car's yaw dies "
+            "out with its yaw mode, 2/a1 = 0.29 s for Table 1 at 80 km/h; FMVSS 126 judges it 1.0 s after the "
+            "steer ends); 0 = off",
+            "s",
+            (0.0, 10.0),
+        ),
+    )
+    straight_yaw_ratio: float = field(
+        default=0.35,
+        metadata=meta(
+            "persistent yaw: the share of its peak (the largest |yaw rate| while the wheel was turned, since the "
+            "yaw last changed sign) the yaw rate must still have after straight_yaw_time on a straight wheel "
+            "(FMVSS 126: at most 35 % 1.0 s after the completion of steer; a linear Table 1 car at 80 km/h: 3 %)",
+            "",
+            (0.0, 1.0),
+        ),
+    )
     sideslip_rate_confirm: float = field(
         default=0.04,
         metadata=meta(

@@ -732,3 +732,36 @@ def test_a_spin_braking_in_a_turn_is_flagged_as_the_true_yaw_passes_the_neutral_
     assert unstable(run_core(inputs))[0] > t0
     assert fast - crossing <= CP.confirmed_dwell + 2.5 * TICK, (crossing, fast)
     assert slow - fast >= CP.unstable_dwell - CP.confirmed_dwell, (fast, slow)
+
+
+@pytest.mark.parametrize(("tau", "flagged"), [(1.4, True), (0.8, False), (0.3, False)])
+def test_a_yaw_that_outlasts_a_straight_wheel_is_the_straight_run_unstable_class(tau: float, flagged: bool) -> None:
+    """Out of a hard left turn at 20 m/s the wheel comes back to straight at 1.2 s while the
+    body slides (it turns 0.2 rad/s faster than its path, then less and less, then not at all).
+    A stable car's yaw then dies out by its own yaw mode (2/a1 = 0.26 s for Table 1 here); one
+    that decays with τ = 1.4 s — 49 % of its peak 1 s later, as the 4 A sine with dwell that
+    fails FMVSS 126 with 42 % — is held by its axles: the car yaws without steering input, −1,
+    although its yaw falls (at 0.16-0.3 rad/s², beyond ``recovery_yaw_acceleration``) and the
+    kinematics no longer see a slide.  Without ``straight_yaw_time`` it is not flagged; the yaw
+    of τ = 0.8 s (29 % after 1 s: a sine with dwell that passes) and 0.3 s (a lane change) is
+    never flagged."""
+    v, r0, t_s = 20.0, 0.45, 1.2
+    d0 = r0 / model.yaw_rate_gain(P, v)
+
+    def delta(t: float) -> float:
+        return d0 * min(1.0, max(0.0, (t_s - t) / 0.2))
+
+    def yaw(t: float) -> float:
+        return r0 if t < t_s else r0 * math.exp(-(t - t_s) / tau)
+
+    def lateral_accel(t: float) -> float:
+        excess = 0.0 if t < 1.0 else 0.2 if t < t_s else 0.2 * max(0.0, 1.0 - (t - t_s) / 0.5)
+        return v * (yaw(t) - excess)
+
+    inputs = _synthetic(3.5, v, delta, yaw, lateral_accel=lateral_accel)
+    alarms = unstable(run_core(inputs))
+    assert bool(alarms) is flagged
+    if flagged:
+        # the wheel is straight (|δst| < 5°) from about 1.15 s: 1 s later, and the dwell
+        assert 2.1 < alarms[0] < 2.3, alarms[0]
+        assert unstable(run_core(inputs, dataclasses.replace(CP, straight_yaw_time=0.0))) == []
