@@ -222,7 +222,7 @@ class ClassifierState(Record):
         self.candidate: Final[Cvsi | None] = candidate  # last class before the dwell (the hysteresis reference)
         self.measured: Final[float] = measured  # last measured yaw rate (the recovery guard's rate of change)
         self.yaw_acceleration: Final[float] = yaw_acceleration  # its rate of change, low-passed (rad/s²)
-        self.yaw_peak: Final[float] = yaw_peak  # largest |ψ̇| since ψ̇ last changed sign (the persistent-yaw test)
+        self.yaw_peak: Final[float] = yaw_peak  # peak |ψ̇| while the wheel was turned, since ψ̇ changed sign
         self.straight_time: Final[float] = straight_time  # how long (s) the steering wheel has been straight
 
 
@@ -460,7 +460,7 @@ class Classifier:
         self.candidate = CVSI_NOT_AVAILABLE  # last class before the dwell (the hysteresis reference)
         self.measured = _NAN  # last measured yaw rate (the recovery guard's rate of change)
         self.yaw_acceleration = _NAN  # its rate of change, low-passed (rad/s²)
-        self.yaw_peak = _NAN  # largest |ψ̇| since ψ̇ last changed sign (the persistent-yaw test)
+        self.yaw_peak = _NAN  # peak |ψ̇| while the wheel was turned, since ψ̇ changed sign
         self.straight_time = 0.0  # how long (s) the steering wheel has been straight
         # the last tick's outputs
         self.q = _NAN
