@@ -154,6 +154,16 @@ class Timeline:
     def map_array(self, ts_us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Vectorized :meth:`map`: (replay times, offset in force before each frame)."""
         n = ts_us.shape[0]
+        if n and self.last is None:
+            self.last = int(ts_us[0])  # (as map() takes the first frame)
+        if n and self.last is not None and 0 <= int(ts_us[0]) + self.offset - self.last <= self.max_gap_us:
+            # the usual block: in time order and without a gap, each frame at its own time in
+            # the current stretch (4 passes over the block instead of ~12)
+            step = ts_us[1:] - ts_us[:-1]
+            if n == 1 or (int(step.min()) >= 0 and int(step.max()) <= self.max_gap_us):
+                eff = ts_us + self.offset
+                self.last = int(eff[-1])
+                return eff, np.broadcast_to(np.int64(self.offset), (n,))
         eff = np.empty(n, dtype=np.int64)
         off = np.empty(n, dtype=np.int64)
         j = self.max_gap_us
@@ -479,7 +489,7 @@ def _run_per_frame(eng: _Engine, frames: Iterable[tuple[bytes | None, Frame]]) -
 class _Held:
     """Accepted samples of one quantity from one block, in time order."""
 
-    t_us: np.ndarray  # to place the samples among the ticks
+    t_us: np.ndarray  # to place the samples among the ticks (replay clock, as the frames')
     t: list[float]  # as lists, converted once: MonitorCore.hold_values takes them per tick
     v: list[float]
     done: int = -1  # index of the latest sample already given to the core
@@ -491,10 +501,17 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
     dec = core.decoder
     tl = eng.timeline
     outputs = eng.outputs
-    keys = np.fromiter(sorted(eng.relevant_keys), dtype=np.int64, count=len(eng.relevant_keys))
+    relevant = sorted(eng.relevant_keys)
     out_key = eng.out_id | (1 << 32 if eng.out_ext else 0)
     diag_watch = eng.diag_watch
     diag_key = -1 if diag_watch is None else diag_watch.can_id | (1 << 32 if diag_watch.extended else 0)
+    # the rows of the profile's keys, then of the output ID, then of CVSI_Diag's, in one look-up
+    # per block (each its own look-up where they share a key)
+    watched = [out_key] + ([diag_key] if diag_watch is not None else [])
+    one_lookup = len(set(relevant + watched)) == len(relevant) + len(watched) and len(relevant) + 2 < 255
+    n_rel = len(relevant)
+    keys = np.asarray(relevant + watched if one_lookup else relevant, dtype=np.int64)
+    rel_keys = keys[:n_rel]
     offset = 0
     for ch in chunks:
         s.blank_lines += ch.blank_lines
@@ -511,14 +528,19 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
         if eng.t0 is None:
             eng.t0 = int(eff[0])
         s.frames += n
-        flags = ch.flags
-        special = (flags & (F_ERR | F_RTR)) != 0
-        row_key = ch.keys
-        relevant = ch.rows_with_keys(keys)
-        s.relevant += int(relevant.sum())
+        rows, group = ch.key_groups(keys)
+        if one_lookup:
+            of_rel = group < n_rel
+            rel, rel_group = rows[of_rel], group[of_rel]
+            on_out = rows[group == n_rel]
+            on_diag = rows[group == n_rel + 1] if diag_watch is not None else rows[:0]
+        else:
+            rel, rel_group = rows, group
+            on_out = ch.key_groups(np.array([out_key], dtype=np.int64))[0]
+            on_diag = ch.key_groups(np.array([diag_key], dtype=np.int64))[0] if diag_watch is not None else rows[:0]
+        s.relevant += int(rel.size)
         if len(s.ids) < MAX_IDS_SEEN:
             s.see_ids(ch.data_keys().tolist())
-        on_out = np.flatnonzero((row_key == out_key) & ~special)
         s.output_frames += int(on_out.size)
         if on_out.size:
             foreign = on_out[~eng.watch.status_rows(ch.payload_rows(on_out), ch.length[on_out])]
@@ -527,7 +549,6 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
                 if s.first_foreign_us is None:
                     s.first_foreign_us = int(ch.ts_us[foreign[0]])
         if diag_watch is not None:
-            on_diag = np.flatnonzero((row_key == diag_key) & ~special)
             s.diag_frames += int(on_diag.size)
             if on_diag.size:
                 foreign = on_diag[~diag_watch.status_rows(ch.payload_rows(on_diag), ch.length[on_diag])]
@@ -535,24 +556,44 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
                     s.foreign_diag += int(foreign.size)
                     if s.first_foreign_diag_us is None:
                         s.first_foreign_diag_us = int(ch.ts_us[foreign[0]])
-        s.error_frames += int(((flags & F_ERR) != 0).sum())
-        s.remote_frames += int(((flags & F_RTR) != 0).sum())
+        if ch.plain:  # a uniform block: data frames only
+            spec_rows = rows[:0]
+        else:
+            flags = ch.flags
+            s.error_frames += int(np.count_nonzero(flags & F_ERR))
+            s.remote_frames += int(np.count_nonzero(flags & F_RTR))
+            spec_rows = np.flatnonzero(flags & (F_ERR | F_RTR))
 
-        # decode the profile's frames per (ID, extended), in time order within each
+        # decode the profile's frames per (ID, extended), in time order within each; a
+        # quantity's samples keep the replay times of their frames (integers: placed among the
+        # ticks as the per-frame path feeds them), and the quantities of one message that kept
+        # every frame share one list of their times
         held: list[tuple[str, _Held]] = []
-        rel = np.flatnonzero(relevant)
         if rel.size:
-            key = row_key[rel]
-            pay = ch.payload_rows(rel)  # only the profile's rows are decoded from hex
-            for k in _unique(key).tolist():
-                sel = key == k
-                rows = rel[sel]
-                t_f = eff[rows].astype(np.float64) / 1e6
-                res = dec.decode_arrays(int(k & 0xFFFFFFFF), t_f, pay[sel], bool(k >> 32), lengths=ch.length[rows])
-                for q, (tq, vq) in res.items():
-                    if tq.size:
-                        held.append((q, _Held(np.rint(tq * 1e6).astype(np.int64), tq.tolist(), vq.tolist())))
-        spec_rows = np.flatnonzero(special)
+            words = ch.payload_words(rel)  # only the profile's rows are decoded from hex
+            one_length = ch.plain  # (a uniform block: every frame of one length)
+            for i, k in enumerate(rel_keys.tolist()):
+                at = np.flatnonzero(rel_group == i)
+                if not at.size:
+                    continue
+                rows_k = rel[at]
+                eff_k = eff[rows_k]
+                t_k = eff_k / 1e6
+                res = dec.decode_words(
+                    k & 0xFFFFFFFF,
+                    bool(k >> 32),
+                    t_k,
+                    words[at],
+                    int(ch.length[0]) if one_length else ch.length[rows_k],
+                )
+                t_list: list[float] | None = None
+                for q, kept, vq in res:
+                    if kept is None:
+                        if t_list is None:
+                            t_list = t_k.tolist()
+                        held.append((q, _Held(eff_k, t_list, vq.tolist())))
+                    elif vq.size:
+                        held.append((q, _Held(eff_k[kept], t_k[kept].tolist(), vq.tolist())))
 
         # ticks strictly before the block's last frame: all their frames are in this block or earlier
         last_eff = int(eff[-1])

@@ -283,6 +283,15 @@ def _vectorized(p: Path, chunk: int, skip_bad: bool, bad: BadLines | None) -> li
         wanted = np.array([*key[::2].tolist(), 0x7FF, 0x123 | 1 << 32, 5 << 32, -1], dtype=np.int64)
         assert np.array_equal(c.rows_with_keys(wanted), np.isin(key, wanted) & data)
         assert c.data_keys().tolist() == sorted(set(key[data].tolist()))
+        # key_groups: the same rows, each with the index of its key (distinct keys, any order)
+        distinct = np.array(list(dict.fromkeys(wanted.tolist()))[::-1], dtype=np.int64)
+        rows, group = c.key_groups(distinct)
+        assert rows.tolist() == np.flatnonzero(np.isin(key, distinct) & data).tolist()
+        assert distinct[group].tolist() == key[rows].tolist()
+        assert group.dtype == (np.uint8 if distinct.size < 255 else np.intp)
+        assert c.key_groups(distinct[:0])[0].size == 0
+        words = c.payload_words(some)
+        assert words.dtype == np.dtype("<u8") and np.array_equal(words.view(np.uint8).reshape(-1, 8), part)
         for i in range(len(c)):
             out.append((int(c.line_no[i]), c.raw(i), c.frame(i)))
     return out

@@ -345,6 +345,50 @@ def test_decode_arrays_matches_decode(seqs: list[list[tuple[float, bytes]]]) -> 
     assert many.decode_arrays(0x7FF, np.zeros(1), np.zeros((1, 8), np.uint8)) == {}
 
 
+@settings(max_examples=40, deadline=None)
+@given(seqs=st.lists(frame_sequences(), min_size=1, max_size=3), one_length=st.booleans())
+def test_decode_words_is_decode_arrays_on_words(seqs: list[list[tuple[float, bytes]]], one_length: bool) -> None:
+    cfg = load_config(None, "default")
+    by_arrays, by_words = Decoder(cfg), Decoder(cfg)
+    fid = 0x130
+    base = 0.0
+    for seq in seqs:
+        if one_length:  # (the replay's uniform blocks: one length for every frame)
+            seq = [(t, d) for t, d in seq if len(d) == 8] or [(0.0, frame("ESP_Sensors", 0, YawRate=1.0)[1])]
+        ts = np.array([base + t for t, _ in seq])
+        payloads = np.zeros((len(seq), 8), np.uint8)
+        lengths = np.array([len(d) for _, d in seq])
+        for k, (_t, d) in enumerate(seq):
+            payloads[k, : len(d)] = np.frombuffer(d, np.uint8)
+        want = by_arrays.decode_arrays(fid, ts, payloads, lengths=lengths)
+        got = by_words.decode_words(fid, False, ts, payloads.view("<u8").reshape(-1), 8 if one_length else lengths)
+        assert [q for q, _, _ in got] == list(want)
+        for q, rows, values in got:
+            wt, wv = want[q]
+            assert (ts if rows is None else ts[rows]).tolist() == wt.tolist()
+            assert values.tolist() == wv.tolist()
+            if rows is None:  # "every frame kept" (the replay then shares one list of their times)
+                assert wt.size == ts.size
+        base = float(ts[-1])
+    assert by_words.rejections == by_arrays.rejections
+    assert by_words.decode_words(0x7FF, False, np.zeros(1), np.zeros(1, "<u8"), 8) == []
+
+
+def test_decode_words_says_every_frame_kept() -> None:
+    dec = Decoder(load_config(None, "default"))
+    frames = [frame("ESP_Sensors", k % 16, YawRate=0.5 * k, LateralAccel=1.0)[1] for k in range(20)]
+    words = np.frombuffer(b"".join(frames), dtype="<u8")
+    ts = np.arange(20) * 0.01
+    got = dec.decode_words(0x130, False, ts, words, 8)
+    assert [(q, rows) for q, rows, _ in got] == [("yaw_rate", None), ("lateral_accel", None)]
+    # a CRC error drops that frame for both quantities: then the rows are a mask
+    bad = words.copy()
+    bad[3] ^= np.uint64(0x5A)
+    got = Decoder(load_config(None, "default")).decode_words(0x130, False, ts, bad, 8)
+    for _q, rows, values in got:
+        assert rows is not None and np.flatnonzero(~rows).tolist() == [3] and values.size == 19
+
+
 def _vw_with_counters(tmp_path: Path, yaw_counter: str, accel_counter: str) -> Path:
     text = (FILES / "vw_style.toml").read_text()
     for q, name in (("yaw_rate", yaw_counter), ("lateral_accel", accel_counter)):

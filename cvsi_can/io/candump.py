@@ -530,6 +530,7 @@ class FrameChunk:
     decoded: np.ndarray | None = field(default=None, repr=False)  # the (N, 8) payload, once decoded
     undecoded: _RowData | None = field(default=None, repr=False)  # how to decode it (uniform blocks)
     row_keys: np.ndarray | None = field(default=None, repr=False)  # (see keys)
+    std: bool | None = field(default=None, repr=False)  # every row a standard data frame (see _std_only)
 
     def __len__(self) -> int:
         return int(self.ts_us.shape[0])
@@ -560,8 +561,49 @@ class FrameChunk:
         return self.row_keys
 
     def _std_only(self) -> bool:
-        """Every row a standard data frame (a uniform block of standard IDs): 11-bit IDs index tables."""
-        return self.undecoded is not None and not self.undecoded.plan.ext
+        """Every row a standard data frame: 11-bit IDs index tables (always so in a uniform block
+        of standard IDs; else one look at the flags, once)."""
+        if self.std is None:
+            if self.undecoded is not None:
+                self.std = not self.undecoded.plan.ext
+            else:
+                self.std = not np.bitwise_or.reduce(self.flags & np.uint8(F_EXT | F_ERR | F_RTR), initial=0)
+        return self.std
+
+    @property
+    def plain(self) -> bool:
+        """Every row a data frame (no error or remote frame): so in a uniform block."""
+        return self.undecoded is not None
+
+    def key_groups(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(rows, group) of the data frames whose key is one of ``keys`` (distinct int64): their
+        row indices in order, and per row the index of its key in ``keys`` (uint8 for fewer
+        than 255 keys).  One table look-up per row for a block of standard data frames."""
+        small = keys.shape[0] < 255
+        if self._std_only():
+            table = np.zeros(CAN_SFF_MASK + 1, dtype=np.uint8 if small else np.intp)
+            std = (keys >= 0) & (keys <= CAN_SFF_MASK)
+            table[keys[std]] = np.flatnonzero(std) + 1
+            g = table.take(self.can_id)
+            rows = np.flatnonzero(g)
+            group = g[rows]
+            group -= 1
+            return rows, group
+        order = np.argsort(keys)
+        sk = keys[order]
+        pos = np.searchsorted(sk, self.keys)
+        np.minimum(pos, max(sk.shape[0] - 1, 0), out=pos)
+        hit = (sk[pos] == self.keys) & ((self.flags & (F_ERR | F_RTR)) == 0) if sk.size else np.zeros(len(self), bool)
+        rows = np.flatnonzero(hit)
+        return rows, order[pos[rows]].astype(np.uint8 if small else np.intp)
+
+    def payload_words(self, rows: np.ndarray) -> np.ndarray:
+        """The first 8 data bytes (zero-padded) of the rows ``rows`` (indices) as little-endian
+        ``uint64`` words: :meth:`payload_rows` without the byte matrix."""
+        if self.decoded is None and self.undecoded is not None:
+            return self.undecoded.words(rows.astype(np.int64, copy=False))
+        p = np.ascontiguousarray(self.payload[rows])
+        return p.view("<u8").reshape(p.shape[0])
 
     def rows_with_keys(self, keys: np.ndarray) -> np.ndarray:
         """Bool per row: a data frame (not error, not remote) whose key is in ``keys`` (int64) —
@@ -1017,11 +1059,16 @@ class _RowData:
 
     def rows(self, rows: np.ndarray) -> np.ndarray:
         """(k, 8) uint8 payloads of the block's rows ``rows``."""
+        k = rows.shape[0]
+        return self._decode(k, rows).view(np.uint8).reshape(k, 8)
+
+    def words(self, rows: np.ndarray) -> np.ndarray:
+        """The same as (k,) little-endian uint64 words."""
         return self._decode(rows.shape[0], rows)
 
     def all_rows(self, n: int) -> np.ndarray:
         """The same for the block's first ``n`` rows."""
-        return self._decode(n, None)
+        return self._decode(n, None).view(np.uint8).reshape(n, 8)
 
     def _decode(self, n: int, rows: np.ndarray | None) -> np.ndarray:
         out = np.empty(n, dtype=_ROW)
@@ -1044,7 +1091,7 @@ class _RowData:
                     np.take(lines, rows[lo:hi], axis=0, out=picked, mode="clip")
                     self._words(picked, k, g)
                 _data_words(self.plan, g, tmp, out[lo:hi])
-        return out.view(np.uint8).reshape(n, 8)
+        return out
 
 
 def _uniform_rows(buf: bytes) -> tuple[_RowPlan, np.ndarray, np.ndarray, np.ndarray] | None:

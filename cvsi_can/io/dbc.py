@@ -974,6 +974,27 @@ class Decoder:
 
         return decode_arrays(self, arbitration_id, timestamps, payloads, is_extended_id, lengths)
 
+    def decode_words(
+        self,
+        arbitration_id: int,
+        is_extended_id: bool,
+        timestamps: np.ndarray,
+        words: np.ndarray,
+        lengths: np.ndarray | int,
+    ) -> list[tuple[str, np.ndarray | None, np.ndarray]]:
+        """:meth:`decode_arrays` of N frames given as their payloads' little-endian ``uint64``
+        words (the first 8 bytes; those past each frame's length zero) and their lengths (an
+        array, or one length for all) — the replay's entry, whose block parser hands it words.
+
+        Returns, per quantity in the message's order, ``(quantity, rows, values)``: ``rows``
+        the bool mask of the frames whose sample it kept, or None when it kept every frame
+        (then ``values`` holds one per frame); ``values`` the kept samples' values.  Unknown
+        IDs give ``[]``; rejections and counter history as :meth:`decode_arrays` leaves them.
+        """
+        from .arrays import decode_words  # io/arrays.py
+
+        return decode_words(self, arbitration_id, is_extended_id, timestamps, words, lengths)
+
 
 # --------------------------------------------------------------------------- encoder
 
