@@ -46,28 +46,48 @@ def _stamp_text(log_us: int) -> str:
     return f"{sec}.{frac:06d}"
 
 
+# the ASCII digits of 000..999, one row each: numbers are written three digits per look-up
+_TRIPLES = np.frombuffer("".join(f"{i:03d}" for i in range(1000)).encode("ascii"), dtype=np.uint8).reshape(1000, 3)
+
+
 def _digits(x: np.ndarray, width: int) -> np.ndarray:
-    """(n, width) ASCII decimal digits of the non-negative integers ``x``, zero-padded."""
+    """(n, width) ASCII decimal digits of the non-negative integers ``x``, zero-padded (and
+    cut to their low ``width`` digits): three digits per table look-up."""
     out = np.empty((x.shape[0], width), dtype=np.uint8)
-    for k in range(width - 1, -1, -1):
-        x, r = np.divmod(x, 10)
-        out[:, k] = r
-    out += _ZERO
+    end = width
+    while end > 0:
+        x, r = np.divmod(x, 1000)
+        k = min(3, end)
+        out[:, end - k : end] = _TRIPLES[r, 3 - k :]
+        end -= k
     return out
 
 
 def stamp_matrix(log_us: np.ndarray) -> np.ndarray | None:
     """``SECONDS.MICROSECONDS`` of each tick (as :func:`_stamp_text` writes it) as the rows of
     an ASCII byte matrix, or None where the rows would differ in width (seconds across a power
-    of ten, or before the epoch)."""
+    of ten, or before the epoch).  The seconds' leading digits that the whole block shares are
+    written once (a block spans seconds, not hours): ~10 numpy calls a block instead of ~35."""
     if not log_us.size:
         return None
     sec, frac = np.divmod(log_us, 1_000_000)
     lo, hi = int(sec.min()), int(sec.max())
     if lo < 0 or len(str(lo)) != len(str(hi)):
         return None
-    dot = np.full((log_us.shape[0], 1), ord("."), dtype=np.uint8)
-    return np.concatenate((_digits(sec, len(str(hi))), dot, _digits(frac, 6)), axis=1)
+    width = len(str(hi))
+    vary = 3  # low digits written per row: the fewest multiple of 3 past which lo and hi agree
+    while vary < width and lo // 10**vary != hi // 10**vary:
+        vary += 3
+    vary = min(vary, width)
+    out = np.empty((log_us.shape[0], width + 7), dtype=np.uint8)
+    if vary < width:
+        out[:, : width - vary] = np.frombuffer(str(lo // 10**vary).encode("ascii"), dtype=np.uint8)
+    out[:, width - vary : width] = _digits(sec, vary)
+    out[:, width] = ord(".")
+    q, r = np.divmod(frac, 1000)
+    out[:, width + 1 : width + 4] = _TRIPLES[q]
+    out[:, width + 4 :] = _TRIPLES[r]
+    return out
 
 
 def _stamp_list(log_us: np.ndarray, stamps_m: np.ndarray | None) -> list[str]:
@@ -88,8 +108,18 @@ def _hex_matrix(payloads: list[bytes]) -> np.ndarray | None:
     return np.frombuffer(hexed, dtype=np.uint8).reshape(len(payloads), 2 * len(payloads[0]))
 
 
-def _column(n: int, text: bytes) -> np.ndarray:
-    return np.broadcast_to(np.frombuffer(text, dtype=np.uint8), (n, len(text)))
+def _lines(stamps_m: np.ndarray, middle: bytes, hexed: np.ndarray) -> np.ndarray:
+    """The candump lines ``(STAMP) CHANNEL ID#HEX`` + LF as the rows of one byte matrix
+    (``middle`` is ``) CHANNEL ID#``): the constant columns from one template row."""
+    n, sw = stamps_m.shape
+    hw = hexed.shape[1]
+    template = np.frombuffer(b"(" + b"0" * sw + middle + b"0" * hw + b"\n", dtype=np.uint8)
+    out = np.empty((n, template.shape[0]), dtype=np.uint8)
+    out[:] = template
+    out[:, 1 : 1 + sw] = stamps_m
+    start = 1 + sw + len(middle)
+    out[:, start : start + hw] = hexed
+    return out
 
 
 def _csv_rows(stamps: list[str], outs: list[TickOutput]) -> str:
@@ -173,7 +203,7 @@ class ReplayOutputs:
                 on_tick(t, out, payload)
 
     def _status_block(self, log_us: np.ndarray, stamps_m: np.ndarray | None, payloads: list[bytes]) -> str:
-        """The block's status lines, each followed by the CVSI_Diag line sent at its tick."""
+        """The block's status lines, each followed by the CVSI_Diag lines sent at its tick."""
         middle = f") {self.channel} {self.ident}#"
         hexed = _hex_matrix(payloads)
         sent = self.diag.drain() if self.diag is not None else []
@@ -186,14 +216,24 @@ class ReplayOutputs:
                     lines.insert(j + 1, self._line(stamps[j], self.diag.ident, p))
             return "".join(lines)
         n = len(payloads)
-        matrix = np.concatenate(
-            (_column(n, b"("), stamps_m, _column(n, middle.encode("ascii")), hexed, _column(n, b"\n")), axis=1
-        )
-        text = matrix.tobytes().decode("ascii")
+        status = _lines(stamps_m, middle.encode("ascii"), hexed)
         if not sent:
-            return text
+            return status.tobytes().decode("ascii")
         assert self.diag is not None
-        width, stamp_width = matrix.shape[1], stamps_m.shape[1]
+        at = np.fromiter((j for j, _ in sent), dtype=np.intp, count=len(sent))
+        diag_middle = f") {self.channel} {self.diag.ident}#".encode("ascii")
+        diag_hex = _hex_matrix([p for _, p in sent])
+        if diag_hex is not None and bool((at[1:] >= at[:-1]).all()) and int(at[-1]) < n:
+            diag = _lines(stamps_m[at], diag_middle, diag_hex)
+            if diag.shape[1] == status.shape[1]:
+                # one matrix: status line j after the diag lines of the ticks before it, diag
+                # line i (of tick at[i]) after its tick's status line and the diag lines before it
+                rows = np.empty((n + at.shape[0], status.shape[1]), dtype=np.uint8)
+                rows[np.arange(n) + np.searchsorted(at, np.arange(n), "left")] = status
+                rows[at + np.arange(1, at.shape[0] + 1)] = diag
+                return rows.tobytes().decode("ascii")
+        text = status.tobytes().decode("ascii")
+        width, stamp_width = status.shape[1], stamps_m.shape[1]
         pieces: list[str] = []
         done = 0
         for j, p in sent:

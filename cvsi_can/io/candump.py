@@ -586,9 +586,7 @@ class FrameChunk:
             table[keys[std]] = np.flatnonzero(std) + 1
             g = table.take(self.can_id)
             rows = np.flatnonzero(g)
-            group = g[rows]
-            group -= 1
-            return rows, group
+            return rows, np.subtract(g[rows], 1, dtype=g.dtype)
         order = np.argsort(keys)
         sk = keys[order]
         pos = np.searchsorted(sk, self.keys)
