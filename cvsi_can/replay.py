@@ -46,6 +46,7 @@ import numpy as np
 from .config import Config
 from .core import MonitorCore
 from .io.candump import (
+    CAN_SFF_MASK,
     DEFAULT_CHUNK_BYTES,
     F_ERR,
     F_EXT,
@@ -512,6 +513,7 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
     n_rel = len(relevant)
     keys = np.asarray(relevant + watched if one_lookup else relevant, dtype=np.int64)
     rel_keys = keys[:n_rel]
+    known = np.zeros(CAN_SFF_MASK + 1, dtype=bool)  # the standard IDs already in s.ids
     offset = 0
     for ch in chunks:
         s.blank_lines += ch.blank_lines
@@ -539,8 +541,10 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
             on_out = ch.key_groups(np.array([out_key], dtype=np.int64))[0]
             on_diag = ch.key_groups(np.array([diag_key], dtype=np.int64))[0] if diag_watch is not None else rows[:0]
         s.relevant += int(rel.size)
-        if len(s.ids) < MAX_IDS_SEEN:
-            s.see_ids(ch.data_keys().tolist())
+        if len(s.ids) < MAX_IDS_SEEN and not ch.knows_data_keys(known):
+            seen = ch.data_keys().tolist()
+            s.see_ids(seen)
+            known[[k for k in seen if 0 <= k <= CAN_SFF_MASK]] = True
         s.output_frames += int(on_out.size)
         if on_out.size:
             foreign = on_out[~eng.watch.status_rows(ch.payload_rows(on_out), ch.length[on_out])]
@@ -562,7 +566,7 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
             flags = ch.flags
             s.error_frames += int(np.count_nonzero(flags & F_ERR))
             s.remote_frames += int(np.count_nonzero(flags & F_RTR))
-            spec_rows = np.flatnonzero(flags & (F_ERR | F_RTR))
+            spec_rows = np.flatnonzero((flags & (F_ERR | F_RTR)) != 0)
 
         # decode the profile's frames per (ID, extended), in time order within each; a
         # quantity's samples keep the replay times of their frames (integers: placed among the

@@ -290,6 +290,11 @@ def _vectorized(p: Path, chunk: int, skip_bad: bool, bad: BadLines | None) -> li
         assert distinct[group].tolist() == key[rows].tolist()
         assert group.dtype == (np.uint8 if distinct.size < 255 else np.intp)
         assert c.key_groups(distinct[:0])[0].size == 0
+        std = not (c.flags & (F_EXT | F_ERR | F_RTR)).any()
+        known = np.zeros(2048, dtype=bool)
+        assert c.knows_data_keys(known) == (std and len(c) == 0)
+        known[c.can_id[: len(c) // 2][(c.flags[: len(c) // 2] & (F_EXT | F_ERR | F_RTR)) == 0] & 0x7FF] = True
+        assert c.knows_data_keys(known) == (std and bool(known[c.can_id & 0x7FF].all()))
         words = c.payload_words(some)
         assert words.dtype == np.dtype("<u8") and np.array_equal(words.view(np.uint8).reshape(-1, 8), part)
         for i in range(len(c)):

@@ -585,7 +585,7 @@ class FrameChunk:
             std = (keys >= 0) & (keys <= CAN_SFF_MASK)
             table[keys[std]] = np.flatnonzero(std) + 1
             g = table.take(self.can_id)
-            rows = np.flatnonzero(g)
+            rows = np.flatnonzero(g != 0)  # (of a bool array: 10x faster than of the uint8 one)
             return rows, np.subtract(g[rows], 1, dtype=g.dtype)
         order = np.argsort(keys)
         sk = keys[order]
@@ -612,6 +612,11 @@ class FrameChunk:
             table[keys[(keys >= 0) & (keys <= CAN_SFF_MASK)]] = True
             return table.take(self.can_id)
         return np.isin(self.keys, keys) & ((self.flags & (F_ERR | F_RTR)) == 0)
+
+    def knows_data_keys(self, known: np.ndarray) -> bool:
+        """Whether every data frame's key is a standard ID marked in ``known`` (bool, 2048) —
+        one table look-up, where the keys' own list (:meth:`data_keys`) is a scatter (4x)."""
+        return self._std_only() and bool(known.take(self.can_id).all())
 
     def data_keys(self) -> np.ndarray:
         """The sorted distinct keys of the data frames (not error, not remote frames)."""
