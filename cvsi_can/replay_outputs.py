@@ -102,10 +102,16 @@ def _stamp_list(log_us: np.ndarray, stamps_m: np.ndarray | None) -> list[str]:
 def _hex_matrix(payloads: list[bytes]) -> np.ndarray | None:
     """(n, 2 × length) upper-case hex of equal-length payloads, else None (the block's hex in
     one ``bytes.hex`` call: 31 µs for 900 payloads against 50 for a numpy table look-up)."""
-    if len(set(map(len, payloads))) != 1:
+    if not payloads:
         return None
-    hexed = b"".join(payloads).hex().upper().encode("ascii")
-    return np.frombuffer(hexed, dtype=np.uint8).reshape(len(payloads), 2 * len(payloads[0]))
+    size = len(payloads[0])
+    joined = b"".join(payloads)
+    # all of one length: none longer than the first, and as many bytes as that many of it
+    # (10 us for 1,300 payloads, against 23 for the set of their lengths)
+    if len(joined) != size * len(payloads) or max(map(len, payloads)) != size:
+        return None
+    hexed = joined.hex().upper().encode("ascii")
+    return np.frombuffer(hexed, dtype=np.uint8).reshape(len(payloads), 2 * size)
 
 
 def _lines(stamps_m: np.ndarray, middle: bytes, hexed: np.ndarray) -> np.ndarray:
