@@ -2,7 +2,8 @@
 
 Reads the RAV4 recording (comma2k19 (comma.ai), MIT licence), keeps the frames the
 ``toyota-rav4`` profile uses, and times (1) ``Decoder.decode`` per frame, (2) cantools
-``Database.decode_message`` per frame, (3) ``Decoder.decode_arrays`` (vectorized, per ID).
+``Database.decode_message`` per frame, (3) ``Decoder.decode_arrays`` (vectorized, per ID)
+and ``Decoder.decode_words`` (the same on the payloads' words: the replay's entry).
 Also times the default profile on synthetic frames with CRC and counter checks, and the
 CVSI_Status encoder: ``Encoder.encode`` per tick against cantools ``Message.encode`` of the
 same frame (plus the CRC of docs/method.md §7, as the product needs it).
@@ -83,12 +84,21 @@ def main() -> None:
         for i, (t, p) in by_id.items():
             d.decode_arrays(i, t, p)
 
+    words = {i: (t, p.view("<u8").reshape(-1)) for i, (t, p) in by_id.items()}
+
+    def on_words() -> None:
+        d = Decoder(cfg)
+        for i, (t, w) in words.items():
+            d.decode_words(i, False, t, w, 8)
+
     t_ours, t_theirs = time_decoders(cfg, db, frames)
     t_vec = best_of(vectorized)
+    t_words = best_of(on_words)
     print(f"toyota-rav4, {n} relevant frames of the recording")
     print(f"  Decoder.decode           {t_ours / n * 1e6:7.2f} us/frame")
     print(f"  cantools decode_message  {t_theirs / n * 1e6:7.2f} us/frame   (cantools/ours {t_theirs / t_ours:.2f})")
     print(f"  Decoder.decode_arrays    {t_vec / n * 1e6:7.3f} us/frame   ({t_theirs / t_vec:.0f}x cantools' speed)")
+    print(f"  Decoder.decode_words     {t_words / n * 1e6:7.3f} us/frame   ({t_theirs / t_words:.0f}x cantools' speed)")
 
     # default profile: CRC + counter checked on every frame
     dcfg = load_config(None, "default")
@@ -104,9 +114,25 @@ def main() -> None:
         synth.append((k * 0.01 / 3, m.frame_id, bytes(data)))
 
     a, b = time_decoders(dcfg, ddb, synth)
+    synth_ids = sorted({i for _t, i, _d in synth})
+    synth_words = {
+        i: (
+            np.array([t for t, j, _d in synth if j == i]),
+            np.frombuffer(b"".join(d for _t, j, d in synth if j == i), "<u8"),
+        )
+        for i in synth_ids
+    }
+
+    def synth_vectorized() -> None:
+        d = Decoder(dcfg)
+        for i, (t, w) in synth_words.items():
+            d.decode_words(i, False, t, w, 8)
+
+    c = best_of(synth_vectorized)
     print(f"default (CRC + counter checked), {len(synth)} synthetic frames")
     print(f"  Decoder.decode           {a / len(synth) * 1e6:7.2f} us/frame")
     print(f"  cantools decode_message  {b / len(synth) * 1e6:7.2f} us/frame   (cantools/ours {b / a:.2f}, no checks)")
+    print(f"  Decoder.decode_words     {c / len(synth) * 1e6:7.3f} us/frame   (one call per ID: 2,000 frames each)")
 
     encode_section()
 

@@ -7,9 +7,9 @@ byte-identical outputs.  Two readers give the same result (tested):
   ticks interleaved (any python-can format, and ``--ticks-from-log``);
 * the **vectorized path** (candump text) — blocks of lines are parsed with numpy
   (:func:`~cvsi_can.io.candump.iter_chunks`), only the profile's frames are kept, they are
-  decoded per CAN ID with :meth:`Decoder.decode_arrays`, and before each tick the core is
+  decoded per CAN ID with :meth:`Decoder.decode_words`, and before each tick the core is
   given every sample at or before the tick, in time order per quantity (``MonitorCore.hold``):
-  the same as feeding every frame (the decoder's per-frame checks ran in ``decode_arrays``).
+  the same as feeding every frame (the decoder's per-frame checks ran in ``decode_words``).
 
 **Timeline** (integer microseconds, docs/ARCHITECTURE.md "Timeline rule").  Ticks are at
 ``t0 + round(k * 1e6 / rate)`` µs, ``t0`` = the first frame's timestamp; every frame with
@@ -620,13 +620,6 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
         _feed_special(core, ch, spec_rows, eff, ticks)
     if tl.last is not None:
         eng.run_ticks_through(tl.last, offset)
-
-
-def _unique(a: np.ndarray) -> np.ndarray:
-    """The sorted distinct values of a 1-D array: ``np.unique`` without its import of numpy.ma
-    (10 ms of start-up)."""
-    s = np.sort(a)
-    return s[np.concatenate(([True], s[1:] != s[:-1]))] if s.size else s
 
 
 def _feed_special(core: MonitorCore, ch: FrameChunk, rows: np.ndarray, eff: np.ndarray, ticks: np.ndarray) -> None:

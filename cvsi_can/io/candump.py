@@ -508,8 +508,10 @@ class FrameChunk:
     lines, by row.  ``raw(i)`` gives row i's line as it was in the file (without EOL);
     ``line_no`` (1-based), ``line_start`` and ``line_end`` (offsets into ``buf``) place it.
     ``keys`` (``can_id | 1 << 32`` for extended IDs), ``rows_with_keys(keys)`` (the data frames
-    of those keys) and ``data_keys()`` (the distinct keys of the data frames) select rows; on a
-    uniform block of standard IDs by table look-up.
+    of those keys), ``key_groups(keys)`` (those rows, each with its key's index) and
+    ``data_keys()`` (the distinct keys of the data frames) select rows; on a block of standard
+    data frames by table look-up.  ``payload_words(rows)`` is ``payload_rows`` as the
+    little-endian words the decoder reads (:meth:`~cvsi_can.io.dbc.Decoder.decode_words`).
     """
 
     path: str
