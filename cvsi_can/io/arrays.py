@@ -14,7 +14,9 @@ plan rebuilt.  What it derives from a plan (the single-signal quantities of a me
 columns of shifts, masks and bounds, decoded together as one (quantities, N) array; the CRC
 split by linearity into four table look-ups per frame) is kept per decoder in
 :data:`_DERIVED`.  Fewer, larger numpy calls: a message block of ~1,300 frames took ~60 of
-them, now ~25 (``python benchmarks/decode_speed.py``).
+them, now ~25 — the 66 message blocks of the 500 k-line mix log (default profile, CRC and
+counter checked) 12.2 -> 5.4 ms, best of 15, one process; RAV4 0.044 µs a frame
+(``python benchmarks/decode_speed.py``).
 """
 
 from __future__ import annotations
@@ -58,6 +60,7 @@ class _Columns:
 
 @dataclass(frozen=True, eq=False)
 class _Derived:
+    plan: _MessagePlan  # what it was derived from
     columns: _Columns | None
     crc: tuple[np.uint8, np.ndarray] | None  # (constant, the four pair tables end to end)
 
@@ -108,12 +111,12 @@ def _derived(dec: Decoder, key: int, plan: _MessagePlan) -> _Derived:
     if per is None:
         per = _DERIVED[dec] = {}
     got = per.get(key)
-    if got is None:
+    if got is None or got.plan is not plan:
         crc = None
         if plan.crc_data_id >= 0:
             constant, tables = _crc_plan(plan.crc_data_id, min(8, plan.length) - 1)
             crc = (np.uint8(constant), np.frombuffer(b"".join(tables), dtype=np.uint8))
-        got = per[key] = _Derived(_columns(plan), crc)
+        got = per[key] = _Derived(plan, _columns(plan), crc)
     return got
 
 
