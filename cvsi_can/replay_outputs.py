@@ -94,9 +94,13 @@ def _stamp_list(log_us: np.ndarray, stamps_m: np.ndarray | None) -> list[str]:
     """The stamps as strings: cut from the matrix where there is one."""
     if stamps_m is None:
         return [_stamp_text(t) for t in log_us.tolist()]
-    w = stamps_m.shape[1]
-    flat = stamps_m.tobytes().decode("ascii")
-    return [flat[i : i + w] for i in range(0, len(flat), w)]
+    # one LF after each stamp, then one split (in C): 72 us for 1,300 stamps, against 196 for
+    # a slice per stamp
+    n, w = stamps_m.shape
+    rows = np.empty((n, w + 1), dtype=np.uint8)
+    rows[:, :w] = stamps_m
+    rows[:, w] = 10
+    return rows.tobytes().decode("ascii").split("\n")[:-1]
 
 
 def _hex_matrix(payloads: list[bytes]) -> np.ndarray | None:
