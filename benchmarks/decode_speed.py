@@ -89,7 +89,7 @@ def main() -> None:
     def on_words() -> None:
         d = Decoder(cfg)
         for i, (t, w) in words.items():
-            d.decode_words(i, False, t, w, 8)
+            d.decode_words(i, t, w, lengths=8)
 
     t_ours, t_theirs = time_decoders(cfg, db, frames)
     t_vec = best_of(vectorized)
@@ -126,7 +126,7 @@ def main() -> None:
     def synth_vectorized() -> None:
         d = Decoder(dcfg)
         for i, (t, w) in synth_words.items():
-            d.decode_words(i, False, t, w, 8)
+            d.decode_words(i, t, w, lengths=8)
 
     c = best_of(synth_vectorized)
     print(f"default (CRC + counter checked), {len(synth)} synthetic frames")

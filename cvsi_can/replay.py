@@ -585,10 +585,10 @@ def _run_vectorized(eng: _Engine, chunks: Iterator[FrameChunk]) -> None:
                 t_k = eff_k / 1e6
                 res = dec.decode_words(
                     k & 0xFFFFFFFF,
-                    bool(k >> 32),
                     t_k,
                     words[at],
-                    int(ch.length[0]) if one_length else ch.length[rows_k],
+                    bool(k >> 32),
+                    lengths=int(ch.length[0]) if one_length else ch.length[rows_k],
                 )
                 t_list: list[float] | None = None
                 for q, kept, vq in res:

@@ -361,7 +361,7 @@ def test_decode_words_is_decode_arrays_on_words(seqs: list[list[tuple[float, byt
         for k, (_t, d) in enumerate(seq):
             payloads[k, : len(d)] = np.frombuffer(d, np.uint8)
         want = by_arrays.decode_arrays(fid, ts, payloads, lengths=lengths)
-        got = by_words.decode_words(fid, False, ts, payloads.view("<u8").reshape(-1), 8 if one_length else lengths)
+        got = by_words.decode_words(fid, ts, payloads.view("<u8").reshape(-1), lengths=8 if one_length else lengths)
         assert [q for q, _, _ in got] == list(want)
         for q, rows, values in got:
             wt, wv = want[q]
@@ -371,7 +371,7 @@ def test_decode_words_is_decode_arrays_on_words(seqs: list[list[tuple[float, byt
                 assert wt.size == ts.size
         base = float(ts[-1])
     assert by_words.rejections == by_arrays.rejections
-    assert by_words.decode_words(0x7FF, False, np.zeros(1), np.zeros(1, "<u8"), 8) == []
+    assert by_words.decode_words(0x7FF, np.zeros(1), np.zeros(1, "<u8"), lengths=8) == []
 
 
 def test_decode_words_says_every_frame_kept() -> None:
@@ -379,12 +379,12 @@ def test_decode_words_says_every_frame_kept() -> None:
     frames = [frame("ESP_Sensors", k % 16, YawRate=0.5 * k, LateralAccel=1.0)[1] for k in range(20)]
     words = np.frombuffer(b"".join(frames), dtype="<u8")
     ts = np.arange(20) * 0.01
-    got = dec.decode_words(0x130, False, ts, words, 8)
+    got = dec.decode_words(0x130, ts, words, lengths=8)
     assert [(q, rows) for q, rows, _ in got] == [("yaw_rate", None), ("lateral_accel", None)]
     # a CRC error drops that frame for both quantities: then the rows are a mask
     bad = words.copy()
     bad[3] ^= np.uint64(0x5A)
-    got = Decoder(load_config(None, "default")).decode_words(0x130, False, ts, bad, 8)
+    got = Decoder(load_config(None, "default")).decode_words(0x130, ts, bad, lengths=8)
     for _q, rows, values in got:
         assert rows is not None and np.flatnonzero(~rows).tolist() == [3] and values.size == 19
 

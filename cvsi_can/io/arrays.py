@@ -145,9 +145,9 @@ def decode_arrays(
 def decode_words(
     dec: Decoder,
     arbitration_id: int,
-    is_extended_id: bool,
     t: np.ndarray,
     words: np.ndarray,
+    is_extended_id: bool,
     lengths: np.ndarray | int,
 ) -> list[tuple[str, np.ndarray | None, np.ndarray]]:
     """:meth:`Decoder.decode_words <cvsi_can.io.dbc.Decoder.decode_words>` (the contract is there)."""

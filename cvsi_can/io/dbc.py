@@ -977,9 +977,10 @@ class Decoder:
     def decode_words(
         self,
         arbitration_id: int,
-        is_extended_id: bool,
         timestamps: np.ndarray,
         words: np.ndarray,
+        is_extended_id: bool = False,
+        *,
         lengths: np.ndarray | int,
     ) -> list[tuple[str, np.ndarray | None, np.ndarray]]:
         """:meth:`decode_arrays` of N frames given as their payloads' little-endian ``uint64``
@@ -993,7 +994,7 @@ class Decoder:
         """
         from .arrays import decode_words  # io/arrays.py
 
-        return decode_words(self, arbitration_id, is_extended_id, timestamps, words, lengths)
+        return decode_words(self, arbitration_id, timestamps, words, is_extended_id, lengths)
 
 
 # --------------------------------------------------------------------------- encoder
