@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import weakref
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -112,12 +113,18 @@ def _derived(dec: Decoder, key: int, plan: _MessagePlan) -> _Derived:
         per = _DERIVED[dec] = {}
     got = per.get(key)
     if got is None or got.plan is not plan:
-        crc = None
-        if plan.crc_data_id >= 0:
-            constant, tables = _crc_plan(plan.crc_data_id, min(8, plan.length) - 1)
-            crc = (np.uint8(constant), np.frombuffer(b"".join(tables), dtype=np.uint8))
+        crc = _crc_tables(plan.crc_data_id, min(8, plan.length) - 1) if plan.crc_data_id >= 0 else None
         got = per[key] = _Derived(plan, _columns(plan), crc)
     return got
+
+
+@lru_cache(maxsize=16)
+def _crc_tables(data_id: int, count: int) -> tuple[np.uint8, np.ndarray]:
+    """``_crc_plan``'s constant and its four pair tables end to end (256 KB: once per process,
+    not per decoder — a replay's fresh pages cost more than the look-ups in this VM)."""
+    constant, tables = _crc_plan(data_id, count)
+    joined = np.frombuffer(b"".join(tables), dtype=np.uint8)
+    return np.uint8(constant), joined
 
 
 def decode_arrays(
