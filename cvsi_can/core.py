@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from typing import Any, Final
 
+from .classifier import CVSI_NOT_AVAILABLE, EVIDENCE_CONFIRMS, EVIDENCE_STRONG, cvsi_unstable
 from .config import Config
 from .io import plan
 from .io.dbc import CYCLE_WINDOW, Decoder, Encoder
@@ -46,6 +47,7 @@ from .supervision import (
     STUCK_SNAPSHOT,
     STUCK_TIME,
     WHEEL_STUCK_TIME,
+    YAW,
     Channel,
     Supervision,
 )
@@ -76,11 +78,13 @@ __all__ = [
 ]
 
 _WHEELS = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
-_UNSTABLE: Final = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))  # Cvsi.unstable
-# stats()["classes"]: a count per class (index int(cvsi) + 1) and "sna" (the last), keyed so
+# stats()["classes"]: a count per class (index: its code + 1) and "sna" (the last), keyed so
 _CLASS_KEYS: Final[list[str]] = [*(str(int(c)) for c in sorted(Cvsi)), "sna"]
-_CLASS_INDEX: Final[dict[Any, int]] = {c: int(c) + 1 for c in Cvsi}
 _SNA: Final = len(_CLASS_KEYS) - 1
+_CONFIRMS: Final = EVIDENCE_CONFIRMS
+_STRONG: Final = EVIDENCE_STRONG
+_YAW_BIT: Final = 1 << YAW
+_EMPTY: Final[frozenset[str]] = frozenset()
 
 
 class _Run:
@@ -161,6 +165,8 @@ class MonitorCore:
         self._stale_by_quantity: dict[str, int] = {}
         self._class_counts: list[int] = [0] * len(_CLASS_KEYS)
         self._class_order: list[int] = []  # the classes in the order first counted (stats' keys)
+        self._class_run = -1  # the class (index) of the last ticks, not yet in _class_counts
+        self._class_run_ticks = 0
 
     # -- input ----------------------------------------------------------------------------
     def feed(
@@ -207,15 +213,18 @@ class MonitorCore:
             self.supervision.hold_run(ch, values, times, start, stop)
 
     def tick_block(
-        self, times: list[float], holds: list[tuple[str, list[float], list[float], list[int]]]
-    ) -> tuple[list[TickOutput], list[bytes]]:
+        self,
+        times: list[float],
+        holds: list[tuple[str, list[float], list[float], list[int]]],
+        outs: list[TickOutput] | None = None,
+    ) -> list[bytes]:
         """:meth:`tick` at each of ``times``, each after holding, per quantity, the samples
         ``values[bounds[j]:bounds[j + 1]]`` of ``holds`` entry ``(quantity, values, times,
-        bounds)`` (:meth:`hold_values`): the vectorized replay's block of ticks in one call."""
+        bounds)`` (:meth:`hold_values`): the vectorized replay's block of ticks in one call.
+        Returns the CVSI_Status payloads; the outputs are appended to ``outs`` when one is given
+        (none are made otherwise: the -o replay needs only the payloads)."""
         sup = self.supervision
-        packer = self._packer
         runs = [_Run(self._channels[q], v, t, b) for q, v, t, b in holds if q in self._channels]
-        outs: list[TickOutput] = []
         payloads: list[bytes] = []
         for j in range(len(times)):
             for run in runs:
@@ -224,31 +233,63 @@ class MonitorCore:
                 b = bounds[j + 1]
                 if b > a:
                     sup.hold_run(run.channel, run.values, run.times, a, b)
-            out = self._tick(times[j])
-            outs.append(out)
-            payloads.append(packer.encode(out))
-        return outs, payloads
+            self._tick(times[j])
+            payloads.append(self._pack())
+            if outs is not None:
+                outs.append(self._output())
+        return payloads
 
     # -- output ---------------------------------------------------------------------------
     def tick(self, now: float) -> tuple[TickOutput, bytes]:
         """Evaluate the held inputs at ``now``; returns the output and the CVSI_Status payload."""
-        out = self._tick(now)
-        return out, self._packer.encode(out)
+        self._tick(now)
+        payload = self._pack()
+        return self._output(), payload
 
-    def _tick(self, now: float) -> TickOutput:
+    def _output(self) -> TickOutput:
+        """The last tick's output (the kernel's output fields, the supervision's sets)."""
+        sup = self.supervision
+        kernel = self._kernel
+        implausible = sup.implausible | _YAW_BIT if kernel.yaw_contradicted else sup.implausible
+        return kernel.output(sup.stale_set, sup.names_of(implausible) if implausible else _EMPTY)
+
+    def _pack(self) -> bytes:
+        """The last tick's CVSI_Status payload, from the kernel's output fields."""
+        sup = self.supervision
+        k = self._kernel
+        return self._packer.pack(
+            k.cvsi_code,
+            k.estimator_code,
+            sup.stale,
+            sup.implausible | _YAW_BIT if k.yaw_contradicted else sup.implausible,
+            k.transient,
+            k.low_excitation,
+            k.evidence_code,
+            k.vch2,
+            k.out_speed,
+            k.sideslip_rate,
+        )
+
+    def _tick(self, now: float) -> None:
+        """One tick: its output is left in the kernel's output fields and the supervision's
+        masks (:meth:`_output`, :meth:`_pack`)."""
         sup = self.supervision
         kernel = self._kernel
         sup.check(now, kernel.unstable)  # (an unstable class: the stuck check holds back)
         kernel.save()
-        out = self._step(now)
-        sup.track_slide(out)
-        if out.cvsi in _UNSTABLE and sup.veto(now, out):
+        self._step(now)
+        evidence = kernel.evidence_code
+        yaw = kernel.out_yaw_rate
+        sup.track_slide_at(now, yaw, kernel.sideslip_rate, evidence in (_CONFIRMS, _STRONG))
+        unstable = cvsi_unstable(kernel.cvsi_code)
+        if unstable and sup.veto_at(now, now, kernel.sideslip, yaw):
             # every unstable tick, not only its first: an input may freeze once the class is
             # up; the tick again from the state before, without the frozen inputs
             kernel.restore()
-            out = self._step(now)
-        sup.remember(out)
-        cvsi = out.cvsi
+            self._step(now)
+            unstable = cvsi_unstable(kernel.cvsi_code)
+        sup.remember_at(now, kernel.sideslip, kernel.out_yaw_rate)
+        code = kernel.cvsi_code
         self._ticks += 1
         stale = sup.stale
         if stale:
@@ -258,12 +299,17 @@ class MonitorCore:
                 counts[q] = counts.get(q, 0) + 1
         if sup.implausible:
             self._implausible_ticks += 1
-        k = _SNA if cvsi is None else _CLASS_INDEX[cvsi]  # None == not out.valid
-        if cvsi is None:
+        # the class counts: the current class's run, added to _class_counts when it changes
+        # (a boxed list item += 1 every tick was ~2 % of the block tick)
+        k = _SNA if code == CVSI_NOT_AVAILABLE else code + 1
+        if code == CVSI_NOT_AVAILABLE:
             self._invalid_ticks += 1
-        if not self._class_counts[k]:
-            self._class_order.append(k)
-        self._class_counts[k] += 1
+        if k != self._class_run:
+            self._end_class_run()
+            self._class_run = k
+            if k not in self._class_order:
+                self._class_order.append(k)
+        self._class_run_ticks += 1
         learner = self._learner
         if learner is not None:
             learner.tick(
@@ -274,18 +320,20 @@ class MonitorCore:
                 kernel.lateral_accel,
                 sup.c_rl.fresh,  # (NaN: not fresh, or not in the profile)
                 sup.c_rr.fresh,
-                cvsi in _UNSTABLE,
+                unstable,
                 sup.c_swa.value,  # the latest decoded value, beyond the limits too (NaN: none)
                 sup.c_yaw.value,
             )
-        return out
 
-    def _step(self, now: float) -> TickOutput:
+    def _end_class_run(self) -> None:
+        if self._class_run >= 0:
+            self._class_counts[self._class_run] += self._class_run_ticks
+        self._class_run_ticks = 0
+
+    def _step(self, now: float) -> None:
         sup = self.supervision
         sup.prepare()
-        return self._kernel.step(
-            now, sup.swa, sup.fl, sup.fr, sup.rl, sup.rr, sup.yaw, sup.ay, sup.stale_set, sup.implausible_set
-        )
+        self._kernel.advance(now, sup.swa, sup.fl, sup.fr, sup.rl, sup.rr, sup.yaw, sup.ay)
 
     def reset(self) -> None:
         """Forget held samples and filter states (between replayed files); keeps the counters."""
@@ -315,6 +363,7 @@ class MonitorCore:
     @property
     def stats(self) -> dict[str, Any]:
         """Counters since construction (plain data, JSON-serialisable)."""
+        self._end_class_run()
         rej = self.decoder.rejections
         by_reason: dict[str, int] = {}
         for (_, reason), n in rej.items():

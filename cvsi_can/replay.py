@@ -650,7 +650,8 @@ def _tick_block(
     merge = outputs.merge
     if not merge and not n_spec:
         # the usual block: every hold and tick in one call of the core, the outputs formatted per block
-        outs, payloads = core.tick_block((ticks / 1_000_000).tolist(), todo)
+        outs: list[TickOutput] | None = [] if outputs.wants_outputs else None  # (-o alone: payloads only)
+        payloads = core.tick_block((ticks / 1_000_000).tolist(), todo, outs)
         outputs.ticks(log_us, outs, payloads)
         return
     log_l = log_us.tolist()

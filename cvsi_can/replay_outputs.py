@@ -158,16 +158,25 @@ class ReplayOutputs:
         if self.on_tick is not None:
             self.on_tick(log_us, out, payload)
 
-    def ticks(self, log_us: np.ndarray, outs: list[TickOutput], payloads: list[bytes]) -> None:
-        """:meth:`tick` for a block of ticks, formatted per block (the same bytes)."""
-        if not outs:
+    @property
+    def wants_outputs(self) -> bool:
+        """:meth:`ticks` needs the ticks' :class:`TickOutput` (the CSV, ``on_tick``), not only
+        their payloads (``MonitorCore.tick_block`` makes them only then)."""
+        return self.csv is not None or self.on_tick is not None
+
+    def ticks(self, log_us: np.ndarray, outs: list[TickOutput] | None, payloads: list[bytes]) -> None:
+        """:meth:`tick` for a block of ticks, formatted per block (the same bytes); ``outs``
+        may be None where not :attr:`wants_outputs`."""
+        if not payloads:
             return
         stamps_m = stamp_matrix(log_us)
         if self.log is not None:
             self.log.write(self._status_block(log_us, stamps_m, payloads))
         if self.csv is not None:
+            assert outs is not None
             self.csv.write(_csv_rows(_stamp_list(log_us, stamps_m), outs))
         if self.on_tick is not None:
+            assert outs is not None
             on_tick = self.on_tick
             for t, out, payload in zip(log_us.tolist(), outs, payloads, strict=True):
                 on_tick(t, out, payload)

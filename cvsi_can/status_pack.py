@@ -18,12 +18,15 @@ from __future__ import annotations
 import math
 from typing import Any, Final
 
+from .classifier import CVSI_NOT_AVAILABLE, EVIDENCE_CONFIRMS, EVIDENCE_STRONG
+from .params import QUANTITIES
 from .types import Cvsi, EstimatorKind, Evidence, TickOutput
 
 __all__ = ["Field", "StatusPacker"]
 
 _CONFIRMS: Final = Evidence.CONFIRMS
 _STRONG: Final = Evidence.STRONG
+_NAN: Final = math.nan
 
 
 class Field:
@@ -108,6 +111,16 @@ class StatusPacker:
         self._stale_bits = 0
         self._implausible: object = None
         self._implausible_bits = 0
+        # ... and pack's (codes and masks over params.QUANTITIES: see pack)
+        self._cvsi_code = CVSI_NOT_AVAILABLE
+        self._cvsi_code_bits = invalid_bits
+        self._estimator_code = -1
+        self._estimator_code_bits = 0
+        self._stale_mask = 0
+        self._stale_mask_bits = 0
+        self._implausible_mask = 0
+        self._implausible_mask_bits = 0
+        self._mask_bits: Final[dict[int, int]] = {}  # stale: mask -> bits; implausible: -1 - mask -> bits
 
     def _valid_bits(self, cvsi: Cvsi) -> int:
         """Valid = 1 and CVSI = ``cvsi``."""
@@ -135,12 +148,7 @@ class StatusPacker:
 
     def encode(self, out: TickOutput) -> bytes:
         """The CVSI_Status payload for ``out``; advances the alive counter (wraps at its mask)."""
-        c = self.counter
-        self.counter = (c + 1) & self.counter_mask
-        if self.wide_counter:
-            word: int = self.owner._slots["Counter"].place(c)
-        else:
-            word = self.counter_bits[c & self.counter_mask]
+        word = 0
         # the class, the estimator and the stale / implausible sets rarely change from one tick
         # to the next (and the core hands the same frozenset objects again): their bits are
         # kept with the object they were made for, and looked up only when it changes
@@ -168,17 +176,108 @@ class StatusPacker:
             cache = self.implausible_cache
             self._implausible_bits = self._flags(flags, cache, self.owner._implausible_group_bits) if flags else 0
         word ^= self._implausible_bits
-        if out.transient:
-            word ^= self.transient_bits
-        if out.low_excitation:
-            word ^= self.low_excitation_bits
         evidence = out.evidence
-        if evidence is _CONFIRMS or evidence is _STRONG:  # Evidence.confirms, without its property call
+        vch2 = out.vch2
+        return self._finish(
+            word,
+            out.transient,
+            out.low_excitation,
+            evidence is _CONFIRMS or evidence is _STRONG,  # Evidence.confirms, without its property call
+            _NAN if vch2 is None else vch2,
+            out.speed,
+            out.sideslip_rate,
+        )
+
+    def pack(
+        self,
+        cvsi: int,
+        estimator: int,
+        stale: int,
+        implausible: int,
+        transient: bool,
+        low_excitation: bool,
+        evidence: int,
+        vch2: float,
+        speed: float,
+        sideslip_rate: float,
+    ) -> bytes:
+        """:meth:`encode` of the output given by its fields as the step kernel keeps them
+        (``step.StepKernel.advance``): the class, estimator and evidence as codes
+        (``classifier.CVSI_NOT_AVAILABLE``: not valid), the stale and implausible inputs as bit
+        masks over ``params.QUANTITIES``, vch² NaN for undefined.  The same bytes as
+        :meth:`encode` of the TickOutput those fields make (tests/test_status_pack.py); no
+        object but the payload is made (the block tick's path)."""
+        word = 0
+        if cvsi != self._cvsi_code:
+            self._cvsi_code = cvsi
+            if cvsi == CVSI_NOT_AVAILABLE:
+                self._cvsi_code_bits = self.invalid_bits
+            else:
+                bits = self.valid_bits.get(cvsi)
+                self._cvsi_code_bits = bits if bits is not None else self.owner._valid_number_bits(cvsi)
+        word ^= self._cvsi_code_bits
+        if estimator != self._estimator_code:
+            self._estimator_code = estimator
+            bits = self.estimator_bits.get(estimator)
+            self._estimator_code_bits = bits if bits is not None else self.owner._place("Estimator", estimator)
+        word ^= self._estimator_code_bits
+        if stale != self._stale_mask:
+            self._stale_mask = stale
+            self._stale_mask_bits = self._masked(stale, stale, self.stale_cache, self.owner._stale_group_bits)
+        word ^= self._stale_mask_bits
+        if implausible != self._implausible_mask:
+            self._implausible_mask = implausible
+            cache, group_bits = self.implausible_cache, self.owner._implausible_group_bits
+            self._implausible_mask_bits = self._masked(implausible, -1 - implausible, cache, group_bits)
+        word ^= self._implausible_mask_bits
+        return self._finish(
+            word,
+            transient,
+            low_excitation,
+            evidence in (EVIDENCE_CONFIRMS, EVIDENCE_STRONG),
+            vch2,
+            speed,
+            sideslip_rate,
+        )
+
+    def _masked(self, mask: int, key: int, cache: dict[frozenset[str], int], group_bits: dict[str, int]) -> int:
+        """The status bits of the quantities of ``mask`` (remembered under ``key``)."""
+        if not mask:
+            return 0
+        bits = self._mask_bits.get(key)
+        if bits is None:
+            names = frozenset([q for i, q in enumerate(QUANTITIES) if mask >> i & 1])
+            bits = self._flags(names, cache, group_bits)
+            self._mask_bits[key] = bits
+        return bits
+
+    def _finish(
+        self,
+        word: int,
+        transient: bool,
+        low_excitation: bool,
+        confirms: bool,
+        vch2: float,
+        speed: float,
+        sideslip_rate: float,
+    ) -> bytes:
+        """The payload from the discrete fields' ``word``: the alive counter (advanced: it wraps
+        at its mask), the flags, the physical fields, the CRC constant."""
+        c = self.counter
+        self.counter = (c + 1) & self.counter_mask
+        if self.wide_counter:
+            word ^= self.owner._slots["Counter"].place(c)
+        else:
+            word ^= self.counter_bits[c & self.counter_mask]
+        if transient:
+            word ^= self.transient_bits
+        if low_excitation:
+            word ^= self.low_excitation_bits
+        if confirms:
             word ^= self.evidence_bits
         f = self.cv
         if f is not None:
-            vch2 = out.vch2
-            if vch2 is None or vch2 != vch2:  # undefined or NaN
+            if vch2 != vch2:  # undefined (NaN)
                 word ^= f.sna
             else:
                 v = math.sqrt(vch2) if vch2 >= 0.0 else -math.sqrt(-vch2)  # sign(vch²)·√|vch²|, ±inf stays ±inf
@@ -186,13 +285,13 @@ class StatusPacker:
                 word ^= f.place(limit if v > limit else (-limit if v < -limit else v))
         f = self.vs
         if f is not None:
-            v = out.speed
+            v = speed
             if v - v != 0.0:  # NaN or ±inf
                 word ^= f.sna
             else:
                 word ^= f.place(v if v > 0.0 else 0.0)
         f = self.ss
         if f is not None:  # the kinematic sideslip rate, signed, saturated to the DBC range
-            v = out.sideslip_rate
+            v = sideslip_rate
             word ^= f.sna if v - v != 0.0 else f.place(v)  # (NaN: unavailable, or ±inf)
         return (word ^ self.crc_constant).to_bytes(self.length, "little")

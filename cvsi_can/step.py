@@ -326,6 +326,23 @@ class StepKernel:
         self.ctx: Final[StepContext] = ctx
         self._m: Final = _StepMemory()
         self._saved: _StepMemory | None = None  # made by the first save (step_values never saves)
+        # the last advance's output (TickOutput's fields; the class, estimator and evidence as
+        # codes, vch2 and q NaN for None; the stale / implausible sets are the caller's)
+        self.time = _NAN
+        self.cvsi_code = CVSI_NOT_AVAILABLE
+        self.vch2 = _NAN
+        self.q = _NAN
+        self.out_speed = _NAN
+        self.out_steering_wheel_angle = _NAN
+        self.out_yaw_rate = _NAN
+        self.out_lateral_accel = _NAN
+        self.estimator_code = _NONE
+        self.yaw_contradicted = False  # the yaw rate is implausible too (CONTRADICTION_TIME)
+        self.transient = False
+        self.low_excitation = False
+        self.sideslip_rate = _NAN
+        self.sideslip = _NAN
+        self.evidence_code = EVIDENCE_UNAVAILABLE
         if state is not None:
             self._m.load(state)
 
@@ -345,7 +362,60 @@ class StepKernel:
         """One tick of the functional core on one tick's held inputs (SI, ISO 8855; NaN =
         unavailable: stale or implausible, which ``stale`` / ``implausible`` name for the
         output): low-pass, reference model (Eq. 1), offset learner, kinematic indicator, then
-        q of Eq. 12 (ψ̇) or Eq. 13 (a_y/v) classified by Table 2.  Never raises on any float input."""
+        q of Eq. 12 (ψ̇) or Eq. 13 (a_y/v) classified by Table 2.  Never raises on any float input.
+        :meth:`advance`, then :meth:`output`."""
+        self.advance(
+            now,
+            steering_wheel_angle,
+            wheel_speed_fl,
+            wheel_speed_fr,
+            wheel_speed_rl,
+            wheel_speed_rr,
+            yaw_rate,
+            lateral_accel,
+        )
+        return self.output(stale, implausible | _YAW_IMPLAUSIBLE if self.yaw_contradicted else implausible)
+
+    def output(self, stale: frozenset[str], implausible: frozenset[str]) -> TickOutput:
+        """The last :meth:`advance`'s output as a :class:`TickOutput` (``implausible``: with the
+        yaw rate already added where :attr:`yaw_contradicted`)."""
+        q, vch2, cvsi = self.q, self.vch2, self.cvsi_code
+        return TickOutput(
+            self.time,
+            cvsi != CVSI_NOT_AVAILABLE,
+            cvsi_of(cvsi),
+            None if vch2 != vch2 else vch2,
+            None if q != q else q,
+            self.out_speed,
+            self.out_steering_wheel_angle,
+            self.out_yaw_rate,
+            self.out_lateral_accel,
+            _ESTIMATOR_OF[self.estimator_code],
+            stale,
+            implausible,
+            self.transient,
+            self.low_excitation,
+            self.sideslip_rate,
+            self.sideslip,
+            evidence_of(self.evidence_code),
+        )
+
+    def advance(
+        self,
+        now: float,
+        steering_wheel_angle: float,
+        wheel_speed_fl: float,
+        wheel_speed_fr: float,
+        wheel_speed_rl: float,
+        wheel_speed_rr: float,
+        yaw_rate: float,
+        lateral_accel: float,
+    ) -> None:
+        """:meth:`step` without building its output: the output is left in the kernel's native
+        output fields (:attr:`time`, :attr:`cvsi_code` .. :attr:`evidence_code`), which the
+        shell packs into CVSI_Status directly (a :class:`TickOutput` per tick, with its
+        allocation and garbage collection, was ~15 % of the compiled block tick: callgrind,
+        mix log)."""
         ctx = self.ctx
         m = self._m
         t_prev = m.time
@@ -460,10 +530,11 @@ class StepKernel:
                 )
                 if evidence == EVIDENCE_CONTRADICTED and _isfinite(dt):
                     contradicted = m.contradicted + dt
-        if contradicted >= CONTRADICTION_TIME - 1e-9:
-            # ψ̇ is contradicted by a_y/v and the wheels together: the yaw sensor is wrong (D10)
+        yaw_contradicted = contradicted >= CONTRADICTION_TIME - 1e-9
+        if yaw_contradicted:
+            # ψ̇ is contradicted by a_y/v and the wheels together: the yaw sensor is wrong (D10):
+            # implausible in the output (yaw_contradicted)
             yaw = _NAN
-            implausible = implausible | _YAW_IMPLAUSIBLE
 
         kind = _NONE
         if ctx.use_yaw_rate and _isfinite(yaw):
@@ -544,26 +615,22 @@ class StepKernel:
         m.excess_time = excess_time
         m.excess_peak = excess_peak
         m.reference_steering = delta_ref
-        q, vch2 = cstate.q, cstate.vch2
-        return TickOutput(
-            now,
-            cvsi != CVSI_NOT_AVAILABLE,
-            cvsi_of(cvsi),
-            None if vch2 != vch2 else vch2,
-            None if q != q else q,
-            v,
-            delta,
-            yaw,
-            ay_f,
-            _ESTIMATOR_OF[kind],
-            stale,
-            implausible,
-            cstate.transient,
-            cstate.low_excitation,
-            kstate.sideslip_rate,
-            kstate.sideslip,
-            evidence_of(evidence),
-        )
+        # the output
+        self.time = now
+        self.cvsi_code = cvsi
+        self.vch2 = cstate.vch2
+        self.q = cstate.q
+        self.out_speed = v
+        self.out_steering_wheel_angle = delta
+        self.out_yaw_rate = yaw
+        self.out_lateral_accel = ay_f
+        self.estimator_code = kind
+        self.yaw_contradicted = yaw_contradicted
+        self.transient = cstate.transient
+        self.low_excitation = cstate.low_excitation
+        self.sideslip_rate = kstate.sideslip_rate
+        self.sideslip = kstate.sideslip
+        self.evidence_code = evidence
 
     def save(self) -> None:
         """Remember the current state (one slot: the next ``save`` replaces it)."""

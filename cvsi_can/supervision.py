@@ -285,8 +285,6 @@ class Supervision:
         self.stale = 0  # mask
         self.implausible = 0  # mask
         self.swa = self.fl = self.fr = self.rl = self.rr = self.yaw = self.ay = _NAN
-        self.stale_set: frozenset[str] = frozenset()
-        self.implausible_set: frozenset[str] = frozenset()
         self._sets: Final[dict[int, frozenset[str]]] = {}
         # counters since construction (stats)
         self.jump_rejections: Final[dict[str, int]] = {}
@@ -508,8 +506,8 @@ class Supervision:
                     self._found_stuck(ch)
 
     def prepare(self) -> None:
-        """The step's inputs from the verdict: :attr:`swa` .. :attr:`ay`, :attr:`stale_set`,
-        :attr:`implausible_set` (again after :meth:`veto`)."""
+        """The step's inputs from the verdict: :attr:`swa` .. :attr:`ay` (again after
+        :meth:`veto`; :attr:`stale` and :attr:`implausible` name the others)."""
         swa, fl, fr = self.c_swa.fresh, self.c_fl.fresh, self.c_fr.fresh
         rl, rr = self.c_rl.fresh, self.c_rr.fresh
         stale, implausible = self.stale, self.implausible
@@ -523,8 +521,16 @@ class Supervision:
                 fl = fr = rl = rr = _NAN
         self.swa, self.fl, self.fr, self.rl, self.rr = swa, fl, fr, rl, rr
         self.yaw, self.ay = self.c_yaw.fresh, self.c_ay.fresh
-        self.stale_set = self.names_of(stale) if stale else _EMPTY
-        self.implausible_set = self.names_of(implausible) if implausible else _EMPTY
+
+    @property
+    def stale_set(self) -> frozenset[str]:
+        """The stale inputs (:attr:`stale`) by name: the output's ``stale`` (made only where a
+        :class:`TickOutput` is: the block tick packs the masks)."""
+        return self.names_of(self.stale) if self.stale else _EMPTY
+
+    @property
+    def implausible_set(self) -> frozenset[str]:
+        return self.names_of(self.implausible) if self.implausible else _EMPTY
 
     def _needed(self) -> int:
         """The mask of the inputs the step needs (every one of the profile's quantities counts,
@@ -560,6 +566,10 @@ class Supervision:
         """After a step that gave the unstable ``out``: the inputs it rests on that are frozen
         (FROZEN_TIME) become implausible, and stay so until their value moves.  True when
         there are any (the tick is stepped again, from the state before)."""
+        return self.veto_at(now, out.time, out.sideslip, out.yaw_rate)
+
+    def veto_at(self, now: float, time: float, sideslip: float, yaw_rate: float) -> bool:
+        """:meth:`veto` on the output's fields it reads."""
         vetoed = False
         fresh = self.fresh
         for ch in (self.c_yaw, self.c_ay):
@@ -567,7 +577,7 @@ class Supervision:
                 self._freeze(ch)
                 vetoed = True
         ch = self.c_swa
-        if fresh & ch.bit and now - ch.changed >= FROZEN_TIME and not self.slides(out):
+        if fresh & ch.bit and now - ch.changed >= FROZEN_TIME and not self._slides(time, sideslip, yaw_rate):
             # a wheel held to the bit while the class is unstable: only a plain slide (the
             # driver's hands still in a spin or a hands-off µ-split) keeps the alarm
             self._freeze(ch)
@@ -603,25 +613,29 @@ class Supervision:
 
     def track_slide(self, out: TickOutput) -> None:
         """When the body began to turn SLIDE_SHARE faster than its path at |ψ̇| ≥ ψ̇_thr."""
-        yaw = out.yaw_rate
-        excess = -out.sideslip_rate if yaw >= 0.0 else out.sideslip_rate
         evidence = out.evidence
-        if (
-            (evidence is _CONFIRMS or evidence is _STRONG)  # Evidence.confirms, without its property call
-            and abs(yaw) >= self.yaw_rate_threshold
-            and excess >= SLIDE_SHARE * abs(yaw)
-        ):
+        # Evidence.confirms, without its property call
+        self.track_slide_at(out.time, out.yaw_rate, out.sideslip_rate, evidence is _CONFIRMS or evidence is _STRONG)
+
+    def track_slide_at(self, time: float, yaw: float, sideslip_rate: float, confirms: bool) -> None:
+        """:meth:`track_slide` on the output's fields it reads (``confirms``: Evidence.confirms)."""
+        excess = -sideslip_rate if yaw >= 0.0 else sideslip_rate
+        if confirms and abs(yaw) >= self.yaw_rate_threshold and excess >= SLIDE_SHARE * abs(yaw):
             if self.slide_since == _INF:
-                self.slide_since = out.time
+                self.slide_since = time
         else:
             self.slide_since = _INF
 
     def remember(self, out: TickOutput) -> None:
         """The tick's final output (what :meth:`sliding` reads at the next one)."""
+        self.remember_at(out.time, out.sideslip, out.yaw_rate)
+
+    def remember_at(self, time: float, sideslip: float, yaw_rate: float) -> None:
+        """:meth:`remember` on the output's fields it reads."""
         self.has_last = True
-        self.last_time = out.time
-        self.last_sideslip = out.sideslip
-        self.last_yaw = out.yaw_rate
+        self.last_time = time
+        self.last_sideslip = sideslip
+        self.last_yaw = yaw_rate
 
     # -- lifecycle --------------------------------------------------------------------------
     def reset(self) -> None:

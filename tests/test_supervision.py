@@ -63,7 +63,9 @@ def test_tick_block_is_hold_and_tick_per_sample() -> None:
             i += 1
         want.append(one.tick(t))
     block = MonitorCore(cfg)
+    bare = MonitorCore(cfg)  # without outputs: the payloads only (the -o replay)
     got: list[tuple[TickOutput, bytes]] = []
+    bare_payloads: list[bytes] = []
     done = 0
     for a, b in ((0, 7), (7, 300), (300, 301), (301, len(ticks))):
         holds = []
@@ -73,11 +75,14 @@ def test_tick_block_is_hold_and_tick_per_sample() -> None:
             bounds = [0] + [bisect.bisect_right(stamps, t) for t in ticks[a:b]]
             holds.append((q, [s.value for s in mine], stamps, bounds))
         done += sum(1 for s in samples[done:] if s.timestamp <= ticks[b - 1])
-        outs, payloads = block.tick_block(ticks[a:b], holds)
+        outs: list[TickOutput] = []
+        payloads = block.tick_block(ticks[a:b], holds, outs)
         got.extend(zip(outs, payloads, strict=True))
+        bare_payloads.extend(bare.tick_block(ticks[a:b], holds))
     assert got == want
+    assert bare_payloads == [p for _, p in want]
     stats = one.stats
-    assert stats == block.stats
+    assert stats == block.stats == bare.stats
     assert stats["jump_rejections"] and stats["babble_ticks"] and stats["stuck_ticks"] and stats["stale_ticks"]
 
 
