@@ -58,6 +58,10 @@ class Field:
         self.sna: Final[int] = sna  # the placed SNA raw value
         self.shift: Final[int] = shift
         self.visible: Final[int] = visible
+        # the visible bits as a mask of the raw value: (r & raw_visible) << shift is
+        # (r << shift) & visible, but on small ints (the speed's visible mask is above 2**63: a
+        # boxed long and an allocation per tick, ~3 % of the block tick, callgrind)
+        self.raw_visible: Final[int] = visible >> shift if shift >= 0 else 0
         self.mask: Final[int] = mask
         self.terms: Final[bytes] = terms
 
@@ -69,7 +73,7 @@ class Field:
         if self.shift < 0:
             placed: int = self.slot.place(r)
             return placed
-        return ((r << self.shift) & self.visible) ^ self.terms[r & self.mask]
+        return ((r & self.raw_visible) << self.shift) ^ self.terms[r & self.mask]
 
 
 class StatusPacker:
@@ -113,7 +117,7 @@ class StatusPacker:
         self._implausible_bits = 0
         # ... and pack's (codes and masks over params.QUANTITIES: see pack)
         self._cvsi_code = CVSI_NOT_AVAILABLE
-        self._cvsi_code_bits = invalid_bits
+        self._cvsi_code_bits: int = invalid_bits
         self._estimator_code = -1
         self._estimator_code_bits = 0
         self._stale_mask = 0
@@ -129,6 +133,14 @@ class StatusPacker:
             return bits
         number: int = self.owner._valid_number_bits(int(cvsi))  # (an int that is no Cvsi member)
         return number
+
+    def _valid_number(self, number: int) -> int:
+        bits: int = self.owner._valid_number_bits(number)
+        return bits
+
+    def _estimator_number(self, number: int) -> int:
+        bits: int = self.owner._place("Estimator", number)
+        return bits
 
     def _kind_bits(self, est: EstimatorKind) -> int:
         bits = self.estimator_bits.get(est)
@@ -214,12 +226,12 @@ class StatusPacker:
                 self._cvsi_code_bits = self.invalid_bits
             else:
                 bits = self.valid_bits.get(cvsi)
-                self._cvsi_code_bits = bits if bits is not None else self.owner._valid_number_bits(cvsi)
+                self._cvsi_code_bits = bits if bits is not None else self._valid_number(cvsi)
         word ^= self._cvsi_code_bits
         if estimator != self._estimator_code:
             self._estimator_code = estimator
             bits = self.estimator_bits.get(estimator)
-            self._estimator_code_bits = bits if bits is not None else self.owner._place("Estimator", estimator)
+            self._estimator_code_bits = bits if bits is not None else self._estimator_number(estimator)
         word ^= self._estimator_code_bits
         if stale != self._stale_mask:
             self._stale_mask = stale
