@@ -95,6 +95,7 @@ class _Run:
         self.values: Final[list[float]] = values
         self.times: Final[list[float]] = times
         self.bounds: Final[list[int]] = bounds
+        self.done = bounds[0]  # the samples held so far: values[:done]
 
 
 class MonitorCore:
@@ -225,19 +226,25 @@ class MonitorCore:
         (none are made otherwise: the -o replay needs only the payloads)."""
         sup = self.supervision
         runs = [_Run(self._channels[q], v, t, b) for q, v, t, b in holds if q in self._channels]
-        payloads: list[bytes] = []
+        words: list[int] = []
         for j in range(len(times)):
+            k = j + 1
             for run in runs:
-                bounds = run.bounds
-                a = bounds[j]
-                b = bounds[j + 1]
+                a = run.done
+                b = run.bounds[k]
                 if b > a:
-                    sup.hold_run(run.channel, run.values, run.times, a, b)
+                    # (one sample, the usual case: hold, without hold_run's loop set-up)
+                    if b == a + 1:
+                        sup.hold(run.channel, run.values[a], run.times[a])
+                    else:
+                        sup.hold_run(run.channel, run.values, run.times, a, b)
+                    run.done = b
             self._tick(times[j])
-            payloads.append(self._pack())
+            words.append(self._pack_word())
             if outs is not None:
                 outs.append(self._output())
-        return payloads
+        # the payloads' bytes made per block (StatusPacker.payloads: one struct.pack)
+        return self._packer.payloads(words)
 
     # -- output ---------------------------------------------------------------------------
     def tick(self, now: float) -> tuple[TickOutput, bytes]:
@@ -254,7 +261,11 @@ class MonitorCore:
         return kernel.output(sup.stale_set, sup.names_of(implausible) if implausible else _EMPTY)
 
     def _pack(self) -> bytes:
-        """The last tick's CVSI_Status payload, from the kernel's output fields."""
+        """The last tick's CVSI_Status payload."""
+        return self._packer.payload(self._pack_word())
+
+    def _pack_word(self) -> int:
+        """The last tick's CVSI_Status frame word, from the kernel's output fields."""
         sup = self.supervision
         k = self._kernel
         return self._packer.pack(

@@ -16,6 +16,7 @@ Built from the Encoder's plan on first use, never pickled (io/plan.py caches the
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any, Final
 
 from .classifier import CVSI_NOT_AVAILABLE, EVIDENCE_CONFIRMS, EVIDENCE_STRONG
@@ -190,7 +191,7 @@ class StatusPacker:
         word ^= self._implausible_bits
         evidence = out.evidence
         vch2 = out.vch2
-        return self._finish(
+        word = self._finish(
             word,
             out.transient,
             out.low_excitation,
@@ -199,6 +200,7 @@ class StatusPacker:
             out.speed,
             out.sideslip_rate,
         )
+        return word.to_bytes(self.length, "little")
 
     def pack(
         self,
@@ -212,13 +214,14 @@ class StatusPacker:
         vch2: float,
         speed: float,
         sideslip_rate: float,
-    ) -> bytes:
-        """:meth:`encode` of the output given by its fields as the step kernel keeps them
+    ) -> int:
+        """The frame word (:meth:`payload`: its bytes) of :meth:`encode`'s payload for the
+        output given by its fields as the step kernel keeps them
         (``step.StepKernel.advance``): the class, estimator and evidence as codes
         (``classifier.CVSI_NOT_AVAILABLE``: not valid), the stale and implausible inputs as bit
         masks over ``params.QUANTITIES``, vch² NaN for undefined.  The same bytes as
-        :meth:`encode` of the TickOutput those fields make (tests/test_status_pack.py); no
-        object but the payload is made (the block tick's path)."""
+        :meth:`encode` of the TickOutput those fields make (tests/test_supervision.py); no
+        object is made (the block tick's path).  Advances the alive counter."""
         word = 0
         if cvsi != self._cvsi_code:
             self._cvsi_code = cvsi
@@ -272,9 +275,9 @@ class StatusPacker:
         vch2: float,
         speed: float,
         sideslip_rate: float,
-    ) -> bytes:
-        """The payload from the discrete fields' ``word``: the alive counter (advanced: it wraps
-        at its mask), the flags, the physical fields, the CRC constant."""
+    ) -> int:
+        """The frame word from the discrete fields' ``word``: the alive counter (advanced: it
+        wraps at its mask), the flags, the physical fields, the CRC constant."""
         c = self.counter
         self.counter = (c + 1) & self.counter_mask
         if self.wide_counter:
@@ -306,4 +309,17 @@ class StatusPacker:
         if f is not None:  # the kinematic sideslip rate, signed, saturated to the DBC range
             v = sideslip_rate
             word ^= f.sna if v - v != 0.0 else f.place(v)  # (NaN: unavailable, or ±inf)
-        return (word ^ self.crc_constant).to_bytes(self.length, "little")
+        return word ^ self.crc_constant
+
+    def payload(self, word: int) -> bytes:
+        """The payload of a frame word (:meth:`pack`)."""
+        return word.to_bytes(self.length, "little")
+
+    def payloads(self, words: list[int]) -> list[bytes]:
+        """:meth:`payload` of each of ``words``: an 8-byte frame's in one ``struct.pack`` of the
+        block, cut into its payloads (``int.to_bytes`` per tick boxed each word and was ~3 % of
+        the block tick, callgrind)."""
+        if self.length != 8 or not words:
+            return [w.to_bytes(self.length, "little") for w in words]
+        block = struct.pack(f"<{len(words)}Q", *words)
+        return [block[i : i + 8] for i in range(0, len(block), 8)]

@@ -326,6 +326,9 @@ class StepKernel:
         self.ctx: Final[StepContext] = ctx
         self._m: Final = _StepMemory()
         self._saved: _StepMemory | None = None  # made by the first save (step_values never saves)
+        # the last tick step and its lowpass_alpha (a pure function of it: no state)
+        self._alpha_dt = _NAN
+        self._alpha = 1.0
         # the last advance's output (TickOutput's fields; the class, estimator and evidence as
         # codes, vch2 and q NaN for None; the stale / implausible sets are the caller's)
         self.time = _NAN
@@ -420,7 +423,13 @@ class StepKernel:
         m = self._m
         t_prev = m.time
         dt = now - t_prev if _isfinite(t_prev) else _NAN
-        alpha = lowpass_alpha(dt, ctx.filter_cutoff) if _isfinite(dt) else 1.0
+        if not _isfinite(dt):
+            alpha = 1.0
+        elif dt == self._alpha_dt:
+            alpha = self._alpha  # the ticks' step repeats (92 % of the mix log's ticks): no exp
+        else:
+            alpha = self._alpha = lowpass_alpha(dt, ctx.filter_cutoff)
+            self._alpha_dt = dt
         v_raw = vehicle_speed_coded(
             wheel_speed_fl,
             wheel_speed_fr,
