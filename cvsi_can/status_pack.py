@@ -15,8 +15,9 @@ Built from the Encoder's plan on first use, never pickled (io/plan.py caches the
 
 from __future__ import annotations
 
+import array
 import math
-import struct
+import sys
 from typing import Any, Final
 
 from .classifier import CVSI_NOT_AVAILABLE, EVIDENCE_CONFIRMS, EVIDENCE_STRONG
@@ -28,6 +29,8 @@ __all__ = ["Field", "StatusPacker"]
 _CONFIRMS: Final = Evidence.CONFIRMS
 _STRONG: Final = Evidence.STRONG
 _NAN: Final = math.nan
+_WORDS_ARE_8: Final = array.array("Q").itemsize == 8  # (StatusPacker.payloads)
+_BIG_ENDIAN: Final = sys.byteorder == "big"
 
 
 class Field:
@@ -316,10 +319,12 @@ class StatusPacker:
         return word.to_bytes(self.length, "little")
 
     def payloads(self, words: list[int]) -> list[bytes]:
-        """:meth:`payload` of each of ``words``: an 8-byte frame's in one ``struct.pack`` of the
-        block, cut into its payloads (``int.to_bytes`` per tick boxed each word and was ~3 % of
-        the block tick, callgrind)."""
-        if self.length != 8 or not words:
+        """:meth:`payload` of each of ``words``: 8-byte frames' as one array of the block, cut
+        into its payloads (22 against 66 ns a word for ``int.to_bytes`` each, timeit)."""
+        if self.length != 8 or not _WORDS_ARE_8 or not words:
             return [w.to_bytes(self.length, "little") for w in words]
-        block = struct.pack(f"<{len(words)}Q", *words)
+        packed = array.array("Q", words)
+        if _BIG_ENDIAN:
+            packed.byteswap()
+        block = packed.tobytes()
         return [block[i : i + 8] for i in range(0, len(block), 8)]
