@@ -74,6 +74,7 @@ __all__ = [
     "MonitorCore",
     "StepContext",
     "StepState",
+    "TickColumns",
     "step_values",
 ]
 
@@ -96,6 +97,42 @@ class _Run:
         self.times: Final[list[float]] = times
         self.bounds: Final[list[int]] = bounds
         self.done = bounds[0]  # the samples held so far: values[:done]
+
+
+class TickColumns:
+    """A block's outputs as the CSV's columns (docs/replay.md), one list each, a tick an item:
+    what :meth:`MonitorCore.tick_block` appends for the ``--csv`` writer instead of a
+    :class:`TickOutput` per tick.  ``vch2`` NaN where undefined, ``cvsi`` the class number or
+    None where not valid, ``valid`` 0/1 (``out.valid and out.cvsi is not None``), ``evidence``
+    the :class:`~cvsi_can.types.Evidence` number."""
+
+    def __init__(self) -> None:
+        self.speed: Final[list[float]] = []
+        self.steering_wheel_angle: Final[list[float]] = []
+        self.yaw_rate: Final[list[float]] = []
+        self.lateral_accel: Final[list[float]] = []
+        self.vch2: Final[list[float]] = []
+        self.cvsi: Final[list[int | None]] = []
+        self.valid: Final[list[int]] = []
+        self.sideslip_rate: Final[list[float]] = []
+        self.evidence: Final[list[int]] = []
+
+    def __len__(self) -> int:
+        return len(self.valid)
+
+    def append(self, k: StepKernel) -> None:
+        """The last tick's output from the kernel's output fields."""
+        self.speed.append(k.out_speed)
+        self.steering_wheel_angle.append(k.out_steering_wheel_angle)
+        self.yaw_rate.append(k.out_yaw_rate)
+        self.lateral_accel.append(k.out_lateral_accel)
+        self.vch2.append(k.vch2)
+        code = k.cvsi_code
+        valid = code != CVSI_NOT_AVAILABLE
+        self.cvsi.append(code if valid else None)
+        self.valid.append(1 if valid else 0)
+        self.sideslip_rate.append(k.sideslip_rate)
+        self.evidence.append(k.evidence_code)
 
 
 class MonitorCore:
@@ -218,12 +255,13 @@ class MonitorCore:
         times: list[float],
         holds: list[tuple[str, list[float], list[float], list[int]]],
         outs: list[TickOutput] | None = None,
+        columns: TickColumns | None = None,
     ) -> list[bytes]:
         """:meth:`tick` at each of ``times``, each after holding, per quantity, the samples
         ``values[bounds[j]:bounds[j + 1]]`` of ``holds`` entry ``(quantity, values, times,
         bounds)`` (:meth:`hold_values`): the vectorized replay's block of ticks in one call.
-        Returns the CVSI_Status payloads; the outputs are appended to ``outs`` when one is given
-        (none are made otherwise: the -o replay needs only the payloads)."""
+        Returns the CVSI_Status payloads; the outputs are appended to ``outs`` and to
+        ``columns`` when given (none are made otherwise: the -o replay needs only the payloads)."""
         sup = self.supervision
         runs = [_Run(self._channels[q], v, t, b) for q, v, t, b in holds if q in self._channels]
         words: list[int] = []
@@ -243,6 +281,8 @@ class MonitorCore:
             words.append(self._pack_word())
             if outs is not None:
                 outs.append(self._output())
+            if columns is not None:
+                columns.append(self._kernel)
         # the payloads' bytes made per block (StatusPacker.payloads: one struct.pack)
         return self._packer.payloads(words)
 

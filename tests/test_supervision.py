@@ -6,11 +6,12 @@ Encoder's packer across the plan cache's pickling."""
 from __future__ import annotations
 
 import bisect
+import math
 import pickle
 
 from cvsi_can import supervision
 from cvsi_can.config import Config, load_config
-from cvsi_can.core import MonitorCore
+from cvsi_can.core import MonitorCore, TickColumns
 from cvsi_can.io.dbc import Encoder
 from cvsi_can.params import QUANTITIES
 from cvsi_can.types import Sample, TickOutput
@@ -49,7 +50,8 @@ def _faulty_samples(cfg: Config) -> list[Sample]:
 
 def test_tick_block_is_hold_and_tick_per_sample() -> None:
     """MonitorCore.tick_block (the vectorized replay's path, compiled end to end) gives the
-    outputs, payloads and counters of hold_value + tick, in blocks of uneven length."""
+    outputs, payloads and counters of hold_value + tick, in blocks of uneven length; without
+    outputs the same payloads, and its CSV columns are those outputs' fields."""
     cfg = load_config(None, "default")
     samples = _faulty_samples(cfg)
     t0, t1 = samples[0].timestamp, samples[-1].timestamp
@@ -64,6 +66,8 @@ def test_tick_block_is_hold_and_tick_per_sample() -> None:
         want.append(one.tick(t))
     block = MonitorCore(cfg)
     bare = MonitorCore(cfg)  # without outputs: the payloads only (the -o replay)
+    columns = TickColumns()
+    bare_columns = TickColumns()
     got: list[tuple[TickOutput, bytes]] = []
     bare_payloads: list[bytes] = []
     done = 0
@@ -76,14 +80,29 @@ def test_tick_block_is_hold_and_tick_per_sample() -> None:
             holds.append((q, [s.value for s in mine], stamps, bounds))
         done += sum(1 for s in samples[done:] if s.timestamp <= ticks[b - 1])
         outs: list[TickOutput] = []
-        payloads = block.tick_block(ticks[a:b], holds, outs)
+        payloads = block.tick_block(ticks[a:b], holds, outs, columns)
         got.extend(zip(outs, payloads, strict=True))
-        bare_payloads.extend(bare.tick_block(ticks[a:b], holds))
+        bare_payloads.extend(bare.tick_block(ticks[a:b], holds, None, bare_columns if a else None))
     assert got == want
     assert bare_payloads == [p for _, p in want]
+    outs = [o for o, _ in want]
+    valid = [o.valid and o.cvsi is not None for o in outs]
+    assert len(columns) == len(outs) and len(bare_columns) == len(outs) - 7
+    for name in ("speed", "steering_wheel_angle", "yaw_rate", "lateral_accel", "sideslip_rate"):
+        assert _same(getattr(columns, name), [getattr(o, name) for o in outs]), name
+        assert _same(getattr(bare_columns, name), [getattr(o, name) for o in outs[7:]]), name
+    assert _same(columns.vch2, [math.nan if o.vch2 is None else o.vch2 for o in outs])
+    assert columns.cvsi == [int(o.cvsi) if v and o.cvsi is not None else None for o, v in zip(outs, valid, strict=True)]
+    assert columns.valid == [1 if v else 0 for v in valid] and 0 < sum(columns.valid) < len(outs)
+    assert columns.evidence == [int(o.evidence) for o in outs] and len(set(columns.evidence)) > 1
     stats = one.stats
     assert stats == block.stats == bare.stats
     assert stats["jump_rejections"] and stats["babble_ticks"] and stats["stuck_ticks"] and stats["stale_ticks"]
+
+
+def _same(a: list[float], b: list[float]) -> bool:
+    """Equal, NaN equal to NaN (the columns keep the outputs' NaN)."""
+    return len(a) == len(b) and all(x == y or (x != x and y != y) for x, y in zip(a, b, strict=True))
 
 
 def test_the_packer_holds_the_counter_across_pickling() -> None:
