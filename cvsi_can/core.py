@@ -264,7 +264,7 @@ class MonitorCore:
         ``columns`` when given (none are made otherwise: the -o replay needs only the payloads)."""
         sup = self.supervision
         runs = [_Run(self._channels[q], v, t, b) for q, v, t, b in holds if q in self._channels]
-        words: list[int] = []
+        payloads: list[bytes] = []
         for j in range(len(times)):
             k = j + 1
             for run in runs:
@@ -278,13 +278,14 @@ class MonitorCore:
                         sup.hold_run(run.channel, run.values, run.times, a, b)
                     run.done = b
             self._tick(times[j])
-            words.append(self._pack_word())
+            # (the bytes per tick: a block's words through one struct.pack or array('Q') and
+            # cut into payloads cost as much, callgrind)
+            payloads.append(self._pack())
             if outs is not None:
                 outs.append(self._output())
             if columns is not None:
                 columns.append(self._kernel)
-        # the payloads' bytes made per block (StatusPacker.payloads: one struct.pack)
-        return self._packer.payloads(words)
+        return payloads
 
     # -- output ---------------------------------------------------------------------------
     def tick(self, now: float) -> tuple[TickOutput, bytes]:

@@ -15,9 +15,7 @@ Built from the Encoder's plan on first use, never pickled (io/plan.py caches the
 
 from __future__ import annotations
 
-import array
 import math
-import sys
 from typing import Any, Final
 
 from .classifier import CVSI_NOT_AVAILABLE, EVIDENCE_CONFIRMS, EVIDENCE_STRONG
@@ -29,8 +27,6 @@ __all__ = ["Field", "StatusPacker"]
 _CONFIRMS: Final = Evidence.CONFIRMS
 _STRONG: Final = Evidence.STRONG
 _NAN: Final = math.nan
-_WORDS_ARE_8: Final = array.array("Q").itemsize == 8  # (StatusPacker.payloads)
-_BIG_ENDIAN: Final = sys.byteorder == "big"
 
 
 class Field:
@@ -317,14 +313,3 @@ class StatusPacker:
     def payload(self, word: int) -> bytes:
         """The payload of a frame word (:meth:`pack`)."""
         return word.to_bytes(self.length, "little")
-
-    def payloads(self, words: list[int]) -> list[bytes]:
-        """:meth:`payload` of each of ``words``: 8-byte frames' as one array of the block, cut
-        into its payloads (22 against 66 ns a word for ``int.to_bytes`` each, timeit)."""
-        if self.length != 8 or not _WORDS_ARE_8 or not words:
-            return [w.to_bytes(self.length, "little") for w in words]
-        packed = array.array("Q", words)
-        if _BIG_ENDIAN:
-            packed.byteswap()
-        block = packed.tobytes()
-        return [block[i : i + 8] for i in range(0, len(block), 8)]
