@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import pickle
 import re
 import subprocess
 import sys
@@ -14,6 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from cvsi_can.classifier import CVSI_NOT_AVAILABLE
 from cvsi_can.config import ConfigError, load_config
 from cvsi_can.crc import crc8_sae_j1850, e2e_crc
 from cvsi_can.io.dbc import Decoder, Encoder
@@ -435,3 +437,40 @@ def test_fields_sharing_bits_across_byte_orders_are_rejected(tmp_path: Path) -> 
     (tmp_path / "c.toml").write_text('[output]\ndbc = "clash.dbc"\n')
     with pytest.raises(ConfigError, match="Valid and Transient share bits"):
         Encoder(load_config(tmp_path / "c.toml"))
+
+
+QUANTITY_SETS = st.frozensets(st.sampled_from(QUANTITIES), max_size=4)
+
+
+def _pack_args(out: TickOutput) -> tuple[Any, ...]:
+    """StatusPacker.pack's arguments for ``out`` (the step kernel's codes and masks)."""
+    valid = out.valid and out.cvsi is not None
+    return (
+        int(out.cvsi) if valid and out.cvsi is not None else CVSI_NOT_AVAILABLE,
+        int(out.estimator),
+        sum(1 << i for i, q in enumerate(QUANTITIES) if q in out.stale),
+        sum(1 << i for i, q in enumerate(QUANTITIES) if q in out.implausible),
+        out.transient,
+        out.low_excitation,
+        int(out.evidence),
+        math.nan if out.vch2 is None else out.vch2,
+        out.speed,
+        out.sideslip_rate,
+    )
+
+
+@settings(max_examples=100, deadline=None)
+@given(outs=st.lists(TICKS, min_size=1, max_size=20), stale=st.lists(QUANTITY_SETS, min_size=20, max_size=20))
+def test_pack_of_the_kernel_fields_is_encode(
+    mixed: tuple[Encoder, Any, int | None], outs: list[TickOutput], stale: list[frozenset[str]]
+) -> None:
+    """StatusPacker.pack (the block tick's path: codes, masks) gives encode's bytes, on both
+    layouts, the alive counter advancing alike."""
+    for enc in (Encoder(DEFAULT), mixed[0]):
+        twin = pickle.loads(pickle.dumps(enc))  # the same counter, its own packer
+        for out, names in zip(outs, stale, strict=False):
+            implausible = frozenset(q for q in out.implausible if q in QUANTITIES)
+            fields = {f: getattr(out, f) for f in TickOutput._fields}
+            out = TickOutput(**{**fields, "stale": names, "implausible": implausible})
+            packer = twin.packer()
+            assert packer.payload(packer.pack(*_pack_args(out))) == enc.encode(out), out
