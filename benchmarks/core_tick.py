@@ -1,6 +1,8 @@
 """Cost of one monitor tick, and the guard figures of docs/theory.md.
 
 1. µs per call of the step kernel ``step.StepKernel.step`` (the tick on its own native state),
+   and of ``StepKernel.advance`` (the same tick, its output left in the kernel's fields: what
+   the block tick of the replay calls),
    of the functional ``step.step_values`` (the same kernel: load the state record, step, take a
    snapshot) and of ``MonitorCore.tick`` (step + staleness + CVSI_Status encode), 100 Hz ticks
    on a steady 0.5 Hz slalom; CPU time, best of 5 runs of 20k ticks (the loop's own cost, the
@@ -44,17 +46,23 @@ def _slalom_inputs(n: int) -> list[tuple[float, float, float, float, float, floa
     return inputs
 
 
-def time_kernel(n: int = 20000) -> float:
-    """µs per ``StepKernel.step`` (CPU), the loop's own cost taken off."""
+def time_kernel(n: int = 20000, output: bool = True) -> float:
+    """µs per ``StepKernel.step`` (``output``) or ``StepKernel.advance`` (CPU), the loop's own
+    cost taken off."""
     ctx = StepContext.from_config(load_config(None, "default"))
     inputs = _slalom_inputs(n)
     none: frozenset[str] = frozenset()
     best_step = best_loop = math.inf
     for _ in range(5):
-        step = StepKernel(ctx).step
+        kernel = StepKernel(ctx)
+        step, advance = kernel.step, kernel.advance
         t0 = time.process_time()
-        for t, d, fl, fr, rl, rr, yaw, ay in inputs:
-            step(t, d, fl, fr, rl, rr, yaw, ay, none, none)
+        if output:
+            for t, d, fl, fr, rl, rr, yaw, ay in inputs:
+                step(t, d, fl, fr, rl, rr, yaw, ay, none, none)
+        else:
+            for t, d, fl, fr, rl, rr, yaw, ay in inputs:
+                advance(t, d, fl, fr, rl, rr, yaw, ay)
         t1 = time.process_time()
         for _t, _d, _fl, _fr, _rl, _rr, _yaw, _ay in inputs:  # the same unpacking, no call
             pass
@@ -155,6 +163,7 @@ def delays() -> None:
 def main() -> None:
     s, t = time_step()
     print(f"StepKernel.step:         {time_kernel():6.2f} µs/tick (the tick kernel, state in place)")
+    print(f"StepKernel.advance:      {time_kernel(output=False):6.2f} µs/tick (... its output left in its fields)")
     print(f"step.step_values:        {s:6.2f} µs/tick (the same kernel on state records)")
     print(f"MonitorCore.tick fed:    {time_tick_fed():6.1f} µs/tick (staleness + step + CVSI_Status encode)")
     print(f"MonitorCore.tick stale:  {t:6.1f} µs/tick")
