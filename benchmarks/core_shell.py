@@ -9,8 +9,8 @@ per drive, µs per tick, best of ``-n`` runs, CPU time of this process:
 * ``... no learner``: the same without the online learner (``MonitorCore._learner`` None):
   the figure of issue 15's goal for the core tick;
 * ``tick_block``: :meth:`MonitorCore.tick_block` in blocks of 1000 ticks (the vectorized
-  replay's path: holds, supervision, step and encode in compiled code), learner included,
-  and ``... no learner``.
+  replay's path: holds, supervision, step and encode in compiled code; the payloads only,
+  no :class:`TickOutput`, as ``replay -o``), learner included, and ``... no learner``.
 
     python benchmarks/core_shell.py            # RAV4 recording + two simulated drives
     python benchmarks/core_shell.py -n 5

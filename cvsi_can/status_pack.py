@@ -5,6 +5,9 @@ tables of its bits in the frame word, its CRC term included (the CRC is linear, 
 ``io/dbc._crc_plan``): the frame is the XOR of the placed fields and one constant.
 :class:`StatusPacker` is that XOR per tick, on native fields (mypyc, ``compiled.MODULES``);
 ``io/dbc.py`` itself is not compiled (cantools, numpy).  It holds the alive counter.
+Two entries, one bit layout: :meth:`StatusPacker.encode` of a :class:`TickOutput`, and
+:meth:`StatusPacker.pack` of the step kernel's output fields (codes and bit masks: the shell's
+path, daemon and replay alike, with no TickOutput made for it).
 Anything its tables do not cover — a class or estimator number that is no member, a new set
 of stale or implausible inputs, a wide counter, a big-endian or wide physical field — is
 handed back to the Encoder's own (interpreted) methods, which fill the shared caches; the

@@ -3,10 +3,13 @@
 One tick: conditioning (low-pass), the reference model, the yaw-rate offset learner, the
 kinematic indicator, the estimator (Eq. 12/13 in ratio form) and the classifier (Table 2), on
 one tick's held inputs as plain floats; no I/O, no clock, no randomness.  Written once, as
-:meth:`StepKernel.step`, the compiled tick kernel (issue 15): its state is plain native
+:meth:`StepKernel.advance`, the compiled tick kernel (issue 15): its state is plain native
 floats, ints and bools advanced in place (the estimator's and classifier's filter objects),
-so a tick allocates nothing but its :class:`~cvsi_can.types.TickOutput`.  The shell
-(:class:`~cvsi_can.core.MonitorCore`) keeps one kernel; replay runs it ~100k times per log.
+and so is its output (the kernel's output fields), so a tick allocates nothing;
+:meth:`StepKernel.step` is advance plus the output as a :class:`~cvsi_can.types.TickOutput`.
+The shell (:class:`~cvsi_can.core.MonitorCore`) keeps one kernel and makes a TickOutput only
+where one is asked for (the daemon's tick, the replay's CSV and ``on_tick``); replay runs it
+~100k times per log.
 
 :func:`step_values` — (state, inputs) -> (state, output) on immutable :class:`StepState`
 records — is the same kernel: load the state, step, take a snapshot (the functional API of
