@@ -328,15 +328,13 @@ class MonitorCore:
         sup = self.supervision
         kernel = self._kernel
         sup.check(now, kernel.unstable)  # (an unstable class: the stuck check holds back)
-        vetoable = sup.may_veto(now)
-        if vetoable:  # (else no re-step: the state is not copied, ~1 % of the block tick)
-            kernel.save()
+        kernel.save()
         self._step(now)
         evidence = kernel.evidence_code
         yaw = kernel.out_yaw_rate
         sup.track_slide_at(now, yaw, kernel.sideslip_rate, evidence in (_CONFIRMS, _STRONG))
         unstable = cvsi_unstable(kernel.cvsi_code)
-        if unstable and vetoable and sup.veto_at(now, now, kernel.sideslip, yaw):
+        if unstable and sup.veto_at(now, now, kernel.sideslip, yaw):
             # every unstable tick, not only its first: an input may freeze once the class is
             # up; the tick again from the state before, without the frozen inputs
             kernel.restore()

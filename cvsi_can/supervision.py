@@ -568,18 +568,6 @@ class Supervision:
         there are any (the tick is stepped again, from the state before)."""
         return self.veto_at(now, out.time, out.sideslip, out.yaw_rate)
 
-    def may_veto(self, now: float) -> bool:
-        """:meth:`veto` can be true at this tick, whatever the step gives: a fresh input it
-        checks has not changed for its frozen time (after :meth:`check`; the shell saves the
-        step's state for the re-step only then)."""
-        fresh = self.fresh
-        yaw, ay, swa = self.c_yaw, self.c_ay, self.c_swa
-        return (
-            (fresh & yaw.bit != 0 and now - yaw.changed >= FROZEN_TIME_MOTION)
-            or (fresh & ay.bit != 0 and now - ay.changed >= FROZEN_TIME_MOTION)
-            or (fresh & swa.bit != 0 and now - swa.changed >= FROZEN_TIME)
-        )
-
     def veto_at(self, now: float, time: float, sideslip: float, yaw_rate: float) -> bool:
         """:meth:`veto` on the output's fields it reads."""
         vetoed = False
