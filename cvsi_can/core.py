@@ -135,6 +135,77 @@ class TickColumns:
         self.evidence.append(k.evidence_code)
 
 
+def _output(sup: Supervision, kernel: StepKernel) -> TickOutput:
+    """The last tick's output (the kernel's output fields, the supervision's sets)."""
+    implausible = sup.implausible | _YAW_BIT if kernel.yaw_contradicted else sup.implausible
+    return kernel.output(sup.stale_set, sup.names_of(implausible) if implausible else _EMPTY)
+
+
+def _payload(packer: StatusPacker, sup: Supervision, k: StepKernel) -> bytes:
+    """The last tick's CVSI_Status payload, from the kernel's output fields (no TickOutput)."""
+    word = packer.pack(
+        k.cvsi_code,
+        k.estimator_code,
+        sup.stale,
+        sup.implausible | _YAW_BIT if k.yaw_contradicted else sup.implausible,
+        k.transient,
+        k.low_excitation,
+        k.evidence_code,
+        k.vch2,
+        k.out_speed,
+        k.sideslip_rate,
+    )
+    return packer.payload(word)
+
+
+class _TickCounts:
+    """The core's per-tick counters (:attr:`MonitorCore.stats`)."""
+
+    def __init__(self) -> None:
+        self.ticks = 0
+        self.stale_ticks = 0
+        self.implausible_ticks = 0
+        self.invalid_ticks = 0
+        self.stale_by_quantity: Final[dict[str, int]] = {}
+        self.class_counts: Final[list[int]] = [0] * len(_CLASS_KEYS)
+        self.class_order: Final[list[int]] = []  # the classes in the order first counted (stats' keys)
+        self.class_run = -1  # the class (index) of the last ticks, not yet in class_counts
+        self.class_run_ticks = 0
+
+    def count(self, sup: Supervision, code: int) -> None:
+        """One tick: its verdict (``sup``) and class code."""
+        self.ticks += 1
+        stale = sup.stale
+        if stale:
+            self.stale_ticks += 1
+            counts = self.stale_by_quantity
+            for q in sup.in_order(stale):
+                counts[q] = counts.get(q, 0) + 1
+        if sup.implausible:
+            self.implausible_ticks += 1
+        # the class counts: the current class's run, added to class_counts when it changes
+        # (a boxed list item += 1 every tick was ~2 % of the block tick)
+        k = _SNA if code == CVSI_NOT_AVAILABLE else code + 1
+        if code == CVSI_NOT_AVAILABLE:
+            self.invalid_ticks += 1
+        if k != self.class_run:
+            self._end_run()
+            self.class_run = k
+            if k not in self.class_order:
+                self.class_order.append(k)
+        self.class_run_ticks += 1
+
+    def _end_run(self) -> None:
+        if self.class_run >= 0:
+            self.class_counts[self.class_run] += self.class_run_ticks
+        self.class_run_ticks = 0
+
+    def classes(self) -> dict[str, int]:
+        """stats()["classes"]: ticks per class, in the order first counted."""
+        self._end_run()
+        return {_CLASS_KEYS[k]: self.class_counts[k] for k in self.class_order}
+
+
 class MonitorCore:
     """decode -> sample & hold -> staleness -> estimator -> classifier -> encode.
 
@@ -196,15 +267,7 @@ class MonitorCore:
         self._unknown = 0
         self._error_frames = 0
         self._remote_frames = 0
-        self._ticks = 0
-        self._stale_ticks = 0
-        self._implausible_ticks = 0
-        self._invalid_ticks = 0
-        self._stale_by_quantity: dict[str, int] = {}
-        self._class_counts: list[int] = [0] * len(_CLASS_KEYS)
-        self._class_order: list[int] = []  # the classes in the order first counted (stats' keys)
-        self._class_run = -1  # the class (index) of the last ticks, not yet in _class_counts
-        self._class_run_ticks = 0
+        self._counts = _TickCounts()
 
     # -- input ----------------------------------------------------------------------------
     def feed(
@@ -263,6 +326,8 @@ class MonitorCore:
         Returns the CVSI_Status payloads; the outputs are appended to ``outs`` and to
         ``columns`` when given (none are made otherwise: the -o replay needs only the payloads)."""
         sup = self.supervision
+        kernel = self._kernel
+        packer = self._packer
         runs = [_Run(self._channels[q], v, t, b) for q, v, t, b in holds if q in self._channels]
         payloads: list[bytes] = []
         for j in range(len(times)):
@@ -280,51 +345,23 @@ class MonitorCore:
             self._tick(times[j])
             # (the bytes per tick: a block's words through one struct.pack or array('Q') and
             # cut into payloads cost as much, callgrind)
-            payloads.append(self._pack())
+            payloads.append(_payload(packer, sup, kernel))
             if outs is not None:
-                outs.append(self._output())
+                outs.append(_output(sup, kernel))
             if columns is not None:
-                columns.append(self._kernel)
+                columns.append(kernel)
         return payloads
 
     # -- output ---------------------------------------------------------------------------
     def tick(self, now: float) -> tuple[TickOutput, bytes]:
         """Evaluate the held inputs at ``now``; returns the output and the CVSI_Status payload."""
         self._tick(now)
-        payload = self._pack()
-        return self._output(), payload
-
-    def _output(self) -> TickOutput:
-        """The last tick's output (the kernel's output fields, the supervision's sets)."""
-        sup = self.supervision
-        kernel = self._kernel
-        implausible = sup.implausible | _YAW_BIT if kernel.yaw_contradicted else sup.implausible
-        return kernel.output(sup.stale_set, sup.names_of(implausible) if implausible else _EMPTY)
-
-    def _pack(self) -> bytes:
-        """The last tick's CVSI_Status payload."""
-        return self._packer.payload(self._pack_word())
-
-    def _pack_word(self) -> int:
-        """The last tick's CVSI_Status frame word, from the kernel's output fields."""
-        sup = self.supervision
-        k = self._kernel
-        return self._packer.pack(
-            k.cvsi_code,
-            k.estimator_code,
-            sup.stale,
-            sup.implausible | _YAW_BIT if k.yaw_contradicted else sup.implausible,
-            k.transient,
-            k.low_excitation,
-            k.evidence_code,
-            k.vch2,
-            k.out_speed,
-            k.sideslip_rate,
-        )
+        payload = _payload(self._packer, self.supervision, self._kernel)
+        return _output(self.supervision, self._kernel), payload
 
     def _tick(self, now: float) -> None:
         """One tick: its output is left in the kernel's output fields and the supervision's
-        masks (:meth:`_output`, :meth:`_pack`)."""
+        masks (:func:`_output`, :func:`_payload`)."""
         sup = self.supervision
         kernel = self._kernel
         sup.check(now, kernel.unstable)  # (an unstable class: the stuck check holds back)
@@ -341,27 +378,7 @@ class MonitorCore:
             self._step(now)
             unstable = cvsi_unstable(kernel.cvsi_code)
         sup.remember_at(now, kernel.sideslip, kernel.out_yaw_rate)
-        code = kernel.cvsi_code
-        self._ticks += 1
-        stale = sup.stale
-        if stale:
-            self._stale_ticks += 1
-            counts = self._stale_by_quantity
-            for q in sup.in_order(stale):
-                counts[q] = counts.get(q, 0) + 1
-        if sup.implausible:
-            self._implausible_ticks += 1
-        # the class counts: the current class's run, added to _class_counts when it changes
-        # (a boxed list item += 1 every tick was ~2 % of the block tick)
-        k = _SNA if code == CVSI_NOT_AVAILABLE else code + 1
-        if code == CVSI_NOT_AVAILABLE:
-            self._invalid_ticks += 1
-        if k != self._class_run:
-            self._end_class_run()
-            self._class_run = k
-            if k not in self._class_order:
-                self._class_order.append(k)
-        self._class_run_ticks += 1
+        self._counts.count(sup, kernel.cvsi_code)
         learner = self._learner
         if learner is not None:
             learner.tick(
@@ -376,11 +393,6 @@ class MonitorCore:
                 sup.c_swa.value,  # the latest decoded value, beyond the limits too (NaN: none)
                 sup.c_yaw.value,
             )
-
-    def _end_class_run(self) -> None:
-        if self._class_run >= 0:
-            self._class_counts[self._class_run] += self._class_run_ticks
-        self._class_run_ticks = 0
 
     def _step(self, now: float) -> None:
         sup = self.supervision
@@ -415,7 +427,7 @@ class MonitorCore:
     @property
     def stats(self) -> dict[str, Any]:
         """Counters since construction (plain data, JSON-serialisable)."""
-        self._end_class_run()
+        counts = self._counts
         rej = self.decoder.rejections
         by_reason: dict[str, int] = {}
         for (_, reason), n in rej.items():
@@ -429,13 +441,13 @@ class MonitorCore:
             "rejections": sum(rej.values()),
             "rejections_by_reason": by_reason,
             "rejections_by_signal": {f"{q}:{r}": n for (q, r), n in sorted(rej.items())},
-            "ticks": self._ticks,
-            "stale_ticks": self._stale_ticks,
-            "stale_by_quantity": dict(self._stale_by_quantity),
-            "implausible_ticks": self._implausible_ticks,
+            "ticks": counts.ticks,
+            "stale_ticks": counts.stale_ticks,
+            "stale_by_quantity": dict(counts.stale_by_quantity),
+            "implausible_ticks": counts.implausible_ticks,
             "jump_rejections": dict(sup.jump_rejections),
             "babble_ticks": dict(sup.babble_ticks),
             "stuck_ticks": dict(sup.stuck_ticks),
-            "invalid_ticks": self._invalid_ticks,
-            "classes": {_CLASS_KEYS[k]: self._class_counts[k] for k in self._class_order},
+            "invalid_ticks": counts.invalid_ticks,
+            "classes": counts.classes(),
         }
