@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from typing import Any, Final
 
+from .classifier import CVSI_NOT_AVAILABLE, EVIDENCE_CONFIRMS, EVIDENCE_STRONG, cvsi_unstable
 from .config import Config
 from .io import plan
 from .io.dbc import CYCLE_WINDOW, Decoder, Encoder
@@ -46,6 +47,7 @@ from .supervision import (
     STUCK_SNAPSHOT,
     STUCK_TIME,
     WHEEL_STUCK_TIME,
+    YAW,
     Channel,
     Supervision,
 )
@@ -72,15 +74,18 @@ __all__ = [
     "MonitorCore",
     "StepContext",
     "StepState",
+    "TickColumns",
     "step_values",
 ]
 
 _WHEELS = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
-_UNSTABLE: Final = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))  # Cvsi.unstable
-# stats()["classes"]: a count per class (index int(cvsi) + 1) and "sna" (the last), keyed so
+# stats()["classes"]: a count per class (index: its code + 1) and "sna" (the last), keyed so
 _CLASS_KEYS: Final[list[str]] = [*(str(int(c)) for c in sorted(Cvsi)), "sna"]
-_CLASS_INDEX: Final[dict[Any, int]] = {c: int(c) + 1 for c in Cvsi}
 _SNA: Final = len(_CLASS_KEYS) - 1
+_CONFIRMS: Final = EVIDENCE_CONFIRMS
+_STRONG: Final = EVIDENCE_STRONG
+_YAW_BIT: Final = 1 << YAW
+_EMPTY: Final[frozenset[str]] = frozenset()
 
 
 class _Run:
@@ -91,6 +96,114 @@ class _Run:
         self.values: Final[list[float]] = values
         self.times: Final[list[float]] = times
         self.bounds: Final[list[int]] = bounds
+        self.done = bounds[0]  # the samples held so far: values[:done]
+
+
+class TickColumns:
+    """A block's outputs as the CSV's columns (docs/replay.md), one list each, a tick an item:
+    what :meth:`MonitorCore.tick_block` appends for the ``--csv`` writer instead of a
+    :class:`TickOutput` per tick.  ``vch2`` NaN where undefined, ``cvsi`` the class number or
+    None where not valid, ``valid`` 0/1 (``out.valid and out.cvsi is not None``), ``evidence``
+    the :class:`~cvsi_can.types.Evidence` number."""
+
+    def __init__(self) -> None:
+        self.speed: Final[list[float]] = []
+        self.steering_wheel_angle: Final[list[float]] = []
+        self.yaw_rate: Final[list[float]] = []
+        self.lateral_accel: Final[list[float]] = []
+        self.vch2: Final[list[float]] = []
+        self.cvsi: Final[list[int | None]] = []
+        self.valid: Final[list[int]] = []
+        self.sideslip_rate: Final[list[float]] = []
+        self.evidence: Final[list[int]] = []
+
+    def __len__(self) -> int:
+        return len(self.valid)
+
+    def append(self, k: StepKernel) -> None:
+        """The last tick's output from the kernel's output fields."""
+        self.speed.append(k.out_speed)
+        self.steering_wheel_angle.append(k.out_steering_wheel_angle)
+        self.yaw_rate.append(k.out_yaw_rate)
+        self.lateral_accel.append(k.out_lateral_accel)
+        self.vch2.append(k.vch2)
+        code = k.cvsi_code
+        valid = code != CVSI_NOT_AVAILABLE
+        self.cvsi.append(code if valid else None)
+        self.valid.append(1 if valid else 0)
+        self.sideslip_rate.append(k.sideslip_rate)
+        self.evidence.append(k.evidence_code)
+
+
+def _output(sup: Supervision, kernel: StepKernel) -> TickOutput:
+    """The last tick's output (the kernel's output fields, the supervision's sets)."""
+    implausible = sup.implausible | _YAW_BIT if kernel.yaw_contradicted else sup.implausible
+    return kernel.output(sup.stale_set, sup.names_of(implausible) if implausible else _EMPTY)
+
+
+def _payload(packer: StatusPacker, sup: Supervision, k: StepKernel) -> bytes:
+    """The last tick's CVSI_Status payload, from the kernel's output fields (no TickOutput)."""
+    word = packer.pack(
+        k.cvsi_code,
+        k.estimator_code,
+        sup.stale,
+        sup.implausible | _YAW_BIT if k.yaw_contradicted else sup.implausible,
+        k.transient,
+        k.low_excitation,
+        k.evidence_code,
+        k.vch2,
+        k.out_speed,
+        k.sideslip_rate,
+    )
+    return packer.payload(word)
+
+
+class _TickCounts:
+    """The core's per-tick counters (:attr:`MonitorCore.stats`)."""
+
+    def __init__(self) -> None:
+        self.ticks = 0
+        self.stale_ticks = 0
+        self.implausible_ticks = 0
+        self.invalid_ticks = 0
+        self.stale_by_quantity: Final[dict[str, int]] = {}
+        self.class_counts: Final[list[int]] = [0] * len(_CLASS_KEYS)
+        self.class_order: Final[list[int]] = []  # the classes in the order first counted (stats' keys)
+        self.class_run = -1  # the class (index) of the last ticks, not yet in class_counts
+        self.class_run_ticks = 0
+
+    def count(self, sup: Supervision, code: int) -> None:
+        """One tick: its verdict (``sup``) and class code."""
+        self.ticks += 1
+        stale = sup.stale
+        if stale:
+            self.stale_ticks += 1
+            counts = self.stale_by_quantity
+            for q in sup.in_order(stale):
+                counts[q] = counts.get(q, 0) + 1
+        if sup.implausible:
+            self.implausible_ticks += 1
+        # the class counts: the current class's run, added to class_counts when it changes
+        # (a boxed list item += 1 every tick was ~2 % of the block tick)
+        k = _SNA if code == CVSI_NOT_AVAILABLE else code + 1
+        if code == CVSI_NOT_AVAILABLE:
+            self.invalid_ticks += 1
+        if k != self.class_run:
+            self._end_run()
+            self.class_run = k
+            if k not in self.class_order:
+                self.class_order.append(k)
+        self.class_run_ticks += 1
+
+    def _end_run(self) -> None:
+        if self.class_run >= 0:
+            self.class_counts[self.class_run] += self.class_run_ticks
+        self.class_run_ticks = 0
+
+    def classes(self) -> dict[str, int]:
+        """stats()["classes"]: ticks per class, in the order first counted."""
+        self._end_run()
+        return {_CLASS_KEYS[k]: self.class_counts[k] for k in self.class_order}
 
 
 class MonitorCore:
@@ -154,13 +267,7 @@ class MonitorCore:
         self._unknown = 0
         self._error_frames = 0
         self._remote_frames = 0
-        self._ticks = 0
-        self._stale_ticks = 0
-        self._implausible_ticks = 0
-        self._invalid_ticks = 0
-        self._stale_by_quantity: dict[str, int] = {}
-        self._class_counts: list[int] = [0] * len(_CLASS_KEYS)
-        self._class_order: list[int] = []  # the classes in the order first counted (stats' keys)
+        self._counts = _TickCounts()
 
     # -- input ----------------------------------------------------------------------------
     def feed(
@@ -207,63 +314,71 @@ class MonitorCore:
             self.supervision.hold_run(ch, values, times, start, stop)
 
     def tick_block(
-        self, times: list[float], holds: list[tuple[str, list[float], list[float], list[int]]]
-    ) -> tuple[list[TickOutput], list[bytes]]:
+        self,
+        times: list[float],
+        holds: list[tuple[str, list[float], list[float], list[int]]],
+        outs: list[TickOutput] | None = None,
+        columns: TickColumns | None = None,
+    ) -> list[bytes]:
         """:meth:`tick` at each of ``times``, each after holding, per quantity, the samples
         ``values[bounds[j]:bounds[j + 1]]`` of ``holds`` entry ``(quantity, values, times,
-        bounds)`` (:meth:`hold_values`): the vectorized replay's block of ticks in one call."""
+        bounds)`` (:meth:`hold_values`): the vectorized replay's block of ticks in one call.
+        Returns the CVSI_Status payloads; the outputs are appended to ``outs`` and to
+        ``columns`` when given (none are made otherwise: the -o replay needs only the payloads)."""
         sup = self.supervision
+        kernel = self._kernel
         packer = self._packer
         runs = [_Run(self._channels[q], v, t, b) for q, v, t, b in holds if q in self._channels]
-        outs: list[TickOutput] = []
         payloads: list[bytes] = []
         for j in range(len(times)):
+            k = j + 1
             for run in runs:
-                bounds = run.bounds
-                a = bounds[j]
-                b = bounds[j + 1]
+                a = run.done
+                b = run.bounds[k]
                 if b > a:
-                    sup.hold_run(run.channel, run.values, run.times, a, b)
-            out = self._tick(times[j])
-            outs.append(out)
-            payloads.append(packer.encode(out))
-        return outs, payloads
+                    # (one sample, the usual case: hold, without hold_run's loop set-up)
+                    if b == a + 1:
+                        sup.hold(run.channel, run.values[a], run.times[a])
+                    else:
+                        sup.hold_run(run.channel, run.values, run.times, a, b)
+                    run.done = b
+            self._tick(times[j])
+            # (the bytes per tick: a block's words through one struct.pack or array('Q') and
+            # cut into payloads cost as much, callgrind)
+            payloads.append(_payload(packer, sup, kernel))
+            if outs is not None:
+                outs.append(_output(sup, kernel))
+            if columns is not None:
+                columns.append(kernel)
+        return payloads
 
     # -- output ---------------------------------------------------------------------------
     def tick(self, now: float) -> tuple[TickOutput, bytes]:
         """Evaluate the held inputs at ``now``; returns the output and the CVSI_Status payload."""
-        out = self._tick(now)
-        return out, self._packer.encode(out)
+        self._tick(now)
+        payload = _payload(self._packer, self.supervision, self._kernel)
+        return _output(self.supervision, self._kernel), payload
 
-    def _tick(self, now: float) -> TickOutput:
+    def _tick(self, now: float) -> None:
+        """One tick: its output is left in the kernel's output fields and the supervision's
+        masks (:func:`_output`, :func:`_payload`)."""
         sup = self.supervision
         kernel = self._kernel
         sup.check(now, kernel.unstable)  # (an unstable class: the stuck check holds back)
         kernel.save()
-        out = self._step(now)
-        sup.track_slide(out)
-        if out.cvsi in _UNSTABLE and sup.veto(now, out):
+        self._step(now)
+        evidence = kernel.evidence_code
+        yaw = kernel.out_yaw_rate
+        sup.track_slide_at(now, yaw, kernel.sideslip_rate, evidence in (_CONFIRMS, _STRONG))
+        unstable = cvsi_unstable(kernel.cvsi_code)
+        if unstable and sup.veto_at(now, now, kernel.sideslip, yaw):
             # every unstable tick, not only its first: an input may freeze once the class is
             # up; the tick again from the state before, without the frozen inputs
             kernel.restore()
-            out = self._step(now)
-        sup.remember(out)
-        cvsi = out.cvsi
-        self._ticks += 1
-        stale = sup.stale
-        if stale:
-            self._stale_ticks += 1
-            counts = self._stale_by_quantity
-            for q in sup.in_order(stale):
-                counts[q] = counts.get(q, 0) + 1
-        if sup.implausible:
-            self._implausible_ticks += 1
-        k = _SNA if cvsi is None else _CLASS_INDEX[cvsi]  # None == not out.valid
-        if cvsi is None:
-            self._invalid_ticks += 1
-        if not self._class_counts[k]:
-            self._class_order.append(k)
-        self._class_counts[k] += 1
+            self._step(now)
+            unstable = cvsi_unstable(kernel.cvsi_code)
+        sup.remember_at(now, kernel.sideslip, kernel.out_yaw_rate)
+        self._counts.count(sup, kernel.cvsi_code)
         learner = self._learner
         if learner is not None:
             learner.tick(
@@ -274,18 +389,15 @@ class MonitorCore:
                 kernel.lateral_accel,
                 sup.c_rl.fresh,  # (NaN: not fresh, or not in the profile)
                 sup.c_rr.fresh,
-                cvsi in _UNSTABLE,
+                unstable,
                 sup.c_swa.value,  # the latest decoded value, beyond the limits too (NaN: none)
                 sup.c_yaw.value,
             )
-        return out
 
-    def _step(self, now: float) -> TickOutput:
+    def _step(self, now: float) -> None:
         sup = self.supervision
         sup.prepare()
-        return self._kernel.step(
-            now, sup.swa, sup.fl, sup.fr, sup.rl, sup.rr, sup.yaw, sup.ay, sup.stale_set, sup.implausible_set
-        )
+        self._kernel.advance(now, sup.swa, sup.fl, sup.fr, sup.rl, sup.rr, sup.yaw, sup.ay)
 
     def reset(self) -> None:
         """Forget held samples and filter states (between replayed files); keeps the counters."""
@@ -315,6 +427,7 @@ class MonitorCore:
     @property
     def stats(self) -> dict[str, Any]:
         """Counters since construction (plain data, JSON-serialisable)."""
+        counts = self._counts
         rej = self.decoder.rejections
         by_reason: dict[str, int] = {}
         for (_, reason), n in rej.items():
@@ -328,13 +441,13 @@ class MonitorCore:
             "rejections": sum(rej.values()),
             "rejections_by_reason": by_reason,
             "rejections_by_signal": {f"{q}:{r}": n for (q, r), n in sorted(rej.items())},
-            "ticks": self._ticks,
-            "stale_ticks": self._stale_ticks,
-            "stale_by_quantity": dict(self._stale_by_quantity),
-            "implausible_ticks": self._implausible_ticks,
+            "ticks": counts.ticks,
+            "stale_ticks": counts.stale_ticks,
+            "stale_by_quantity": dict(counts.stale_by_quantity),
+            "implausible_ticks": counts.implausible_ticks,
             "jump_rejections": dict(sup.jump_rejections),
             "babble_ticks": dict(sup.babble_ticks),
             "stuck_ticks": dict(sup.stuck_ticks),
-            "invalid_ticks": self._invalid_ticks,
-            "classes": {_CLASS_KEYS[k]: self._class_counts[k] for k in self._class_order},
+            "invalid_ticks": counts.invalid_ticks,
+            "classes": counts.classes(),
         }

@@ -44,7 +44,7 @@ from typing import IO, Any
 import numpy as np
 
 from .config import Config
-from .core import MonitorCore
+from .core import MonitorCore, TickColumns
 from .io.candump import (
     CAN_SFF_MASK,
     DEFAULT_CHUNK_BYTES,
@@ -688,8 +688,11 @@ def _tick_block(
     merge = outputs.merge
     if not merge and not n_spec:
         # the usual block: every hold and tick in one call of the core, the outputs formatted per block
-        outs, payloads = core.tick_block((ticks / 1_000_000).tolist(), todo)
-        outputs.ticks(log_us, outs, payloads)
+        # (-o alone: payloads only; the CSV: the kernel's columns; a TickOutput a tick only for on_tick)
+        outs: list[TickOutput] | None = [] if outputs.on_tick is not None else None
+        columns = TickColumns() if outputs.csv is not None else None
+        payloads = core.tick_block((ticks / 1_000_000).tolist(), todo, outs, columns)
+        outputs.ticks(log_us, outs, payloads, columns)
         return
     log_l = log_us.tolist()
     nxt_l = nxt.tolist() if merge else []

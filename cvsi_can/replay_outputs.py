@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from .core import TickColumns
 from .io.diag import DiagOutput
 from .io.outputs import STDIO, OutputFile, OutputSet
 from .types import TickOutput
@@ -132,22 +133,22 @@ def _lines(stamps_m: np.ndarray, middle: bytes, hexed: np.ndarray) -> np.ndarray
     return out
 
 
-def _csv_columns(outs: list[TickOutput]) -> tuple[list[Any], ...]:
-    """The CSV's columns of a block of ticks, in file order (the time column apart): the six
-    floats (NaN where unknown), ``cvsi`` (an int, None unless valid), ``valid`` and
-    ``evidence`` (ints)."""
-    valid = [bool(o.valid) and o.cvsi is not None for o in outs]
-    return (
-        [o.speed for o in outs],
-        [o.steering_wheel_angle for o in outs],
-        [o.yaw_rate for o in outs],
-        [o.lateral_accel for o in outs],
-        [_NAN if o.vch2 is None else o.vch2 for o in outs],
-        [int(o.cvsi) if v and o.cvsi is not None else None for o, v in zip(outs, valid, strict=True)],
-        [1 if v else 0 for v in valid],
-        [o.sideslip_rate for o in outs],
-        [int(o.evidence) for o in outs],
-    )
+def _csv_columns(outs: list[TickOutput]) -> TickColumns:
+    """The CSV's columns of a block of ticks from their outputs (as ``MonitorCore.tick_block``
+    fills them from the kernel)."""
+    c = TickColumns()
+    for o in outs:
+        valid = bool(o.valid) and o.cvsi is not None
+        c.speed.append(o.speed)
+        c.steering_wheel_angle.append(o.steering_wheel_angle)
+        c.yaw_rate.append(o.yaw_rate)
+        c.lateral_accel.append(o.lateral_accel)
+        c.vch2.append(_NAN if o.vch2 is None else o.vch2)
+        c.cvsi.append(int(o.cvsi) if valid and o.cvsi is not None else None)
+        c.valid.append(1 if valid else 0)
+        c.sideslip_rate.append(o.sideslip_rate)
+        c.evidence.append(int(o.evidence))
+    return c
 
 
 def _csv_rows(
@@ -250,16 +251,44 @@ class ReplayOutputs:
         if self.on_tick is not None:
             self.on_tick(log_us, out, payload)
 
-    def ticks(self, log_us: np.ndarray, outs: list[TickOutput], payloads: list[bytes]) -> None:
-        """:meth:`tick` for a block of ticks, formatted per block (the same bytes)."""
-        if not outs:
+    def ticks(
+        self,
+        log_us: np.ndarray,
+        outs: list[TickOutput] | None,
+        payloads: list[bytes],
+        columns: TickColumns | None = None,
+    ) -> None:
+        """:meth:`tick` for a block of ticks, formatted per block (the same bytes).  The CSV
+        takes ``columns`` (what ``MonitorCore.tick_block`` fills from the kernel: no
+        :class:`TickOutput` per tick) or else ``outs``; ``outs`` may be None but for
+        ``on_tick``."""
+        if not payloads:
             return
         stamps_m = stamp_matrix(log_us)
         if self.log is not None:
             self.log.write(self._status_block(log_us, stamps_m, payloads))
         if self.csv is not None:
-            self.csv.write(_csv_rows(log_us, stamps_m, *_csv_columns(outs)))
+            if columns is None:
+                assert outs is not None
+                columns = _csv_columns(outs)
+            c = columns
+            self.csv.write(
+                _csv_rows(
+                    log_us,
+                    stamps_m,
+                    c.speed,
+                    c.steering_wheel_angle,
+                    c.yaw_rate,
+                    c.lateral_accel,
+                    c.vch2,
+                    c.cvsi,
+                    c.valid,
+                    c.sideslip_rate,
+                    c.evidence,
+                )
+            )
         if self.on_tick is not None:
+            assert outs is not None
             on_tick = self.on_tick
             for t, out, payload in zip(log_us.tolist(), outs, payloads, strict=True):
                 on_tick(t, out, payload)

@@ -5,6 +5,9 @@ tables of its bits in the frame word, its CRC term included (the CRC is linear, 
 ``io/dbc._crc_plan``): the frame is the XOR of the placed fields and one constant.
 :class:`StatusPacker` is that XOR per tick, on native fields (mypyc, ``compiled.MODULES``);
 ``io/dbc.py`` itself is not compiled (cantools, numpy).  It holds the alive counter.
+Two entries, one bit layout: :meth:`StatusPacker.encode` of a :class:`TickOutput`, and
+:meth:`StatusPacker.pack` of the step kernel's output fields (codes and bit masks: the shell's
+path, daemon and replay alike, with no TickOutput made for it).
 Anything its tables do not cover — a class or estimator number that is no member, a new set
 of stale or implausible inputs, a wide counter, a big-endian or wide physical field — is
 handed back to the Encoder's own (interpreted) methods, which fill the shared caches; the
@@ -18,12 +21,15 @@ from __future__ import annotations
 import math
 from typing import Any, Final
 
+from .classifier import CVSI_NOT_AVAILABLE, EVIDENCE_CONFIRMS, EVIDENCE_STRONG
+from .params import QUANTITIES
 from .types import Cvsi, EstimatorKind, Evidence, TickOutput
 
 __all__ = ["Field", "StatusPacker"]
 
 _CONFIRMS: Final = Evidence.CONFIRMS
 _STRONG: Final = Evidence.STRONG
+_NAN: Final = math.nan
 
 
 class Field:
@@ -55,6 +61,10 @@ class Field:
         self.sna: Final[int] = sna  # the placed SNA raw value
         self.shift: Final[int] = shift
         self.visible: Final[int] = visible
+        # the visible bits as a mask of the raw value: (r & raw_visible) << shift is
+        # (r << shift) & visible, but on small ints (the speed's visible mask is above 2**63: a
+        # boxed long and an allocation per tick, ~3 % of the block tick, callgrind)
+        self.raw_visible: Final[int] = visible >> shift if shift >= 0 else 0
         self.mask: Final[int] = mask
         self.terms: Final[bytes] = terms
 
@@ -66,7 +76,7 @@ class Field:
         if self.shift < 0:
             placed: int = self.slot.place(r)
             return placed
-        return ((r << self.shift) & self.visible) ^ self.terms[r & self.mask]
+        return ((r & self.raw_visible) << self.shift) ^ self.terms[r & self.mask]
 
 
 class StatusPacker:
@@ -108,6 +118,16 @@ class StatusPacker:
         self._stale_bits = 0
         self._implausible: object = None
         self._implausible_bits = 0
+        # ... and pack's (codes and masks over params.QUANTITIES: see pack)
+        self._cvsi_code = CVSI_NOT_AVAILABLE
+        self._cvsi_code_bits: int = invalid_bits
+        self._estimator_code = -1
+        self._estimator_code_bits = 0
+        self._stale_mask = 0
+        self._stale_mask_bits = 0
+        self._implausible_mask = 0
+        self._implausible_mask_bits = 0
+        self._mask_bits: Final[dict[int, int]] = {}  # stale: mask -> bits; implausible: -1 - mask -> bits
 
     def _valid_bits(self, cvsi: Cvsi) -> int:
         """Valid = 1 and CVSI = ``cvsi``."""
@@ -116,6 +136,14 @@ class StatusPacker:
             return bits
         number: int = self.owner._valid_number_bits(int(cvsi))  # (an int that is no Cvsi member)
         return number
+
+    def _valid_number(self, number: int) -> int:
+        bits: int = self.owner._valid_number_bits(number)
+        return bits
+
+    def _estimator_number(self, number: int) -> int:
+        bits: int = self.owner._place("Estimator", number)
+        return bits
 
     def _kind_bits(self, est: EstimatorKind) -> int:
         bits = self.estimator_bits.get(est)
@@ -135,12 +163,7 @@ class StatusPacker:
 
     def encode(self, out: TickOutput) -> bytes:
         """The CVSI_Status payload for ``out``; advances the alive counter (wraps at its mask)."""
-        c = self.counter
-        self.counter = (c + 1) & self.counter_mask
-        if self.wide_counter:
-            word: int = self.owner._slots["Counter"].place(c)
-        else:
-            word = self.counter_bits[c & self.counter_mask]
+        word = 0
         # the class, the estimator and the stale / implausible sets rarely change from one tick
         # to the next (and the core hands the same frozenset objects again): their bits are
         # kept with the object they were made for, and looked up only when it changes
@@ -168,17 +191,110 @@ class StatusPacker:
             cache = self.implausible_cache
             self._implausible_bits = self._flags(flags, cache, self.owner._implausible_group_bits) if flags else 0
         word ^= self._implausible_bits
-        if out.transient:
-            word ^= self.transient_bits
-        if out.low_excitation:
-            word ^= self.low_excitation_bits
         evidence = out.evidence
-        if evidence is _CONFIRMS or evidence is _STRONG:  # Evidence.confirms, without its property call
+        vch2 = out.vch2
+        word = self._finish(
+            word,
+            out.transient,
+            out.low_excitation,
+            evidence is _CONFIRMS or evidence is _STRONG,  # Evidence.confirms, without its property call
+            _NAN if vch2 is None else vch2,
+            out.speed,
+            out.sideslip_rate,
+        )
+        return word.to_bytes(self.length, "little")
+
+    def pack(
+        self,
+        cvsi: int,
+        estimator: int,
+        stale: int,
+        implausible: int,
+        transient: bool,
+        low_excitation: bool,
+        evidence: int,
+        vch2: float,
+        speed: float,
+        sideslip_rate: float,
+    ) -> int:
+        """The frame word (:meth:`payload`: its bytes) of :meth:`encode`'s payload for the
+        output given by its fields as the step kernel keeps them
+        (``step.StepKernel.advance``): the class, estimator and evidence as codes
+        (``classifier.CVSI_NOT_AVAILABLE``: not valid), the stale and implausible inputs as bit
+        masks over ``params.QUANTITIES``, vch² NaN for undefined.  The same bytes as
+        :meth:`encode` of the TickOutput those fields make (tests/test_supervision.py); no
+        object is made (the block tick's path).  Advances the alive counter."""
+        word = 0
+        if cvsi != self._cvsi_code:
+            self._cvsi_code = cvsi
+            if cvsi == CVSI_NOT_AVAILABLE:
+                self._cvsi_code_bits = self.invalid_bits
+            else:
+                bits = self.valid_bits.get(cvsi)
+                self._cvsi_code_bits = bits if bits is not None else self._valid_number(cvsi)
+        word ^= self._cvsi_code_bits
+        if estimator != self._estimator_code:
+            self._estimator_code = estimator
+            bits = self.estimator_bits.get(estimator)
+            self._estimator_code_bits = bits if bits is not None else self._estimator_number(estimator)
+        word ^= self._estimator_code_bits
+        if stale != self._stale_mask:
+            self._stale_mask = stale
+            self._stale_mask_bits = self._masked(stale, stale, self.stale_cache, self.owner._stale_group_bits)
+        word ^= self._stale_mask_bits
+        if implausible != self._implausible_mask:
+            self._implausible_mask = implausible
+            cache, group_bits = self.implausible_cache, self.owner._implausible_group_bits
+            self._implausible_mask_bits = self._masked(implausible, -1 - implausible, cache, group_bits)
+        word ^= self._implausible_mask_bits
+        return self._finish(
+            word,
+            transient,
+            low_excitation,
+            evidence in (EVIDENCE_CONFIRMS, EVIDENCE_STRONG),
+            vch2,
+            speed,
+            sideslip_rate,
+        )
+
+    def _masked(self, mask: int, key: int, cache: dict[frozenset[str], int], group_bits: dict[str, int]) -> int:
+        """The status bits of the quantities of ``mask`` (remembered under ``key``)."""
+        if not mask:
+            return 0
+        bits = self._mask_bits.get(key)
+        if bits is None:
+            names = frozenset([q for i, q in enumerate(QUANTITIES) if mask >> i & 1])
+            bits = self._flags(names, cache, group_bits)
+            self._mask_bits[key] = bits
+        return bits
+
+    def _finish(
+        self,
+        word: int,
+        transient: bool,
+        low_excitation: bool,
+        confirms: bool,
+        vch2: float,
+        speed: float,
+        sideslip_rate: float,
+    ) -> int:
+        """The frame word from the discrete fields' ``word``: the alive counter (advanced: it
+        wraps at its mask), the flags, the physical fields, the CRC constant."""
+        c = self.counter
+        self.counter = (c + 1) & self.counter_mask
+        if self.wide_counter:
+            word ^= self.owner._slots["Counter"].place(c)
+        else:
+            word ^= self.counter_bits[c & self.counter_mask]
+        if transient:
+            word ^= self.transient_bits
+        if low_excitation:
+            word ^= self.low_excitation_bits
+        if confirms:
             word ^= self.evidence_bits
         f = self.cv
         if f is not None:
-            vch2 = out.vch2
-            if vch2 is None or vch2 != vch2:  # undefined or NaN
+            if vch2 != vch2:  # undefined (NaN)
                 word ^= f.sna
             else:
                 v = math.sqrt(vch2) if vch2 >= 0.0 else -math.sqrt(-vch2)  # sign(vch²)·√|vch²|, ±inf stays ±inf
@@ -186,13 +302,17 @@ class StatusPacker:
                 word ^= f.place(limit if v > limit else (-limit if v < -limit else v))
         f = self.vs
         if f is not None:
-            v = out.speed
+            v = speed
             if v - v != 0.0:  # NaN or ±inf
                 word ^= f.sna
             else:
                 word ^= f.place(v if v > 0.0 else 0.0)
         f = self.ss
         if f is not None:  # the kinematic sideslip rate, signed, saturated to the DBC range
-            v = out.sideslip_rate
+            v = sideslip_rate
             word ^= f.sna if v - v != 0.0 else f.place(v)  # (NaN: unavailable, or ±inf)
-        return (word ^ self.crc_constant).to_bytes(self.length, "little")
+        return word ^ self.crc_constant
+
+    def payload(self, word: int) -> bytes:
+        """The payload of a frame word (:meth:`pack`)."""
+        return word.to_bytes(self.length, "little")
