@@ -665,13 +665,19 @@ def _tick_block(
     # per-sample checks, e.g. its rate-of-change limit, see each one as feed() would; the
     # order across quantities does not matter, their states are separate)
     # per quantity, the index range of its samples held before each tick (those at or before it)
+    # (the quantities of one message share their times: one search for them all, ~5 % of the
+    # mix log's warm replay)
     todo: list[tuple[str, list[float], list[float], list[int]]] = []
+    shared: dict[tuple[int, int], list[int]] = {}
     for q, h in held:
         first = h.done + 1
-        ends = np.searchsorted(h.t_us[first:], ticks, "right") + first
-        if ends[-1] > first:
-            todo.append((q, h.v, h.t, [first, *ends.tolist()]))
-            h.done = int(ends[-1]) - 1
+        bounds = shared.get((id(h.t_us), first))
+        if bounds is None:
+            ends = np.searchsorted(h.t_us[first:], ticks, "right") + first
+            bounds = shared[(id(h.t_us), first)] = [first, *ends.tolist()]
+        if bounds[-1] > first:
+            todo.append((q, h.v, h.t, bounds))
+            h.done = bounds[-1] - 1
     # offset of the stretch each tick belongs to: that of the first frame after it
     nxt = np.searchsorted(eff, ticks, "right")
     log_us = ticks - off[np.minimum(nxt, eff.shape[0] - 1)]
