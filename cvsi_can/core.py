@@ -99,40 +99,58 @@ class _Run:
         self.done = bounds[0]  # the samples held so far: values[:done]
 
 
+_INF = float("inf")
+_CSV_WIDTH = 9  # fields a row after its stamp: speed, steering_wheel_angle, yaw_rate, lateral_accel, vch2,
+# cvsi, valid, sideslip_rate, evidence (docs/replay.md)
+
+
+def csv_float(x: float) -> float | str:
+    """``x`` as the CSV writer hands it to orjson: as is (NaN too: orjson's ``null``, the empty
+    field), but where orjson does not spell it as ``repr`` does (0 < |x| < 1e-4, where repr
+    switches to an exponent; ±inf), its ``repr``."""
+    a = abs(x)
+    if (a < 1e-4 and a > 0.0) or a == _INF:
+        return repr(x)
+    return x
+
+
 class TickColumns:
-    """A block's outputs as the CSV's columns (docs/replay.md), one list each, a tick an item:
+    """A block's outputs as the CSV's fields (docs/replay.md), row after row in one flat list:
     what :meth:`MonitorCore.tick_block` appends for the ``--csv`` writer instead of a
-    :class:`TickOutput` per tick.  ``vch2`` NaN where undefined, ``cvsi`` the class number or
-    None where not valid, ``valid`` 0/1 (``out.valid and out.cvsi is not None``), ``evidence``
-    the :class:`~cvsi_can.types.Evidence` number."""
+    :class:`TickOutput` per tick, ready for orjson (replay_outputs._csv_rows).  ``fields[0]``
+    is left for the first row's stamp; then per tick the floats (:func:`csv_float`; ``vch2``
+    NaN where undefined), ``cvsi`` the class number or None where not valid, ``valid`` 0/1
+    (``out.valid and out.cvsi is not None``), ``evidence`` the
+    :class:`~cvsi_can.types.Evidence` number.  One list, not nine: orjson needs the rows
+    flat, and flattening nine columns per block cost 0.28 µs a tick."""
 
     def __init__(self) -> None:
-        self.speed: Final[list[float]] = []
-        self.steering_wheel_angle: Final[list[float]] = []
-        self.yaw_rate: Final[list[float]] = []
-        self.lateral_accel: Final[list[float]] = []
-        self.vch2: Final[list[float]] = []
-        self.cvsi: Final[list[int | None]] = []
-        self.valid: Final[list[int]] = []
-        self.sideslip_rate: Final[list[float]] = []
-        self.evidence: Final[list[int]] = []
+        self.fields: Final[list[Any]] = [None]
 
     def __len__(self) -> int:
-        return len(self.valid)
+        return (len(self.fields) - 1) // _CSV_WIDTH
 
     def append(self, k: StepKernel) -> None:
         """The last tick's output from the kernel's output fields."""
-        self.speed.append(k.out_speed)
-        self.steering_wheel_angle.append(k.out_steering_wheel_angle)
-        self.yaw_rate.append(k.out_yaw_rate)
-        self.lateral_accel.append(k.out_lateral_accel)
-        self.vch2.append(k.vch2)
+        f = self.fields
+        f.append(csv_float(k.out_speed))
+        f.append(csv_float(k.out_steering_wheel_angle))
+        f.append(csv_float(k.out_yaw_rate))
+        f.append(csv_float(k.out_lateral_accel))
+        f.append(csv_float(k.vch2))
         code = k.cvsi_code
-        valid = code != CVSI_NOT_AVAILABLE
-        self.cvsi.append(code if valid else None)
-        self.valid.append(1 if valid else 0)
-        self.sideslip_rate.append(k.sideslip_rate)
-        self.evidence.append(k.evidence_code)
+        if code != CVSI_NOT_AVAILABLE:
+            f.append(code)
+            f.append(1)
+        else:
+            f.append(None)
+            f.append(0)
+        f.append(csv_float(k.sideslip_rate))
+        f.append(k.evidence_code)
+
+    def column(self, index: int) -> list[Any]:
+        """Field ``index`` (0-8) of every row, the floats as floats (for tests and tools)."""
+        return [float(x) if isinstance(x, str) else x for x in self.fields[1 + index :: _CSV_WIDTH]]
 
 
 def _output(sup: Supervision, kernel: StepKernel) -> TickOutput:

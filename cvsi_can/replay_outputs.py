@@ -14,12 +14,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from itertools import chain
 from typing import Any
 
 import numpy as np
 
-from .core import TickColumns
+from .core import TickColumns, csv_float
 from .io.diag import DiagOutput
 from .io.outputs import STDIO, OutputFile, OutputSet
 from .types import TickOutput
@@ -133,83 +132,72 @@ def _lines(stamps_m: np.ndarray, middle: bytes, hexed: np.ndarray) -> np.ndarray
     return out
 
 
-def _csv_columns(outs: list[TickOutput]) -> TickColumns:
-    """The CSV's columns of a block of ticks from their outputs (as ``MonitorCore.tick_block``
-    fills them from the kernel)."""
-    c = TickColumns()
+def _csv_fields(outs: list[TickOutput]) -> list[Any]:
+    """The CSV fields of a block of ticks from their outputs, as ``MonitorCore.tick_block``
+    fills :attr:`TickColumns.fields` from the kernel."""
+    fields: list[Any] = [None]
     for o in outs:
         valid = bool(o.valid) and o.cvsi is not None
-        c.speed.append(o.speed)
-        c.steering_wheel_angle.append(o.steering_wheel_angle)
-        c.yaw_rate.append(o.yaw_rate)
-        c.lateral_accel.append(o.lateral_accel)
-        c.vch2.append(_NAN if o.vch2 is None else o.vch2)
-        c.cvsi.append(int(o.cvsi) if valid and o.cvsi is not None else None)
-        c.valid.append(1 if valid else 0)
-        c.sideslip_rate.append(o.sideslip_rate)
-        c.evidence.append(int(o.evidence))
-    return c
+        fields += (
+            csv_float(float(o.speed)),
+            csv_float(float(o.steering_wheel_angle)),
+            csv_float(float(o.yaw_rate)),
+            csv_float(float(o.lateral_accel)),
+            csv_float(float(_NAN if o.vch2 is None else o.vch2)),
+            int(o.cvsi) if valid and o.cvsi is not None else None,
+            1 if valid else 0,
+            csv_float(float(o.sideslip_rate)),
+            int(o.evidence),
+        )
+    return fields
 
 
-def _csv_rows(
-    log_us: np.ndarray,
-    stamps_m: np.ndarray | None,
-    speed: list[float],
-    steering_wheel_angle: list[float],
-    yaw_rate: list[float],
-    lateral_accel: list[float],
-    vch2: list[float],
-    cvsi: list[int | None],
-    valid: list[int],
-    sideslip_rate: list[float],
-    evidence: list[int],
-) -> str:
+def _csv_rows(log_us: np.ndarray, stamps_m: np.ndarray | None, fields: list[Any]) -> str:
     """The CSV rows of a block of ticks, byte for byte :meth:`ReplayOutputs.tick`'s (``repr``
-    per float, NaN as an empty field), written by orjson in one call.
+    per float, NaN as an empty field), written by orjson in one call; ``fields`` is
+    :attr:`TickColumns.fields` (and is used up: the stamps go into it).
 
     ``repr`` of a full-precision double costs 0.9-1 µs on this machine, so six a tick were
     5 µs (benchmarks/replay_throughput.py, ``csv us/tick``); orjson writes the same shortest
     round-trip digits at ~50 ns a float.  The two spellings agree wherever ``1e-4 <= |x|``
-    (tests/test_replay.py checks random bit patterns over every exponent); the others — ``0 <
-    |x| < 1e-4``, where ``repr`` switches to an exponent and orjson does not, ±inf and NaN,
-    which orjson writes as ``null`` — go in as pre-formatted fragments.  The block is one flat
-    list, so orjson puts a comma between every two fields; the one place that must not have
-    one, a row's end, is inside a fragment: each row's last field (``evidence``, one digit),
-    the newline and the next row's stamp.  Measured per tick on the mix log: 0.6 µs, the
-    columns given (a ``str.replace`` of ``],[`` alone would cost 0.26)."""
+    (tests/test_replay.py checks random bit patterns over every exponent); the others come as
+    their ``repr`` string (``core.csv_float``), whose quotes then go, as does the ``null`` of
+    NaN and of a class that is not valid (no other field has either).  orjson puts a comma
+    between every two fields of the flat list; the one place that must not have one, a row's
+    end, is inside a fragment: each row's last field (``evidence``, one digit), the newline and
+    the next row's stamp."""
     import orjson  # (only the CSV needs it: 5 ms of start-up)
 
-    n = len(speed)
+    n = (len(fields) - 1) // 9
     if not n:
         return ""
     fragment = orjson.Fragment
-    empty = fragment(b"")
-    a = np.array((speed, steering_wheel_angle, yaw_rate, lateral_accel, vch2, sideslip_rate), dtype=np.float64)
-    mag = np.abs(a)
-    odd = (mag < 1e-4) & (mag > 0) | (mag == np.inf)
-    cols: list[list[Any]] = a.tolist()  # (Python floats: an int must print as 3.0)
-    for c, r in zip(*np.nonzero(odd | np.isnan(a)), strict=True):
-        x = cols[c][r]
-        cols[c][r] = empty if x != x else fragment(repr(x).encode("ascii"))
+    evidence = fields[9::9]
     if stamps_m is not None:
-        # row j's evidence digit, a newline and row j + 1's stamp, as one fixed-width byte row
-        w = stamps_m.shape[1] + 2
-        tail = np.empty((n, w), dtype=np.uint8)
+        # row j's evidence digit, a newline and row j + 1's stamp as one byte row, cut by one split
+        w = stamps_m.shape[1]
+        tail = np.empty((n, w + 3), dtype=np.uint8)
         tail[:, 0] = np.asarray(evidence, dtype=np.uint8) + _ZERO
         tail[:, 1] = ord("\n")
-        tail[:-1, 2:] = stamps_m[1:]
-        flat = tail.tobytes()
-        ends = [fragment(flat[i : i + w]) for i in range(0, (n - 1) * w, w)]
-        ends.append(fragment(flat[(n - 1) * w : (n - 1) * w + 1]))
-        first = stamps_m[0].tobytes()
+        tail[:-1, 2:-1] = stamps_m[1:]
+        tail[-1, 1:-1] = _ZERO  # (cut off below)
+        tail[:, -1] = 0
+        ends = tail.tobytes().split(b"\0")
+        ends.pop()
+        ends[-1] = ends[-1][:1]
+        fields[9::9] = map(fragment, ends)
+        fields[0] = fragment(stamps_m[0].tobytes())
     else:
         stamps = [_stamp_text(t).encode("ascii") for t in log_us.tolist()]
-        ends = [fragment(b"%d\n%s" % (e, t)) for e, t in zip(evidence, stamps[1:], strict=False)]
-        ends.append(fragment(b"%d" % evidence[-1]))
-        first = stamps[0]
-    fields = zip(*cols[:5], [empty if c is None else c for c in cvsi], valid, cols[5], ends, strict=True)
-    text = orjson.dumps([fragment(first), *chain.from_iterable(fields)])  # [stamp,f,...,e\nstamp,...,e]
-    return (text[1:-1] + b"\n").decode("ascii")
+        fields[9::9] = [fragment(b"%d\n%s" % (e, t)) for e, t in zip(evidence, [*stamps[1:], b""], strict=True)]
+        fields[-1] = fragment(b"%d" % evidence[-1])
+        fields[0] = fragment(stamps[0])
+    text = orjson.dumps(fields)[1:-1]  # stamp,f,...,e\nstamp,...,e
+    if b"null" in text:
+        text = text.replace(b"null", b"")
+    if b'"' in text:
+        text = text.replace(b'"', b"")
+    return (text + b"\n").decode("ascii")
 
 
 class ReplayOutputs:
@@ -270,23 +258,10 @@ class ReplayOutputs:
         if self.csv is not None:
             if columns is None:
                 assert outs is not None
-                columns = _csv_columns(outs)
-            c = columns
-            self.csv.write(
-                _csv_rows(
-                    log_us,
-                    stamps_m,
-                    c.speed,
-                    c.steering_wheel_angle,
-                    c.yaw_rate,
-                    c.lateral_accel,
-                    c.vch2,
-                    c.cvsi,
-                    c.valid,
-                    c.sideslip_rate,
-                    c.evidence,
-                )
-            )
+                fields = _csv_fields(outs)
+            else:
+                fields = columns.fields
+            self.csv.write(_csv_rows(log_us, stamps_m, fields))
         if self.on_tick is not None:
             assert outs is not None
             on_tick = self.on_tick

@@ -723,9 +723,18 @@ def test_block_csv_floats_are_repr_on_random_bit_patterns() -> None:
     log_us = 1_700_000_000_000_000 + np.arange(m, dtype=np.int64) * 10_000
     evidence = [j % 5 for j in range(m)]
     cvsi = [None if j % 3 else j % 7 - 1 for j in range(m)]
+    valid = [j % 2 for j in range(m)]
+
+    def fields() -> list[Any]:
+        out: list[Any] = [None]
+        for j in range(m):
+            f = [ro.csv_float(cols[c][j]) for c in range(6)]
+            out += (*f[:5], cvsi[j], valid[j], f[5], evidence[j])
+        return out
+
     texts = [
-        ro._csv_rows(log_us, ro.stamp_matrix(log_us), *cols[:5], cvsi, [j % 2 for j in range(m)], cols[5], evidence),
-        ro._csv_rows(log_us, None, *cols[:5], cvsi, [j % 2 for j in range(m)], cols[5], evidence),  # (no matrix)
+        ro._csv_rows(log_us, ro.stamp_matrix(log_us), fields()),
+        ro._csv_rows(log_us, None, fields()),  # (no stamp matrix: stamps across a power of ten)
     ]
     assert texts[0] == texts[1]
     rows = texts[0].split("\n")

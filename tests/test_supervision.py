@@ -88,13 +88,17 @@ def test_tick_block_is_hold_and_tick_per_sample() -> None:
     outs = [o for o, _ in want]
     valid = [o.valid and o.cvsi is not None for o in outs]
     assert len(columns) == len(outs) and len(bare_columns) == len(outs) - 7
-    for name in ("speed", "steering_wheel_angle", "yaw_rate", "lateral_accel", "sideslip_rate"):
-        assert _same(getattr(columns, name), [getattr(o, name) for o in outs]), name
-        assert _same(getattr(bare_columns, name), [getattr(o, name) for o in outs[7:]]), name
-    assert _same(columns.vch2, [math.nan if o.vch2 is None else o.vch2 for o in outs])
-    assert columns.cvsi == [int(o.cvsi) if v and o.cvsi is not None else None for o, v in zip(outs, valid, strict=True)]
-    assert columns.valid == [1 if v else 0 for v in valid] and 0 < sum(columns.valid) < len(outs)
-    assert columns.evidence == [int(o.evidence) for o in outs] and len(set(columns.evidence)) > 1
+    for i, name in enumerate(
+        ("speed", "steering_wheel_angle", "yaw_rate", "lateral_accel", "", "", "", "sideslip_rate")
+    ):
+        if name:
+            assert _same(columns.column(i), [getattr(o, name) for o in outs]), name
+            assert _same(bare_columns.column(i), [getattr(o, name) for o in outs[7:]]), name
+    assert _same(columns.column(4), [math.nan if o.vch2 is None else o.vch2 for o in outs])
+    cvsi = [int(o.cvsi) if v and o.cvsi is not None else None for o, v in zip(outs, valid, strict=True)]
+    assert columns.column(5) == cvsi
+    assert columns.column(6) == [1 if v else 0 for v in valid] and 0 < sum(columns.column(6)) < len(outs)
+    assert columns.column(8) == [int(o.evidence) for o in outs] and len(set(columns.column(8))) > 1
     stats = one.stats
     assert stats == block.stats == bare.stats
     assert stats["jump_rejections"] and stats["babble_ticks"] and stats["stuck_ticks"] and stats["stale_ticks"]
