@@ -106,12 +106,14 @@ _CSV_WIDTH = 9  # fields a row after its stamp: speed, steering_wheel_angle, yaw
 
 def csv_float(x: float) -> float | str:
     """``x`` as the CSV writer hands it to orjson: as is (NaN too: orjson's ``null``, the empty
-    field), but where orjson does not spell it as ``repr`` does (0 < |x| < 1e-4, where repr
-    switches to an exponent; ±inf), its ``repr``."""
-    a = abs(x)
-    if (a < 1e-4 and a > 0.0) or a == _INF:
-        return repr(x)
-    return x
+    field), but ±inf, which orjson also writes as ``null``, as its ``repr``."""
+    return repr(x) if x == _INF or x == -_INF else x
+
+
+def csv_small(x: float) -> bool:
+    """orjson spells ``x`` otherwise than ``repr`` (0 < |x| < 1e-4: repr switches to an
+    exponent there, orjson only below 1e-5, and without padding it to two digits)."""
+    return x != 0.0 and -1e-4 < x < 1e-4
 
 
 class TickColumns:
@@ -121,23 +123,32 @@ class TickColumns:
     is left for the first row's stamp; then per tick the floats (:func:`csv_float`; ``vch2``
     NaN where undefined), ``cvsi`` the class number or None where not valid, ``valid`` 0/1
     (``out.valid and out.cvsi is not None``), ``evidence`` the
-    :class:`~cvsi_can.types.Evidence` number.  One list, not nine: orjson needs the rows
-    flat, and flattening nine columns per block cost 0.28 µs a tick."""
+    :class:`~cvsi_can.types.Evidence` number; ``small`` lists the fields :func:`csv_small`
+    (the writer respells them).  One list, not nine: orjson needs the rows flat, and
+    flattening nine columns per block cost 0.28 µs a tick."""
 
     def __init__(self) -> None:
         self.fields: Final[list[Any]] = [None]
+        self.small: Final[list[int]] = []
 
     def __len__(self) -> int:
         return (len(self.fields) - 1) // _CSV_WIDTH
 
+    def add_float(self, x: float) -> None:
+        """One float field (its index kept in :attr:`small` where the writer respells it)."""
+        f = self.fields
+        if csv_small(x):
+            self.small.append(len(f))
+        f.append(csv_float(x))
+
     def append(self, k: StepKernel) -> None:
         """The last tick's output from the kernel's output fields."""
+        self.add_float(k.out_speed)
+        self.add_float(k.out_steering_wheel_angle)
+        self.add_float(k.out_yaw_rate)
+        self.add_float(k.out_lateral_accel)
+        self.add_float(k.vch2)
         f = self.fields
-        f.append(csv_float(k.out_speed))
-        f.append(csv_float(k.out_steering_wheel_angle))
-        f.append(csv_float(k.out_yaw_rate))
-        f.append(csv_float(k.out_lateral_accel))
-        f.append(csv_float(k.vch2))
         code = k.cvsi_code
         if code != CVSI_NOT_AVAILABLE:
             f.append(code)
@@ -145,7 +156,7 @@ class TickColumns:
         else:
             f.append(None)
             f.append(0)
-        f.append(csv_float(k.sideslip_rate))
+        self.add_float(k.sideslip_rate)
         f.append(k.evidence_code)
 
     def column(self, index: int) -> list[Any]:

@@ -14,11 +14,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 
-from .core import TickColumns, csv_float
+from .core import TickColumns
 from .io.diag import DiagOutput
 from .io.outputs import STDIO, OutputFile, OutputSet
 from .types import TickOutput
@@ -132,46 +131,69 @@ def _lines(stamps_m: np.ndarray, middle: bytes, hexed: np.ndarray) -> np.ndarray
     return out
 
 
-def _csv_fields(outs: list[TickOutput]) -> list[Any]:
+def _csv_fields(outs: list[TickOutput]) -> TickColumns:
     """The CSV fields of a block of ticks from their outputs, as ``MonitorCore.tick_block``
-    fills :attr:`TickColumns.fields` from the kernel."""
-    fields: list[Any] = [None]
+    fills :class:`TickColumns` from the kernel."""
+    c = TickColumns()
     for o in outs:
         valid = bool(o.valid) and o.cvsi is not None
-        fields += (
-            csv_float(float(o.speed)),
-            csv_float(float(o.steering_wheel_angle)),
-            csv_float(float(o.yaw_rate)),
-            csv_float(float(o.lateral_accel)),
-            csv_float(float(_NAN if o.vch2 is None else o.vch2)),
-            int(o.cvsi) if valid and o.cvsi is not None else None,
-            1 if valid else 0,
-            csv_float(float(o.sideslip_rate)),
-            int(o.evidence),
-        )
-    return fields
+        c.add_float(float(o.speed))
+        c.add_float(float(o.steering_wheel_angle))
+        c.add_float(float(o.yaw_rate))
+        c.add_float(float(o.lateral_accel))
+        c.add_float(float(_NAN if o.vch2 is None else o.vch2))
+        c.fields.append(int(o.cvsi) if valid and o.cvsi is not None else None)
+        c.fields.append(1 if valid else 0)
+        c.add_float(float(o.sideslip_rate))
+        c.fields.append(int(o.evidence))
+    return c
 
 
-def _csv_rows(log_us: np.ndarray, stamps_m: np.ndarray | None, fields: list[Any]) -> str:
+def _repr_spelling(tokens: list[bytes]) -> list[bytes]:
+    """orjson's spelling of floats 0 < |x| < 1e-4 respelled as ``repr``'s, from the same
+    shortest digits: positional ``0.0000ddd`` (1e-5 <= |x|) becomes ``d.dde-05``, a one-digit
+    exponent (``1.5e-7``) two digits (``1.5e-07``).  ~0.2 µs a value against ~1 µs for ``repr``
+    (whose shortest-digit search is the slow part)."""
+    out = []
+    for t in tokens:
+        neg = t[:1] == b"-"
+        if neg:
+            t = t[1:]
+        if t[:6] == b"0.0000":
+            d = t[6:]
+            t = d[:1] + (b"." + d[1:] if len(d) > 1 else b"") + b"e-05"
+        elif t[-3:-1] == b"e-":
+            t = t[:-1] + b"0" + t[-1:]
+        out.append(b"-" + t if neg else t)
+    return out
+
+
+def _csv_rows(log_us: np.ndarray, stamps_m: np.ndarray | None, columns: TickColumns) -> str:
     """The CSV rows of a block of ticks, byte for byte :meth:`ReplayOutputs.tick`'s (``repr``
-    per float, NaN as an empty field), written by orjson in one call; ``fields`` is
-    :attr:`TickColumns.fields` (and is used up: the stamps go into it).
+    per float, NaN as an empty field), written by orjson in one call; ``columns.fields`` is
+    used up (the stamps go into it).
 
     ``repr`` of a full-precision double costs 0.9-1 µs on this machine, so six a tick were
     5 µs (benchmarks/replay_throughput.py, ``csv us/tick``); orjson writes the same shortest
     round-trip digits at ~50 ns a float.  The two spellings agree wherever ``1e-4 <= |x|``
-    (tests/test_replay.py checks random bit patterns over every exponent); the others come as
-    their ``repr`` string (``core.csv_float``), whose quotes then go, as does the ``null`` of
-    NaN and of a class that is not valid (no other field has either).  orjson puts a comma
-    between every two fields of the flat list; the one place that must not have one, a row's
-    end, is inside a fragment: each row's last field (``evidence``, one digit), the newline and
-    the next row's stamp."""
+    (tests/test_replay.py checks random bit patterns over every exponent); the small ones are
+    respelled (:func:`_repr_spelling`), ±inf comes as its ``repr`` string, whose quotes then
+    go, as does the ``null`` of NaN and of a class that is not valid (no other field has
+    either).  orjson puts a comma between every two fields of the flat list; the one place
+    that must not have one, a row's end, is inside a fragment: each row's last field
+    (``evidence``, one digit), the newline and the next row's stamp."""
     import orjson  # (only the CSV needs it: 5 ms of start-up)
 
+    fields = columns.fields
     n = (len(fields) - 1) // 9
     if not n:
         return ""
     fragment = orjson.Fragment
+    small = columns.small
+    if small:
+        tokens = _repr_spelling(orjson.dumps([fields[i] for i in small])[1:-1].split(b","))
+        for i, t in zip(small, tokens, strict=True):
+            fields[i] = fragment(t)
     evidence = fields[9::9]
     if stamps_m is not None:
         # row j's evidence digit, a newline and row j + 1's stamp as one byte row, cut by one split
@@ -258,10 +280,8 @@ class ReplayOutputs:
         if self.csv is not None:
             if columns is None:
                 assert outs is not None
-                fields = _csv_fields(outs)
-            else:
-                fields = columns.fields
-            self.csv.write(_csv_rows(log_us, stamps_m, fields))
+                columns = _csv_fields(outs)
+            self.csv.write(_csv_rows(log_us, stamps_m, columns))
         if self.on_tick is not None:
             assert outs is not None
             on_tick = self.on_tick

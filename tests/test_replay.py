@@ -716,7 +716,8 @@ def test_block_csv_floats_are_repr_on_random_bit_patterns() -> None:
     tens = 10.0 ** np.arange(-30, 30, dtype=np.float64)
     near = np.concatenate((tens, np.nextafter(tens, 0), np.nextafter(tens, np.inf), -tens))
     edges = np.array([1e-4, 1e-7, 5e-324, 1.7976931348623157e308, 0.0, -0.0, math.inf, -math.inf, math.nan, 3.0])
-    values = np.concatenate((x, near, edges)).tolist()
+    small = 10.0 ** rng.uniform(-12, -4, 30_000) * rng.choice([-1.0, 1.0], 30_000)  # (the respelled range)
+    values = np.concatenate((x, near, edges, small)).tolist()
     n = len(values) // 6 * 6
     cols = [values[i:n:6] for i in range(6)]
     m = len(cols[0])
@@ -725,12 +726,15 @@ def test_block_csv_floats_are_repr_on_random_bit_patterns() -> None:
     cvsi = [None if j % 3 else j % 7 - 1 for j in range(m)]
     valid = [j % 2 for j in range(m)]
 
-    def fields() -> list[Any]:
-        out: list[Any] = [None]
+    def fields() -> Any:
+        c = ro.TickColumns()
         for j in range(m):
-            f = [ro.csv_float(cols[c][j]) for c in range(6)]
-            out += (*f[:5], cvsi[j], valid[j], f[5], evidence[j])
-        return out
+            for i in range(5):
+                c.add_float(cols[i][j])
+            c.fields.extend((cvsi[j], valid[j]))
+            c.add_float(cols[5][j])
+            c.fields.append(evidence[j])
+        return c
 
     texts = [
         ro._csv_rows(log_us, ro.stamp_matrix(log_us), fields()),
