@@ -168,7 +168,7 @@ def _repr_spelling(tokens: list[bytes]) -> list[bytes]:
     return out
 
 
-def _csv_rows(log_us: np.ndarray, stamps_m: np.ndarray | None, columns: TickColumns) -> str:
+def _csv_rows(log_us: np.ndarray, stamps_m: np.ndarray | None, columns: TickColumns) -> bytes:
     """The CSV rows of a block of ticks, byte for byte :meth:`ReplayOutputs.tick`'s (``repr``
     per float, NaN as an empty field), written by orjson in one call; ``columns.fields`` is
     used up (the stamps go into it).
@@ -187,7 +187,7 @@ def _csv_rows(log_us: np.ndarray, stamps_m: np.ndarray | None, columns: TickColu
     fields = columns.fields
     n = (len(fields) - 1) // 9
     if not n:
-        return ""
+        return b""
     fragment = orjson.Fragment
     small = columns.small
     if small:
@@ -219,7 +219,7 @@ def _csv_rows(log_us: np.ndarray, stamps_m: np.ndarray | None, columns: TickColu
         text = text.replace(b"null", b"")
     if b'"' in text:
         text = text.replace(b'"', b"")
-    return (text + b"\n").decode("ascii")
+    return text + b"\n"
 
 
 class ReplayOutputs:
@@ -231,14 +231,22 @@ class ReplayOutputs:
         # one run's outputs commit together or not at all (cvsi_can.io.outputs)
         self.set = OutputSet()
         self.log: OutputFile | None = self.set.open(log_path) if log_path else None
-        self.csv: OutputFile | None = self.set.open(csv_path) if csv_path else None
+        # (a CSV file is written as bytes: the block's rows are orjson's bytes, and decoding them
+        # for a text file that encodes them again was two more copies of every row; standard
+        # output stays text, in order with whatever else is printed there)
+        self._csv_bytes = bool(csv_path) and csv_path != STDIO
+        self.csv: OutputFile | None = self.set.open(csv_path, binary=self._csv_bytes) if csv_path else None
         if self.csv is not None:
-            self.csv.write(CSV_HEADER + "," + CSV_EXTRA + "\n")
+            self._csv_write(CSV_HEADER + "," + CSV_EXTRA + "\n")
         self.merge = merge and self.log is not None
         self.channel = "can0"
         self.ident = f"{can_id:08X}" if extended else f"{can_id:03X}"
         # ``on_tick(log_us, out, payload)`` after each tick's outputs (cvsi_can.fleet)
         self.on_tick: Callable[[int, TickOutput, bytes], None] | None = None
+
+    def _csv_write(self, text: str) -> None:
+        assert self.csv is not None
+        self.csv.write(text.encode("ascii") if self._csv_bytes else text)
 
     def _line(self, stamp: str, ident: str, payload: bytes) -> str:
         return f"({stamp}) {self.channel} {ident}#{payload.hex().upper()}\n"
@@ -253,7 +261,7 @@ class ReplayOutputs:
         if self.csv is not None:
             valid = bool(out.valid) and out.cvsi is not None
             cvsi = str(int(out.cvsi)) if valid and out.cvsi is not None else ""
-            self.csv.write(
+            self._csv_write(
                 f"{ts},{_fmt_float(out.speed)},{_fmt_float(out.steering_wheel_angle)},{_fmt_float(out.yaw_rate)},"
                 f"{_fmt_float(out.lateral_accel)},{_fmt_float(out.vch2)},{cvsi},{int(valid)},"
                 f"{_fmt_float(out.sideslip_rate)},{int(out.evidence)}\n"
@@ -281,7 +289,8 @@ class ReplayOutputs:
             if columns is None:
                 assert outs is not None
                 columns = _csv_fields(outs)
-            self.csv.write(_csv_rows(log_us, stamps_m, columns))
+            rows = _csv_rows(log_us, stamps_m, columns)
+            self.csv.write(rows if self._csv_bytes else rows.decode("ascii"))
         if self.on_tick is not None:
             assert outs is not None
             on_tick = self.on_tick

@@ -741,7 +741,7 @@ def test_block_csv_floats_are_repr_on_random_bit_patterns() -> None:
         ro._csv_rows(log_us, None, fields()),  # (no stamp matrix: stamps across a power of ten)
     ]
     assert texts[0] == texts[1]
-    rows = texts[0].split("\n")
+    rows = texts[0].decode("ascii").split("\n")
     assert rows[-1] == "" and len(rows) == m + 1
     for j, row in enumerate(rows[:-1]):
         want = [ro._fmt_float(cols[c][j]) for c in range(6)]
