@@ -19,6 +19,7 @@ output bytes.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Final
 
 from .classifier import CVSI_NOT_AVAILABLE, EVIDENCE_CONFIRMS, EVIDENCE_STRONG, cvsi_unstable
@@ -104,42 +105,43 @@ _CSV_WIDTH = 9  # fields a row after its stamp: speed, steering_wheel_angle, yaw
 # cvsi, valid, sideslip_rate, evidence (docs/replay.md)
 
 
-def csv_float(x: float) -> float | str:
-    """``x`` as the CSV writer hands it to orjson: as is (NaN too: orjson's ``null``, the empty
-    field), but ±inf, which orjson also writes as ``null``, as its ``repr``."""
-    return repr(x) if x == _INF or x == -_INF else x
-
-
-def csv_small(x: float) -> bool:
-    """orjson spells ``x`` otherwise than ``repr`` (0 < |x| < 1e-4: repr switches to an
-    exponent there, orjson only below 1e-5, and without padding it to two digits)."""
-    return x != 0.0 and -1e-4 < x < 1e-4
-
-
 class TickColumns:
     """A block's outputs as the CSV's fields (docs/replay.md), row after row in one flat list:
     what :meth:`MonitorCore.tick_block` appends for the ``--csv`` writer instead of a
     :class:`TickOutput` per tick, ready for orjson (replay_outputs._csv_rows).  ``fields[0]``
-    is left for the first row's stamp; then per tick the floats (:func:`csv_float`; ``vch2``
+    is left for the first row's stamp; then per tick the floats (:meth:`add_float`; ``vch2``
     NaN where undefined), ``cvsi`` the class number or None where not valid, ``valid`` 0/1
     (``out.valid and out.cvsi is not None``), ``evidence`` the
-    :class:`~cvsi_can.types.Evidence` number; ``small`` lists the fields :func:`csv_small`
-    (the writer respells them).  One list, not nine: orjson needs the rows flat, and
-    flattening nine columns per block cost 0.28 µs a tick."""
+    :class:`~cvsi_can.types.Evidence` number; ``small`` lists the fields the writer respells.
+    ``empty``, where given (the writer's empty orjson fragment), stands for an empty field: a
+    NaN and a class that is not valid (else they are NaN and None, which orjson writes as
+    ``null``).  One list, not nine: orjson needs the rows flat,
+    and flattening nine columns per block cost 0.28 µs a tick."""
 
-    def __init__(self) -> None:
+    def __init__(self, empty: object = None) -> None:
         self.fields: Final[list[Any]] = [None]
         self.small: Final[list[int]] = []
+        self.empty: Final = empty
 
     def __len__(self) -> int:
         return (len(self.fields) - 1) // _CSV_WIDTH
 
     def add_float(self, x: float) -> None:
-        """One float field (its index kept in :attr:`small` where the writer respells it)."""
+        """One float field, as the writer hands it to orjson: as is, but NaN as :attr:`empty`;
+        ±inf, which orjson writes as ``null``, as its ``repr``; and 0 < |x| < 1e-4, where
+        ``repr`` switches to an exponent (orjson only below 1e-5, and without padding it to two
+        digits), listed in :attr:`small` for the writer to respell."""
         f = self.fields
-        if csv_small(x):
-            self.small.append(len(f))
-        f.append(csv_float(x))
+        if -1e-4 < x < 1e-4:
+            if x != 0.0:
+                self.small.append(len(f))
+            f.append(x)
+        elif x != x:
+            f.append(x if self.empty is None else self.empty)
+        elif x == _INF or x == -_INF:
+            f.append(repr(x))
+        else:
+            f.append(x)
 
     def append(self, k: StepKernel) -> None:
         """The last tick's output from the kernel's output fields."""
@@ -154,14 +156,18 @@ class TickColumns:
             f.append(code)
             f.append(1)
         else:
-            f.append(None)
+            f.append(self.empty)
             f.append(0)
         self.add_float(k.sideslip_rate)
         f.append(k.evidence_code)
 
     def column(self, index: int) -> list[Any]:
         """Field ``index`` (0-8) of every row, the floats as floats (for tests and tools)."""
-        return [float(x) if isinstance(x, str) else x for x in self.fields[1 + index :: _CSV_WIDTH]]
+        blank = None if index == 5 else math.nan
+        return [
+            blank if (x is self.empty or x is None) else float(x) if isinstance(x, str) else x
+            for x in self.fields[1 + index :: _CSV_WIDTH]
+        ]
 
 
 def _output(sup: Supervision, kernel: StepKernel) -> TickOutput:

@@ -44,7 +44,7 @@ from typing import IO, Any
 import numpy as np
 
 from .config import Config
-from .core import MonitorCore, TickColumns
+from .core import MonitorCore
 from .io.candump import (
     CAN_SFF_MASK,
     DEFAULT_CHUNK_BYTES,
@@ -696,7 +696,7 @@ def _tick_block(
         # the usual block: every hold and tick in one call of the core, the outputs formatted per block
         # (-o alone: payloads only; the CSV: the kernel's columns; a TickOutput a tick only for on_tick)
         outs: list[TickOutput] | None = [] if outputs.on_tick is not None else None
-        columns = TickColumns() if outputs.csv is not None else None
+        columns = outputs.csv_columns() if outputs.csv is not None else None
         payloads = core.tick_block((ticks / 1_000_000).tolist(), todo, outs, columns)
         outputs.ticks(log_us, outs, payloads, columns)
         return

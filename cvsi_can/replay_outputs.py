@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -131,10 +132,10 @@ def _lines(stamps_m: np.ndarray, middle: bytes, hexed: np.ndarray) -> np.ndarray
     return out
 
 
-def _csv_fields(outs: list[TickOutput]) -> TickColumns:
+def _csv_fields(outs: list[TickOutput], empty: object = None) -> TickColumns:
     """The CSV fields of a block of ticks from their outputs, as ``MonitorCore.tick_block``
     fills :class:`TickColumns` from the kernel."""
-    c = TickColumns()
+    c = TickColumns(empty)
     for o in outs:
         valid = bool(o.valid) and o.cvsi is not None
         c.add_float(float(o.speed))
@@ -142,30 +143,39 @@ def _csv_fields(outs: list[TickOutput]) -> TickColumns:
         c.add_float(float(o.yaw_rate))
         c.add_float(float(o.lateral_accel))
         c.add_float(float(_NAN if o.vch2 is None else o.vch2))
-        c.fields.append(int(o.cvsi) if valid and o.cvsi is not None else None)
+        c.fields.append(int(o.cvsi) if valid and o.cvsi is not None else empty)
         c.fields.append(1 if valid else 0)
         c.add_float(float(o.sideslip_rate))
         c.fields.append(int(o.evidence))
     return c
 
 
-def _repr_spelling(tokens: list[bytes]) -> list[bytes]:
-    """orjson's spelling of floats 0 < |x| < 1e-4 respelled as ``repr``'s, from the same
-    shortest digits: positional ``0.0000ddd`` (1e-5 <= |x|) becomes ``d.dde-05``, a one-digit
-    exponent (``1.5e-7``) two digits (``1.5e-07``).  ~0.2 µs a value against ~1 µs for ``repr``
-    (whose shortest-digit search is the slow part)."""
-    out = []
-    for t in tokens:
-        neg = t[:1] == b"-"
-        if neg:
-            t = t[1:]
-        if t[:6] == b"0.0000":
-            d = t[6:]
-            t = d[:1] + (b"." + d[1:] if len(d) > 1 else b"") + b"e-05"
-        elif t[-3:-1] == b"e-":
-            t = t[:-1] + b"0" + t[-1:]
-        out.append(b"-" + t if neg else t)
-    return out
+_SMALL_RESPELL = (
+    # orjson's positional 0.0000ddd (1e-5 <= |x| < 1e-4): the first digit, then a point
+    *((b",0.0000%d" % d, b",%d." % d) for d in range(1, 10)),
+    *((b",-0.0000%d" % d, b",-%d." % d) for d in range(1, 10)),
+)
+
+
+def _repr_spelling(values: list[float], dumps: Callable[[Any], bytes]) -> list[bytes]:
+    """``repr`` of floats 0 < |x| < 1e-4 from orjson's shortest digits (``dumps``), ~20 ns a
+    value against ~1 µs for ``repr`` (whose shortest-digit search is the slow part): orjson's
+    positional ``0.0000ddd`` (1e-5 <= |x|) becomes ``d.dde-05``, its one-digit exponents
+    (``1.5e-7``) two digits (``1.5e-07``); below 1e-9 the two already agree.  Done as a few
+    replaces over all the values at once, each between commas."""
+    exp = [v for v in values if -1e-5 < v < 1e-5]
+    pos = [v for v in values if not -1e-5 < v < 1e-5]
+    text_e = dumps(exp)[1:-1] + b","
+    for d in b"6789":
+        text_e = text_e.replace(b"e-%c," % d, b"e-0%c," % d)
+    text_p = b"," + dumps(pos)[1:-1]
+    for a, b in _SMALL_RESPELL:
+        text_p = text_p.replace(a, b)
+    text_p = (text_p.replace(b",", b"e-05,") + b"e-05").replace(b".e-05", b"e-05")
+    spelled_e = text_e[:-1].split(b",") if exp else []
+    spelled_p = text_p[5:].split(b",") if pos else []
+    it_e, it_p = iter(spelled_e), iter(spelled_p)
+    return [next(it_e) if -1e-5 < v < 1e-5 else next(it_p) for v in values]
 
 
 def _csv_rows(log_us: np.ndarray, stamps_m: np.ndarray | None, columns: TickColumns) -> bytes:
@@ -191,7 +201,7 @@ def _csv_rows(log_us: np.ndarray, stamps_m: np.ndarray | None, columns: TickColu
     fragment = orjson.Fragment
     small = columns.small
     if small:
-        tokens = _repr_spelling(orjson.dumps([fields[i] for i in small])[1:-1].split(b","))
+        tokens = _repr_spelling([fields[i] for i in small], orjson.dumps)
         for i, t in zip(small, tokens, strict=True):
             fields[i] = fragment(t)
     evidence = fields[9::9]
@@ -236,6 +246,11 @@ class ReplayOutputs:
         # output stays text, in order with whatever else is printed there)
         self._csv_bytes = bool(csv_path) and csv_path != STDIO
         self.csv: OutputFile | None = self.set.open(csv_path, binary=self._csv_bytes) if csv_path else None
+        self._empty: object = None  # the CSV's empty field for orjson (TickColumns.empty)
+        if csv_path:
+            import orjson  # (only the CSV needs it: 5 ms of start-up)
+
+            self._empty = orjson.Fragment(b"")
         if self.csv is not None:
             self._csv_write(CSV_HEADER + "," + CSV_EXTRA + "\n")
         self.merge = merge and self.log is not None
@@ -243,6 +258,10 @@ class ReplayOutputs:
         self.ident = f"{can_id:08X}" if extended else f"{can_id:03X}"
         # ``on_tick(log_us, out, payload)`` after each tick's outputs (cvsi_can.fleet)
         self.on_tick: Callable[[int, TickOutput, bytes], None] | None = None
+
+    def csv_columns(self) -> TickColumns:
+        """An empty :class:`TickColumns` for ``MonitorCore.tick_block`` to fill for this CSV."""
+        return TickColumns(self._empty)
 
     def _csv_write(self, text: str) -> None:
         assert self.csv is not None
@@ -288,7 +307,7 @@ class ReplayOutputs:
         if self.csv is not None:
             if columns is None:
                 assert outs is not None
-                columns = _csv_fields(outs)
+                columns = _csv_fields(outs, self._empty)
             rows = _csv_rows(log_us, stamps_m, columns)
             self.csv.write(rows if self._csv_bytes else rows.decode("ascii"))
         if self.on_tick is not None:

@@ -726,20 +726,24 @@ def test_block_csv_floats_are_repr_on_random_bit_patterns() -> None:
     cvsi = [None if j % 3 else j % 7 - 1 for j in range(m)]
     valid = [j % 2 for j in range(m)]
 
-    def fields() -> Any:
-        c = ro.TickColumns()
+    def fields(empty: object = None) -> Any:
+        c = ro.TickColumns(empty)
         for j in range(m):
             for i in range(5):
                 c.add_float(cols[i][j])
-            c.fields.extend((cvsi[j], valid[j]))
+            c.fields.extend((empty if cvsi[j] is None else cvsi[j], valid[j]))
             c.add_float(cols[5][j])
             c.fields.append(evidence[j])
         return c
 
+    import orjson
+
     texts = [
         ro._csv_rows(log_us, ro.stamp_matrix(log_us), fields()),
         ro._csv_rows(log_us, None, fields()),  # (no stamp matrix: stamps across a power of ten)
+        ro._csv_rows(log_us, ro.stamp_matrix(log_us), fields(orjson.Fragment(b""))),  # (empty fields as fragments)
     ]
+    assert texts[0] == texts[2]
     assert texts[0] == texts[1]
     rows = texts[0].decode("ascii").split("\n")
     assert rows[-1] == "" and len(rows) == m + 1
