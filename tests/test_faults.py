@@ -843,7 +843,11 @@ def test_dbc_path_to_a_special_file_is_a_config_error_not_a_hang(special: str, t
         "    Decoder(load_config(sys.argv[1]))\n"
         "except ConfigError as exc:\n"
         "    print(exc)\n"
-        "    print('MAXRSS_MB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)\n"
+        # (the peak of this process's own memory, VmHWM: ru_maxrss survives exec, so it would
+        # report the parent's size where subprocess forks or vforks a large pytest process)
+        "    hwm = [ln.split()[1] for ln in open('/proc/self/status') if ln.startswith('VmHWM:')]\n"
+        "    kb = int(hwm[0]) if hwm else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        "    print('MAXRSS_MB', kb // 1024)\n"
         "    sys.exit(2)\n"
     )
     try:
