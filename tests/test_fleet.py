@@ -478,8 +478,10 @@ def test_job_killed_and_restarted_resumes_to_the_same_dataset(fleet: Path, clust
     job = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         end = time.monotonic() + DEADLINE
-        # the long log goes first (largest first) and is still running when the short ones are done
-        while _count_logs(out) < len(paths) - 1 and job.poll() is None and time.monotonic() < end:
+        # the long log goes first (largest first) and outlasts the short ones: killed once the first
+        # log is done, the job is mid-way (waiting for all the short ones left a window of a few ms
+        # in which a fast machine had finished the long one too)
+        while _count_logs(out) < 1 and job.poll() is None and time.monotonic() < end:
             time.sleep(0.005)
         os.killpg(job.pid, signal.SIGKILL)
         job.wait(10)
