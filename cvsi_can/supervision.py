@@ -32,7 +32,7 @@ from typing import Any, Final
 
 from .estimator import lowpass, lowpass_alpha
 from .params import QUANTITIES, group_of
-from .types import Cvsi, Evidence, TickOutput
+from .types import Cvsi
 
 __all__ = [
     "BABBLE_FACTOR",
@@ -131,8 +131,6 @@ _SOURCE_AY: Final = 1
 _SOURCE_AUTO: Final = 2
 
 _UNSTABLE: Final = frozenset((Cvsi.STRAIGHT_UNSTABLE, Cvsi.HIGH_OVERSTEER, Cvsi.BREAK_AWAY))  # Cvsi.unstable
-_CONFIRMS: Final = Evidence.CONFIRMS
-_STRONG: Final = Evidence.STRONG
 
 
 _EMPTY: Final[frozenset[str]] = frozenset()
@@ -507,7 +505,7 @@ class Supervision:
 
     def prepare(self) -> None:
         """The step's inputs from the verdict: :attr:`swa` .. :attr:`ay` (again after
-        :meth:`veto`; :attr:`stale` and :attr:`implausible` name the others)."""
+        :meth:`veto_at`; :attr:`stale` and :attr:`implausible` name the others)."""
         swa, fl, fr = self.c_swa.fresh, self.c_fl.fresh, self.c_fr.fresh
         rl, rr = self.c_rl.fresh, self.c_rr.fresh
         stale, implausible = self.stale, self.implausible
@@ -562,14 +560,11 @@ class Supervision:
         """The quantities of ``mask`` in the order they are checked (QUANTITIES)."""
         return [c.name for c in self.checked if mask & c.bit]
 
-    def veto(self, now: float, out: TickOutput) -> bool:
-        """After a step that gave the unstable ``out``: the inputs it rests on that are frozen
-        (FROZEN_TIME) become implausible, and stay so until their value moves.  True when
-        there are any (the tick is stepped again, from the state before)."""
-        return self.veto_at(now, out.time, out.sideslip, out.yaw_rate)
-
     def veto_at(self, now: float, time: float, sideslip: float, yaw_rate: float) -> bool:
-        """:meth:`veto` on the output's fields it reads."""
+        """After a step that gave an unstable class (the kernel's output fields ``time``,
+        ``sideslip``, ``yaw_rate``): the inputs it rests on that are frozen (FROZEN_TIME) become
+        implausible, and stay so until their value moves.  True when there are any (the tick is
+        stepped again, from the state before)."""
         vetoed = False
         fresh = self.fresh
         for ch in (self.c_yaw, self.c_ay):
@@ -591,15 +586,11 @@ class Supervision:
         _bump(self.stuck_ticks, ch.name, 1)
 
     # -- the slide the steering checks read --------------------------------------------------
-    def slides(self, out: TickOutput) -> bool:
-        """The kinematics see a plain slide at ``out``: the body turning at least SLIDE_SHARE
-        faster than its path, at a yaw rate of at least ψ̇_thr, for SLIDE_TIME, with a sideslip
-        of at least ``envelope_sideslip`` against the yaw.  (Not the envelope alone: a fast
-        S-bend's reversal crosses it briefly, which a frozen steering wheel would turn into an
-        alarm.)"""
-        return self._slides(out.time, out.sideslip, out.yaw_rate)
-
     def _slides(self, time: float, sideslip: float, yaw_rate: float) -> bool:
+        """The kinematics see a plain slide: the body turning at least SLIDE_SHARE faster than
+        its path, at a yaw rate of at least ψ̇_thr, for SLIDE_TIME, with a sideslip of at least
+        ``envelope_sideslip`` against the yaw.  (Not the envelope alone: a fast S-bend's
+        reversal crosses it briefly, which a frozen steering wheel would turn into an alarm.)"""
         if time - self.slide_since < SLIDE_TIME - 1e-9:
             return False
         # ... and the sideslip it built up is beyond a hard manoeuvre's (the body turning
@@ -608,17 +599,12 @@ class Supervision:
         return drift >= self.envelope_sideslip
 
     def sliding(self) -> bool:
-        """:meth:`slides` at the last tick (evaluated only where a frozen steering wheel asks)."""
+        """:meth:`_slides` at the last tick (evaluated only where a frozen steering wheel asks)."""
         return self.has_last and self._slides(self.last_time, self.last_sideslip, self.last_yaw)
 
-    def track_slide(self, out: TickOutput) -> None:
-        """When the body began to turn SLIDE_SHARE faster than its path at |ψ̇| ≥ ψ̇_thr."""
-        evidence = out.evidence
-        # Evidence.confirms, without its property call
-        self.track_slide_at(out.time, out.yaw_rate, out.sideslip_rate, evidence is _CONFIRMS or evidence is _STRONG)
-
     def track_slide_at(self, time: float, yaw: float, sideslip_rate: float, confirms: bool) -> None:
-        """:meth:`track_slide` on the output's fields it reads (``confirms``: Evidence.confirms)."""
+        """When the body began to turn SLIDE_SHARE faster than its path at |ψ̇| ≥ ψ̇_thr
+        (``confirms``: the tick's evidence confirms, Evidence.confirms)."""
         excess = -sideslip_rate if yaw >= 0.0 else sideslip_rate
         if confirms and abs(yaw) >= self.yaw_rate_threshold and excess >= SLIDE_SHARE * abs(yaw):
             if self.slide_since == _INF:
@@ -626,12 +612,8 @@ class Supervision:
         else:
             self.slide_since = _INF
 
-    def remember(self, out: TickOutput) -> None:
-        """The tick's final output (what :meth:`sliding` reads at the next one)."""
-        self.remember_at(out.time, out.sideslip, out.yaw_rate)
-
     def remember_at(self, time: float, sideslip: float, yaw_rate: float) -> None:
-        """:meth:`remember` on the output's fields it reads."""
+        """The tick's final output fields (what :meth:`sliding` reads at the next one)."""
         self.has_last = True
         self.last_time = time
         self.last_sideslip = sideslip
